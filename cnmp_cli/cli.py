@@ -1,0 +1,200 @@
+"""The ``cnmp`` command line: one thin function per subcommand over the library of the same names."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import typer
+import yaml
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from cnmp_cli.errors import CnmpError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Conditional Neural Movement Primitives: record -> train -> predict.")
+console = Console()
+err_console = Console(stderr=True)
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console)
+
+
+def _task_args(items: list[str]) -> dict:
+    args = {}
+    for item in items:
+        if "=" not in item:
+            raise CnmpError(f"--arg {item}: expected KEY=VALUE")
+        key, value = item.split("=", 1)
+        args[key] = yaml.safe_load(value)
+    return args
+
+
+@app.command()
+def record(
+    task: str = typer.Argument(..., help="task name: obstacle2d, tanh-blend, rooms"),
+    n_demos: int | None = typer.Option(None, "--n-demos", min=1, help="training demos (task default if unset)"),
+    n_valid: int | None = typer.Option(None, "--n-valid", min=0, help="validation demos (task default)"),
+    steps: int | None = typer.Option(None, "--steps", min=2, help="samples per demo (task default)"),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path | None = typer.Option(None, "--out", help="HDF5 file (default datasets/<task>.h5)"),
+    arg: list[str] = typer.Option([], "--arg", help="generator argument KEY=VALUE, repeatable"),
+    commit_every: float = typer.Option(1.0, "--commit-every", min=0, help="seconds between commits to disk"),
+) -> None:
+    """Record demonstrations of a task into an HDF5 file (an interrupted run resumes when repeated)."""
+    from cnmp_cli.record import record as record_demos
+
+    out = out or Path("datasets") / f"{task}.h5"
+    with _progress() as progress:
+        bar = progress.add_task(f"record {task}", total=None, info="")
+
+        def on_demo(done: int, total: int) -> None:
+            progress.update(bar, completed=done, total=total)
+
+        try:
+            path = record_demos(task, out, n_demos, n_valid, steps, seed, _task_args(arg), on_demo, commit_every)
+        except KeyboardInterrupt:
+            err_console.print(f"interrupted; {out} holds the complete demos; run the same command to resume")
+            raise typer.Exit(130) from None
+    console.print(f"wrote [bold]{path}[/bold]")
+
+
+@app.command()
+def inspect(file: Path = typer.Argument(..., help="HDF5 demonstration file")) -> None:
+    """Show a file's channels, demos, lengths, value ranges, params and masks."""
+    from cnmp_cli.data.format import load_demos
+
+    demos = load_demos(file)
+    head = Table(title=f"{file}  ({len(demos.demos)} demos, task {demos.task.get('name', '?')})")
+    for col in ("channel", "role", "dim", "min", "max"):
+        head.add_column(col)
+    for c in demos.channels:
+        if c.role == "param":
+            values = np.stack([d.params for d in demos.demos])
+        else:
+            values = np.concatenate([d.obs[c.name].reshape(d.num_samples, -1) for d in demos.demos])
+        head.add_row(c.name, c.role, str(c.shape or c.dim), f"{values.min():.4g}", f"{values.max():.4g}")
+    console.print(head)
+    split_of = {n: k for k, names in demos.masks.items() for n in names}
+    table = Table(title="demos")
+    for col in ("demo", "mask", "samples", "t (s)", "params", "actions"):
+        table.add_column(col)
+    shown = 20
+    for d in demos.demos[:shown]:
+        params = np.array2string(d.params, precision=3) if d.params is not None else ""
+        table.add_row(d.name, split_of.get(d.name, ""), str(d.num_samples), f"{d.t[0]:.3g}..{d.t[-1]:.3g}",
+                      params, str(d.actions.shape[1]) if d.actions is not None else "")
+    console.print(table)
+    if len(demos.demos) > shown:
+        console.print(f"... and {len(demos.demos) - shown} more demos")
+    console.print("masks: " + ", ".join(f"{k} ({len(v)})" for k, v in demos.masks.items()))
+
+
+@app.command(context_settings={"allow_extra_args": False})
+def train(
+    overrides: list[str] = typer.Argument(None, help="Hydra overrides, e.g. task=rooms model.hidden=256"),
+    config_dir: Path | None = typer.Option(None, "--config-dir", help="a config folder instead of conf/"),
+) -> None:
+    """Train a CNMP; writes runs/<task>/<stamp>/ with config, metrics and checkpoints."""
+    from cnmp_cli.config import compose_config
+    from cnmp_cli.train import TrainingInterrupted
+    from cnmp_cli.train import train as train_model
+
+    overrides = overrides or []
+    cfg, raw = compose_config(overrides, config_dir)
+    with _progress() as progress:
+        bar = progress.add_task(f"train {cfg.task.name}", total=cfg.trainer.steps, info="")
+
+        def on_progress(step: int, steps: int, loss: float, val: float) -> None:
+            progress.update(bar, completed=step, total=steps, info=f"loss {loss:.3f}  val_mae {val:.4f}")
+
+        try:
+            result = train_model(cfg, raw, overrides, on_progress)
+        except TrainingInterrupted as exc:
+            err_console.print(str(exc))
+            raise typer.Exit(130) from None
+    console.print(f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at step {result.best_step}, "
+                  f"{result.wall_s:.1f} s; run: [bold]{result.run_dir}[/bold]")
+
+
+@app.command()
+def predict(
+    run: Path = typer.Argument(..., help="run folder (or a folder of runs: its newest)"),
+    cond: list[str] = typer.Option([], "--cond", help="a condition, e.g. t=0.2,x=0.2,y=-0.37; repeatable"),
+    cond_file: Path | None = typer.Option(None, "--cond-file", help="CSV of conditions: t,<channel>..."),
+    params: str | None = typer.Option(None, "--params", help="task parameters, e.g. h_o=3,h_w=3"),
+    demo: str | None = typer.Option(None, "--demo", help="take image/params from this demo (and plot it)"),
+    data: Path | None = typer.Option(None, "--data", help="demonstration file (default: the run's dataset)"),
+    steps: int = typer.Option(200, "--steps", min=2, help="query points over t in [0, 1]"),
+    sigma_lw: float | None = typer.Option(None, "--sigma-lw", help="LW aggregation width; 'inf' = plain mean"),
+    out: Path | None = typer.Option(None, "--out", help="write the prediction: .h5, .csv or .npz"),
+    plot: Path | None = typer.Option(None, "--plot", help="write a PNG like the thesis's Figure 7.2"),
+) -> None:
+    """Condition a trained CNMP on any subset of channels and predict the whole trajectory."""
+    from cnmp_cli.data.format import load_demos
+    from cnmp_cli.data.tasks import TASKS, get_task
+    from cnmp_cli.predict import Predictor, parse_condition, parse_params, read_conditions
+
+    predictor = Predictor.load(run)
+    spec = predictor.spec
+    conditions = [parse_condition(c, spec.sm_channels) for c in cond]
+    if cond_file:
+        conditions += read_conditions(cond_file, spec.sm_channels)
+    gamma = parse_params(params, spec.param_channels) if params else None
+    dataset_path = data or Path(yaml.safe_load((predictor.run_dir / "config.yaml").read_text())["task"]["dataset"])
+    demos = load_demos(dataset_path) if (demo or plot or data) and dataset_path.exists() else None
+    truth = None
+    if demo:
+        if demos is None:
+            raise CnmpError(f"--demo {demo}: dataset {dataset_path} is missing, give --data FILE")
+        matches = [d for d in demos.demos if d.name == demo]
+        if not matches:
+            raise CnmpError(f"--demo {demo}: not in {dataset_path}, expected e.g. {demos.demos[0].name}")
+        truth = matches[0]
+        if gamma is None and truth.params is not None:
+            gamma = truth.params
+        if not conditions:
+            conditions = [parse_condition(
+                "t=0," + ",".join(f"{c.name}=[{','.join(map(str, truth.obs[c.name][0]))}]" for c in spec.sm_channels),
+                spec.sm_channels)]
+    image = truth.obs[spec.image_channel.name][0] if truth is not None and spec.image_channel else None
+    prediction = predictor.predict(conditions, steps, gamma, image, sigma_lw)
+    table = Table(title=f"prediction of {predictor.run_dir}")
+    table.add_column("t")
+    for c in spec.sm_channels:
+        table.add_column(f"{c.name} mean ± std")
+    for i in np.linspace(0, steps - 1, 6).astype(int):
+        cells = []
+        for c in spec.sm_channels:
+            m, s = prediction.channel(c.name)
+            cells.append(", ".join(f"{a:.3f}±{b:.3f}" for a, b in zip(m[i], s[i], strict=True)))
+        table.add_row(f"{prediction.t[i]:.2f}", *cells)
+    console.print(table)
+    if out:
+        console.print(f"wrote [bold]{prediction.save(out)}[/bold]")
+    if plot:
+        from cnmp_cli.plot import plot_predictions
+
+        gray = demos.split("train") if demos is not None else []
+        task = get_task(spec.task) if spec.task in TASKS else None
+        plot_predictions(plot, [prediction], [conditions], gray, task, truth,
+                         title=f"{spec.task}: " + "; ".join(cond) if cond else spec.task)
+        console.print(f"wrote [bold]{plot}[/bold]")
+
+
+def main() -> None:
+    """Entry point: user errors print one line and exit 2; everything else is a bug with a traceback."""
+    try:
+        app()
+    except CnmpError as exc:
+        err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,110 @@
+"""The experiment configuration: Hydra composes ``conf/``, pydantic validates it. The only place config is checked."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from omegaconf import OmegaConf
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from cnmp_cli.errors import CnmpError
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TaskConfig(_Strict):
+    name: str = Field(description="task name, as recorded in the dataset")
+    dataset: str = Field(description="HDF5 demonstration file")
+
+
+class ModelConfig(_Strict):
+    hidden: int = Field(128, ge=1)
+    encoder_layers: int = Field(2, ge=1)
+    query_layers: int = Field(2, ge=1)
+    latent: int = Field(128, ge=1)
+    sigma_min: float = Field(1e-3, gt=0)
+    sigma_lw: float | None = Field(None, gt=0, description="locally weighted aggregation width; null: plain mean")
+    conv_channels: list[int] = Field(default_factory=lambda: [8, 16, 32, 64], min_length=1)
+    image_features: int = Field(32, ge=1)
+
+
+class TrainerConfig(_Strict):
+    steps: int = Field(20000, ge=1)
+    batch_size: int = Field(32, ge=1)
+    lr: float = Field(1e-4, gt=0)
+    n_max: int = Field(5, ge=1, description="most observations per sample; each sample draws n in [1, n_max]")
+    n_targets: int = Field(16, ge=1, description="query points per sample")
+    channel_subset_prob: float = Field(
+        0.3, ge=0, le=1, description="chance that an observation shows a random subset of SM channels")
+    val_every: int = Field(500, ge=1)
+    seed: int = 0
+    device: Literal["cpu", "cuda", "auto"] = "cpu"
+    resume: str | None = Field(None, description="a run folder to continue")
+    checkpoint_every: int = Field(1000, ge=1)
+
+
+class Config(_Strict):
+    task: TaskConfig
+    model: ModelConfig = ModelConfig()
+    trainer: TrainerConfig = TrainerConfig()
+    run_dir: str = "runs"
+
+
+def _validate(raw: dict, where: str) -> Config:
+    try:
+        return Config.model_validate(raw)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"])
+        value = err.get("input")
+        if err["type"] == "extra_forbidden":
+            section = ".".join(str(p) for p in err["loc"][:-1])
+            allowed = _allowed_keys(section)
+            raise CnmpError(f"{where}: unknown key {key!r}, expected one of {', '.join(allowed)}") from exc
+        raise CnmpError(f"{where}: {key}={value!r}: {err['msg']}") from exc
+
+
+def _allowed_keys(section: str) -> list[str]:
+    model: type[BaseModel] = Config
+    for part in filter(None, section.split(".")):
+        model = model.model_fields[part].annotation  # type: ignore[assignment]
+    return [f"{section}.{k}" if section else k for k in model.model_fields]
+
+
+def compose_config(overrides: list[str], config_dir: Path | None = None) -> tuple[Config, dict]:
+    """Compose ``conf/config.yaml`` with Hydra ``overrides`` and validate it: (Config, the plain dict)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    config_dir = (config_dir or CONF_DIR).resolve()
+    if not (config_dir / "config.yaml").exists():
+        raise CnmpError(f"{config_dir}: no config.yaml, expected a Hydra config folder")
+    try:
+        with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
+            cfg = compose(config_name="config", overrides=list(overrides))
+        raw = OmegaConf.to_container(cfg, resolve=True)
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise CnmpError(f"config: {_first_line(exc)}; allowed groups and keys are in {config_dir}") from exc
+    return _validate(raw, "config"), raw  # type: ignore[arg-type]
+
+
+def merge_overrides(raw: dict, overrides: list[str], where: str) -> tuple[Config, dict]:
+    """Apply ``key=value`` overrides to a saved config (a resumed run): (Config, the plain dict)."""
+    base = OmegaConf.create(raw)
+    OmegaConf.set_struct(base, True)
+    try:
+        merged = OmegaConf.merge(base, OmegaConf.from_dotlist([o.lstrip("+") for o in overrides]))
+    except Exception as exc:  # omegaconf raises several types for bad keys
+        raise CnmpError(f"{where}: {_first_line(exc)}") from exc
+    plain = OmegaConf.to_container(merged, resolve=True)
+    return _validate(plain, where), plain  # type: ignore[arg-type]
+
+
+def _first_line(exc: Exception) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

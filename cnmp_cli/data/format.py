@@ -1,0 +1,376 @@
+"""The demonstration file: HDF5 laid out like robomimic, validated when read.
+
+Layout (``format = "cnmp-demos"``)::
+
+    /data                 attrs: total, format, format_version, channels (JSON), task (JSON), env_args (JSON)
+    /data/demo_<i>        attrs: num_samples
+        t                 (N,) float64, seconds, strictly increasing
+        obs/<channel>     (N, dim) float32; image channels (N, H, W[, C]) uint8
+        params            (P,) float32, task parameters gamma (channels with role "param", in order)
+        actions           (N, A) float32, what a controller commanded (optional)
+    /mask/train, /mask/valid   demo names as bytes (robomimic filter keys)
+
+A plain robomimic file (no ``channels``, no ``t``) is read too: channels are inferred from ``obs/`` and
+t is the sample index.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import h5py
+import numpy as np
+
+from cnmp_cli.errors import CnmpError
+
+FORMAT_NAME = "cnmp-demos"
+FORMAT_VERSION = 1
+Role = Literal["motor", "sensor", "image", "param"]
+ROLES = ("motor", "sensor", "image", "param")
+SM_ROLES = ("motor", "sensor")
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One named block of a demonstration: ``dim`` values per sample (images: ``shape`` = (H, W[, C]))."""
+
+    name: str
+    dim: int
+    role: Role
+    shape: tuple[int, ...] | None = None
+
+    def to_json(self) -> dict:
+        out = {"name": self.name, "dim": self.dim, "role": self.role}
+        if self.shape is not None:
+            out["shape"] = list(self.shape)
+        return out
+
+    @staticmethod
+    def from_json(item: dict, where: str) -> Channel:
+        try:
+            name, dim, role = str(item["name"]), int(item["dim"]), str(item["role"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CnmpError(f"{where}: each channel needs name, dim and role, got {item!r}") from exc
+        if role not in ROLES:
+            raise CnmpError(f"{where}: channel {name!r} has role {role!r}, expected one of {', '.join(ROLES)}")
+        if dim < 1:
+            raise CnmpError(f"{where}: channel {name!r} has dim {dim}, expected >= 1")
+        shape = tuple(int(s) for s in item["shape"]) if item.get("shape") else None
+        return Channel(name, dim, role, shape)  # type: ignore[arg-type]
+
+
+@dataclass
+class Demo:
+    """One demonstration.
+
+    ``t`` (N,) seconds; ``obs[name]`` (N, dim) float32 or (N, H, W[, C]) uint8; ``params`` (P,);
+    ``actions`` (N, A).
+    """
+
+    name: str
+    t: np.ndarray
+    obs: dict[str, np.ndarray]
+    params: np.ndarray | None = None
+    actions: np.ndarray | None = None
+
+    @property
+    def num_samples(self) -> int:
+        return len(self.t)
+
+    def phase(self) -> np.ndarray:
+        """Time scaled to [0, 1] (the thesis's time invariance), (N,)."""
+        return (self.t - self.t[0]) / (self.t[-1] - self.t[0])
+
+    def sm(self, channels: list[Channel]) -> np.ndarray:
+        """The sensorimotor values of ``channels`` side by side, (N, sum of dims) float32."""
+        return np.concatenate([self.obs[c.name].reshape(self.num_samples, -1) for c in channels], axis=1)
+
+
+@dataclass
+class DemoSet:
+    """The demonstrations of one file, with their channels, masks and provenance."""
+
+    path: Path
+    channels: list[Channel]
+    demos: list[Demo]
+    masks: dict[str, list[str]] = field(default_factory=dict)
+    task: dict = field(default_factory=dict)
+    env_args: dict = field(default_factory=dict)
+
+    def by_role(self, *roles: str) -> list[Channel]:
+        return [c for c in self.channels if c.role in roles]
+
+    @property
+    def sm_channels(self) -> list[Channel]:
+        """Channels the CNMP predicts and can be conditioned on (motor and sensor)."""
+        return self.by_role(*SM_ROLES)
+
+    def split(self, key: str) -> list[Demo]:
+        """The demos of filter key ``key`` (all demos when the file has no such mask)."""
+        if key not in self.masks:
+            return list(self.demos)
+        names = set(self.masks[key])
+        return [d for d in self.demos if d.name in names]
+
+
+def _demo_sort_key(name: str) -> tuple[int, str]:
+    tail = name.rsplit("_", 1)[-1]
+    return (int(tail), name) if tail.isdigit() else (1 << 30, name)
+
+
+def _json_attr(group: h5py.Group, key: str, path: Path, default):
+    if key not in group.attrs:
+        return default
+    raw = group.attrs[key]
+    try:
+        return json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
+    except json.JSONDecodeError as exc:
+        raise CnmpError(f"{path}: /data attr {key!r} is not valid JSON ({exc.msg})") from exc
+
+
+def _infer_role(name: str, array: h5py.Dataset) -> Role:
+    if array.dtype == np.uint8 and array.ndim >= 3:
+        return "image"
+    motor_words = ("joint", "eef", "gripper", "qpos", "pos")
+    return "motor" if any(w in name for w in motor_words) else "sensor"
+
+
+def _infer_channels(path: Path, data: h5py.Group, demo_names: list[str]) -> list[Channel]:
+    """Channels of a plain robomimic file, from the first demo's ``obs/`` group."""
+    first = data[demo_names[0]]
+    if "obs" not in first:
+        raise CnmpError(f"{path}: {demo_names[0]} has no obs group, expected obs/<channel> datasets")
+    channels = []
+    for name, ds in first["obs"].items():
+        role = _infer_role(name, ds)
+        shape = tuple(ds.shape[1:]) if role == "image" else None
+        channels.append(Channel(name, int(np.prod(ds.shape[1:], dtype=int)), role, shape))
+    return channels
+
+
+def _read_demo(path: Path, name: str, group: h5py.Group, channels: list[Channel], explicit_t: bool) -> Demo:
+    where = f"{path}: {name}"
+    if "obs" not in group:
+        raise CnmpError(f"{where}: missing group obs, expected obs/<channel> datasets")
+    obs_group = group["obs"]
+    n = int(group.attrs.get("num_samples", -1))
+    if explicit_t:
+        if "t" not in group:
+            raise CnmpError(f"{where}: missing dataset t, expected (N,) times in seconds")
+        t = np.asarray(group["t"][()], dtype=np.float64).reshape(-1)
+    else:
+        length = n if n >= 0 else len(next(iter(obs_group.values())))
+        t = np.arange(length, dtype=np.float64)
+    if n < 0:
+        n = len(t)
+    if len(t) != n:
+        raise CnmpError(f"{where}/t: {len(t)} samples but num_samples is {n}")
+    if n < 2:
+        raise CnmpError(f"{where}: {n} samples, expected at least 2")
+    if not np.all(np.isfinite(t)):
+        raise CnmpError(f"{where}/t: contains NaN or Inf at sample {int(np.argmin(np.isfinite(t)))}")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if len(bad):
+        raise CnmpError(f"{where}/t: not strictly increasing at sample {int(bad[0]) + 1}")
+    obs = {}
+    for ch in channels:
+        if ch.role == "param":
+            continue
+        if ch.name not in obs_group:
+            raise CnmpError(f"{where}: missing channel obs/{ch.name}")
+        ds = obs_group[ch.name]
+        if ds.shape[0] != n:
+            raise CnmpError(f"{where}/obs/{ch.name}: {ds.shape[0]} samples, expected {n} like t (ragged)")
+        if ch.role == "image":
+            array = np.asarray(ds[()])
+            if ch.shape is not None and tuple(array.shape[1:]) != tuple(ch.shape):
+                raise CnmpError(f"{where}/obs/{ch.name}: image shape {array.shape[1:]}, channels say {ch.shape}")
+        else:
+            array = np.asarray(ds[()], dtype=np.float32).reshape(n, -1)
+            if array.shape[1] != ch.dim:
+                raise CnmpError(f"{where}/obs/{ch.name}: dim {array.shape[1]}, channels say {ch.dim}")
+            finite = np.isfinite(array)
+            if not finite.all():
+                row = int(np.flatnonzero(~finite.all(axis=1))[0])
+                raise CnmpError(f"{where}/obs/{ch.name}: contains NaN or Inf at sample {row}")
+        obs[ch.name] = array
+    params = None
+    param_dim = sum(c.dim for c in channels if c.role == "param")
+    if param_dim:
+        if "params" not in group:
+            raise CnmpError(f"{where}: missing dataset params, expected ({param_dim},) task parameters")
+        params = np.asarray(group["params"][()], dtype=np.float32).reshape(-1)
+        if len(params) != param_dim:
+            raise CnmpError(f"{where}/params: {len(params)} values, channels say {param_dim}")
+        if not np.all(np.isfinite(params)):
+            raise CnmpError(f"{where}/params: contains NaN or Inf")
+    actions = None
+    if "actions" in group:
+        actions = np.asarray(group["actions"][()], dtype=np.float32)
+        if actions.shape[0] != n:
+            raise CnmpError(f"{where}/actions: {actions.shape[0]} samples, expected {n} like t (ragged)")
+    return Demo(name, t, obs, params, actions)
+
+
+def load_demos(path: str | os.PathLike) -> DemoSet:
+    """Read and validate a demonstration file (this tool's format or plain robomimic).
+
+    Raises ``CnmpError`` naming the file, the demo and the channel on anything malformed.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise CnmpError(f"{path}: no such file, expected an HDF5 demonstration file (make one with cnmp record)")
+    try:
+        handle = h5py.File(path, "r")
+    except OSError as exc:
+        raise CnmpError(f"{path}: not a readable HDF5 file ({exc})") from exc
+    with handle as f:
+        if "data" not in f:
+            raise CnmpError(f"{path}: missing group /data, expected /data/demo_<i> groups")
+        data = f["data"]
+        demo_names = sorted((k for k in data if isinstance(data[k], h5py.Group)), key=_demo_sort_key)
+        explicit = "channels" in data.attrs
+        if not demo_names and not explicit:
+            raise CnmpError(f"{path}: /data holds no demo_<i> groups")
+        if explicit:
+            raw = _json_attr(data, "channels", path, [])
+            if not isinstance(raw, list) or not raw:
+                raise CnmpError(f"{path}: /data attr 'channels' must be a non-empty JSON list")
+            channels = [Channel.from_json(item, f"{path}: /data attr channels") for item in raw]
+        else:
+            channels = _infer_channels(path, data, demo_names)
+        if len({c.name for c in channels}) != len(channels):
+            raise CnmpError(f"{path}: /data attr channels names a channel twice")
+        if not any(c.role in SM_ROLES for c in channels):
+            raise CnmpError(f"{path}: no motor or sensor channel, expected at least one to predict")
+        demos = [_read_demo(path, name, data[name], channels, explicit) for name in demo_names]
+        masks = {}
+        if "mask" in f:
+            known = set(demo_names)
+            for key, ds in f["mask"].items():
+                names = [n.decode() if isinstance(n, bytes) else str(n) for n in ds[()]]
+                missing = [n for n in names if n not in known]
+                if missing:
+                    raise CnmpError(f"{path}: /mask/{key} names {missing[0]}, which is not in /data")
+                masks[key] = names
+        return DemoSet(
+            path=path,
+            channels=channels,
+            demos=demos,
+            masks=masks,
+            task=_json_attr(data, "task", path, {}),
+            env_args=_json_attr(data, "env_args", path, {}),
+        )
+
+
+class DemoWriter:
+    """Appends demos to a file so that an interruption never leaves a half-written demo.
+
+    Demos are buffered and committed at most every ``commit_every_s`` seconds: the committed file is copied,
+    the new demos appended to the copy, and the copy atomically renamed over the file. A killed process
+    leaves the last committed file, complete demos only. Opening an existing file with the same channels
+    and task resumes it (``count`` tells how many demos it already holds).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        channels: list[Channel],
+        task: dict,
+        env_args: dict | None = None,
+        commit_every_s: float = 1.0,
+    ) -> None:
+        self.path = Path(path)
+        self.channels = channels
+        self.task = task
+        self.env_args = env_args or {}
+        self.commit_every_s = commit_every_s
+        self._pending: list[tuple[Demo, str]] = []
+        self._last_commit = time.monotonic()
+        self.count = 0
+        if self.path.exists():
+            existing = load_demos(self.path)
+            if [c.to_json() for c in existing.channels] != [c.to_json() for c in channels] or (
+                existing.task != task
+            ):
+                raise CnmpError(
+                    f"{self.path}: exists with other channels or task settings; "
+                    "choose another --out or delete it to record afresh"
+                )
+            self.count = len(existing.demos)
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._commit()
+
+    def append(self, demo: Demo, split: str = "train") -> None:
+        """Queue one demo (named ``demo_<count>``) for the filter key ``split``."""
+        demo.name = f"demo_{self.count + len(self._pending)}"
+        self._pending.append((demo, split))
+        if time.monotonic() - self._last_commit >= self.commit_every_s:
+            self._commit()
+
+    def close(self) -> None:
+        if self._pending:
+            self._commit()
+
+    def __enter__(self) -> DemoWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _commit(self) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        if self.path.exists():
+            shutil.copyfile(self.path, tmp)
+        with h5py.File(tmp, "a") as f:
+            data = f.require_group("data")
+            if "format" not in data.attrs:
+                data.attrs["format"] = FORMAT_NAME
+                data.attrs["format_version"] = FORMAT_VERSION
+                data.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
+                data.attrs["task"] = json.dumps(self.task)
+                data.attrs["env_args"] = json.dumps(self.env_args)
+            masks = f.require_group("mask")
+            for demo, split in self._pending:
+                self._write_demo(data, demo)
+                names = [n for n in masks[split][()]] if split in masks else []
+                if split in masks:
+                    del masks[split]
+                masks.create_dataset(split, data=np.array(names + [demo.name.encode()], dtype="S"))
+            for split in ("train", "valid"):
+                if split not in masks:
+                    masks.create_dataset(split, data=np.array([], dtype="S16"))
+            self.count += len(self._pending)
+            data.attrs["total"] = sum(int(data[k].attrs["num_samples"]) for k in data)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.path)
+        self._pending.clear()
+        self._last_commit = time.monotonic()
+
+    def _write_demo(self, data: h5py.Group, demo: Demo) -> None:
+        group = data.create_group(demo.name)
+        group.attrs["num_samples"] = demo.num_samples
+        group.create_dataset("t", data=np.asarray(demo.t, dtype=np.float64))
+        obs = group.create_group("obs")
+        for ch in self.channels:
+            if ch.role == "param":
+                continue
+            array = demo.obs[ch.name]
+            if ch.role == "image":
+                obs.create_dataset(ch.name, data=np.asarray(array, dtype=np.uint8), compression="gzip",
+                                   chunks=(min(len(array), 64), *array.shape[1:]))
+            else:
+                obs.create_dataset(ch.name, data=np.asarray(array, dtype=np.float32).reshape(len(demo.t), ch.dim))
+        if demo.params is not None:
+            group.create_dataset("params", data=np.asarray(demo.params, dtype=np.float32))
+        if demo.actions is not None:
+            group.create_dataset("actions", data=np.asarray(demo.actions, dtype=np.float32))
+

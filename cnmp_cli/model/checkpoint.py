@@ -1,0 +1,140 @@
+"""Checkpoints: weights in safetensors, everything else in JSON. Loading never unpickles.
+
+``<stem>.safetensors`` holds tensors; ``<stem>.json`` holds the architecture, the channels, the
+normalization statistics and, for the training state, the optimizer's non-tensor state.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from cnmp_cli.data.format import Channel
+from cnmp_cli.errors import CnmpError
+from cnmp_cli.model.cnmp import CNMP, CNMPConfig
+
+CHECKPOINT_FORMAT = "cnmp-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class ModelSpec:
+    """What a trained model needs besides its weights: architecture, channels, normalization.
+
+    ``sm_mean``/``sm_std`` (D,) and ``param_mean``/``param_std`` (P,) map user units to network units.
+    """
+
+    config: CNMPConfig
+    sm_channels: list[Channel]
+    param_channels: list[Channel]
+    image_channel: Channel | None
+    sm_mean: np.ndarray
+    sm_std: np.ndarray
+    param_mean: np.ndarray
+    param_std: np.ndarray
+    task: str = ""
+
+    def to_json(self) -> dict:
+        return {
+            "model": self.config.to_json(),
+            "sm_channels": [c.to_json() for c in self.sm_channels],
+            "param_channels": [c.to_json() for c in self.param_channels],
+            "image_channel": self.image_channel.to_json() if self.image_channel else None,
+            "normalization": {k: getattr(self, k).tolist()
+                              for k in ("sm_mean", "sm_std", "param_mean", "param_std")},
+            "task": self.task,
+        }
+
+    @staticmethod
+    def from_json(data: dict, where: str) -> ModelSpec:
+        try:
+            norm = data["normalization"]
+            return ModelSpec(
+                config=CNMPConfig.from_json(data["model"]),
+                sm_channels=[Channel.from_json(c, where) for c in data["sm_channels"]],
+                param_channels=[Channel.from_json(c, where) for c in data["param_channels"]],
+                image_channel=Channel.from_json(data["image_channel"], where) if data["image_channel"] else None,
+                **{k: np.asarray(norm[k], dtype=np.float32)
+                   for k in ("sm_mean", "sm_std", "param_mean", "param_std")},
+                task=data.get("task", ""),
+            )
+        except (KeyError, TypeError) as exc:
+            raise CnmpError(f"{where}: not a cnmp model description (missing {exc})") from exc
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _split_tensors(obj, prefix: str, tensors: dict[str, torch.Tensor]):
+    """A JSON skeleton of ``obj`` with each tensor moved into ``tensors`` under a dotted key."""
+    if isinstance(obj, torch.Tensor):
+        tensors[prefix] = obj.detach().cpu().contiguous()
+        return {"__tensor__": prefix}
+    if isinstance(obj, dict):
+        return {"__dict__": [[k, _split_tensors(v, f"{prefix}.{k}", tensors)] for k, v in obj.items()]}
+    if isinstance(obj, list | tuple):
+        return [_split_tensors(v, f"{prefix}.{i}", tensors) for i, v in enumerate(obj)]
+    return obj
+
+
+def _join_tensors(skeleton, tensors: dict[str, torch.Tensor]):
+    if isinstance(skeleton, dict) and "__tensor__" in skeleton:
+        return tensors[skeleton["__tensor__"]]
+    if isinstance(skeleton, dict) and "__dict__" in skeleton:
+        return {k: _join_tensors(v, tensors) for k, v in skeleton["__dict__"]}
+    if isinstance(skeleton, list):
+        return [_join_tensors(v, tensors) for v in skeleton]
+    return skeleton
+
+
+def save_checkpoint(stem: Path, model: CNMP, spec: ModelSpec, info: dict,
+                    state: dict | None = None) -> None:
+    """Write ``stem.safetensors`` and ``stem.json`` atomically.
+
+    ``state`` (optional) is extra nested state with tensors, e.g. the optimizer's and the RNG's.
+    """
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    skeleton = _split_tensors(state, "state", tensors) if state is not None else None
+    meta = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **spec.to_json(),
+            "info": info, "state": skeleton}
+    _atomic_write(stem.with_suffix(".safetensors"), lambda p: save_file(tensors, str(p)))
+    _atomic_write(stem.with_suffix(".json"), lambda p: p.write_text(json.dumps(meta, indent=1)))
+
+
+def load_checkpoint(stem: Path, device: str = "cpu") -> tuple[CNMP, ModelSpec, dict, dict | None]:
+    """Read a checkpoint written by ``save_checkpoint``: (model in eval mode, spec, info, state)."""
+    weights, meta_path = stem.with_suffix(".safetensors"), stem.with_suffix(".json")
+    for p in (weights, meta_path):
+        if not p.exists():
+            raise CnmpError(f"{p}: missing, expected a checkpoint written by cnmp train")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise CnmpError(f"{meta_path}: not valid JSON ({exc.msg})") from exc
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise CnmpError(f"{meta_path}: format {meta.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
+    spec = ModelSpec.from_json(meta, str(meta_path))
+    try:
+        tensors = load_file(str(weights), device=device)
+    except (SafetensorError, OSError) as exc:
+        raise CnmpError(f"{weights}: not a readable safetensors file ({exc})") from exc
+    model = CNMP(spec.config).to(device)
+    own = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+    try:
+        model.load_state_dict(own)
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise CnmpError(f"{weights}: weights do not match {meta_path} ({first})") from exc
+    model.eval()
+    state = _join_tensors(meta["state"], tensors) if meta.get("state") is not None else None
+    return model, spec, meta.get("info", {}), state

@@ -1,0 +1,91 @@
+"""Every figure, in one style: the thesis's Figures 7.2/7.9 (demos in gray, conditions as black dots,
+the predicted mean with a +-2 sigma band)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cnmp_cli.data.format import Channel, Demo  # noqa: E402
+from cnmp_cli.data.tasks import Task  # noqa: E402
+from cnmp_cli.predict import Observation, Prediction  # noqa: E402
+
+DEMO_STYLE = {"color": "0.6", "lw": 0.8, "alpha": 0.8}
+TRUTH_STYLE = {"color": "tab:blue", "lw": 1.2, "ls": "--"}
+COLORS = ["black", "tab:red", "tab:green", "tab:purple"]
+
+
+def _dims(channels: list[Channel]) -> list[tuple[str, str, int]]:
+    """(label, channel, index) per SM dim."""
+    return [(c.name if c.dim == 1 else f"{c.name}[{i}]", c.name, i) for c in channels for i in range(c.dim)]
+
+
+def plot_predictions(path: str | Path, predictions: list[Prediction], conditions: list[list[Observation]],
+                     demos: list[Demo], task: Task | None = None, truth: Demo | None = None,
+                     labels: list[str] | None = None, title: str = "") -> Path:
+    """One panel per SM dim against phase, plus an x-y panel when the SM is two 1-D channels.
+
+    ``conditions[k]`` are the condition points of ``predictions[k]``; ``demos`` are drawn in gray.
+    """
+    channels = predictions[0].channels
+    dims = _dims(channels)
+    xy = len(dims) == 2 and all(c.dim == 1 for c in channels)
+    n_panels = len(dims) + xy
+    cols = min(n_panels, 3)
+    rows = int(np.ceil(n_panels / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    flat = axes.ravel()
+    for k, (label, name, i) in enumerate(dims):
+        ax = flat[k]
+        for d in demos:
+            ax.plot(d.phase(), d.obs[name][:, i], **DEMO_STYLE)
+        if truth is not None:
+            ax.plot(truth.phase(), truth.obs[name][:, i], **TRUTH_STYLE, label="ground truth")
+        for p, (pred, conds) in enumerate(zip(predictions, conditions, strict=True)):
+            mean, std = pred.channel(name)
+            color = COLORS[p % len(COLORS)]
+            ax.fill_between(pred.t, mean[:, i] - 2 * std[:, i], mean[:, i] + 2 * std[:, i], color=color, alpha=0.15)
+            ax.plot(pred.t, mean[:, i], color=color, lw=1.5, label=labels[p] if labels else None)
+            for obs in conds:
+                if name in obs.values:
+                    ax.plot(obs.t, obs.values[name][i], "o", color=color, ms=6, mec="white")
+        ax.set_xlabel("t (phase)")
+        ax.set_ylabel(label)
+        ax.set_xlim(0, 1)
+    if xy:
+        ax = flat[len(dims)]
+        (xn, _, _), (yn, _, _) = dims
+        if task is not None:
+            task.draw(ax, truth)
+        for d in demos:
+            ax.plot(d.obs[xn][:, 0], d.obs[yn][:, 0], **DEMO_STYLE)
+        if truth is not None:
+            ax.plot(truth.obs[xn][:, 0], truth.obs[yn][:, 0], **TRUTH_STYLE)
+        for p, (pred, conds) in enumerate(zip(predictions, conditions, strict=True)):
+            color = COLORS[p % len(COLORS)]
+            (mx, sx), (my, sy) = pred.channel(xn), pred.channel(yn)
+            ax.fill_between(mx[:, 0], my[:, 0] - 2 * sy[:, 0], my[:, 0] + 2 * sy[:, 0], color=color, alpha=0.15)
+            ax.plot(mx[:, 0], my[:, 0], color=color, lw=1.5)
+            for obs in conds:
+                if xn in obs.values and yn in obs.values:
+                    ax.plot(obs.values[xn][0], obs.values[yn][0], "o", color=color, ms=6, mec="white")
+        ax.set_xlabel(xn)
+        ax.set_ylabel(yn)
+        ax.set_aspect("equal", adjustable="datalim")
+    for ax in flat[n_panels:]:
+        ax.set_visible(False)
+    if labels:
+        flat[0].legend(fontsize=8, loc="best")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,257 @@
+"""``predict``: condition a trained CNMP on observations and predict the whole trajectory.
+
+Conditions are given in the user's units on any subset of the SM channels, at phase t in [0, 1].
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from cnmp_cli.data.format import Channel
+from cnmp_cli.errors import CnmpError
+from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint
+from cnmp_cli.model.cnmp import CNMP
+
+COND_GRAMMAR = "t=PHASE,CHANNEL=VALUE[,CHANNEL=[V1,V2,...]]..., e.g. t=0.2,x=0.2,y=-0.37"
+
+
+@dataclass
+class Observation:
+    """One condition: SM values of some channels (name -> (dim,)) at phase ``t`` in [0, 1]."""
+
+    t: float
+    values: dict[str, np.ndarray]
+
+
+@dataclass
+class Prediction:
+    """The predicted Gaussian at phases ``t`` (m,): ``mean`` and ``std`` (m, D), in the user's units."""
+
+    t: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    channels: list[Channel]
+
+    def channel(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std (m, dim) of one channel."""
+        start = 0
+        for c in self.channels:
+            if c.name == name:
+                return self.mean[:, start: start + c.dim], self.std[:, start: start + c.dim]
+            start += c.dim
+        raise CnmpError(f"unknown channel {name!r}, expected one of {', '.join(c.name for c in self.channels)}")
+
+    def columns(self) -> list[str]:
+        names = [c.name if c.dim == 1 else f"{c.name}_{i}" for c in self.channels for i in range(c.dim)]
+        return ["t"] + [f"{n}_mean" for n in names] + [f"{n}_std" for n in names]
+
+    def save(self, path: str | Path) -> Path:
+        """Write HDF5 (.h5/.hdf5), CSV (.csv) or NumPy (.npz), by the suffix."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        suffix = path.suffix.lower()
+        if suffix in (".h5", ".hdf5"):
+            with h5py.File(path, "w") as f:
+                f.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
+                f["t"], f["mean"], f["std"] = self.t, self.mean, self.std
+        elif suffix == ".csv":
+            with path.open("w", newline="") as fh:
+                writer = csv.writer(fh)
+                writer.writerow(self.columns())
+                writer.writerows(np.column_stack([self.t, self.mean, self.std]).tolist())
+        elif suffix == ".npz":
+            np.savez(path, t=self.t, mean=self.mean, std=self.std,
+                     channels=json.dumps([c.to_json() for c in self.channels]))
+        else:
+            raise CnmpError(f"--out {path}: unknown suffix {path.suffix!r}, expected .h5, .csv or .npz")
+        return path
+
+
+def _split_top_level(text: str) -> list[str]:
+    """Split on commas that are not inside [...]."""
+    parts, depth, current = [], 0, ""
+    for ch in text:
+        depth += (ch == "[") - (ch == "]")
+        if ch == "," and depth == 0:
+            parts.append(current)
+            current = ""
+        else:
+            current += ch
+    parts.append(current)
+    return [p.strip() for p in parts if p.strip()]
+
+
+def _parse_values(text: str, what: str) -> np.ndarray:
+    body = text.strip()
+    if body.startswith("[") and body.endswith("]"):
+        body = body[1:-1]
+    try:
+        values = np.array([float(v) for v in re.split(r"[,\s]+", body.strip()) if v], dtype=np.float64)
+    except ValueError as exc:
+        raise CnmpError(f"{what}: {text!r} is not a number or a [list] of numbers") from exc
+    if values.size == 0 or not np.all(np.isfinite(values)):
+        raise CnmpError(f"{what}: {text!r} must hold finite numbers")
+    return values
+
+
+def _assign(text: str, channels: list[Channel], what: str) -> dict[str, np.ndarray]:
+    """Parse ``name=value`` pairs against ``channels``: name -> (dim,)."""
+    by_name = {c.name: c for c in channels}
+    values: dict[str, np.ndarray] = {}
+    for part in _split_top_level(text):
+        if "=" not in part:
+            raise CnmpError(f"{what}: {part!r} is not NAME=VALUE; expected {COND_GRAMMAR}")
+        name, raw = (s.strip() for s in part.split("=", 1))
+        if name not in by_name:
+            raise CnmpError(f"{what}: unknown channel {name!r}, expected one of {', '.join(by_name)}")
+        vals = _parse_values(raw, f"{what}: {name}")
+        if vals.size != by_name[name].dim:
+            raise CnmpError(f"{what}: {name} has {vals.size} values, expected {by_name[name].dim}")
+        values[name] = vals
+    return values
+
+
+def parse_condition(text: str, channels: list[Channel]) -> Observation:
+    """``"t=0.2,x=0.2,y=-0.37"`` -> Observation. Raises CnmpError naming the bad part and the grammar."""
+    where = f"--cond {text}"
+    pairs = _split_top_level(text)
+    t_parts = [p for p in pairs if p.split("=", 1)[0].strip() == "t"]
+    if len(t_parts) != 1:
+        raise CnmpError(f"{where}: needs exactly one t=PHASE; expected {COND_GRAMMAR}")
+    t = float(_parse_values(t_parts[0].split("=", 1)[1], f"{where}: t")[0])
+    if not 0.0 <= t <= 1.0:
+        raise CnmpError(f"{where}: t={t} is outside [0, 1] (t is the phase of the movement)")
+    rest = ",".join(p for p in pairs if p not in t_parts)
+    values = _assign(rest, channels, where)
+    if not values:
+        raise CnmpError(f"{where}: names no channel; expected {COND_GRAMMAR}")
+    return Observation(t, values)
+
+
+def parse_params(text: str, channels: list[Channel]) -> np.ndarray:
+    """``"h_o=3,h_w=3"`` -> gamma (P,), every param channel given."""
+    values = _assign(text, channels, f"--params {text}")
+    missing = [c.name for c in channels if c.name not in values]
+    if missing:
+        raise CnmpError(f"--params {text}: missing {', '.join(missing)}")
+    return np.concatenate([values[c.name] for c in channels]).astype(np.float32)
+
+
+def read_conditions(path: str | Path, channels: list[Channel]) -> list[Observation]:
+    """A CSV with a header ``t,<channel>[_i]...`` (empty cells are unobserved), one condition per row."""
+    path = Path(path)
+    if not path.exists():
+        raise CnmpError(f"--cond-file {path}: no such file")
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out = []
+    for i, row in enumerate(rows, start=2):
+        pairs = [f"t={row.get('t', '')}"]
+        for c in channels:
+            keys = [c.name] if c.dim == 1 else [f"{c.name}_{k}" for k in range(c.dim)]
+            cells = [(row.get(k) or "").strip() for k in keys]
+            if all(cells):
+                pairs.append(f"{c.name}=[{','.join(cells)}]")
+            elif any(cells):
+                raise CnmpError(f"{path}:{i}: channel {c.name} is partly given, expected all of {keys} or none")
+        unknown = set(row) - {"t"} - {k for c in channels for k in
+                                       ([c.name] if c.dim == 1 else [f"{c.name}_{j}" for j in range(c.dim)])}
+        if unknown:
+            raise CnmpError(f"{path}: unknown column {sorted(unknown)[0]!r}")
+        try:
+            out.append(parse_condition(",".join(pairs), channels))
+        except CnmpError as exc:
+            raise CnmpError(f"{path}:{i}: {exc}") from exc
+    if not out:
+        raise CnmpError(f"--cond-file {path}: holds no conditions")
+    return out
+
+
+def find_run(run: str | Path) -> Path:
+    """The run folder ``run``, or the newest run under it (``runs/obstacle2d`` -> its latest run)."""
+    path = Path(run)
+    if (path / "model.json").exists():
+        return path
+    candidates = sorted(path.glob("**/model.json"), key=lambda p: p.stat().st_mtime) if path.is_dir() else []
+    if not candidates:
+        raise CnmpError(f"{path}: no trained model here (model.json), expected a run folder made by cnmp train")
+    return candidates[-1].parent
+
+
+class Predictor:
+    """A trained CNMP for conditioning and prediction, in the user's units."""
+
+    def __init__(self, model: CNMP, spec: ModelSpec, run_dir: Path | None = None) -> None:
+        self.model = model.eval()
+        self.spec = spec
+        self.run_dir = run_dir
+        self._offsets = np.cumsum([0] + [c.dim for c in spec.sm_channels])
+
+    @classmethod
+    def load(cls, run: str | Path, device: str = "cpu") -> Predictor:
+        """The best model of a run folder (or of the newest run under ``run``)."""
+        run_dir = find_run(run)
+        model, spec, _, _ = load_checkpoint(run_dir / "model", device=device)
+        return cls(model, spec, run_dir)
+
+    @property
+    def channels(self) -> list[Channel]:
+        return self.spec.sm_channels
+
+    def _encode_conditions(self, conditions: list[Observation]):
+        D = self.spec.config.sm_dim
+        t = np.zeros((len(conditions), 1), dtype=np.float32)
+        y = np.zeros((len(conditions), D), dtype=np.float32)
+        mask = np.zeros((len(conditions), D), dtype=np.float32)
+        for i, obs in enumerate(conditions):
+            t[i, 0] = obs.t
+            for k, c in enumerate(self.spec.sm_channels):
+                if c.name in obs.values:
+                    sl = slice(self._offsets[k], self._offsets[k + 1])
+                    y[i, sl] = (obs.values[c.name] - self.spec.sm_mean[sl]) / self.spec.sm_std[sl]
+                    mask[i, sl] = 1.0
+        return t, y * mask, mask
+
+    @torch.no_grad()
+    def predict(self, conditions: list[Observation], t: np.ndarray | int = 200,
+                params: np.ndarray | None = None, image: np.ndarray | None = None,
+                sigma_lw: float | None = None) -> Prediction:
+        """Condition on ``conditions`` and predict at phases ``t`` ((m,) array, or a count over [0, 1]).
+
+        ``params`` (P,) are the task parameters gamma, ``image`` (H, W[, C]) uint8 the image channel;
+        ``sigma_lw`` changes the aggregation width at query time (math.inf: the plain mean).
+        """
+        if not conditions:
+            raise CnmpError("no condition given, expected at least one (e.g. --cond t=0,x=0,y=0.1)")
+        spec = self.spec
+        if spec.param_channels and params is None:
+            raise CnmpError(f"this model needs --params {','.join(c.name + '=...' for c in spec.param_channels)}")
+        if spec.image_channel is not None and image is None:
+            raise CnmpError(f"this model needs an image for channel {spec.image_channel.name!r} (e.g. --demo NAME)")
+        query = np.linspace(0.0, 1.0, t) if isinstance(t, int) else np.asarray(t, dtype=np.float64)
+        dev = next(self.model.parameters()).device
+        obs_t, obs_y, mask = (torch.from_numpy(a).unsqueeze(0).to(dev) for a in self._encode_conditions(conditions))
+        gamma = None
+        if params is not None and spec.param_channels:
+            gamma = torch.from_numpy(((params - spec.param_mean) / spec.param_std).astype(np.float32))[None].to(dev)
+        img = torch.from_numpy(np.asarray(image, dtype=np.uint8))[None].to(dev) if image is not None else None
+        mu, sigma = self.model(obs_t, obs_y, mask, torch.ones(1, len(conditions), device=dev),
+                               torch.from_numpy(query.astype(np.float32))[None, :, None].to(dev), gamma, img,
+                               sigma_lw=sigma_lw)
+        mean = mu[0].cpu().numpy() * spec.sm_std + spec.sm_mean
+        std = sigma[0].cpu().numpy() * spec.sm_std
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std))):
+            raise CnmpError("the model predicted NaN or Inf; the checkpoint may be corrupt")
+        return Prediction(query, mean.astype(np.float64), std.astype(np.float64), list(spec.sm_channels))
+
+
+__all__ = ["Observation", "Prediction", "Predictor", "parse_condition", "parse_params", "read_conditions",
+           "find_run", "COND_GRAMMAR"]

@@ -1,0 +1,244 @@
+"""``train``: the batched, masked CNMP training loop and the run folder.
+
+A run folder ``runs/<task>/<stamp>/`` holds ``config.yaml`` (resolved), ``overrides.yaml``,
+``metrics.csv``, ``model.safetensors``/``model.json`` (the best model by validation) and
+``last.safetensors``/``last.json`` (the latest state with optimizer and RNG, for ``trainer.resume``).
+"""
+
+from __future__ import annotations
+
+import csv
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from cnmp_cli.batching import DemoTensors, normalization
+from cnmp_cli.config import Config, merge_overrides
+from cnmp_cli.data.format import DemoSet, load_demos
+from cnmp_cli.errors import CnmpError
+from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
+from cnmp_cli.model.cnmp import CNMP, CNMPConfig, gaussian_nll
+
+METRICS = ["step", "loss", "val_mae", "elapsed_s"]
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    best_val_mae: float
+    best_step: int
+    steps: int
+    wall_s: float
+
+
+def build_spec(demos: DemoSet, cfg: Config) -> ModelSpec:
+    """Architecture and normalization for ``demos`` (statistics over the training split)."""
+    images = demos.by_role("image")
+    if len(images) > 1:
+        raise CnmpError(f"{demos.path}: {len(images)} image channels, the model takes at most one")
+    params = demos.by_role("param")
+    train_demos = demos.split("train") or demos.demos
+    sm_channels = demos.sm_channels
+    m = cfg.model
+    config = CNMPConfig(
+        sm_dim=sum(c.dim for c in sm_channels), param_dim=sum(c.dim for c in params),
+        image_shape=tuple(train_demos[0].obs[images[0].name].shape[1:]) if images else None,
+        hidden=m.hidden, encoder_layers=m.encoder_layers, query_layers=m.query_layers, latent=m.latent,
+        sigma_min=m.sigma_min, sigma_lw=m.sigma_lw, conv_channels=list(m.conv_channels),
+        image_features=m.image_features)
+    sm_mean, sm_std, p_mean, p_std = normalization(train_demos, sm_channels, config.param_dim)
+    return ModelSpec(config, sm_channels, params, images[0] if images else None,
+                     sm_mean, sm_std, p_mean, p_std, task=cfg.task.name)
+
+
+@torch.no_grad()
+def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec) -> float:
+    """Whole-trajectory mean absolute error (user units) of each demo conditioned on its first point."""
+    was_training = model.training
+    model.eval()
+    J, L = data.t.shape
+    ones = torch.ones(J, 1, device=data.device)
+    first = torch.zeros(J, dtype=torch.long, device=data.device)
+    rows = torch.arange(J, device=data.device)
+    mu, _ = model(
+        data.t[:, :1].unsqueeze(-1), data.sm[:, :1], torch.ones_like(data.sm[:, :1]), ones,
+        data.t.unsqueeze(-1), data.params, data.images[rows, first] if data.images is not None else None)
+    valid = (torch.arange(L, device=data.device).unsqueeze(0) < data.lengths.unsqueeze(1)).unsqueeze(-1)
+    std = torch.as_tensor(spec.sm_std, device=data.device)
+    err = ((mu - data.sm).abs() * std * valid).sum() / (valid.sum() * mu.shape[-1])
+    model.train(was_training)
+    return float(err)
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped training at a step boundary; ``last`` holds that step."""
+
+    def __init__(self, run_dir: Path, step: int) -> None:
+        super().__init__(f"interrupted at step {step}; continue with: cnmp train trainer.resume={run_dir}")
+        self.run_dir, self.step = run_dir, step
+
+
+class _StopRequest:
+    """Turns SIGINT/SIGTERM into a flag the loop checks between steps, so no step is cut in half."""
+
+    requested = False
+
+    def __enter__(self) -> _StopRequest:
+        self._previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._request)
+        return self
+
+    def _request(self, signum, frame) -> None:
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise CnmpError("trainer.device=cuda: no CUDA device is available here, expected cpu or auto")
+    return torch.device(name)
+
+
+def _new_run_dir(cfg: Config) -> Path:
+    stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    run_dir = Path(cfg.run_dir) / cfg.task.name / stamp
+    suffix = 1
+    while run_dir.exists():
+        run_dir = Path(cfg.run_dir) / cfg.task.name / f"{stamp}_{suffix}"
+        suffix += 1
+    run_dir.mkdir(parents=True)
+    return run_dir
+
+
+def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path]:
+    run_dir = Path(run)
+    saved = run_dir / "config.yaml"
+    if not saved.exists():
+        raise CnmpError(f"trainer.resume={run}: no {saved}, expected a run folder made by cnmp train")
+    raw = yaml.safe_load(saved.read_text())
+    rest = [o for o in overrides if not o.lstrip("+").startswith("trainer.resume=")]
+    cfg, raw = merge_overrides(raw, rest, f"{saved} with overrides")
+    return cfg, raw, run_dir
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Drop rows written after the checkpoint at ``step`` (they are recomputed on resume)."""
+    if not path.exists():
+        return
+    with path.open() as fh:
+        rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, METRICS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def train(cfg: Config, raw: dict, overrides: list[str] | None = None,
+          on_progress: Callable[[int, int, float, float], None] | None = None) -> TrainResult:
+    """Train a CNMP as ``cfg`` says and write a run folder; returns where and how well.
+
+    ``raw`` is the plain composed config (written as ``config.yaml``); ``on_progress(step, steps, loss,
+    val_mae)`` is called every few steps. With ``cfg.trainer.resume`` the run continues from its ``last``
+    checkpoint, bit for bit as if it had never stopped (on CPU).
+    """
+    overrides = list(overrides or [])
+    resume_dir = None
+    if cfg.trainer.resume:
+        cfg, raw, resume_dir = _resume_config(cfg.trainer.resume, overrides)
+    tr = cfg.trainer
+    device = _device(tr.device)
+    demos = load_demos(cfg.task.dataset)
+    if not demos.demos:
+        raise CnmpError(f"{demos.path}: holds no demos yet; record some with cnmp record")
+    recorded = demos.task.get("name")
+    if recorded and recorded != cfg.task.name:
+        raise CnmpError(f"{demos.path}: recorded for task {recorded!r}, but task.name is {cfg.task.name!r}")
+    torch.manual_seed(tr.seed)
+    gen = torch.Generator(device=device).manual_seed(tr.seed)
+
+    if resume_dir is None:
+        spec = build_spec(demos, cfg)
+        model = CNMP(spec.config).to(device)
+        run_dir = _new_run_dir(cfg)
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+        (run_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+        start, best, best_step, elapsed0 = 0, float("inf"), 0, 0.0
+        optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
+    else:
+        run_dir = resume_dir
+        model, spec, info, state = load_checkpoint(run_dir / "last", device=str(device))
+        model.train()
+        optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
+        optimizer.load_state_dict(state["optimizer"])
+        for group in optimizer.param_groups:
+            group["lr"] = tr.lr
+        gen.set_state(state["generator"].cpu())
+        start, best, best_step, elapsed0 = info["step"], info["best_val_mae"], info["best_step"], info["elapsed_s"]
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+        _truncate_metrics(run_dir / "metrics.csv", start)
+
+    train_data = DemoTensors(demos.split("train") or demos.demos, spec, device)
+    valid_data = DemoTensors(demos.split("valid") or demos.split("train") or demos.demos, spec, device)
+    metrics_path = run_dir / "metrics.csv"
+    new_file = not metrics_path.exists()
+    t0 = time.perf_counter()
+    model.train()
+
+    def save_last(step: int) -> None:
+        info = {"step": step, "best_val_mae": best, "best_step": best_step,
+                "elapsed_s": elapsed0 + time.perf_counter() - t0}
+        save_checkpoint(run_dir / "last", model, spec, info,
+                        {"optimizer": optimizer.state_dict(), "generator": gen.get_state()})
+
+    with metrics_path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, METRICS)
+        if new_file:
+            writer.writeheader()
+        running, count, val = 0.0, 0, float("nan")
+        with _StopRequest() as stop:
+            for step in range(start + 1, tr.steps + 1):
+                batch = train_data.sample(gen, tr.batch_size, tr.n_max, tr.n_targets, tr.channel_subset_prob)
+                mu, sigma = model(batch.obs_t, batch.obs_y, batch.obs_dim_mask, batch.obs_mask,
+                                  batch.query_t, batch.params, batch.image)
+                loss = gaussian_nll(mu, sigma, batch.target_y)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                running += loss.item()
+                count += 1
+                if step % tr.val_every == 0 or step == tr.steps:
+                    val = validation_mae(model, valid_data, spec)
+                    if not np.isfinite(val) or not np.isfinite(running):
+                        raise CnmpError(f"training diverged at step {step} (loss {running / count}); "
+                                        "lower trainer.lr or raise model.sigma_min")
+                    writer.writerow({"step": step, "loss": f"{running / count:.6g}", "val_mae": f"{val:.6g}",
+                                     "elapsed_s": f"{elapsed0 + time.perf_counter() - t0:.3f}"})
+                    fh.flush()
+                    if val < best:
+                        best, best_step = val, step
+                        save_checkpoint(run_dir / "model", model, spec,
+                                        {"step": step, "val_mae": val, "run_dir": str(run_dir)})
+                    running, count = 0.0, 0
+                if step % tr.checkpoint_every == 0 or step == tr.steps:
+                    save_last(step)
+                if on_progress and (step % 50 == 0 or step == tr.steps):
+                    on_progress(step, tr.steps, loss.item(), val)
+                if stop.requested:
+                    save_last(step)
+                    raise TrainingInterrupted(run_dir, step)
+    return TrainResult(run_dir, best, best_step, tr.steps, elapsed0 + time.perf_counter() - t0)

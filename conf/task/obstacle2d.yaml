@@ -1,0 +1,4 @@
+# @package _global_
+task:
+  name: obstacle2d
+  dataset: datasets/obstacle2d.h5

@@ -1,0 +1,11 @@
+steps: 20000
+batch_size: 32
+lr: 0.0001            # the thesis's Adam learning rate
+n_max: 5              # observations per sample: n in [1, n_max]
+n_targets: 16         # query points per sample
+channel_subset_prob: 0.3   # chance an observation shows only a random subset of the SM channels
+val_every: 500
+checkpoint_every: 1000
+seed: 0
+device: cpu           # cpu | cuda | auto
+resume: null          # a run folder to continue, e.g. runs/obstacle2d/2026-01-01_12-00-00
