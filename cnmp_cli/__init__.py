@@ -12,6 +12,23 @@ from cnmp_cli.predict import Observation, Prediction, Predictor
 from cnmp_cli.record import record
 from cnmp_cli.train import train
 
-__all__ = ["CNMP", "CNMPConfig", "Channel", "CnmpError", "Config", "Demo", "DemoSet", "DemoWriter",
-           "Observation", "Prediction", "Predictor", "TASKS", "Task", "compose_config", "get_task",
-           "load_demos", "record", "train"]
+__all__ = [
+    "CNMP",
+    "CNMPConfig",
+    "Channel",
+    "CnmpError",
+    "Config",
+    "Demo",
+    "DemoSet",
+    "DemoWriter",
+    "Observation",
+    "Prediction",
+    "Predictor",
+    "TASKS",
+    "Task",
+    "compose_config",
+    "get_task",
+    "load_demos",
+    "record",
+    "train",
+]

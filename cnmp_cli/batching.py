@@ -69,14 +69,15 @@ class DemoTensors:
         dims = np.cumsum([0] + [c.dim for c in spec.sm_channels])
         groups = np.zeros((len(spec.sm_channels), D), dtype=np.float32)
         for i in range(len(spec.sm_channels)):
-            groups[i, dims[i]: dims[i + 1]] = 1.0
+            groups[i, dims[i] : dims[i + 1]] = 1.0
         self.channel_dims = torch.from_numpy(groups).to(self.device)
 
     def __len__(self) -> int:
         return len(self.lengths)
 
-    def sample(self, gen: torch.Generator, batch_size: int, n_max: int, n_targets: int,
-               channel_subset_prob: float) -> Batch:
+    def sample(
+        self, gen: torch.Generator, batch_size: int, n_max: int, n_targets: int, channel_subset_prob: float
+    ) -> Batch:
         """B random demos; per sample n in [1, n_max] random observations and ``n_targets`` random targets."""
         dev = self.device
         demo = torch.randint(len(self), (batch_size,), generator=gen, device=dev)
@@ -89,7 +90,8 @@ class DemoTensors:
         n_channels = self.channel_dims.shape[0]
         shown = torch.rand(batch_size, n_max, n_channels, generator=gen, device=dev) < 0.5
         keep_one = torch.nn.functional.one_hot(
-            torch.randint(n_channels, (batch_size, n_max), generator=gen, device=dev), n_channels).bool()
+            torch.randint(n_channels, (batch_size, n_max), generator=gen, device=dev), n_channels
+        ).bool()
         shown = shown | keep_one  # a subset is never empty
         use_subset = torch.rand(batch_size, n_max, 1, generator=gen, device=dev) < channel_subset_prob
         channel_mask = torch.where(use_subset, shown, torch.ones_like(shown)).float()

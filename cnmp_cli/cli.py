@@ -14,15 +14,25 @@ from rich.table import Table
 
 from cnmp_cli.errors import CnmpError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Conditional Neural Movement Primitives: record -> train -> predict.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Conditional Neural Movement Primitives: record -> train -> predict.",
+)
 console = Console()
 err_console = Console(stderr=True)
 
 
 def _progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console)
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=console,
+    )
 
 
 def _task_args(items: list[str]) -> dict:
@@ -38,7 +48,9 @@ def _task_args(items: list[str]) -> dict:
 @app.command()
 def record(
     task: str = typer.Argument(..., help="task name: obstacle2d, tanh-blend, rooms"),
-    n_demos: int | None = typer.Option(None, "--n-demos", min=1, help="training demos (task default if unset)"),
+    n_demos: int | None = typer.Option(
+        None, "--n-demos", min=1, help="training demos (task default if unset)"
+    ),
     n_valid: int | None = typer.Option(None, "--n-valid", min=0, help="validation demos (task default)"),
     steps: int | None = typer.Option(None, "--steps", min=2, help="samples per demo (task default)"),
     seed: int = typer.Option(0, "--seed"),
@@ -57,7 +69,9 @@ def record(
             progress.update(bar, completed=done, total=total)
 
         try:
-            path = record_demos(task, out, n_demos, n_valid, steps, seed, _task_args(arg), on_demo, commit_every)
+            path = record_demos(
+                task, out, n_demos, n_valid, steps, seed, _task_args(arg), on_demo, commit_every
+            )
         except KeyboardInterrupt:
             err_console.print(f"interrupted; {out} holds the complete demos; run the same command to resume")
             raise typer.Exit(130) from None
@@ -87,8 +101,14 @@ def inspect(file: Path = typer.Argument(..., help="HDF5 demonstration file")) ->
     shown = 20
     for d in demos.demos[:shown]:
         params = np.array2string(d.params, precision=3) if d.params is not None else ""
-        table.add_row(d.name, split_of.get(d.name, ""), str(d.num_samples), f"{d.t[0]:.3g}..{d.t[-1]:.3g}",
-                      params, str(d.actions.shape[1]) if d.actions is not None else "")
+        table.add_row(
+            d.name,
+            split_of.get(d.name, ""),
+            str(d.num_samples),
+            f"{d.t[0]:.3g}..{d.t[-1]:.3g}",
+            params,
+            str(d.actions.shape[1]) if d.actions is not None else "",
+        )
     console.print(table)
     if len(demos.demos) > shown:
         console.print(f"... and {len(demos.demos) - shown} more demos")
@@ -118,8 +138,10 @@ def train(
         except TrainingInterrupted as exc:
             err_console.print(str(exc))
             raise typer.Exit(130) from None
-    console.print(f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at step {result.best_step}, "
-                  f"{result.wall_s:.1f} s; run: [bold]{result.run_dir}[/bold]")
+    console.print(
+        f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at step {result.best_step}, "
+        f"{result.wall_s:.1f} s; run: [bold]{result.run_dir}[/bold]"
+    )
 
 
 @app.command()
@@ -131,7 +153,9 @@ def predict(
     demo: str | None = typer.Option(None, "--demo", help="take image/params from this demo (and plot it)"),
     data: Path | None = typer.Option(None, "--data", help="demonstration file (default: the run's dataset)"),
     steps: int = typer.Option(200, "--steps", min=2, help="query points over t in [0, 1]"),
-    sigma_lw: float | None = typer.Option(None, "--sigma-lw", help="LW aggregation width; 'inf' = plain mean"),
+    sigma_lw: float | None = typer.Option(
+        None, "--sigma-lw", help="LW aggregation width; 'inf' = plain mean"
+    ),
     out: Path | None = typer.Option(None, "--out", help="write the prediction: .h5, .csv or .npz"),
     plot: Path | None = typer.Option(None, "--plot", help="write a PNG like the thesis's Figure 7.2"),
 ) -> None:
@@ -146,7 +170,9 @@ def predict(
     if cond_file:
         conditions += read_conditions(cond_file, spec.sm_channels)
     gamma = parse_params(params, spec.param_channels) if params else None
-    dataset_path = data or Path(yaml.safe_load((predictor.run_dir / "config.yaml").read_text())["task"]["dataset"])
+    dataset_path = data or Path(
+        yaml.safe_load((predictor.run_dir / "config.yaml").read_text())["task"]["dataset"]
+    )
     demos = load_demos(dataset_path) if (demo or plot or data) and dataset_path.exists() else None
     truth = None
     if demo:
@@ -159,9 +185,15 @@ def predict(
         if gamma is None and truth.params is not None:
             gamma = truth.params
         if not conditions:
-            conditions = [parse_condition(
-                "t=0," + ",".join(f"{c.name}=[{','.join(map(str, truth.obs[c.name][0]))}]" for c in spec.sm_channels),
-                spec.sm_channels)]
+            conditions = [
+                parse_condition(
+                    "t=0,"
+                    + ",".join(
+                        f"{c.name}=[{','.join(map(str, truth.obs[c.name][0]))}]" for c in spec.sm_channels
+                    ),
+                    spec.sm_channels,
+                )
+            ]
     image = truth.obs[spec.image_channel.name][0] if truth is not None and spec.image_channel else None
     prediction = predictor.predict(conditions, steps, gamma, image, sigma_lw)
     table = Table(title=f"prediction of {predictor.run_dir}")
@@ -182,8 +214,15 @@ def predict(
 
         gray = demos.split("train") if demos is not None else []
         task = get_task(spec.task) if spec.task in TASKS else None
-        plot_predictions(plot, [prediction], [conditions], gray, task, truth,
-                         title=f"{spec.task}: " + "; ".join(cond) if cond else spec.task)
+        plot_predictions(
+            plot,
+            [prediction],
+            [conditions],
+            gray,
+            task,
+            truth,
+            title=f"{spec.task}: " + "; ".join(cond) if cond else spec.task,
+        )
         console.print(f"wrote [bold]{plot}[/bold]")
 
 

@@ -1,4 +1,4 @@
-"""The experiment configuration: Hydra composes ``conf/``, pydantic validates it. The only place config is checked."""
+"""The experiment configuration: Hydra composes ``conf/``, pydantic validates it (the only place)."""
 
 from __future__ import annotations
 
@@ -28,7 +28,9 @@ class ModelConfig(_Strict):
     query_layers: int = Field(2, ge=1)
     latent: int = Field(128, ge=1)
     sigma_min: float = Field(1e-3, gt=0)
-    sigma_lw: float | None = Field(None, gt=0, description="locally weighted aggregation width; null: plain mean")
+    sigma_lw: float | None = Field(
+        None, gt=0, description="locally weighted aggregation width; null: plain mean"
+    )
     conv_channels: list[int] = Field(default_factory=lambda: [8, 16, 32, 64], min_length=1)
     image_features: int = Field(32, ge=1)
 
@@ -36,11 +38,15 @@ class ModelConfig(_Strict):
 class TrainerConfig(_Strict):
     steps: int = Field(20000, ge=1)
     batch_size: int = Field(32, ge=1)
-    lr: float = Field(1e-4, gt=0)
+    lr: float = Field(1e-3, gt=0)
+    lr_schedule: Literal["constant", "cosine"] = "cosine"
+    lr_min: float = Field(1e-5, ge=0)
+    grad_clip: float | None = Field(None, gt=0, description="max gradient norm; null: no clipping")
     n_max: int = Field(5, ge=1, description="most observations per sample; each sample draws n in [1, n_max]")
     n_targets: int = Field(16, ge=1, description="query points per sample")
     channel_subset_prob: float = Field(
-        0.3, ge=0, le=1, description="chance that an observation shows a random subset of SM channels")
+        0.3, ge=0, le=1, description="chance that an observation shows a random subset of SM channels"
+    )
     val_every: int = Field(500, ge=1)
     seed: int = 0
     device: Literal["cpu", "cuda", "auto"] = "cpu"

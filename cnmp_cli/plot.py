@@ -25,9 +25,16 @@ def _dims(channels: list[Channel]) -> list[tuple[str, str, int]]:
     return [(c.name if c.dim == 1 else f"{c.name}[{i}]", c.name, i) for c in channels for i in range(c.dim)]
 
 
-def plot_predictions(path: str | Path, predictions: list[Prediction], conditions: list[list[Observation]],
-                     demos: list[Demo], task: Task | None = None, truth: Demo | None = None,
-                     labels: list[str] | None = None, title: str = "") -> Path:
+def plot_predictions(
+    path: str | Path,
+    predictions: list[Prediction],
+    conditions: list[list[Observation]],
+    demos: list[Demo],
+    task: Task | None = None,
+    truth: Demo | None = None,
+    labels: list[str] | None = None,
+    title: str = "",
+) -> Path:
     """One panel per SM dim against phase, plus an x-y panel when the SM is two 1-D channels.
 
     ``conditions[k]`` are the condition points of ``predictions[k]``; ``demos`` are drawn in gray.
@@ -49,7 +56,9 @@ def plot_predictions(path: str | Path, predictions: list[Prediction], conditions
         for p, (pred, conds) in enumerate(zip(predictions, conditions, strict=True)):
             mean, std = pred.channel(name)
             color = COLORS[p % len(COLORS)]
-            ax.fill_between(pred.t, mean[:, i] - 2 * std[:, i], mean[:, i] + 2 * std[:, i], color=color, alpha=0.15)
+            ax.fill_between(
+                pred.t, mean[:, i] - 2 * std[:, i], mean[:, i] + 2 * std[:, i], color=color, alpha=0.15
+            )
             ax.plot(pred.t, mean[:, i], color=color, lw=1.5, label=labels[p] if labels else None)
             for obs in conds:
                 if name in obs.values:
@@ -68,8 +77,10 @@ def plot_predictions(path: str | Path, predictions: list[Prediction], conditions
             ax.plot(truth.obs[xn][:, 0], truth.obs[yn][:, 0], **TRUTH_STYLE)
         for p, (pred, conds) in enumerate(zip(predictions, conditions, strict=True)):
             color = COLORS[p % len(COLORS)]
-            (mx, sx), (my, sy) = pred.channel(xn), pred.channel(yn)
-            ax.fill_between(mx[:, 0], my[:, 0] - 2 * sy[:, 0], my[:, 0] + 2 * sy[:, 0], color=color, alpha=0.15)
+            mx, (my, sy) = pred.channel(xn)[0], pred.channel(yn)
+            ax.fill_between(
+                mx[:, 0], my[:, 0] - 2 * sy[:, 0], my[:, 0] + 2 * sy[:, 0], color=color, alpha=0.15
+            )
             ax.plot(mx[:, 0], my[:, 0], color=color, lw=1.5)
             for obs in conds:
                 if xn in obs.values and yn in obs.values:

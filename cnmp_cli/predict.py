@@ -45,9 +45,11 @@ class Prediction:
         start = 0
         for c in self.channels:
             if c.name == name:
-                return self.mean[:, start: start + c.dim], self.std[:, start: start + c.dim]
+                return self.mean[:, start : start + c.dim], self.std[:, start : start + c.dim]
             start += c.dim
-        raise CnmpError(f"unknown channel {name!r}, expected one of {', '.join(c.name for c in self.channels)}")
+        raise CnmpError(
+            f"unknown channel {name!r}, expected one of {', '.join(c.name for c in self.channels)}"
+        )
 
     def columns(self) -> list[str]:
         names = [c.name if c.dim == 1 else f"{c.name}_{i}" for c in self.channels for i in range(c.dim)]
@@ -68,8 +70,13 @@ class Prediction:
                 writer.writerow(self.columns())
                 writer.writerows(np.column_stack([self.t, self.mean, self.std]).tolist())
         elif suffix == ".npz":
-            np.savez(path, t=self.t, mean=self.mean, std=self.std,
-                     channels=json.dumps([c.to_json() for c in self.channels]))
+            np.savez(
+                path,
+                t=self.t,
+                mean=self.mean,
+                std=self.std,
+                channels=json.dumps([c.to_json() for c in self.channels]),
+            )
         else:
             raise CnmpError(f"--out {path}: unknown suffix {path.suffix!r}, expected .h5, .csv or .npz")
         return path
@@ -161,9 +168,18 @@ def read_conditions(path: str | Path, channels: list[Channel]) -> list[Observati
             if all(cells):
                 pairs.append(f"{c.name}=[{','.join(cells)}]")
             elif any(cells):
-                raise CnmpError(f"{path}:{i}: channel {c.name} is partly given, expected all of {keys} or none")
-        unknown = set(row) - {"t"} - {k for c in channels for k in
-                                       ([c.name] if c.dim == 1 else [f"{c.name}_{j}" for j in range(c.dim)])}
+                raise CnmpError(
+                    f"{path}:{i}: channel {c.name} is partly given, expected all of {keys} or none"
+                )
+        unknown = (
+            set(row)
+            - {"t"}
+            - {
+                k
+                for c in channels
+                for k in ([c.name] if c.dim == 1 else [f"{c.name}_{j}" for j in range(c.dim)])
+            }
+        )
         if unknown:
             raise CnmpError(f"{path}: unknown column {sorted(unknown)[0]!r}")
         try:
@@ -182,7 +198,9 @@ def find_run(run: str | Path) -> Path:
         return path
     candidates = sorted(path.glob("**/model.json"), key=lambda p: p.stat().st_mtime) if path.is_dir() else []
     if not candidates:
-        raise CnmpError(f"{path}: no trained model here (model.json), expected a run folder made by cnmp train")
+        raise CnmpError(
+            f"{path}: no trained model here (model.json), expected a run folder made by cnmp train"
+        )
     return candidates[-1].parent
 
 
@@ -221,9 +239,14 @@ class Predictor:
         return t, y * mask, mask
 
     @torch.no_grad()
-    def predict(self, conditions: list[Observation], t: np.ndarray | int = 200,
-                params: np.ndarray | None = None, image: np.ndarray | None = None,
-                sigma_lw: float | None = None) -> Prediction:
+    def predict(
+        self,
+        conditions: list[Observation],
+        t: np.ndarray | int = 200,
+        params: np.ndarray | None = None,
+        image: np.ndarray | None = None,
+        sigma_lw: float | None = None,
+    ) -> Prediction:
         """Condition on ``conditions`` and predict at phases ``t`` ((m,) array, or a count over [0, 1]).
 
         ``params`` (P,) are the task parameters gamma, ``image`` (H, W[, C]) uint8 the image channel;
@@ -233,19 +256,34 @@ class Predictor:
             raise CnmpError("no condition given, expected at least one (e.g. --cond t=0,x=0,y=0.1)")
         spec = self.spec
         if spec.param_channels and params is None:
-            raise CnmpError(f"this model needs --params {','.join(c.name + '=...' for c in spec.param_channels)}")
+            raise CnmpError(
+                f"this model needs --params {','.join(c.name + '=...' for c in spec.param_channels)}"
+            )
         if spec.image_channel is not None and image is None:
-            raise CnmpError(f"this model needs an image for channel {spec.image_channel.name!r} (e.g. --demo NAME)")
+            raise CnmpError(
+                f"this model needs an image for channel {spec.image_channel.name!r} (e.g. --demo NAME)"
+            )
         query = np.linspace(0.0, 1.0, t) if isinstance(t, int) else np.asarray(t, dtype=np.float64)
         dev = next(self.model.parameters()).device
-        obs_t, obs_y, mask = (torch.from_numpy(a).unsqueeze(0).to(dev) for a in self._encode_conditions(conditions))
+        obs_t, obs_y, mask = (
+            torch.from_numpy(a).unsqueeze(0).to(dev) for a in self._encode_conditions(conditions)
+        )
         gamma = None
         if params is not None and spec.param_channels:
-            gamma = torch.from_numpy(((params - spec.param_mean) / spec.param_std).astype(np.float32))[None].to(dev)
+            gamma = torch.from_numpy(((params - spec.param_mean) / spec.param_std).astype(np.float32))[
+                None
+            ].to(dev)
         img = torch.from_numpy(np.asarray(image, dtype=np.uint8))[None].to(dev) if image is not None else None
-        mu, sigma = self.model(obs_t, obs_y, mask, torch.ones(1, len(conditions), device=dev),
-                               torch.from_numpy(query.astype(np.float32))[None, :, None].to(dev), gamma, img,
-                               sigma_lw=sigma_lw)
+        mu, sigma = self.model(
+            obs_t,
+            obs_y,
+            mask,
+            torch.ones(1, len(conditions), device=dev),
+            torch.from_numpy(query.astype(np.float32))[None, :, None].to(dev),
+            gamma,
+            img,
+            sigma_lw=sigma_lw,
+        )
         mean = mu[0].cpu().numpy() * spec.sm_std + spec.sm_mean
         std = sigma[0].cpu().numpy() * spec.sm_std
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std))):
@@ -253,5 +291,13 @@ class Predictor:
         return Prediction(query, mean.astype(np.float64), std.astype(np.float64), list(spec.sm_channels))
 
 
-__all__ = ["Observation", "Prediction", "Predictor", "parse_condition", "parse_params", "read_conditions",
-           "find_run", "COND_GRAMMAR"]
+__all__ = [
+    "Observation",
+    "Prediction",
+    "Predictor",
+    "parse_condition",
+    "parse_params",
+    "read_conditions",
+    "find_run",
+    "COND_GRAMMAR",
+]

@@ -35,8 +35,14 @@ def record(
     n_valid = task.default_n_valid if n_valid is None else n_valid
     steps = task.default_steps if steps is None else steps
     total = n_demos + n_valid
-    settings = {"name": task.name, "args": task.kwargs, "n_demos": n_demos, "n_valid": n_valid,
-                "steps": steps, "seed": seed}
+    settings = {
+        "name": task.name,
+        "args": task.kwargs,
+        "n_demos": n_demos,
+        "n_valid": n_valid,
+        "steps": steps,
+        "seed": seed,
+    }
     try:
         with DemoWriter(out, task.channels, settings, commit_every_s=commit_every_s) as writer:
             for index in range(writer.count, total):

@@ -8,6 +8,7 @@ A run folder ``runs/<task>/<stamp>/`` holds ``config.yaml`` (resolved), ``overri
 from __future__ import annotations
 
 import csv
+import math
 import signal
 import threading
 import time
@@ -21,7 +22,7 @@ import torch
 import yaml
 
 from cnmp_cli.batching import DemoTensors, normalization
-from cnmp_cli.config import Config, merge_overrides
+from cnmp_cli.config import Config, TrainerConfig, merge_overrides
 from cnmp_cli.data.format import DemoSet, load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
@@ -49,14 +50,30 @@ def build_spec(demos: DemoSet, cfg: Config) -> ModelSpec:
     sm_channels = demos.sm_channels
     m = cfg.model
     config = CNMPConfig(
-        sm_dim=sum(c.dim for c in sm_channels), param_dim=sum(c.dim for c in params),
+        sm_dim=sum(c.dim for c in sm_channels),
+        param_dim=sum(c.dim for c in params),
         image_shape=tuple(train_demos[0].obs[images[0].name].shape[1:]) if images else None,
-        hidden=m.hidden, encoder_layers=m.encoder_layers, query_layers=m.query_layers, latent=m.latent,
-        sigma_min=m.sigma_min, sigma_lw=m.sigma_lw, conv_channels=list(m.conv_channels),
-        image_features=m.image_features)
+        hidden=m.hidden,
+        encoder_layers=m.encoder_layers,
+        query_layers=m.query_layers,
+        latent=m.latent,
+        sigma_min=m.sigma_min,
+        sigma_lw=m.sigma_lw,
+        conv_channels=list(m.conv_channels),
+        image_features=m.image_features,
+    )
     sm_mean, sm_std, p_mean, p_std = normalization(train_demos, sm_channels, config.param_dim)
-    return ModelSpec(config, sm_channels, params, images[0] if images else None,
-                     sm_mean, sm_std, p_mean, p_std, task=cfg.task.name)
+    return ModelSpec(
+        config,
+        sm_channels,
+        params,
+        images[0] if images else None,
+        sm_mean,
+        sm_std,
+        p_mean,
+        p_std,
+        task=cfg.task.name,
+    )
 
 
 @torch.no_grad()
@@ -69,8 +86,14 @@ def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec) -> float:
     first = torch.zeros(J, dtype=torch.long, device=data.device)
     rows = torch.arange(J, device=data.device)
     mu, _ = model(
-        data.t[:, :1].unsqueeze(-1), data.sm[:, :1], torch.ones_like(data.sm[:, :1]), ones,
-        data.t.unsqueeze(-1), data.params, data.images[rows, first] if data.images is not None else None)
+        data.t[:, :1].unsqueeze(-1),
+        data.sm[:, :1],
+        torch.ones_like(data.sm[:, :1]),
+        ones,
+        data.t.unsqueeze(-1),
+        data.params,
+        data.images[rows, first] if data.images is not None else None,
+    )
     valid = (torch.arange(L, device=data.device).unsqueeze(0) < data.lengths.unsqueeze(1)).unsqueeze(-1)
     std = torch.as_tensor(spec.sm_std, device=data.device)
     err = ((mu - data.sm).abs() * std * valid).sum() / (valid.sum() * mu.shape[-1])
@@ -104,6 +127,14 @@ class _StopRequest:
     def __exit__(self, *exc) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+
+
+def learning_rate(tr: TrainerConfig, step: int) -> float:
+    """The learning rate of ``step`` (1-based): constant, or cosine decay from ``lr`` to ``lr_min``."""
+    if tr.lr_schedule == "constant":
+        return tr.lr
+    progress = (step - 1) / max(tr.steps - 1, 1)
+    return tr.lr_min + 0.5 * (tr.lr - tr.lr_min) * (1 + math.cos(math.pi * progress))
 
 
 def _device(name: str) -> torch.device:
@@ -148,8 +179,12 @@ def _truncate_metrics(path: Path, step: int) -> None:
         writer.writerows(rows)
 
 
-def train(cfg: Config, raw: dict, overrides: list[str] | None = None,
-          on_progress: Callable[[int, int, float, float], None] | None = None) -> TrainResult:
+def train(
+    cfg: Config,
+    raw: dict,
+    overrides: list[str] | None = None,
+    on_progress: Callable[[int, int, float, float], None] | None = None,
+) -> TrainResult:
     """Train a CNMP as ``cfg`` says and write a run folder; returns where and how well.
 
     ``raw`` is the plain composed config (written as ``config.yaml``); ``on_progress(step, steps, loss,
@@ -185,10 +220,13 @@ def train(cfg: Config, raw: dict, overrides: list[str] | None = None,
         model.train()
         optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
         optimizer.load_state_dict(state["optimizer"])
-        for group in optimizer.param_groups:
-            group["lr"] = tr.lr
         gen.set_state(state["generator"].cpu())
-        start, best, best_step, elapsed0 = info["step"], info["best_val_mae"], info["best_step"], info["elapsed_s"]
+        start, best, best_step, elapsed0 = (
+            info["step"],
+            info["best_val_mae"],
+            info["best_step"],
+            info["elapsed_s"],
+        )
         (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
         _truncate_metrics(run_dir / "metrics.csv", start)
 
@@ -200,10 +238,19 @@ def train(cfg: Config, raw: dict, overrides: list[str] | None = None,
     model.train()
 
     def save_last(step: int) -> None:
-        info = {"step": step, "best_val_mae": best, "best_step": best_step,
-                "elapsed_s": elapsed0 + time.perf_counter() - t0}
-        save_checkpoint(run_dir / "last", model, spec, info,
-                        {"optimizer": optimizer.state_dict(), "generator": gen.get_state()})
+        info = {
+            "step": step,
+            "best_val_mae": best,
+            "best_step": best_step,
+            "elapsed_s": elapsed0 + time.perf_counter() - t0,
+        }
+        save_checkpoint(
+            run_dir / "last",
+            model,
+            spec,
+            info,
+            {"optimizer": optimizer.state_dict(), "generator": gen.get_state()},
+        )
 
     with metrics_path.open("a", newline="") as fh:
         writer = csv.DictWriter(fh, METRICS)
@@ -212,27 +259,50 @@ def train(cfg: Config, raw: dict, overrides: list[str] | None = None,
         running, count, val = 0.0, 0, float("nan")
         with _StopRequest() as stop:
             for step in range(start + 1, tr.steps + 1):
+                for group in optimizer.param_groups:
+                    group["lr"] = learning_rate(tr, step)
                 batch = train_data.sample(gen, tr.batch_size, tr.n_max, tr.n_targets, tr.channel_subset_prob)
-                mu, sigma = model(batch.obs_t, batch.obs_y, batch.obs_dim_mask, batch.obs_mask,
-                                  batch.query_t, batch.params, batch.image)
+                mu, sigma = model(
+                    batch.obs_t,
+                    batch.obs_y,
+                    batch.obs_dim_mask,
+                    batch.obs_mask,
+                    batch.query_t,
+                    batch.params,
+                    batch.image,
+                )
                 loss = gaussian_nll(mu, sigma, batch.target_y)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
+                if tr.grad_clip:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), tr.grad_clip)
                 optimizer.step()
                 running += loss.item()
                 count += 1
                 if step % tr.val_every == 0 or step == tr.steps:
                     val = validation_mae(model, valid_data, spec)
                     if not np.isfinite(val) or not np.isfinite(running):
-                        raise CnmpError(f"training diverged at step {step} (loss {running / count}); "
-                                        "lower trainer.lr or raise model.sigma_min")
-                    writer.writerow({"step": step, "loss": f"{running / count:.6g}", "val_mae": f"{val:.6g}",
-                                     "elapsed_s": f"{elapsed0 + time.perf_counter() - t0:.3f}"})
+                        raise CnmpError(
+                            f"training diverged at step {step} (loss {running / count}); "
+                            "lower trainer.lr or raise model.sigma_min"
+                        )
+                    writer.writerow(
+                        {
+                            "step": step,
+                            "loss": f"{running / count:.6g}",
+                            "val_mae": f"{val:.6g}",
+                            "elapsed_s": f"{elapsed0 + time.perf_counter() - t0:.3f}",
+                        }
+                    )
                     fh.flush()
                     if val < best:
                         best, best_step = val, step
-                        save_checkpoint(run_dir / "model", model, spec,
-                                        {"step": step, "val_mae": val, "run_dir": str(run_dir)})
+                        save_checkpoint(
+                            run_dir / "model",
+                            model,
+                            spec,
+                            {"step": step, "val_mae": val, "run_dir": str(run_dir)},
+                        )
                     running, count = 0.0, 0
                 if step % tr.checkpoint_every == 0 or step == tr.steps:
                     save_last(step)

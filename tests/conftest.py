@@ -19,15 +19,19 @@ def obstacle_file(tmp_path_factory) -> Path:
     return record("obstacle2d", tmp_path_factory.mktemp("data") / "obstacle2d.h5", seed=0)
 
 
-SMALL_TRAINING = ["model.hidden=64", "model.latent=64", "trainer.lr=0.001", "trainer.val_every=250",
-                  "trainer.checkpoint_every=250"]
+# the default model and optimizer, validated and checkpointed often
+SMALL_TRAINING = ["trainer.val_every=250", "trainer.checkpoint_every=250"]
 
 
 @pytest.fixture(scope="session")
 def trained_run(obstacle_file, tmp_path_factory):
     """A seeded obstacle2d model good enough to pass through its conditions."""
-    overrides = [f"task.dataset={obstacle_file}", f"run_dir={tmp_path_factory.mktemp('runs')}",
-                 "trainer.steps=4000", *SMALL_TRAINING]
+    overrides = [
+        f"task.dataset={obstacle_file}",
+        f"run_dir={tmp_path_factory.mktemp('runs')}",
+        "trainer.steps=10000",
+        *SMALL_TRAINING,
+    ]
     cfg, raw = compose_config(overrides)
     return train(cfg, raw, overrides)
 
@@ -35,5 +39,11 @@ def trained_run(obstacle_file, tmp_path_factory):
 def run_cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
     """Run the real ``cnmp`` entry point in a subprocess."""
     env = {**os.environ, "COLUMNS": "200"}
-    return subprocess.run([sys.executable, "-m", "cnmp_cli.cli", *args], capture_output=True, text=True,
-                          cwd=cwd or REPO, env=env, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "cnmp_cli.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd or REPO,
+        env=env,
+        timeout=timeout,
+    )

@@ -14,17 +14,27 @@ import pytest
 
 from cnmp_cli import Channel, CnmpError, Demo, DemoWriter, load_demos, record
 
-CHANNELS = [Channel("pos", 2, "motor"), Channel("force", 1, "sensor"), Channel("cam", 16, "image", (4, 4)),
-            Channel("gamma", 2, "param")]
+CHANNELS = [
+    Channel("pos", 2, "motor"),
+    Channel("force", 1, "sensor"),
+    Channel("cam", 16, "image", (4, 4)),
+    Channel("gamma", 2, "param"),
+]
 
 
 def make_demo(n: int, seed: int) -> Demo:
     rng = np.random.default_rng(seed)
-    return Demo("", np.linspace(0, 2, n), {
-        "pos": rng.normal(size=(n, 2)).astype(np.float32),
-        "force": rng.normal(size=(n, 1)).astype(np.float32),
-        "cam": rng.integers(0, 255, size=(n, 4, 4), dtype=np.uint8),
-    }, params=np.array([seed, 2 * seed], dtype=np.float32), actions=rng.normal(size=(n, 3)).astype(np.float32))
+    return Demo(
+        "",
+        np.linspace(0, 2, n),
+        {
+            "pos": rng.normal(size=(n, 2)).astype(np.float32),
+            "force": rng.normal(size=(n, 1)).astype(np.float32),
+            "cam": rng.integers(0, 255, size=(n, 4, 4), dtype=np.uint8),
+        },
+        params=np.array([seed, 2 * seed], dtype=np.float32),
+        actions=rng.normal(size=(n, 3)).astype(np.float32),
+    )
 
 
 def write(path, demos, splits=None):
@@ -77,22 +87,49 @@ def corrupt(path, edit):
     return path
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda f: f.move("data", "other"), "missing group /data"),
-    (lambda f: (f["data/demo_1/obs"].__delitem__("force"),
-                f["data/demo_1/obs"].create_dataset("force", data=np.zeros((3, 1)))), "demo_1/obs/force: 3 samples"),
-    (lambda f: f["data/demo_0/obs/pos"].__setitem__((4, 1), np.nan), "demo_0/obs/pos: contains NaN or Inf at sample 4"),
-    (lambda f: f["data/demo_1/obs/force"].__setitem__((2, 0), np.inf), "demo_1/obs/force: contains NaN or Inf"),
-    (lambda f: f["data/demo_0/t"].__setitem__(5, 0.0), "demo_0/t: not strictly increasing at sample 5"),
-    (lambda f: f["data"].attrs.__setitem__("channels", json.dumps(
-        [{"name": "pos", "dim": 3, "role": "motor"}, {"name": "force", "dim": 1, "role": "sensor"}])),
-     "demo_0/obs/pos: dim 2, channels say 3"),
-    (lambda f: f["data"].attrs.__setitem__("channels", json.dumps([{"name": "pos", "dim": 2, "role": "arm"}])),
-     "role 'arm'"),
-    (lambda f: f["data/demo_0/obs"].__delitem__("cam"), "demo_0: missing channel obs/cam"),
-    (lambda f: f["data/demo_0"].__delitem__("params"), "demo_0: missing dataset params"),
-    (lambda f: f["mask/train"].__setitem__(0, b"demo_9"), "/mask/train names demo_9"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda f: f.move("data", "other"), "missing group /data"),
+        (
+            lambda f: (
+                f["data/demo_1/obs"].__delitem__("force"),
+                f["data/demo_1/obs"].create_dataset("force", data=np.zeros((3, 1))),
+            ),
+            "demo_1/obs/force: 3 samples",
+        ),
+        (
+            lambda f: f["data/demo_0/obs/pos"].__setitem__((4, 1), np.nan),
+            "demo_0/obs/pos: contains NaN or Inf at sample 4",
+        ),
+        (
+            lambda f: f["data/demo_1/obs/force"].__setitem__((2, 0), np.inf),
+            "demo_1/obs/force: contains NaN or Inf",
+        ),
+        (lambda f: f["data/demo_0/t"].__setitem__(5, 0.0), "demo_0/t: not strictly increasing at sample 5"),
+        (
+            lambda f: f["data"].attrs.__setitem__(
+                "channels",
+                json.dumps(
+                    [
+                        {"name": "pos", "dim": 3, "role": "motor"},
+                        {"name": "force", "dim": 1, "role": "sensor"},
+                    ]
+                ),
+            ),
+            "demo_0/obs/pos: dim 2, channels say 3",
+        ),
+        (
+            lambda f: f["data"].attrs.__setitem__(
+                "channels", json.dumps([{"name": "pos", "dim": 2, "role": "arm"}])
+            ),
+            "role 'arm'",
+        ),
+        (lambda f: f["data/demo_0/obs"].__delitem__("cam"), "demo_0: missing channel obs/cam"),
+        (lambda f: f["data/demo_0"].__delitem__("params"), "demo_0: missing dataset params"),
+        (lambda f: f["mask/train"].__setitem__(0, b"demo_9"), "/mask/train names demo_9"),
+    ],
+)
 def test_each_malformed_file_gives_one_error_naming_file_demo_and_channel(tmp_path, edit, message):
     path = corrupt(write(tmp_path / "d.h5", [make_demo(10, 0), make_demo(8, 1)]), edit)
     with pytest.raises(CnmpError) as err:
@@ -117,8 +154,25 @@ def test_writer_refuses_to_resume_a_file_of_another_task(tmp_path):
 def test_killed_recording_leaves_complete_demos_and_resumes_to_the_same_file(tmp_path):
     path = tmp_path / "rooms.h5"
     settings = {"n_demos": 1000, "n_valid": 0, "steps": 20, "seed": 1}
-    args = [sys.executable, "-m", "cnmp_cli.cli", "record", "rooms", "--n-demos", "1000", "--n-valid", "0",
-            "--steps", "20", "--seed", "1", "--commit-every", "0", "--out", str(path)]
+    args = [
+        sys.executable,
+        "-m",
+        "cnmp_cli.cli",
+        "record",
+        "rooms",
+        "--n-demos",
+        "1000",
+        "--n-valid",
+        "0",
+        "--steps",
+        "20",
+        "--seed",
+        "1",
+        "--commit-every",
+        "0",
+        "--out",
+        str(path),
+    ]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:  # wait for the first commit of demos, then kill without warning

@@ -58,7 +58,9 @@ class Channel:
         except (KeyError, TypeError, ValueError) as exc:
             raise CnmpError(f"{where}: each channel needs name, dim and role, got {item!r}") from exc
         if role not in ROLES:
-            raise CnmpError(f"{where}: channel {name!r} has role {role!r}, expected one of {', '.join(ROLES)}")
+            raise CnmpError(
+                f"{where}: channel {name!r} has role {role!r}, expected one of {', '.join(ROLES)}"
+            )
         if dim < 1:
             raise CnmpError(f"{where}: channel {name!r} has dim {dim}, expected >= 1")
         shape = tuple(int(s) for s in item["shape"]) if item.get("shape") else None
@@ -190,7 +192,9 @@ def _read_demo(path: Path, name: str, group: h5py.Group, channels: list[Channel]
         if ch.role == "image":
             array = np.asarray(ds[()])
             if ch.shape is not None and tuple(array.shape[1:]) != tuple(ch.shape):
-                raise CnmpError(f"{where}/obs/{ch.name}: image shape {array.shape[1:]}, channels say {ch.shape}")
+                raise CnmpError(
+                    f"{where}/obs/{ch.name}: image shape {array.shape[1:]}, channels say {ch.shape}"
+                )
         else:
             array = np.asarray(ds[()], dtype=np.float32).reshape(n, -1)
             if array.shape[1] != ch.dim:
@@ -225,7 +229,9 @@ def load_demos(path: str | os.PathLike) -> DemoSet:
     """
     path = Path(path)
     if not path.exists():
-        raise CnmpError(f"{path}: no such file, expected an HDF5 demonstration file (make one with cnmp record)")
+        raise CnmpError(
+            f"{path}: no such file, expected an HDF5 demonstration file (make one with cnmp record)"
+        )
     try:
         handle = h5py.File(path, "r")
     except OSError as exc:
@@ -365,12 +371,17 @@ class DemoWriter:
                 continue
             array = demo.obs[ch.name]
             if ch.role == "image":
-                obs.create_dataset(ch.name, data=np.asarray(array, dtype=np.uint8), compression="gzip",
-                                   chunks=(min(len(array), 64), *array.shape[1:]))
+                obs.create_dataset(
+                    ch.name,
+                    data=np.asarray(array, dtype=np.uint8),
+                    compression="gzip",
+                    chunks=(min(len(array), 64), *array.shape[1:]),
+                )
             else:
-                obs.create_dataset(ch.name, data=np.asarray(array, dtype=np.float32).reshape(len(demo.t), ch.dim))
+                obs.create_dataset(
+                    ch.name, data=np.asarray(array, dtype=np.float32).reshape(len(demo.t), ch.dim)
+                )
         if demo.params is not None:
             group.create_dataset("params", data=np.asarray(demo.params, dtype=np.float32))
         if demo.actions is not None:
             group.create_dataset("actions", data=np.asarray(demo.actions, dtype=np.float32))
-

@@ -27,8 +27,10 @@ class Task:
     def __init__(self, **kwargs) -> None:
         unknown = set(kwargs) - set(self.arguments())
         if unknown:
-            raise CnmpError(f"task {self.name}: unknown argument {sorted(unknown)[0]!r}, "
-                            f"expected one of {', '.join(self.arguments()) or 'none'}")
+            raise CnmpError(
+                f"task {self.name}: unknown argument {sorted(unknown)[0]!r}, "
+                f"expected one of {', '.join(self.arguments()) or 'none'}"
+            )
         self.kwargs = kwargs
 
     @classmethod
@@ -63,7 +65,7 @@ def get_task(name: str, **kwargs) -> Task:
 
 
 def min_jerk(s: np.ndarray) -> np.ndarray:
-    """The minimum-jerk profile 10s^3 - 15s^4 + 6s^5 on s in [0, 1]: zero velocity and acceleration at both ends."""
+    """Minimum-jerk profile 10s^3 - 15s^4 + 6s^5 on s in [0, 1]: zero velocity, acceleration at the ends."""
     s = np.clip(s, 0.0, 1.0)
     return s**3 * (10 - 15 * s + 6 * s**2)
 
@@ -149,8 +151,11 @@ class Rooms(Task):
     name = "rooms"
     description = "top-down image rooms with two obstacles, for the convolutional CNMP (thesis §7.2)"
     IMAGE = 32
-    channels = [Channel("x", 1, "motor"), Channel("y", 1, "motor"),
-                Channel("image", IMAGE * IMAGE, "image", (IMAGE, IMAGE))]
+    channels = [
+        Channel("x", 1, "motor"),
+        Channel("y", 1, "motor"),
+        Channel("image", IMAGE * IMAGE, "image", (IMAGE, IMAGE)),
+    ]
     default_n_demos = 1000
     default_n_valid = 50
     default_steps = 100

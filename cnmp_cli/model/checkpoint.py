@@ -47,8 +47,9 @@ class ModelSpec:
             "sm_channels": [c.to_json() for c in self.sm_channels],
             "param_channels": [c.to_json() for c in self.param_channels],
             "image_channel": self.image_channel.to_json() if self.image_channel else None,
-            "normalization": {k: getattr(self, k).tolist()
-                              for k in ("sm_mean", "sm_std", "param_mean", "param_std")},
+            "normalization": {
+                k: getattr(self, k).tolist() for k in ("sm_mean", "sm_std", "param_mean", "param_std")
+            },
             "task": self.task,
         }
 
@@ -60,9 +61,13 @@ class ModelSpec:
                 config=CNMPConfig.from_json(data["model"]),
                 sm_channels=[Channel.from_json(c, where) for c in data["sm_channels"]],
                 param_channels=[Channel.from_json(c, where) for c in data["param_channels"]],
-                image_channel=Channel.from_json(data["image_channel"], where) if data["image_channel"] else None,
-                **{k: np.asarray(norm[k], dtype=np.float32)
-                   for k in ("sm_mean", "sm_std", "param_mean", "param_std")},
+                image_channel=Channel.from_json(data["image_channel"], where)
+                if data["image_channel"]
+                else None,
+                **{
+                    k: np.asarray(norm[k], dtype=np.float32)
+                    for k in ("sm_mean", "sm_std", "param_mean", "param_std")
+                },
                 task=data.get("task", ""),
             )
         except (KeyError, TypeError) as exc:
@@ -97,16 +102,20 @@ def _join_tensors(skeleton, tensors: dict[str, torch.Tensor]):
     return skeleton
 
 
-def save_checkpoint(stem: Path, model: CNMP, spec: ModelSpec, info: dict,
-                    state: dict | None = None) -> None:
+def save_checkpoint(stem: Path, model: CNMP, spec: ModelSpec, info: dict, state: dict | None = None) -> None:
     """Write ``stem.safetensors`` and ``stem.json`` atomically.
 
     ``state`` (optional) is extra nested state with tensors, e.g. the optimizer's and the RNG's.
     """
     tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     skeleton = _split_tensors(state, "state", tensors) if state is not None else None
-    meta = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **spec.to_json(),
-            "info": info, "state": skeleton}
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        **spec.to_json(),
+        "info": info,
+        "state": skeleton,
+    }
     _atomic_write(stem.with_suffix(".safetensors"), lambda p: save_file(tensors, str(p)))
     _atomic_write(stem.with_suffix(".json"), lambda p: p.write_text(json.dumps(meta, indent=1)))
 
@@ -129,7 +138,7 @@ def load_checkpoint(stem: Path, device: str = "cpu") -> tuple[CNMP, ModelSpec, d
     except (SafetensorError, OSError) as exc:
         raise CnmpError(f"{weights}: not a readable safetensors file ({exc})") from exc
     model = CNMP(spec.config).to(device)
-    own = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+    own = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
     try:
         model.load_state_dict(own)
     except RuntimeError as exc:

@@ -106,15 +106,22 @@ class CNMP(nn.Module):
             return torch.zeros(batch, 0, device=self.query[0].weight.device)
         return torch.cat(parts, dim=-1)
 
-    def encode(self, obs_t: torch.Tensor, obs_y: torch.Tensor, obs_dim_mask: torch.Tensor,
-               context: torch.Tensor) -> torch.Tensor:
+    def encode(
+        self, obs_t: torch.Tensor, obs_y: torch.Tensor, obs_dim_mask: torch.Tensor, context: torch.Tensor
+    ) -> torch.Tensor:
         """obs_t (B, n, 1), obs_y and obs_dim_mask (B, n, D), context (B, C) -> r_i (B, n, latent)."""
         n = obs_t.shape[1]
         ctx = context.unsqueeze(1).expand(-1, n, -1)
         return self.encoder(torch.cat([obs_t, obs_y * obs_dim_mask, obs_dim_mask, ctx], dim=-1))
 
-    def aggregate(self, r_i: torch.Tensor, obs_t: torch.Tensor, obs_mask: torch.Tensor,
-                  query_t: torch.Tensor, sigma_lw: float | None = None) -> torch.Tensor:
+    def aggregate(
+        self,
+        r_i: torch.Tensor,
+        obs_t: torch.Tensor,
+        obs_mask: torch.Tensor,
+        query_t: torch.Tensor,
+        sigma_lw: float | None = None,
+    ) -> torch.Tensor:
         """Masked mean of r_i (B, n, latent) over the valid slots obs_mask (B, n).
 
         With ``sigma_lw`` the weights are normalized Gaussians of (t_i - t_q) (§7.6), one r per query:
@@ -135,8 +142,17 @@ class CNMP(nn.Module):
         mu, raw_sigma = out.chunk(2, dim=-1)
         return mu, self.config.sigma_min + F.softplus(raw_sigma)
 
-    def forward(self, obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params=None, image=None,
-                sigma_lw: float | None = None):
+    def forward(
+        self,
+        obs_t,
+        obs_y,
+        obs_dim_mask,
+        obs_mask,
+        query_t,
+        params=None,
+        image=None,
+        sigma_lw: float | None = None,
+    ):
         """Predict mu, sigma (B, m, D) at query_t (B, m, 1) from the observations (see ``encode``).
 
         ``sigma_lw`` overrides the configured aggregation width for this call (query-time change, §7.6).

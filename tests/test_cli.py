@@ -1,0 +1,114 @@
+"""Every subcommand through the real ``cnmp`` entry point, and each bad input: exit code 2, one line."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from .conftest import run_cli
+
+
+def assert_one_line_error(proc, *fragments):
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    """A folder where the CLI recorded and trained, as a user would."""
+    root = tmp_path_factory.mktemp("cli")
+    data = root / "demos.h5"
+    proc = run_cli("record", "obstacle2d", "--seed", "2", "--out", str(data))
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli(
+        "train",
+        f"task.dataset={data}",
+        f"run_dir={root / 'runs'}",
+        "trainer.steps=300",
+        "trainer.val_every=100",
+        "model.hidden=32",
+        "model.latent=32",
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "best val_mae" in proc.stdout
+    return root
+
+
+def test_record_then_inspect_shows_channels_demos_and_masks(workspace):
+    proc = run_cli("inspect", str(workspace / "demos.h5"))
+    assert proc.returncode == 0, proc.stderr
+    for word in ("obstacle2d", "demo_9", "motor", "train (6)", "valid (4)"):
+        assert word in proc.stdout
+
+
+def test_predict_writes_the_prediction_and_a_plot(workspace):
+    out, png = workspace / "pred.csv", workspace / "pred.png"
+    proc = run_cli(
+        "predict",
+        str(workspace / "runs"),
+        "--cond",
+        "t=0.2,x=0.2,y=-0.37",
+        "--cond",
+        "t=1,y=0.1",
+        "--steps",
+        "50",
+        "--out",
+        str(out),
+        "--plot",
+        str(png),
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert len(out.read_text().splitlines()) == 51
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_predict_from_a_demo_conditions_on_its_first_point(workspace):
+    proc = run_cli(
+        "predict", str(workspace / "runs"), "--demo", "demo_7", "--plot", str(workspace / "d7.png")
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (workspace / "d7.png").exists()
+
+
+@pytest.mark.parametrize(
+    "args, fragments",
+    [
+        (["predict", "RUNS", "--cond", "t=0.5,z=1"], ["unknown channel 'z'", "expected one of x, y"]),
+        (["predict", "RUNS", "--cond", "t=0.5,x=[1,2]"], ["x has 2 values, expected 1"]),
+        (["predict", "RUNS", "--cond", "t=2,x=1"], ["t=2.0 is outside [0, 1]"]),
+        (["predict", "RUNS", "--cond", "t=0.5,x=1", "--out", "p.txt"], ["unknown suffix '.txt'"]),
+        (["predict", "NOWHERE", "--cond", "t=0.5,x=1"], ["no trained model here"]),
+        (["predict", "RUNS"], ["no condition given"]),
+        (["train", "model.hiden=3"], ["model.hiden"]),
+        (["train", "trainer.steps=0"], ["trainer.steps=0", "greater than or equal to 1"]),
+        (["train", "task.dataset=NOWHERE.h5"], ["nowhere.h5: no such file"]),
+        (["record", "nosuch"], ["unknown task 'nosuch'", "obstacle2d"]),
+        (["record", "tanh-blend", "--arg", "q=1", "--out", "x.h5"], ["unknown argument 'q'", "k"]),
+    ],
+)
+def test_bad_input_gives_exit_code_2_and_one_line_naming_it(workspace, args, fragments):
+    args = [
+        a.replace("RUNS", str(workspace / "runs")).replace("NOWHERE", str(workspace / "nowhere"))
+        for a in args
+    ]
+    args = [str(workspace / a) if a in ("p.txt", "x.h5") else a for a in args]
+    assert_one_line_error(run_cli(*args, cwd=workspace), *fragments)
+
+
+def test_a_file_with_nan_gives_one_line_naming_file_demo_and_channel(workspace):
+    bad = workspace / "nan.h5"
+    bad.write_bytes((workspace / "demos.h5").read_bytes())
+    with h5py.File(bad, "a") as f:
+        f["data/demo_3/obs/y"][7, 0] = np.nan
+    assert_one_line_error(run_cli("inspect", str(bad)), str(bad), "demo_3/obs/y", "NaN")
+
+
+def test_a_corrupt_file_gives_one_line(workspace):
+    bad = workspace / "corrupt.h5"
+    bad.write_bytes((workspace / "demos.h5").read_bytes()[:3000])
+    assert_one_line_error(run_cli("inspect", str(bad)), str(bad), "not a readable HDF5 file")

@@ -1,0 +1,128 @@
+"""Properties of the CNMP network: masking, subset conditioning, locally weighted aggregation, images."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from cnmp_cli import CNMP, CNMPConfig
+
+
+def model(**kw) -> CNMP:
+    torch.manual_seed(0)
+    return CNMP(CNMPConfig(sm_dim=3, param_dim=2, hidden=32, latent=16, **kw)).eval()
+
+
+def inputs(n=4, m=7, B=2):
+    g = torch.Generator().manual_seed(1)
+    return dict(
+        obs_t=torch.rand(B, n, 1, generator=g),
+        obs_y=torch.randn(B, n, 3, generator=g),
+        obs_dim_mask=torch.ones(B, n, 3),
+        obs_mask=torch.ones(B, n),
+        query_t=torch.rand(B, m, 1, generator=g),
+        params=torch.randn(B, 2, generator=g),
+    )
+
+
+def test_padded_observation_slots_leave_the_representation_unchanged():
+    net = model()
+    x = inputs(n=3)
+    mu, sigma = net(**x)
+    padded = dict(x)
+    padded["obs_t"] = torch.cat([x["obs_t"], torch.rand(2, 4, 1) * 9], dim=1)
+    padded["obs_y"] = torch.cat([x["obs_y"], torch.randn(2, 4, 3) * 50], dim=1)
+    padded["obs_dim_mask"] = torch.ones(2, 7, 3)
+    padded["obs_mask"] = torch.cat([torch.ones(2, 3), torch.zeros(2, 4)], dim=1)
+    mu_p, sigma_p = net(**padded)
+    torch.testing.assert_close(mu_p, mu, rtol=0, atol=1e-6)
+    torch.testing.assert_close(sigma_p, sigma, rtol=0, atol=1e-6)
+
+
+def test_samples_with_different_numbers_of_observations_batch_like_alone():
+    net = model()
+    x = inputs(n=4)
+    x["obs_mask"] = torch.tensor([[1.0, 1, 0, 0], [1, 1, 1, 1]])
+    mu, _ = net(**x)
+    alone = {k: v[:1] for k, v in x.items()}
+    alone = {
+        **alone,
+        "obs_t": alone["obs_t"][:, :2],
+        "obs_y": alone["obs_y"][:, :2],
+        "obs_dim_mask": alone["obs_dim_mask"][:, :2],
+        "obs_mask": alone["obs_mask"][:, :2],
+    }
+    mu_alone, _ = net(**alone)
+    torch.testing.assert_close(mu[:1], mu_alone, rtol=0, atol=1e-6)
+
+
+def test_conditioning_on_a_subset_of_dims_ignores_the_values_of_the_others():
+    net = model()
+    x = inputs()
+    x["obs_dim_mask"] = torch.tensor([1.0, 0.0, 0.0]).expand(2, 4, 3).clone()
+    mu, _ = net(**x)
+    changed = dict(x, obs_y=x["obs_y"].clone())
+    changed["obs_y"][..., 1:] += 100.0
+    mu_changed, _ = net(**changed)
+    torch.testing.assert_close(mu_changed, mu, rtol=0, atol=1e-6)
+    changed["obs_y"][..., 0] += 1.0  # the observed dim does matter
+    assert (net(**changed)[0] - mu).abs().max() > 1e-3
+
+
+def test_locally_weighted_aggregation_tends_to_the_plain_mean_as_sigma_lw_grows():
+    net = model()
+    x = inputs()
+    with torch.no_grad():
+        mean_mu, _ = net(**x, sigma_lw=math.inf)
+        gaps = [float((net(**x, sigma_lw=s)[0] - mean_mu).abs().max()) for s in (0.05, 0.5, 5.0, 500.0)]
+    assert gaps[0] > 1e-3
+    assert all(a >= b for a, b in zip(gaps, gaps[1:], strict=False))
+    assert gaps[-1] < 1e-5
+
+
+def test_locally_weighted_aggregation_follows_the_nearest_observation_for_a_small_width():
+    net = model()
+    x = inputs(n=2, m=1, B=1)
+    x["obs_t"] = torch.tensor([[[0.0], [1.0]]])
+    x["query_t"] = torch.tensor([[[0.05]]])
+    near_first, _ = net(**x, sigma_lw=0.01)
+    only_first = dict(x, obs_mask=torch.tensor([[1.0, 0.0]]))
+    torch.testing.assert_close(near_first, net(**only_first, sigma_lw=0.01)[0], rtol=0, atol=1e-5)
+
+
+def test_sigma_never_falls_below_its_floor():
+    net = model(sigma_min=0.05)
+    with torch.no_grad():
+        net.query[-1].bias[3:] = -1e4
+    _, sigma = net(**inputs())
+    assert torch.all(sigma >= 0.05)
+    assert torch.all(torch.isfinite(sigma))
+
+
+def test_image_features_join_encoder_and_query():
+    torch.manual_seed(0)
+    net = CNMP(CNMPConfig(sm_dim=2, image_shape=(32, 32), hidden=16, latent=8)).eval()
+    assert [m.out_channels for m in net.image_encoder.convs if isinstance(m, torch.nn.Conv2d)] == [
+        8,
+        16,
+        32,
+        64,
+    ]
+    x = dict(
+        obs_t=torch.rand(1, 2, 1),
+        obs_y=torch.randn(1, 2, 2),
+        obs_dim_mask=torch.ones(1, 2, 2),
+        obs_mask=torch.ones(1, 2),
+        query_t=torch.rand(1, 5, 1),
+    )
+    blank = torch.zeros(1, 32, 32, dtype=torch.uint8)
+    wall = blank.clone()
+    wall[:, :16, 10:14] = 255
+    assert (net(**x, image=blank)[0] - net(**x, image=wall)[0]).abs().max() > 1e-4
+
+
+def test_too_small_an_image_for_the_pooling_layers_is_refused():
+    with pytest.raises(ValueError, match="too small"):
+        CNMP(CNMPConfig(sm_dim=2, image_shape=(8, 8)))

@@ -1,0 +1,109 @@
+"""Prediction: conditioning passes through its conditions, the thesis's conditions pick one mode,
+condition parsing, output files and checkpoint safety."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from cnmp_cli import CnmpError, Observation, Predictor, load_demos
+from cnmp_cli.data.tasks import Obstacle2D
+from cnmp_cli.predict import parse_condition, parse_params, read_conditions
+
+
+@pytest.fixture(scope="module")
+def predictor(trained_run):
+    return Predictor.load(trained_run.run_dir)
+
+
+def test_prediction_conditioned_at_a_demo_start_passes_through_it(predictor, obstacle_file):
+    for demo in load_demos(obstacle_file).demos:
+        start = {name: demo.obs[name][0] for name in ("x", "y")}
+        pred = predictor.predict([Observation(0.0, start)], 100)
+        y_mean, y_std = pred.channel("y")
+        assert abs(y_mean[0, 0] - start["y"][0]) < 0.03, demo.name  # y spans 0.9
+        assert y_std[0, 0] < 0.05
+        truth = np.interp(pred.t, demo.phase(), demo.obs["y"][:, 0])
+        assert np.mean(np.abs(y_mean[:, 0] - truth)) < 0.04, demo.name
+
+
+@pytest.mark.parametrize("cond, side", [("t=0.2,x=0.2,y=-0.37", -1), ("t=1,x=1,y=0.13", 1)])
+def test_thesis_conditions_give_a_mean_that_avoids_the_obstacle_on_one_side(predictor, cond, side):
+    obs = parse_condition(cond, predictor.channels)
+    pred = predictor.predict([obs], 200)
+    xy = np.column_stack([pred.channel("x")[0], pred.channel("y")[0]])
+    assert Obstacle2D.clearance(xy) > 0
+    assert np.sign(np.interp(0.5, pred.t, xy[:, 1])) == side
+
+
+def test_conditions_parse_scalars_and_lists_and_refuse_what_is_not_valid(predictor):
+    obs = parse_condition("t=0.5, y=[0.25]", predictor.channels)
+    assert obs.t == 0.5 and obs.values["y"].tolist() == [0.25] and "x" not in obs.values
+    for bad, message in [
+        ("t=1.5,x=0", "outside [0, 1]"),
+        ("x=0", "exactly one t"),
+        ("t=0,z=1", "unknown channel 'z'"),
+        ("t=0,x=[1,2]", "x has 2 values, expected 1"),
+        ("t=0,x=abc", "not a number"),
+        ("t=0,x=nan", "finite"),
+        ("t=0", "names no channel"),
+    ]:
+        with pytest.raises(CnmpError, match=message.replace("[", r"\[").replace("]", r"\]")):
+            parse_condition(bad, predictor.channels)
+
+
+def test_params_need_every_param_channel():
+    from cnmp_cli import Channel
+
+    chans = [Channel("h_o", 1, "param"), Channel("h_w", 1, "param")]
+    assert parse_params("h_o=3,h_w=4", chans).tolist() == [3.0, 4.0]
+    with pytest.raises(CnmpError, match="missing h_w"):
+        parse_params("h_o=3", chans)
+
+
+def test_condition_file_rows_become_conditions(predictor, tmp_path):
+    path = tmp_path / "conds.csv"
+    path.write_text("t,x,y\n0,0,-0.2\n1,,0.1\n")
+    conds = read_conditions(path, predictor.channels)
+    assert [(c.t, sorted(c.values)) for c in conds] == [(0.0, ["x", "y"]), (1.0, ["y"])]
+    path.write_text("t,x,q\n0,0,1\n")
+    with pytest.raises(CnmpError, match="unknown column 'q'"):
+        read_conditions(path, predictor.channels)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".h5", ".npz"])
+def test_predictions_are_written_by_suffix_and_read_back(predictor, tmp_path, suffix):
+    pred = predictor.predict([Observation(0.0, {"y": np.array([0.1])})], 50)
+    path = pred.save(tmp_path / f"pred{suffix}")
+    if suffix == ".csv":
+        table = np.loadtxt(path, delimiter=",", skiprows=1)
+        mean = table[:, 1:3]
+        assert path.read_text().splitlines()[0] == "t,x_mean,y_mean,x_std,y_std"
+    elif suffix == ".h5":
+        with h5py.File(path) as f:
+            mean = f["mean"][()]
+            assert [c["name"] for c in json.loads(f.attrs["channels"])] == ["x", "y"]
+    else:
+        mean = np.load(path)["mean"]
+    np.testing.assert_allclose(mean, pred.mean, rtol=1e-6)
+    with pytest.raises(CnmpError, match="unknown suffix"):
+        pred.save(tmp_path / "pred.txt")
+
+
+def test_a_checkpoint_is_never_unpickled(trained_run, tmp_path):
+    import pickle
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run.run_dir, run)
+    (run / "model.safetensors").write_bytes(pickle.dumps({"weights": [1, 2, 3]}))
+    with pytest.raises(CnmpError, match="not a readable safetensors file"):
+        Predictor.load(run)
+
+
+def test_a_folder_without_a_model_is_refused(tmp_path):
+    with pytest.raises(CnmpError, match="no trained model here"):
+        Predictor.load(tmp_path)

@@ -1,0 +1,114 @@
+"""Training: it learns, it is reproducible, it resumes exactly, and its config is validated."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from cnmp_cli import CNMP, CnmpError, compose_config, load_demos, train
+from cnmp_cli.batching import DemoTensors
+from cnmp_cli.train import TrainingInterrupted, build_spec, validation_mae
+
+from .conftest import SMALL_TRAINING
+
+
+def small(obstacle_file, run_dir, *extra):
+    overrides = [f"task.dataset={obstacle_file}", f"run_dir={run_dir}", *SMALL_TRAINING, *extra]
+    cfg, raw = compose_config(overrides)
+    return cfg, raw, overrides
+
+
+def test_seeded_training_brings_validation_error_well_below_the_untrained_model(trained_run, obstacle_file):
+    cfg, _, _ = small(obstacle_file, "unused")
+    demos = load_demos(obstacle_file)
+    spec = build_spec(demos, cfg)
+    torch.manual_seed(cfg.trainer.seed)
+    untrained = validation_mae(CNMP(spec.config), DemoTensors(demos.split("valid"), spec), spec)
+    assert trained_run.best_val_mae < 0.2 * untrained
+    assert trained_run.best_val_mae < 0.02  # y spans about 0.9
+
+
+def test_run_folder_holds_config_overrides_metrics_and_both_checkpoints(trained_run):
+    run = trained_run.run_dir
+    for name in (
+        "config.yaml",
+        "overrides.yaml",
+        "metrics.csv",
+        "model.safetensors",
+        "model.json",
+        "last.safetensors",
+        "last.json",
+    ):
+        assert (run / name).is_file(), name
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [int(r["step"]) for r in rows] == list(range(250, 10001, 250))
+    assert min(float(r["val_mae"]) for r in rows) == pytest.approx(trained_run.best_val_mae, rel=1e-5)
+
+
+def test_same_seed_gives_the_same_model_on_cpu(obstacle_file, tmp_path):
+    a = train(*small(obstacle_file, tmp_path / "a", "trainer.steps=300"))
+    b = train(*small(obstacle_file, tmp_path / "b", "trainer.steps=300"))
+    wa, wb = load_file(a.run_dir / "last.safetensors"), load_file(b.run_dir / "last.safetensors")
+    assert wa.keys() == wb.keys()
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    c = train(*small(obstacle_file, tmp_path / "c", "trainer.steps=300", "trainer.seed=1"))
+    wc = load_file(c.run_dir / "last.safetensors")
+    assert not torch.equal(wa["model.encoder.0.weight"], wc["model.encoder.0.weight"])
+
+
+def test_interrupted_training_saves_its_step_and_resumes_exactly_where_it_stopped(obstacle_file, tmp_path):
+    full = train(*small(obstacle_file, tmp_path / "full", "trainer.steps=750"))
+
+    def ctrl_c_at_step_500(step, steps, loss, val):
+        if step == 500:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(TrainingInterrupted) as stopped:
+        train(*small(obstacle_file, tmp_path / "half", "trainer.steps=750"), on_progress=ctrl_c_at_step_500)
+    half_dir = stopped.value.run_dir
+    assert stopped.value.step == 500
+    assert f"trainer.resume={half_dir}" in str(stopped.value)
+    assert json.loads((half_dir / "last.json").read_text())["info"]["step"] == 500
+
+    resumed = train(*small(obstacle_file, tmp_path / "unused", f"trainer.resume={half_dir}"))
+    assert resumed.run_dir == half_dir
+    wf, wr = load_file(full.run_dir / "last.safetensors"), load_file(half_dir / "last.safetensors")
+    assert all(torch.equal(wf[k], wr[k]) for k in wf)
+
+    def rows(run):
+        return [(r["step"], r["val_mae"]) for r in csv.DictReader((run / "metrics.csv").open())]
+
+    assert rows(full.run_dir) == rows(half_dir)
+
+
+def test_resume_of_a_folder_that_is_no_run_is_refused(obstacle_file, tmp_path):
+    with pytest.raises(CnmpError, match="expected a run folder"):
+        train(*small(obstacle_file, tmp_path, f"trainer.resume={tmp_path}"))
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        (["model.hiden=3"], "model.hiden"),
+        (["trainer.lr=-1"], "trainer.lr=-1: Input should be greater than 0"),
+        (["trainer.device=tpu"], "trainer.device='tpu'"),
+        (["task=nosuchtask"], "nosuchtask"),
+        (["+trainer.extra=1"], "unknown key 'trainer.extra', expected one of trainer.steps"),
+    ],
+)
+def test_a_bad_config_key_or_value_is_named_with_what_is_allowed(override, message):
+    with pytest.raises(CnmpError) as err:
+        compose_config(override)
+    assert message in str(err.value)
+
+
+def test_dataset_of_another_task_is_refused(obstacle_file, tmp_path):
+    cfg, raw, overrides = small(obstacle_file, tmp_path, "task.name=rooms")
+    with pytest.raises(CnmpError, match="recorded for task 'obstacle2d', but task.name is 'rooms'"):
+        train(cfg, raw, overrides)
