@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Literal
 
@@ -96,7 +97,7 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
             cfg = compose(config_name="config", overrides=list(overrides))
         raw = OmegaConf.to_container(cfg, resolve=True)
     except (HydraException, OmegaConfBaseException) as exc:
-        raise CnmpError(f"config: {_first_line(exc)}; allowed groups and keys are in {config_dir}") from exc
+        raise CnmpError(f"config: {_explain(exc, config_dir)}") from exc
     return _validate(raw, "config"), raw  # type: ignore[arg-type]
 
 
@@ -110,6 +111,24 @@ def merge_overrides(raw: dict, overrides: list[str], where: str) -> tuple[Config
         raise CnmpError(f"{where}: {_first_line(exc)}") from exc
     plain = OmegaConf.to_container(merged, resolve=True)
     return _validate(plain, where), plain  # type: ignore[arg-type]
+
+
+def _explain(exc: Exception, config_dir: Path) -> str:
+    """Hydra's complaint, with what is allowed instead."""
+    text = _first_line(exc)
+    if match := re.search(r"Could not override '([^']+)'", text):
+        key = match.group(1)
+        section = key.rsplit(".", 1)[0] if "." in key else ""
+        try:
+            allowed = ", ".join(_allowed_keys(section))
+        except (KeyError, AttributeError):
+            allowed = ", ".join(Config.model_fields)
+        return f"unknown key {key!r}, expected one of {allowed}"
+    if match := re.search(r"Could not find '([^'/]+)/([^']+)'", text):
+        group = match.group(1)
+        options = sorted(p.stem for p in (config_dir / group).glob("*.yaml"))
+        return f"{group}={match.group(2)} does not exist, expected one of {', '.join(options)}"
+    return f"{text} (groups and keys are in {config_dir})"
 
 
 def _first_line(exc: Exception) -> str:

@@ -95,7 +95,8 @@ def test_resume_of_a_folder_that_is_no_run_is_refused(obstacle_file, tmp_path):
 @pytest.mark.parametrize(
     "override, message",
     [
-        (["model.hiden=3"], "model.hiden"),
+        (["model.hiden=3"], "unknown key 'model.hiden', expected one of model.hidden"),
+        (["task=nosuch"], "task=nosuch does not exist, expected one of obstacle2d"),
         (["trainer.lr=-1"], "trainer.lr=-1: Input should be greater than 0"),
         (["trainer.device=tpu"], "trainer.device='tpu'"),
         (["task=nosuchtask"], "nosuchtask"),
