@@ -47,7 +47,9 @@ def _task_args(items: list[str]) -> dict:
 
 @app.command()
 def record(
-    task: str = typer.Argument(..., help="task name: obstacle2d, tanh-blend, rooms"),
+    task: str = typer.Argument(
+        ..., help="obstacle2d, tanh-blend, rooms, ur10-pick-place, ur10-containers, ur10-visual"
+    ),
     n_demos: int | None = typer.Option(
         None, "--n-demos", min=1, help="training demos (task default if unset)"
     ),
@@ -57,6 +59,7 @@ def record(
     out: Path | None = typer.Option(None, "--out", help="HDF5 file (default datasets/<task>.h5)"),
     arg: list[str] = typer.Option([], "--arg", help="generator argument KEY=VALUE, repeatable"),
     commit_every: float = typer.Option(1.0, "--commit-every", min=0, help="seconds between commits to disk"),
+    render: Path | None = typer.Option(None, "--render", help="write a GIF of the first demo (ur10-* tasks)"),
 ) -> None:
     """Record demonstrations of a task into an HDF5 file (an interrupted run resumes when repeated)."""
     from cnmp_cli.record import record as record_demos
@@ -69,13 +72,19 @@ def record(
             progress.update(bar, completed=done, total=total)
 
         try:
-            path = record_demos(
-                task, out, n_demos, n_valid, steps, seed, _task_args(arg), on_demo, commit_every
+            report = record_demos(
+                task, out, n_demos, n_valid, steps, seed, _task_args(arg), on_demo, commit_every, render
             )
         except KeyboardInterrupt:
             err_console.print(f"interrupted; {out} holds the complete demos; run the same command to resume")
             raise typer.Exit(130) from None
-    console.print(f"wrote [bold]{path}[/bold]")
+    rate = report.recorded / report.seconds if report.seconds > 0 else 0.0
+    console.print(
+        f"wrote [bold]{report.path}[/bold]: {report.recorded} demos in {report.seconds:.1f} s "
+        f"({rate:.2f} demos/s); expert succeeded {report.successes}/{report.attempts} before retries"
+    )
+    if report.render:
+        console.print(f"wrote [bold]{report.render}[/bold]")
 
 
 @app.command()
@@ -161,7 +170,7 @@ def predict(
 ) -> None:
     """Condition a trained CNMP on any subset of channels and predict the whole trajectory."""
     from cnmp_cli.data.format import load_demos
-    from cnmp_cli.data.tasks import TASKS, get_task
+    from cnmp_cli.data.tasks import get_task, task_names
     from cnmp_cli.predict import Predictor, parse_condition, parse_params, read_conditions
 
     predictor = Predictor.load(run)
@@ -213,7 +222,7 @@ def predict(
         from cnmp_cli.plot import plot_predictions
 
         gray = demos.split("train") if demos is not None else []
-        task = get_task(spec.task) if spec.task in TASKS else None
+        task = get_task(spec.task) if spec.task in task_names() else None
         plot_predictions(
             plot,
             [prediction],

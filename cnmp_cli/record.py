@@ -3,13 +3,28 @@
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from cnmp_cli.data.format import DemoWriter
 from cnmp_cli.data.tasks import get_task
+from cnmp_cli.errors import CnmpError
+
+
+@dataclass
+class RecordReport:
+    """What a recording did: the file, demos written now, expert attempts and successes, wall time."""
+
+    path: Path
+    recorded: int
+    attempts: int
+    successes: int
+    seconds: float
+    render: Path | None = None
 
 
 def record(
@@ -22,14 +37,20 @@ def record(
     task_args: dict | None = None,
     on_demo: Callable[[int, int], None] | None = None,
     commit_every_s: float = 1.0,
-) -> Path:
+    render: str | os.PathLike | None = None,
+) -> RecordReport:
     """Record ``n_demos`` training and ``n_valid`` validation demos of ``task_name`` into ``out``.
 
     Demo ``i`` is drawn from a generator seeded by ``(seed, i)``, so an interrupted recording resumes
     where it stopped (same arguments, same file) and gives the file an uninterrupted run would.
     ``on_demo(done, total)`` is called after each demo; complete demos reach the disk at least every
-    ``commit_every_s`` seconds (0: after every demo).
+    ``commit_every_s`` seconds (0: after every demo). ``render`` writes a GIF of the first demo recorded
+    now (simulated tasks).
     """
+    if n_demos is not None and n_demos < 1:
+        raise CnmpError(f"--n-demos {n_demos}: expected at least 1")
+    if steps is not None and steps < 2:
+        raise CnmpError(f"--steps {steps}: expected at least 2")
     task = get_task(task_name, **(task_args or {}))
     n_demos = task.default_n_demos if n_demos is None else n_demos
     n_valid = task.default_n_valid if n_valid is None else n_valid
@@ -43,14 +64,30 @@ def record(
         "steps": steps,
         "seed": seed,
     }
+    start = time.perf_counter()
+    rendered = None
     try:
         with DemoWriter(out, task.channels, settings, commit_every_s=commit_every_s) as writer:
-            for index in range(writer.count, total):
+            first = writer.count
+            if render is not None and first < total:
+                task.start_render()
+            for index in range(first, total):
                 split = "train" if index < n_demos else "valid"
                 rng = np.random.default_rng([seed, index])
                 writer.append(task.make_demo(index, n_demos, steps, rng, split), split)
+                if render is not None and index == first:
+                    rendered = task.save_render(Path(render))
                 if on_demo:
                     on_demo(index + 1, total)
     finally:
         task.close()
-    return Path(out)
+    recorded = total - first
+    attempts = getattr(task, "attempts", recorded)
+    return RecordReport(
+        Path(out),
+        recorded,
+        attempts,
+        getattr(task, "successes", recorded),
+        time.perf_counter() - start,
+        rendered,
+    )

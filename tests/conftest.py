@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 @pytest.fixture(scope="session")
 def obstacle_file(tmp_path_factory) -> Path:
-    return record("obstacle2d", tmp_path_factory.mktemp("data") / "obstacle2d.h5", seed=0)
+    return record("obstacle2d", tmp_path_factory.mktemp("data") / "obstacle2d.h5", seed=0).path
 
 
 # the default model and optimizer, validated and checkpointed often

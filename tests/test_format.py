@@ -186,8 +186,8 @@ def test_killed_recording_leaves_complete_demos_and_resumes_to_the_same_file(tmp
     assert all(d.num_samples == 20 for d in partial.demos)
     assert partial.masks["train"] == [d.name for d in partial.demos]
 
-    resumed = load_demos(record("rooms", path, **settings))
-    clean = load_demos(record("rooms", tmp_path / "clean.h5", **settings))
+    resumed = load_demos(record("rooms", path, **settings).path)
+    clean = load_demos(record("rooms", tmp_path / "clean.h5", **settings).path)
     assert len(resumed.demos) == len(clean.demos) == 1000
     for a, b in zip(resumed.demos, clean.demos, strict=True):
         np.testing.assert_array_equal(a.obs["y"], b.obs["y"])
@@ -195,12 +195,12 @@ def test_killed_recording_leaves_complete_demos_and_resumes_to_the_same_file(tmp
 
 
 def test_resumed_recording_equals_an_uninterrupted_one(tmp_path):
-    full = load_demos(record("obstacle2d", tmp_path / "full.h5", n_demos=6, n_valid=2, seed=3))
+    full = load_demos(record("obstacle2d", tmp_path / "full.h5", n_demos=6, n_valid=2, seed=3).path)
     part = tmp_path / "part.h5"
     with DemoWriter(part, full.channels, full.task) as w:  # as if killed after three demos
         for d in full.demos[:3]:
             w.append(Demo("", d.t, d.obs), "train")
-    resumed = load_demos(record("obstacle2d", part, n_demos=6, n_valid=2, seed=3))
+    resumed = load_demos(record("obstacle2d", part, n_demos=6, n_valid=2, seed=3).path)
     assert resumed.masks == full.masks
     for a, b in zip(full.demos, resumed.demos, strict=True):
         np.testing.assert_array_equal(a.obs["y"], b.obs["y"])

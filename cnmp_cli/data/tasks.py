@@ -6,6 +6,7 @@ here in the same way, so ``cnmp record`` and the plots treat every task alike.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -48,6 +49,13 @@ class Task:
     def close(self) -> None:
         """Release whatever the generator holds (a simulator); nothing by default."""
 
+    def start_render(self) -> None:
+        """Capture the next demo for ``save_render`` (simulated tasks only)."""
+        raise CnmpError(f"task {self.name}: --render needs a simulated (ur10-*) task")
+
+    def save_render(self, path: Path) -> Path:
+        raise NotImplementedError
+
 
 TASKS: dict[str, type[Task]] = {}
 
@@ -57,9 +65,16 @@ def register(cls: type[Task]) -> type[Task]:
     return cls
 
 
+def task_names() -> list[str]:
+    """Every registered task, the PyBullet ones included."""
+    import cnmp_cli.sim.tasks  # noqa: F401  (registers the robot tasks)
+
+    return sorted(TASKS)
+
+
 def get_task(name: str, **kwargs) -> Task:
     """The registered task ``name``, built with the generator arguments ``kwargs``."""
-    if name not in TASKS:
+    if name not in task_names():
         raise CnmpError(f"unknown task {name!r}, expected one of {', '.join(sorted(TASKS))}")
     return TASKS[name](**kwargs)
 
@@ -190,34 +205,34 @@ class Rooms(Task):
             mask |= (xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1)
         return (mask * 255).astype(np.uint8)
 
-    def make_demo(self, index, n_train, steps, rng, split):
-        phase = np.linspace(0.0, 1.0, steps)
+    @classmethod
+    def room_and_path(cls, rng: np.random.Generator, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A random room (6,) and a heuristic path (N, 2) across it at ``phase`` (N,), clear of both walls."""
         while True:
             wa, wb = rng.uniform(0.08, 0.2, size=2)
             ha, hb = rng.uniform(0.25, 0.55, size=2)
-            xa = rng.uniform(0.25, 0.75)
-            xb = rng.uniform(0.25, 0.75)
+            xa, xb = rng.uniform(0.25, 0.75, size=2)
             if abs(xa - xb) < (wa + wb) / 2 + 0.2:
                 continue
             room = np.array([xa, wa, ha, xb, wb, hb])
             y_start, y_end = rng.uniform(0.1, 0.9, size=2)
-            gaps = [(xa, wa, (ha + 1.0) / 2), (xb, wb, (1.0 - hb) / 2)]
             knots_x, knots_y = [0.0], [y_start]
-            for xc, w, y_pass in sorted(gaps):
-                knots_x += [xc - w / 2 - self.MARGIN, xc + w / 2 + self.MARGIN]
+            for xc, w, y_pass in sorted([(xa, wa, (ha + 1.0) / 2), (xb, wb, (1.0 - hb) / 2)]):
+                knots_x += [xc - w / 2 - cls.MARGIN, xc + w / 2 + cls.MARGIN]
                 knots_y += [y_pass, y_pass]
-            knots_x.append(1.0)
-            knots_y.append(y_end)
-            x = phase
-            segment = np.clip(np.searchsorted(knots_x, x, side="right") - 1, 0, len(knots_x) - 2)
-            x0, x1 = np.array(knots_x)[segment], np.array(knots_x)[segment + 1]
-            y0, y1 = np.array(knots_y)[segment], np.array(knots_y)[segment + 1]
-            y = y0 + (y1 - y0) * min_jerk((x - x0) / (x1 - x0))
-            xy = np.stack([x, y], axis=1)
-            if self.clearance(xy, room) >= 0.02:
-                break
+            knots_x, knots_y = np.array(knots_x + [1.0]), np.array(knots_y + [y_end])
+            segment = np.clip(np.searchsorted(knots_x, phase, side="right") - 1, 0, len(knots_x) - 2)
+            x0, x1 = knots_x[segment], knots_x[segment + 1]
+            y0, y1 = knots_y[segment], knots_y[segment + 1]
+            xy = np.stack([phase, y0 + (y1 - y0) * min_jerk((phase - x0) / (x1 - x0))], axis=1)
+            if cls.clearance(xy, room) >= 0.02:
+                return room, xy
+
+    def make_demo(self, index, n_train, steps, rng, split):
+        phase = np.linspace(0.0, 1.0, steps)
+        room, xy = self.room_and_path(rng, phase)
         image = np.repeat(self.render(room)[None], steps, axis=0)
-        return Demo("", phase * self.DURATION_S, {"x": x[:, None], "y": y[:, None], "image": image})
+        return Demo("", phase * self.DURATION_S, {"x": xy[:, :1], "y": xy[:, 1:], "image": image})
 
     def draw(self, ax, demo=None):
         if demo is not None:

@@ -1,0 +1,363 @@
+"""The thesis's robot tasks on the simulated UR10: pick-and-place over a wall (§7.4), containers sorted by
+shape and weight (§7.5) and visual obstacle avoidance (§7.3). Each demo is a scripted expert executed
+physically; it is kept only if the simulation shows the task achieved, else retried with a new draw."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from cnmp_cli.data.format import Channel, Demo
+from cnmp_cli.data.tasks import Rooms, Task, register
+from cnmp_cli.errors import CnmpError
+from cnmp_cli.sim.expert import CONTROL_HZ, Recording, move, move_through, settle
+from cnmp_cli.sim.world import FINGER_OPEN, TABLE_TOP, Body, World
+
+RENDER_SIZE = (200, 150)
+
+
+class RobotTask(Task):
+    """A task in the PyBullet world. ``attempts`` and ``successes`` count expert runs before retries."""
+
+    max_retries: ClassVar[int] = 5
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self._world: World | None = None
+        self.attempts = 0
+        self.successes = 0
+        self.frames: list[np.ndarray] | None = None
+
+    @property
+    def world(self) -> World:
+        if self._world is None:
+            self._world = World()
+        return self._world
+
+    def close(self) -> None:
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+
+    def make_demo(self, index, n_train, steps, rng, split):
+        for _ in range(self.max_retries):
+            self.world.clear()
+            recording = Recording(hooks=[self._capture] if self.frames is not None else [])
+            self.attempts += 1
+            demo = self.run_expert(index, split, rng, recording)
+            if demo is not None:
+                self.successes += 1
+                return demo
+            if self.frames is not None:
+                self.frames.clear()
+        raise CnmpError(
+            f"task {self.name}: the scripted expert failed {self.max_retries} times on demo {index}"
+        )
+
+    def run_expert(self, index: int, split: str, rng: np.random.Generator, rec: Recording) -> Demo | None:
+        """Run the expert once; the demo if the simulation shows success, else None."""
+        raise NotImplementedError
+
+    # --- rendering ---------------------------------------------------------------------------------------
+    def start_render(self) -> None:
+        """Capture frames of the next demo for ``save_render``."""
+        self.frames = []
+
+    def _capture(self, world: World, tick: int) -> None:
+        if tick % 2 == 0:
+            self.frames.append(world.perspective_image(*RENDER_SIZE))
+
+    def save_render(self, path: Path) -> Path:
+        from PIL import Image
+
+        if not self.frames:
+            raise CnmpError(f"--render {path}: no frames were captured")
+        images = [Image.fromarray(f) for f in self.frames]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        images[0].save(path, save_all=True, append_images=images[1:], duration=int(2000 / CONTROL_HZ), loop=0)
+        self.frames = None
+        return path
+
+
+def _demo(rec: Recording, obs: dict[str, np.ndarray], params=None) -> Demo:
+    arrays = rec.arrays()
+    return Demo(
+        "",
+        arrays["t"],
+        {k: np.asarray(v, dtype=np.float32) for k, v in obs.items()},
+        params=None if params is None else np.asarray(params, dtype=np.float32),
+        actions=arrays["actions"].astype(np.float32),
+    )
+
+
+@register
+class PickPlace(RobotTask):
+    """§7.4: pick an object of height level h_o and carry it in an arc over a wall of height level h_w.
+
+    Object height 0.04 + 0.02 h_o m (a 5 cm square box), wall height 0.05 h_w m; gamma = (h_o, h_w).
+    SM: the six joint angles and the two finger positions.
+    """
+
+    name = "ur10-pick-place"
+    description = "UR10 pick-and-place over a wall, heights as task parameters (thesis §7.4)"
+    channels = [
+        Channel("joints", 6, "motor"),
+        Channel("fingers", 2, "motor"),
+        Channel("h_o", 1, "param"),
+        Channel("h_w", 1, "param"),
+    ]
+    default_n_demos = 8
+    default_n_valid = 1
+    default_steps = 0  # set by the expert's timing
+    PICK = np.array([0.62, 0.32])
+    PLACE = np.array([0.62, -0.32])
+    WALL = (0.04, 0.5)  # thickness along y, length along x (m)
+    TRAIN_SETTINGS = [[o, w] for o in (2, 6) for w in (2, 4, 6, 8)]
+    VALID_SETTINGS = [[4, 5]]
+
+    @classmethod
+    def arguments(cls):
+        return {"settings": cls.TRAIN_SETTINGS, "valid_settings": cls.VALID_SETTINGS}
+
+    @staticmethod
+    def object_height(h_o: float) -> float:
+        return 0.04 + 0.02 * h_o
+
+    @staticmethod
+    def wall_height(h_w: float) -> float:
+        return 0.05 * h_w
+
+    def setting(self, index: int, split: str, n_train: int) -> tuple[float, float]:
+        key = "settings" if split == "train" else "valid_settings"
+        settings = self.kwargs.get(key, self.arguments()[key])
+        i = index if split == "train" else index - n_train
+        h_o, h_w = settings[i % len(settings)]
+        return float(h_o), float(h_w)
+
+    def build_scene(self, h_o: float, h_w: float) -> tuple[Body, Body]:
+        w = self.world
+        height = self.object_height(h_o)
+        wall_h = self.wall_height(h_w)
+        wall = w.add_box(
+            (self.WALL[1], self.WALL[0], wall_h),
+            0.0,
+            (self.PICK[0], 0.0, TABLE_TOP + wall_h / 2),
+            color=(0.55, 0.55, 0.6, 1),
+        )
+        obj = w.add_box(
+            (0.05, 0.05, height), 0.3, (*self.PICK, TABLE_TOP + height / 2), color=(0.1, 0.6, 0.2, 1)
+        )
+        w.step(20)
+        return obj, wall
+
+    def make_demo(self, index, n_train, steps, rng, split):
+        self._setting = self.setting(index, split, n_train)
+        return super().make_demo(index, n_train, steps, rng, split)
+
+    def run_expert(self, index, split, rng, rec):
+        w = self.world
+        h_o, h_w = self._setting
+        obj, wall = self.build_scene(h_o, h_w)
+        rec.watch.append(wall.id)
+        height, wall_h = self.object_height(h_o), self.wall_height(h_w)
+        grasp_z = TABLE_TOP + height - 0.025  # fingertips around the top 4 cm of the object
+        carry_z = TABLE_TOP + wall_h + 0.06 + (grasp_z - TABLE_TOP)  # object bottom 6 cm above the wall
+        lift_z = grasp_z + 0.08
+        settle(w, rec, 0.3)
+        q_above = w.ik([*self.PICK, lift_z])
+        move(w, q_above, rec)
+        move(w, w.ik([*self.PICK, grasp_z], rest=q_above), rec)
+        move(w, w.q_command.copy(), rec, 0.6, fingers=0.0, hold_for=obj)
+        if w.held is not obj:
+            return None
+        # an arc over the wall: lift, apex above the wall, down to above the place position
+        arc = []
+        for s in np.linspace(0, 1, 25):
+            xy = self.PICK + (self.PLACE - self.PICK) * s
+            z = lift_z + (carry_z - lift_z) * math.sin(math.pi * s) if carry_z > lift_z else lift_z
+            arc.append(w.ik([*xy, z], rest=arc[-1] if arc else q_above))
+        move_through(w, np.array(arc[1:]), rec)
+        q_place = w.ik([*self.PLACE, grasp_z + 0.004], rest=arc[-1])
+        move(w, q_place, rec)
+        w.release()
+        move(w, q_place, rec, 0.5, fingers=FINGER_OPEN)
+        move(w, arc[-1], rec)
+        settle(w, rec, 0.3)
+        pos, _ = w.pose(obj)
+        touched_wall = rec.contacts.get(wall.id, False)
+        if touched_wall or not w.upright(obj) or np.linalg.norm(pos[:2] - self.PLACE) > 0.03:
+            return None
+        arrays = rec.arrays()
+        return _demo(rec, {"joints": arrays["joints"], "fingers": arrays["fingers"]}, [h_o, h_w])
+
+
+@register
+class Containers(RobotTask):
+    """§7.5: a cube or a cylinder, light or heavy, picked at the table centre and placed at one of four
+    targets chosen by (shape, weight category). Neither is given to the model: the fingers close to a
+    different width on each shape and the F/T sensor feels the weight.
+
+    SM: gripper position (3), finger positions (2), F/T (6).
+    """
+
+    name = "ur10-containers"
+    description = "UR10 sorts containers by shape and weight, sensed through fingers and F/T (thesis §7.5)"
+    channels = [Channel("tcp", 3, "motor"), Channel("fingers", 2, "motor"), Channel("wrench", 6, "sensor")]
+    default_n_demos = 20
+    default_n_valid = 4
+    default_steps = 0
+    CENTER = np.array([0.7, 0.0])
+    TARGETS = {
+        ("cube", "light"): (0.5, 0.4),
+        ("cube", "heavy"): (0.5, -0.4),
+        ("cylinder", "light"): (0.9, 0.4),
+        ("cylinder", "heavy"): (0.9, -0.4),
+    }
+    WEIGHTS = {"light": (0.3, 0.4, 0.5, 0.6, 0.7), "heavy": (1.5, 1.7, 1.9, 2.1, 2.3)}
+    HEIGHT = 0.1
+    CARRY_Z = 0.3
+
+    @classmethod
+    def category(cls, mass: float) -> str:
+        return "light" if mass < 1.1 else "heavy"
+
+    def container(self, index: int, split: str, rng) -> tuple[str, float]:
+        """(shape, mass): the 20 training demos are 2 shapes x 2 categories x 5 weights; others are drawn."""
+        if split == "train":
+            shape = ("cube", "cylinder")[index % 2]
+            category = ("light", "heavy")[(index // 2) % 2]
+            return shape, self.WEIGHTS[category][(index // 4) % 5]
+        shape = ("cube", "cylinder")[int(rng.integers(2))]
+        category = ("light", "heavy")[int(rng.integers(2))]
+        low, high = min(self.WEIGHTS[category]), max(self.WEIGHTS[category])
+        return shape, float(rng.uniform(low, high))
+
+    def add_container(self, shape: str, mass: float) -> Body:
+        z = TABLE_TOP + self.HEIGHT / 2
+        if shape == "cube":
+            return self.world.add_box(
+                (0.06, 0.06, self.HEIGHT), mass, (*self.CENTER, z), color=(0.85, 0.5, 0.1, 1)
+            )
+        return self.world.add_cylinder(0.02, self.HEIGHT, mass, (*self.CENTER, z), color=(0.2, 0.4, 0.85, 1))
+
+    def make_demo(self, index, n_train, steps, rng, split):
+        self._container = self.container(index, split, rng)
+        return super().make_demo(index, n_train, steps, rng, split)
+
+    def run_expert(self, index, split, rng, rec):
+        w = self.world
+        shape, mass = self._container
+        obj = self.add_container(shape, mass)
+        w.step(20)
+        target = np.array(self.TARGETS[(shape, self.category(mass))])
+        grasp_z = TABLE_TOP + self.HEIGHT - 0.03
+        settle(w, rec, 0.3)
+        q_above = w.ik([*self.CENTER, self.CARRY_Z])
+        move(w, q_above, rec)
+        move(w, w.ik([*self.CENTER, grasp_z], rest=q_above), rec)
+        move(w, w.q_command.copy(), rec, 0.6, fingers=0.0, hold_for=obj)
+        if w.held is not obj:
+            return None
+        move(w, q_above, rec)
+        q_target_above = w.ik([*target, self.CARRY_Z], rest=q_above)
+        move(w, q_target_above, rec)
+        q_place = w.ik([*target, grasp_z + 0.004], rest=q_target_above)
+        move(w, q_place, rec)
+        w.release()
+        move(w, q_place, rec, 0.5, fingers=FINGER_OPEN)
+        move(w, q_target_above, rec)
+        pos, _ = w.pose(obj)
+        if not w.upright(obj) or np.linalg.norm(pos[:2] - target) > 0.03:
+            return None
+        arrays = rec.arrays()
+        return _demo(rec, {"tcp": arrays["tcp"], "fingers": arrays["fingers"], "wrench": arrays["wrench"]})
+
+
+@register
+class Visual(RobotTask):
+    """§7.3: carry an object across the table from the left to the right, between two red obstacles whose
+    positions and sizes vary per demo (the rooms heuristic on the table); a fixed top-down camera sees them.
+
+    SM: the gripper position (3) and the top-down image (per demo; per step with ``image_every_step``).
+    """
+
+    name = "ur10-visual"
+    description = "UR10 carries an object between two red obstacles seen by a top-down camera (thesis §7.3)"
+    IMAGE = 32
+    channels = [Channel("tcp", 3, "motor"), Channel("image", IMAGE * IMAGE * 3, "image", (IMAGE, IMAGE, 3))]
+    default_n_demos = 500
+    default_n_valid = 20
+    default_steps = 60
+    REGION_X = (0.45, 1.05)  # the room's width across the path (room v axis)
+    REGION_Y = (0.45, -0.45)  # the path runs from +y to -y (room u axis)
+    CARRY_Z = 0.135  # the fingertips clear the obstacles, the carried object does not
+    OBSTACLE_HEIGHT = 0.1
+
+    @classmethod
+    def arguments(cls):
+        return {"image_every_step": False}
+
+    def to_table(self, uv: np.ndarray) -> np.ndarray:
+        """Room coordinates (N, 2) in [0, 1]^2 -> table (x, y) (N, 2)."""
+        y = self.REGION_Y[0] + (self.REGION_Y[1] - self.REGION_Y[0]) * uv[:, 0]
+        x = self.REGION_X[0] + (self.REGION_X[1] - self.REGION_X[0]) * uv[:, 1]
+        return np.stack([x, y], axis=1)
+
+    def add_obstacles(self, room: np.ndarray) -> list[Body]:
+        bodies = []
+        for u0, u1, v0, v1 in Rooms.walls(room):
+            corners = self.to_table(np.array([[u0, v0], [u1, v1]]))
+            center = corners.mean(axis=0)
+            size = np.abs(corners[1] - corners[0])
+            bodies.append(
+                self.world.add_box(
+                    (*size, self.OBSTACLE_HEIGHT),
+                    0.0,
+                    (*center, TABLE_TOP + self.OBSTACLE_HEIGHT / 2),
+                    color=(0.9, 0.1, 0.1, 1),
+                )
+            )
+        return bodies
+
+    def camera(self) -> np.ndarray:
+        center = (np.mean(self.REGION_X), np.mean(self.REGION_Y))
+        return self.world.top_down_image(self.IMAGE, center, extent=1.0)
+
+    def run_expert(self, index, split, rng, rec):
+        w = self.world
+        steps = 60
+        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, steps))
+        path = self.to_table(uv)
+        obstacles = self.add_obstacles(room)
+        rec.watch += [b.id for b in obstacles]
+        start = path[0]
+        obj = w.add_box((0.04, 0.04, 0.06), 0.2, (*start, TABLE_TOP + 0.03), color=(0.1, 0.6, 0.2, 1))
+        w.step(20)
+        image = self.camera()
+        per_step: list[np.ndarray] = []
+        if self.kwargs.get("image_every_step"):
+            rec.hooks.append(lambda world, tick: per_step.append(self.camera()))
+        q_start = w.ik([*start, TABLE_TOP + 0.035])
+        w.reset_arm(q_start)
+        move(w, q_start, rec, 0.5, fingers=0.0, hold_for=obj)
+        if w.held is not obj:
+            return None
+        q = w.ik([*start, self.CARRY_Z], rest=q_start)
+        move(w, q, rec, 0.6)
+        waypoints = []
+        for xy in path[1:]:
+            q = w.ik([*xy, self.CARRY_Z], rest=q)
+            waypoints.append(q)
+        move_through(w, np.array(waypoints), rec)
+        move(w, w.ik([*path[-1], TABLE_TOP + 0.035], rest=q), rec, 0.6)
+        w.release()
+        settle(w, rec, 0.3)
+        pos, _ = w.pose(obj)
+        if any(rec.contacts.get(b.id, False) for b in obstacles) or np.linalg.norm(pos[:2] - path[-1]) > 0.03:
+            return None
+        arrays = rec.arrays()
+        images = np.stack(per_step) if per_step else np.repeat(image[None], len(arrays["t"]), axis=0)
+        return _demo(rec, {"tcp": arrays["tcp"], "image": images})

@@ -1,0 +1,442 @@
+"""A headless PyBullet world: a table, the UR10 with a two-finger gripper and a wrist F/T sensor.
+
+The UR10 comes from the ``example-robot-data`` package (found through ``importlib.metadata``, never
+downloaded). The gripper is a small URDF of our own joined to the UR10's ``ee_link`` (the flange, UR's
+``tool0`` position) by the fixed joint ``ft_sensor_joint``, whose PyBullet force/torque sensor is the wrist
+F/T sensor. Units: metres, radians, seconds, newtons.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import math
+import tempfile
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pybullet_data
+
+from cnmp_cli.errors import CnmpError
+from cnmp_cli.sim import pybullet as p
+
+ARM_JOINTS = [
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
+]
+FINGER_JOINTS = ["finger_left_joint", "finger_right_joint"]
+# UR10 (CB3) speed limits: 120 deg/s for base and shoulder, 180 deg/s for the others
+ARM_SPEED_LIMITS = np.radians([120, 120, 180, 180, 180, 180])
+ARM_EFFORTS = [330.0, 330.0, 150.0, 54.0, 54.0, 54.0]  # N m, from the URDF
+# joint angles with the tool pointing down over the table, in front of the robot
+HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
+TABLE_TOP = 0.0
+FINGER_OPEN = 0.045  # each finger's travel from the centre, m
+PHYSICS_HZ = 240
+
+GRIPPER_URDF = """
+  <link name="gripper_base">
+    <inertial><origin xyz="0.03 0 0"/><mass value="0.6"/>
+      <inertia ixx="0.0008" ixy="0" ixz="0" iyy="0.0008" iyz="0" izz="0.0008"/></inertial>
+    <visual><origin xyz="0.03 0 0"/><geometry><box size="0.06 0.14 0.05"/></geometry>
+      <material name="gripper_grey"><color rgba="0.25 0.25 0.28 1"/></material></visual>
+    <collision><origin xyz="0.03 0 0"/><geometry><box size="0.06 0.14 0.05"/></geometry></collision>
+  </link>
+  <joint name="ft_sensor_joint" type="fixed">
+    <parent link="ee_link"/><child link="gripper_base"/><origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
+  {fingers}
+  <link name="tcp"><inertial><mass value="0"/>
+    <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>
+  <joint name="tcp_joint" type="fixed">
+    <parent link="gripper_base"/><child link="tcp"/><origin xyz="0.13 0 0"/>
+  </joint>
+"""
+FINGER_URDF = """
+  <link name="finger_{side}">
+    <inertial><origin xyz="0.05 0 0"/><mass value="0.08"/>
+      <inertia ixx="0.00005" ixy="0" ixz="0" iyy="0.00005" iyz="0" izz="0.00005"/></inertial>
+    <visual><origin xyz="0.1 {off} 0"/><geometry><box size="0.08 0.012 0.03"/></geometry>
+      <material name="finger_{side}_grey"><color rgba="0.6 0.6 0.62 1"/></material></visual>
+    <collision><origin xyz="0.1 {off} 0"/><geometry><box size="0.08 0.012 0.03"/></geometry></collision>
+  </link>
+  <joint name="finger_{side}_joint" type="prismatic">
+    <parent link="gripper_base"/><child link="finger_{side}"/><origin xyz="0 0 0"/>
+    <axis xyz="0 {sign} 0"/><limit lower="0" upper="{travel}" effort="200" velocity="0.3"/>
+  </joint>
+"""
+
+
+@cache
+def ur10_share_dir() -> Path:
+    """The ``share`` folder of the installed ``example-robot-data`` wheel (holds ur_description/)."""
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as exc:
+        raise CnmpError("the UR10 model needs the package example-robot-data (pip install -e .)") from exc
+    for f in dist.files or []:
+        if str(f).endswith("ur_description/urdf/ur10_robot.urdf"):
+            urdf = Path(dist.locate_file(f))
+            return urdf.parents[4]  # share/ above example-robot-data/robots/ur_description/urdf/
+    raise CnmpError("example-robot-data has no ur_description/urdf/ur10_robot.urdf")
+
+
+@cache
+def robot_urdf() -> Path:
+    """The UR10 URDF with our gripper appended, written once per process to a temporary folder."""
+    share = ur10_share_dir()
+    text = (share / "example-robot-data/robots/ur_description/urdf/ur10_robot.urdf").read_text()
+    text = text.replace("package://", f"{share}/")  # meshes by absolute path: the URDF is written elsewhere
+    fingers = "".join(
+        FINGER_URDF.format(side=side, sign=sign, off=0.006 * sign, travel=FINGER_OPEN)
+        for side, sign in (("left", 1), ("right", -1))
+    )
+    text = text.replace("</robot>", GRIPPER_URDF.format(fingers=fingers) + "\n</robot>")
+    path = Path(tempfile.mkdtemp(prefix="cnmp-urdf-")) / "ur10_gripper.urdf"
+    path.write_text(text)
+    return path
+
+
+def dh_forward_kinematics(q: np.ndarray) -> np.ndarray:
+    """The flange pose (4, 4) in UR's base frame from Universal Robots' UR10 (CB3) DH table."""
+    d = [0.1273, 0, 0, 0.163941, 0.1157, 0.0922]
+    a = [0, -0.612, -0.5723, 0, 0, 0]
+    alpha = [math.pi / 2, 0, 0, math.pi / 2, -math.pi / 2, 0]
+    T = np.eye(4)
+    for i in range(6):
+        ct, st, ca, sa = math.cos(q[i]), math.sin(q[i]), math.cos(alpha[i]), math.sin(alpha[i])
+        T = T @ np.array(
+            [
+                [ct, -st * ca, st * sa, a[i] * ct],
+                [st, ct * ca, -ct * sa, a[i] * st],
+                [0, sa, ca, d[i]],
+                [0, 0, 0, 1],
+            ]
+        )
+    return T
+
+
+@dataclass
+class Body:
+    """A simulated object: its PyBullet id, mass (kg), shape name and size."""
+
+    id: int
+    mass: float
+    shape: str
+    size: tuple[float, ...]
+
+
+class World:
+    """The simulated UR10 workcell in one PyBullet DIRECT client. ``step`` advances 1/240 s."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.client = p.connect(p.DIRECT)
+        self.rng = np.random.default_rng(seed)
+        pc = self.client
+        p.setAdditionalSearchPath(str(ur10_share_dir()), physicsClientId=pc)
+        p.setGravity(0, 0, -9.81, physicsClientId=pc)
+        p.setTimeStep(1.0 / PHYSICS_HZ, physicsClientId=pc)
+        self.plane = p.loadURDF(
+            str(Path(pybullet_data.getDataPath()) / "plane.urdf"), [0, 0, -0.75], physicsClientId=pc
+        )
+        self.bodies: list[Body] = []
+        self.table = self.add_box(
+            (1.4, 1.6, 0.75), 0.0, (0.55, 0.0, TABLE_TOP - 0.375), color=(0.72, 0.6, 0.45, 1)
+        )
+        self.robot = p.loadURDF(
+            str(robot_urdf()),
+            [0, 0, TABLE_TOP],
+            useFixedBase=True,
+            flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
+            physicsClientId=pc,
+        )
+        names = {
+            p.getJointInfo(self.robot, j, physicsClientId=pc)[1].decode(): j
+            for j in range(p.getNumJoints(self.robot, physicsClientId=pc))
+        }
+        links = {
+            p.getJointInfo(self.robot, j, physicsClientId=pc)[12].decode(): j
+            for j in range(p.getNumJoints(self.robot, physicsClientId=pc))
+        }
+        self.arm = [names[n] for n in ARM_JOINTS]
+        self.fingers = [names[n] for n in FINGER_JOINTS]
+        self.ft_joint = names["ft_sensor_joint"]
+        self.tcp_link = links["tcp"]
+        self.flange_link = links["ee_link"]
+        self.base_frame_link = links["base"]
+        self.arm_limits = np.array(
+            [p.getJointInfo(self.robot, j, physicsClientId=pc)[8:10] for j in self.arm]
+        )
+        p.enableJointForceTorqueSensor(self.robot, self.ft_joint, True, physicsClientId=pc)
+        for j in self.fingers:
+            p.changeDynamics(self.robot, j, lateralFriction=1.5, physicsClientId=pc)
+        self._grasp: int | None = None
+        self.held: Body | None = None
+        self.reset_arm(HOME)
+
+    # --- scene -------------------------------------------------------------------------------------------
+    def add_box(self, size, mass, position, color=(0.8, 0.2, 0.2, 1), yaw: float = 0.0) -> Body:
+        """A box of full extents ``size`` (3,), at ``position`` (3,) (its centre)."""
+        half = [s / 2 for s in size]
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=color, physicsClientId=self.client)
+        return self._add(col, vis, mass, position, yaw, "box", tuple(size))
+
+    def add_cylinder(self, radius, height, mass, position, color=(0.2, 0.4, 0.8, 1)) -> Body:
+        col = p.createCollisionShape(
+            p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=self.client
+        )
+        vis = p.createVisualShape(
+            p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=color, physicsClientId=self.client
+        )
+        return self._add(col, vis, mass, position, 0.0, "cylinder", (radius, height))
+
+    def _add(self, col, vis, mass, position, yaw, shape, size) -> Body:
+        orn = p.getQuaternionFromEuler([0, 0, yaw])
+        body_id = p.createMultiBody(mass, col, vis, list(position), orn, physicsClientId=self.client)
+        if mass > 0:
+            p.changeDynamics(
+                body_id,
+                -1,
+                lateralFriction=1.2,
+                spinningFriction=0.002,
+                rollingFriction=0.0005,
+                physicsClientId=self.client,
+            )
+        body = Body(body_id, mass, shape, size)
+        self.bodies.append(body)
+        return body
+
+    def remove(self, body: Body) -> None:
+        if self.held is body:
+            self.release()
+        p.removeBody(body.id, physicsClientId=self.client)
+        self.bodies.remove(body)
+
+    def clear(self) -> None:
+        """Remove every added object (the table stays) and open the hand at HOME."""
+        for body in list(self.bodies):
+            if body is not self.table:
+                self.remove(body)
+        self.reset_arm(HOME)
+
+    def set_mass(self, body: Body, mass: float) -> None:
+        p.changeDynamics(body.id, -1, mass=mass, physicsClientId=self.client)
+        body.mass = mass
+
+    def pose(self, body: Body) -> tuple[np.ndarray, np.ndarray]:
+        pos, orn = p.getBasePositionAndOrientation(body.id, physicsClientId=self.client)
+        return np.array(pos), np.array(orn)
+
+    def upright(self, body: Body, tol_deg: float = 10.0) -> bool:
+        """Whether the body's z axis is within ``tol_deg`` of vertical."""
+        _, orn = self.pose(body)
+        z = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)[:, 2]
+        return bool(z[2] > math.cos(math.radians(tol_deg)))
+
+    def touching(self, a: int, b: int) -> bool:
+        return bool(p.getContactPoints(a, b, physicsClientId=self.client))
+
+    # --- robot state -------------------------------------------------------------------------------------
+    def reset_arm(self, q: np.ndarray, fingers: float = FINGER_OPEN) -> None:
+        """Teleport the arm to ``q`` (6,) with the fingers at ``fingers`` (used only between demos)."""
+        self.release()
+        for j, angle in zip(self.arm, q, strict=True):
+            p.resetJointState(self.robot, j, float(angle), 0.0, physicsClientId=self.client)
+        for j in self.fingers:
+            p.resetJointState(self.robot, j, fingers, 0.0, physicsClientId=self.client)
+        self.q_command = np.array(q, dtype=float)
+        self.finger_command = fingers
+        self._apply_commands()
+
+    def joint_positions(self) -> np.ndarray:
+        """Measured arm joint angles (6,)."""
+        return np.array([s[0] for s in p.getJointStates(self.robot, self.arm, physicsClientId=self.client)])
+
+    def joint_velocities(self) -> np.ndarray:
+        return np.array([s[1] for s in p.getJointStates(self.robot, self.arm, physicsClientId=self.client)])
+
+    def finger_positions(self) -> np.ndarray:
+        """Measured finger joint positions (2,), 0 = closed at the centre."""
+        return np.array(
+            [s[0] for s in p.getJointStates(self.robot, self.fingers, physicsClientId=self.client)]
+        )
+
+    def wrench(self) -> np.ndarray:
+        """The wrist F/T reading (6,): force (N) and torque (N m) in the sensor frame.
+
+        Sign as PyBullet reports the joint reaction: with the tool pointing down, a held mass m adds
+        about m*g to the force along the tool axis.
+        """
+        return np.array(p.getJointState(self.robot, self.ft_joint, physicsClientId=self.client)[2])
+
+    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Position (3,) and quaternion (4,) of the point between the fingertips, in the world frame."""
+        state = p.getLinkState(
+            self.robot, self.tcp_link, computeForwardKinematics=True, physicsClientId=self.client
+        )
+        return np.array(state[4]), np.array(state[5])
+
+    def flange_in_base(self) -> np.ndarray:
+        """The flange pose (4, 4) in UR's ``base`` frame (the frame of the DH table)."""
+
+        def matrix(link):
+            s = p.getLinkState(self.robot, link, computeForwardKinematics=True, physicsClientId=self.client)
+            T = np.eye(4)
+            T[:3, :3] = np.array(p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
+            T[:3, 3] = s[4]
+            return T
+
+        return np.linalg.inv(matrix(self.base_frame_link)) @ matrix(self.flange_link)
+
+    # --- control -----------------------------------------------------------------------------------------
+    def command(
+        self, q_target: np.ndarray, fingers: float | None = None, dt: float = 1.0 / PHYSICS_HZ
+    ) -> None:
+        """Move the joint-space PD setpoint toward ``q_target`` (6,), clamped to the joint limits and to the
+        UR10's speed limits over ``dt`` seconds; optionally set the finger target (m from the centre)."""
+        q_target = np.clip(q_target, self.arm_limits[:, 0], self.arm_limits[:, 1])
+        step = np.clip(q_target - self.q_command, -ARM_SPEED_LIMITS * dt, ARM_SPEED_LIMITS * dt)
+        self.q_command = self.q_command + step
+        if fingers is not None:
+            self.finger_command = float(np.clip(fingers, 0.0, FINGER_OPEN))
+        self._apply_commands()
+
+    def _apply_commands(self) -> None:
+        for j, target, force, v_max in zip(
+            self.arm, self.q_command, ARM_EFFORTS, ARM_SPEED_LIMITS, strict=True
+        ):
+            p.setJointMotorControl2(
+                self.robot,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=float(target),
+                positionGain=0.3,
+                velocityGain=1.0,
+                force=force,
+                maxVelocity=float(v_max),
+                physicsClientId=self.client,
+            )
+        p.setJointMotorControlArray(
+            self.robot,
+            self.fingers,
+            p.POSITION_CONTROL,
+            targetPositions=[self.finger_command] * 2,
+            positionGains=[0.05] * 2,
+            forces=[20, 20],
+            physicsClientId=self.client,
+        )
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=self.client)
+
+    def ik(self, position, down_yaw: float = 0.0, rest: np.ndarray | None = None) -> np.ndarray:
+        """Joint angles (6,) placing the TCP at ``position`` (3,) with the tool pointing down, rotated
+        ``down_yaw`` about the vertical; iterated to under 1 mm where reachable."""
+        orn = p.getQuaternionFromEuler([0, math.pi / 2, down_yaw])
+        rest = HOME if rest is None else rest
+        saved = [s[0] for s in p.getJointStates(self.robot, self.arm, physicsClientId=self.client)]
+        lower, upper = self.arm_limits[:, 0], self.arm_limits[:, 1]
+        q = np.array(rest, dtype=float)
+        for _ in range(20):
+            for j, angle in zip(self.arm, q, strict=True):
+                p.resetJointState(self.robot, j, float(angle), physicsClientId=self.client)
+            sol = p.calculateInverseKinematics(
+                self.robot,
+                self.tcp_link,
+                list(position),
+                orn,
+                lowerLimits=list(lower),
+                upperLimits=list(upper),
+                jointRanges=list(upper - lower),
+                restPoses=list(rest),
+                maxNumIterations=200,
+                residualThreshold=1e-5,
+                physicsClientId=self.client,
+            )
+            movable = [
+                j
+                for j in range(p.getNumJoints(self.robot, physicsClientId=self.client))
+                if p.getJointInfo(self.robot, j, physicsClientId=self.client)[2] != p.JOINT_FIXED
+            ]
+            q = np.array([sol[movable.index(j)] for j in self.arm])
+            for j, angle in zip(self.arm, q, strict=True):
+                p.resetJointState(self.robot, j, float(angle), physicsClientId=self.client)
+            if np.linalg.norm(self.tcp_pose()[0] - position) < 1e-3:
+                break
+        for j, angle in zip(self.arm, saved, strict=True):
+            p.resetJointState(self.robot, j, float(angle), physicsClientId=self.client)
+        return q
+
+    # --- grasping ----------------------------------------------------------------------------------------
+    def fingers_touch(self, body: Body) -> bool:
+        """Whether both fingers are in contact with ``body``."""
+        return all(
+            p.getContactPoints(self.robot, body.id, linkIndexA=j, physicsClientId=self.client)
+            for j in self.fingers
+        )
+
+    def grasp(self, body: Body) -> bool:
+        """Hold ``body`` once both fingers touch it: a constraint at the current relative pose, created only
+        then (the object is never teleported). Returns whether it holds."""
+        if self._grasp is not None or not self.fingers_touch(body):
+            return False
+        tcp_pos, tcp_orn = p.getLinkState(self.robot, self.tcp_link, physicsClientId=self.client)[4:6]
+        obj_pos, obj_orn = p.getBasePositionAndOrientation(body.id, physicsClientId=self.client)
+        inv_pos, inv_orn = p.invertTransform(tcp_pos, tcp_orn)
+        rel_pos, rel_orn = p.multiplyTransforms(inv_pos, inv_orn, obj_pos, obj_orn)
+        # the tcp link has no inertial offset, so its link frame is the constraint's parent frame
+        self._grasp = p.createConstraint(
+            self.robot,
+            self.tcp_link,
+            body.id,
+            -1,
+            p.JOINT_FIXED,
+            [0, 0, 0],
+            rel_pos,
+            [0, 0, 0],
+            rel_orn,
+            physicsClientId=self.client,
+        )
+        p.changeConstraint(self._grasp, maxForce=400, physicsClientId=self.client)
+        self.held = body
+        return True
+
+    def release(self) -> None:
+        if self._grasp is not None:
+            p.removeConstraint(self._grasp, physicsClientId=self.client)
+        self._grasp, self.held = None, None
+
+    # --- camera ------------------------------------------------------------------------------------------
+    def top_down_image(self, size: int, center=(0.75, 0.0), extent: float = 1.0) -> np.ndarray:
+        """A top-down RGB image (size, size, 3) uint8 of a square ``extent`` m wide around ``center``
+        (TinyRenderer, no GPU); image up is the table's +x."""
+        cx, cy = center
+        view = p.computeViewMatrix([cx, cy, 2.0], [cx, cy, 0.0], [1, 0, 0], physicsClientId=self.client)
+        fov = 2 * math.degrees(math.atan(extent / 2 / 2.0))
+        proj = p.computeProjectionMatrixFOV(fov, 1.0, 0.5, 3.0, physicsClientId=self.client)
+        _, _, rgba, _, _ = p.getCameraImage(
+            size, size, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=self.client
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3]
+
+    def perspective_image(self, width: int, height: int) -> np.ndarray:
+        """An RGB view (height, width, 3) uint8 of the workcell from the front left, for GIFs."""
+        view = p.computeViewMatrixFromYawPitchRoll(
+            [0.6, 0.0, 0.2], 1.9, 130, -30, 0, 2, physicsClientId=self.client
+        )
+        proj = p.computeProjectionMatrixFOV(50, width / height, 0.1, 5.0, physicsClientId=self.client)
+        _, _, rgba, _, _ = p.getCameraImage(
+            width, height, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=self.client
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+
+    def close(self) -> None:
+        if p.isConnected(self.client):
+            p.disconnect(self.client)
