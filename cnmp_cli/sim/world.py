@@ -102,6 +102,11 @@ def robot_urdf() -> Path:
     return path
 
 
+def _rotation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """A small-angle rotation vector (3,) taking ``current`` (3, 3) to ``target`` (3, 3)."""
+    return 0.5 * sum(np.cross(current[:, i], target[:, i]) for i in range(3))
+
+
 def dh_forward_kinematics(q: np.ndarray) -> np.ndarray:
     """The flange pose (4, 4) in UR's base frame from Universal Robots' UR10 (CB3) DH table."""
     d = [0.1273, 0, 0, 0.163941, 0.1157, 0.0922]
@@ -178,6 +183,11 @@ class World:
         self._grasp: int | None = None
         self.held: Body | None = None
         self.reset_arm(HOME)
+        self._world_T_base = self._link_matrix(self.base_frame_link)
+        self._flange_T_tcp = np.linalg.inv(
+            self._world_T_base @ dh_forward_kinematics(HOME)
+        ) @ self._link_matrix(self.tcp_link)
+        self._tool_down = self.tcp_forward(HOME)[:3, :3]
 
     # --- scene -------------------------------------------------------------------------------------------
     def add_box(self, size, mass, position, color=(0.8, 0.2, 0.2, 1), yaw: float = 0.0) -> Body:
@@ -282,17 +292,17 @@ class World:
         )
         return np.array(state[4]), np.array(state[5])
 
+    def _link_matrix(self, link: int) -> np.ndarray:
+        """A link frame's pose (4, 4) in the world, as simulated."""
+        s = p.getLinkState(self.robot, link, computeForwardKinematics=True, physicsClientId=self.client)
+        T = np.eye(4)
+        T[:3, :3] = np.array(p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
+        T[:3, 3] = s[4]
+        return T
+
     def flange_in_base(self) -> np.ndarray:
-        """The flange pose (4, 4) in UR's ``base`` frame (the frame of the DH table)."""
-
-        def matrix(link):
-            s = p.getLinkState(self.robot, link, computeForwardKinematics=True, physicsClientId=self.client)
-            T = np.eye(4)
-            T[:3, :3] = np.array(p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
-            T[:3, 3] = s[4]
-            return T
-
-        return np.linalg.inv(matrix(self.base_frame_link)) @ matrix(self.flange_link)
+        """The flange pose (4, 4) in UR's ``base`` frame (the frame of the DH table), as simulated."""
+        return np.linalg.inv(self._link_matrix(self.base_frame_link)) @ self._link_matrix(self.flange_link)
 
     # --- control -----------------------------------------------------------------------------------------
     def command(
@@ -336,42 +346,32 @@ class World:
         for _ in range(n):
             p.stepSimulation(physicsClientId=self.client)
 
-    def ik(self, position, down_yaw: float = 0.0, rest: np.ndarray | None = None) -> np.ndarray:
-        """Joint angles (6,) placing the TCP at ``position`` (3,) with the tool pointing down, rotated
-        ``down_yaw`` about the vertical; iterated to under 1 mm where reachable."""
-        orn = p.getQuaternionFromEuler([0, math.pi / 2, down_yaw])
-        rest = HOME if rest is None else rest
-        saved = [s[0] for s in p.getJointStates(self.robot, self.arm, physicsClientId=self.client)]
-        lower, upper = self.arm_limits[:, 0], self.arm_limits[:, 1]
-        q = np.array(rest, dtype=float)
-        for _ in range(20):
-            for j, angle in zip(self.arm, q, strict=True):
-                p.resetJointState(self.robot, j, float(angle), physicsClientId=self.client)
-            sol = p.calculateInverseKinematics(
-                self.robot,
-                self.tcp_link,
-                list(position),
-                orn,
-                lowerLimits=list(lower),
-                upperLimits=list(upper),
-                jointRanges=list(upper - lower),
-                restPoses=list(rest),
-                maxNumIterations=200,
-                residualThreshold=1e-5,
-                physicsClientId=self.client,
-            )
-            movable = [
-                j
-                for j in range(p.getNumJoints(self.robot, physicsClientId=self.client))
-                if p.getJointInfo(self.robot, j, physicsClientId=self.client)[2] != p.JOINT_FIXED
-            ]
-            q = np.array([sol[movable.index(j)] for j in self.arm])
-            for j, angle in zip(self.arm, q, strict=True):
-                p.resetJointState(self.robot, j, float(angle), physicsClientId=self.client)
-            if np.linalg.norm(self.tcp_pose()[0] - position) < 1e-3:
+    def tcp_forward(self, q: np.ndarray) -> np.ndarray:
+        """The TCP pose (4, 4) in the world at joint angles ``q`` (6,), from the DH table (no simulation)."""
+        return self._world_T_base @ dh_forward_kinematics(q) @ self._flange_T_tcp
+
+    def ik(self, position, rest: np.ndarray | None = None, tol: float = 1e-5) -> np.ndarray:
+        """Joint angles (6,) placing the TCP at ``position`` (3,) with the tool pointing down as at HOME.
+
+        Damped least squares on the DH kinematics, started from ``rest`` (default: the current setpoint);
+        it never touches the simulation state, so it can run inside the control loop.
+        """
+        target = np.asarray(position, dtype=float)
+        q = np.array(self.q_command if rest is None else rest, dtype=float)
+        for _ in range(100):
+            T = self.tcp_forward(q)
+            err = np.concatenate([target - T[:3, 3], _rotation_error(T[:3, :3], self._tool_down)])
+            if np.linalg.norm(err[:3]) < tol and np.linalg.norm(err[3:]) < 1e-4:
                 break
-        for j, angle in zip(self.arm, saved, strict=True):
-            p.resetJointState(self.robot, j, float(angle), physicsClientId=self.client)
+            J = np.empty((6, 6))
+            for j in range(6):
+                dq = np.zeros(6)
+                dq[j] = 1e-6
+                Tj = self.tcp_forward(q + dq)
+                J[:3, j] = (Tj[:3, 3] - T[:3, 3]) / 1e-6
+                J[3:, j] = _rotation_error(T[:3, :3], Tj[:3, :3]) / 1e-6
+            q = q + J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), err)
+            q = np.clip(q, self.arm_limits[:, 0], self.arm_limits[:, 1])
         return q
 
     # --- grasping ----------------------------------------------------------------------------------------
