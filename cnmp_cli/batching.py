@@ -25,16 +25,25 @@ class Batch:
     image: torch.Tensor | None  # (B, H, W[, C]) uint8
 
 
-def normalization(demos: list[Demo], spec_channels, param_dim: int):
-    """Per-dim mean and std of the SM values (D,) and of the params (P,), over ``demos``."""
-    sm = np.concatenate([d.sm(spec_channels) for d in demos])
+def normalization(demos: list[Demo], sm_channels, param_dim: int):
+    """Per-dim mean and std of the SM values (D,) and of the params (P,), over ``demos``.
+
+    A dim's std is floored at 5 % of the largest std of its channel (an almost constant joint would
+    otherwise turn tiny deviations into huge normalized errors); constant channels keep std 1.
+    """
+    sm = np.concatenate([d.sm(sm_channels) for d in demos])
     sm_mean, sm_std = sm.mean(0), sm.std(0)
+    start = 0
+    for c in sm_channels:
+        block = sm_std[start : start + c.dim]
+        sm_std[start : start + c.dim] = np.maximum(block, 0.05 * block.max())
+        start += c.dim
     if param_dim:
         params = np.stack([d.params for d in demos])
         p_mean, p_std = params.mean(0), params.std(0)
     else:
         p_mean = p_std = np.zeros(0, dtype=np.float32)
-    floor = lambda s: np.where(s > 1e-6, s, 1.0).astype(np.float32)  # noqa: E731  constant dims stay as they are
+    floor = lambda s: np.where(s > 1e-6, s, 1.0).astype(np.float32)  # noqa: E731
     return sm_mean.astype(np.float32), floor(sm_std), p_mean.astype(np.float32), floor(p_std)
 
 

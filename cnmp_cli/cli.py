@@ -97,6 +97,9 @@ def inspect(file: Path = typer.Argument(..., help="HDF5 demonstration file")) ->
     for col in ("channel", "role", "dim", "min", "max"):
         head.add_column(col)
     for c in demos.channels:
+        if not demos.demos:
+            head.add_row(c.name, c.role, str(c.shape or c.dim), "", "")
+            continue
         if c.role == "param":
             values = np.stack([d.params for d in demos.demos])
         else:
@@ -233,6 +236,97 @@ def predict(
             title=f"{spec.task}: " + "; ".join(cond) if cond else spec.task,
         )
         console.print(f"wrote [bold]{plot}[/bold]")
+
+
+@app.command()
+def execute(
+    run: Path = typer.Argument(..., help="run folder (or a folder of runs: its newest)"),
+    task: str = typer.Option(..., "--task", help="the simulated task to run, e.g. ur10-containers"),
+    cond: list[str] = typer.Option([], "--cond", help="an external goal, as for predict; repeatable"),
+    params: str | None = typer.Option(None, "--params", help="task parameters, e.g. h_o=3,h_w=3"),
+    perturb: list[str] = typer.Option(
+        [],
+        "--perturb",
+        help="mass:+KG@PHASE | push:[FX,FY,FZ]@PHASE:SECONDS | "
+        "obstacle:[DX,DY]@PHASE | joint:[D1,..,D6]@PHASE; repeatable",
+    ),
+    arg: list[str] = typer.Option([], "--arg", help="scene argument KEY=VALUE, e.g. shape=cube, mass=0.5"),
+    seed: int = typer.Option(0, "--seed", help="draws the scene where --arg leaves it open"),
+    halt_threshold: list[str] = typer.Option(
+        [], "--halt-threshold", help="motor=X, sensor=X or CHANNEL=X (normalized units)"
+    ),
+    max_halt: float = typer.Option(4.0, "--max-halt", min=0, help="seconds of halt before giving up"),
+    condition_on: str = typer.Option("sensors", "--condition-on", help="sensors | all: what is measured now"),
+    out: Path | None = typer.Option(None, "--out", help="write the rollout (HDF5)"),
+    plot: Path | None = typer.Option(
+        None, "--plot", help="predicted vs executed, perturbations marked (PNG)"
+    ),
+    render: Path | None = typer.Option(None, "--render", help="a GIF of the run"),
+) -> None:
+    """Close the control loop with a trained CNMP on the simulated UR10, with perturbations."""
+    from cnmp_cli.execute import HaltPolicy, parse_perturbation
+    from cnmp_cli.execute import execute as run_execution
+    from cnmp_cli.predict import Predictor, parse_condition, parse_params
+
+    perturbations = [parse_perturbation(spec) for spec in perturb]
+    predictor = Predictor.load(run)
+    spec = predictor.spec
+    goals = [parse_condition(c, spec.sm_channels) for c in cond]
+    gamma = parse_params(params, spec.param_channels) if params else None
+    halt = HaltPolicy(max_halt_s=max_halt)
+    for item in halt_threshold:
+        key, _, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            raise CnmpError(f"--halt-threshold {item}: expected NAME=NUMBER") from None
+        if key in ("motor", "sensor"):
+            setattr(halt, key, number)
+        else:
+            halt.per_channel[key] = number
+    try:
+        rollout = run_execution(
+            run,
+            task,
+            goals,
+            gamma,
+            perturbations,
+            seed,
+            _task_args(arg),
+            halt,
+            render,
+            predictor,
+            condition_on,
+        )
+    except CnmpError as exc:
+        if out and getattr(exc, "rollout", None) is not None:
+            exc.rollout.save(out)
+        raise
+    o = rollout.outcome
+    table = Table(title=f"execute {task} with {predictor.run_dir}")
+    table.add_column("measure")
+    table.add_column("value")
+    rows = [
+        ("success", str(o["success"])),
+        ("final placement error", f"{o['placement_error_m'] * 100:.1f} cm"),
+        ("tracking error (normalized)", f"{o['tracking_error']:.3f}"),
+        ("total halt time", f"{o['halt_time_s']:.2f} s"),
+        ("control rate", f"{o['control_rate_hz']:.0f} ticks/s"),
+        ("ticks", str(o["ticks"])),
+        ("perturbations", ", ".join(map(str, perturbations)) or "none"),
+    ]
+    rows += [(k, str(v)) for k, v in o.items() if k in ("shape", "mass", "touched", "failure") and v != ""]
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
+    if out:
+        console.print(f"wrote [bold]{rollout.save(out)}[/bold]")
+    if plot:
+        from cnmp_cli.plot import plot_rollout
+
+        console.print(f"wrote [bold]{plot_rollout(plot, rollout)}[/bold]")
+    if render:
+        console.print(f"wrote [bold]{render}[/bold]")
 
 
 def main() -> None:

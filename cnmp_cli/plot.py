@@ -15,6 +15,8 @@ from cnmp_cli.data.format import Channel, Demo  # noqa: E402
 from cnmp_cli.data.tasks import Task  # noqa: E402
 from cnmp_cli.predict import Observation, Prediction  # noqa: E402
 
+CONTROL_HZ = 30  # ticks per second of cnmp execute (cnmp_cli.sim.expert.CONTROL_HZ)
+
 DEMO_STYLE = {"color": "0.6", "lw": 0.8, "alpha": 0.8}
 TRUTH_STYLE = {"color": "tab:blue", "lw": 1.2, "ls": "--"}
 COLORS = ["black", "tab:red", "tab:green", "tab:purple"]
@@ -98,5 +100,68 @@ def plot_predictions(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_rollout(path: str | Path, rollout) -> Path:
+    """Executed (measured) vs predicted SM per dim over the ticks, sigma bands, halts shaded, perturbations
+    marked; with a panel of the predicted final (x, y) over time where the SM has a ``tcp`` channel."""
+    dims = _dims(rollout.channels)
+    final_xy = any(c.name == "tcp" for c in rollout.channels)
+    n_panels = len(dims) + final_xy
+    cols = min(n_panels, 4)
+    rows = int(np.ceil(n_panels / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.8 * rows), squeeze=False)
+    flat = axes.ravel()
+    seconds = np.arange(len(rollout.phase)) / CONTROL_HZ
+    halted = rollout.halted
+    for k, (label, _, _) in enumerate(dims):
+        ax = flat[k]
+        mean, std = rollout.predicted[:, k], rollout.predicted_std[:, k]
+        ax.fill_between(seconds, mean - 2 * std, mean + 2 * std, color="black", alpha=0.15, lw=0)
+        ax.plot(seconds, mean, color="black", lw=1.2, label="predicted")
+        ax.plot(seconds, rollout.measured[:, k], **TRUTH_STYLE, label="executed")
+        if halted.any():
+            ax.fill_between(
+                seconds,
+                0,
+                1,
+                where=halted,
+                transform=ax.get_xaxis_transform(),
+                color="tab:orange",
+                alpha=0.2,
+                lw=0,
+            )
+        for pert in rollout.perturbations:
+            if pert.applied_at_tick is not None:
+                ax.axvline(
+                    seconds[min(pert.applied_at_tick, len(seconds) - 1)], color="tab:red", lw=1, ls=":"
+                )
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("s")
+    if final_xy:
+        ax = flat[len(dims)]
+        start = next(i for i, (_, name, _) in enumerate(dims) if name == "tcp")
+        xy = rollout.predicted_final[:, start : start + 2]
+        scatter = ax.scatter(xy[:, 0], xy[:, 1], c=seconds, cmap="viridis", s=8)
+        ax.plot(rollout.measured[-1, start], rollout.measured[-1, start + 1], "k*", ms=10)
+        ax.set_title("predicted final x-y (colour: time)", fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        fig.colorbar(scatter, ax=ax, fraction=0.046)
+    for ax in flat[n_panels:]:
+        ax.set_visible(False)
+    flat[0].legend(fontsize=7)
+    outcome = rollout.outcome
+    fig.suptitle(
+        f"{rollout.task}: success={outcome['success']}  placement error "
+        f"{outcome['placement_error_m'] * 100:.1f} cm  halted {outcome['halt_time_s']:.1f} s  "
+        + "  ".join(str(p) for p in rollout.perturbations),
+        fontsize=10,
+    )
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

@@ -73,6 +73,7 @@ def build_spec(demos: DemoSet, cfg: Config) -> ModelSpec:
         p_mean,
         p_std,
         task=cfg.task.name,
+        duration_s=float(np.mean([d.t[-1] - d.t[0] for d in train_demos])),
     )
 
 

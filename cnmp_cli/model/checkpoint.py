@@ -40,6 +40,7 @@ class ModelSpec:
     param_mean: np.ndarray
     param_std: np.ndarray
     task: str = ""
+    duration_s: float = 1.0  # mean length of the training demos, to run a movement at its taught speed
 
     def to_json(self) -> dict:
         return {
@@ -51,6 +52,7 @@ class ModelSpec:
                 k: getattr(self, k).tolist() for k in ("sm_mean", "sm_std", "param_mean", "param_std")
             },
             "task": self.task,
+            "duration_s": self.duration_s,
         }
 
     @staticmethod
@@ -69,6 +71,7 @@ class ModelSpec:
                     for k in ("sm_mean", "sm_std", "param_mean", "param_std")
                 },
                 task=data.get("task", ""),
+                duration_s=float(data.get("duration_s", 1.0)),
             )
         except (KeyError, TypeError) as exc:
             raise CnmpError(f"{where}: not a cnmp model description (missing {exc})") from exc

@@ -21,7 +21,8 @@ class Recording:
 
     t: list[float] = field(default_factory=list)
     joints: list[np.ndarray] = field(default_factory=list)  # (6,) rad
-    fingers: list[np.ndarray] = field(default_factory=list)  # (2,) m
+    fingers: list[np.ndarray] = field(default_factory=list)  # (2,) m, as measured
+    gripper: list[np.ndarray] = field(default_factory=list)  # (1,) commanded closure, 0 open .. 1 closed
     wrench: list[np.ndarray] = field(default_factory=list)  # (6,) N, N m
     tcp: list[np.ndarray] = field(default_factory=list)  # (3,) m
     actions: list[np.ndarray] = field(default_factory=list)  # (7,) commanded joints + finger target
@@ -40,13 +41,15 @@ class Recording:
         self.t.append(len(self.t) / CONTROL_HZ)
         self.joints.append(world.joint_positions())
         self.fingers.append(world.finger_positions())
+        self.gripper.append(np.array([world.gripper_closure()]))
         self.wrench.append(world.wrench())
         self.tcp.append(world.tcp_pose()[0])
         self.actions.append(np.append(world.q_command, world.finger_command))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
-            k: np.asarray(getattr(self, k)) for k in ("t", "joints", "fingers", "wrench", "tcp", "actions")
+            k: np.asarray(getattr(self, k))
+            for k in ("t", "joints", "fingers", "gripper", "wrench", "tcp", "actions")
         }
 
 
@@ -85,14 +88,19 @@ def move(
 
 
 def move_through(
-    world: World, waypoints: np.ndarray, recording: Recording, speed_fraction: float = 0.35
+    world: World,
+    waypoints: np.ndarray,
+    recording: Recording,
+    speed_fraction: float = 0.35,
+    duration: float | None = None,
 ) -> None:
     """One smooth motion through joint-space ``waypoints`` (K, 6): a minimum-jerk timing of the whole
-    piecewise-linear path, so the arm does not stop at each waypoint."""
+    piecewise-linear path, so the arm does not stop at each waypoint. ``duration`` (s) overrides the
+    timing from ``speed_fraction`` of the speed limits."""
     path = np.vstack([world.q_command, waypoints])
     lengths = np.max(np.abs(np.diff(path, axis=0)) / (ARM_SPEED_LIMITS * speed_fraction), axis=1)
     arrive = np.concatenate([[0.0], np.cumsum(lengths)]) / max(lengths.sum(), 1e-9)  # (K+1,) in [0, 1]
-    duration = max(0.4, float(lengths.sum()) * 1.875)
+    duration = max(0.4, float(lengths.sum()) * 1.875) if duration is None else duration
     ticks = max(1, int(round(duration * CONTROL_HZ)))
     for tick in range(1, ticks + 1):
         for sub in range(1, SUBSTEPS + 1):

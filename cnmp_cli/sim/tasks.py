@@ -5,6 +5,7 @@ physically; it is kept only if the simulation shows the task achieved, else retr
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
@@ -17,6 +18,19 @@ from cnmp_cli.sim.expert import CONTROL_HZ, Recording, move, move_through, settl
 from cnmp_cli.sim.world import FINGER_OPEN, TABLE_TOP, Body, World
 
 RENDER_SIZE = (200, 150)
+GRASPING = 0.5  # a predicted gripper closure above which the hand holds what both fingers touch
+
+
+@dataclass
+class Episode:
+    """One closed-loop run's scene: the object to move, where it must end, what must not be touched."""
+
+    obj: Body
+    target: np.ndarray  # (2,) x, y on the table
+    watch: list[Body]
+    params: np.ndarray | None = None  # gamma (P,)
+    image: np.ndarray | None = None  # the image channel's current view
+    settings: dict = field(default_factory=dict)
 
 
 class RobotTask(Task):
@@ -61,6 +75,46 @@ class RobotTask(Task):
         """Run the expert once; the demo if the simulation shows success, else None."""
         raise NotImplementedError
 
+    # --- closed-loop execution (cnmp execute) ------------------------------------------------------------
+    def start_episode(self, rng: np.random.Generator, params: np.ndarray | None, args: dict) -> Episode:
+        """Build a scene for execution (the arm at its demos' start) and return what to check."""
+        raise NotImplementedError
+
+    def measure(self, episode: Episode) -> dict[str, np.ndarray]:
+        """The SM channels as the sensors read them now: name -> (dim,)."""
+        raise NotImplementedError
+
+    def arm_target(self, targets: dict[str, np.ndarray]) -> np.ndarray:
+        """Joint setpoint (6,) for predicted motor values (joint angles, or a TCP position through IK)."""
+        if "joints" in targets:
+            return targets["joints"]
+        return self.world.ik(targets["tcp"])
+
+    def drive(self, episode: Episode, targets: dict[str, np.ndarray], q_target: np.ndarray) -> None:
+        """One physics step toward the predicted motor values; the predicted gripper closure sets the
+        fingers, holds what they touch above GRASPING and lets go below it."""
+        w = self.world
+        closure = float(np.clip(targets["gripper"][0], 0.0, 1.0))
+        w.command(q_target, (1.0 - closure) * FINGER_OPEN)
+        w.step()
+        if w.held is None and closure > GRASPING:
+            w.grasp(episode.obj)
+        elif w.held is not None and closure < GRASPING:
+            w.release()
+
+    def outcome(self, episode: Episode, touched: bool) -> dict:
+        """Task success as the task defines it, and the final placement error (m)."""
+        pos, _ = self.world.pose(episode.obj)
+        error = float(np.linalg.norm(pos[:2] - episode.target))
+        upright = self.world.upright(episode.obj)
+        placed = error < 0.03 and upright and self.world.held is None and pos[2] < TABLE_TOP + 0.3
+        return {
+            "success": bool(placed and not touched),
+            "placement_error_m": error,
+            "upright": upright,
+            "touched": touched,
+        }
+
     # --- rendering ---------------------------------------------------------------------------------------
     def start_render(self) -> None:
         """Capture frames of the next demo for ``save_render``."""
@@ -98,14 +152,15 @@ class PickPlace(RobotTask):
     """§7.4: pick an object of height level h_o and carry it in an arc over a wall of height level h_w.
 
     Object height 0.04 + 0.02 h_o m (a 5 cm square box), wall height 0.05 h_w m; gamma = (h_o, h_w).
-    SM: the six joint angles and the two finger positions.
+    SM: the six joint angles, the gripper closure command and the two measured finger positions.
     """
 
     name = "ur10-pick-place"
     description = "UR10 pick-and-place over a wall, heights as task parameters (thesis §7.4)"
     channels = [
         Channel("joints", 6, "motor"),
-        Channel("fingers", 2, "motor"),
+        Channel("gripper", 1, "motor"),
+        Channel("fingers", 2, "sensor"),
         Channel("h_o", 1, "param"),
         Channel("h_w", 1, "param"),
     ]
@@ -157,6 +212,21 @@ class PickPlace(RobotTask):
         self._setting = self.setting(index, split, n_train)
         return super().make_demo(index, n_train, steps, rng, split)
 
+    def start_episode(self, rng, params, args):
+        if params is None:
+            raise CnmpError("ur10-pick-place needs --params h_o=...,h_w=...")
+        self.world.clear()
+        obj, wall = self.build_scene(float(params[0]), float(params[1]))
+        return Episode(obj, self.PLACE.copy(), [wall], params=np.asarray(params, dtype=np.float32))
+
+    def measure(self, episode):
+        w = self.world
+        return {
+            "joints": w.joint_positions(),
+            "gripper": np.array([w.gripper_closure()]),
+            "fingers": w.finger_positions(),
+        }
+
     def run_expert(self, index, split, rng, rec):
         w = self.world
         h_o, h_w = self._setting
@@ -168,8 +238,8 @@ class PickPlace(RobotTask):
         lift_z = grasp_z + 0.08
         settle(w, rec, 0.3)
         q_above = w.ik([*self.PICK, lift_z])
-        move(w, q_above, rec)
-        move(w, w.ik([*self.PICK, grasp_z], rest=q_above), rec)
+        move(w, q_above, rec, 1.6)
+        move(w, w.ik([*self.PICK, grasp_z], rest=q_above), rec, 1.0)
         move(w, w.q_command.copy(), rec, 0.6, fingers=0.0, hold_for=obj)
         if w.held is not obj:
             return None
@@ -179,19 +249,19 @@ class PickPlace(RobotTask):
             xy = self.PICK + (self.PLACE - self.PICK) * s
             z = lift_z + (carry_z - lift_z) * math.sin(math.pi * s) if carry_z > lift_z else lift_z
             arc.append(w.ik([*xy, z], rest=arc[-1] if arc else q_above))
-        move_through(w, np.array(arc[1:]), rec)
+        move_through(w, np.array(arc[1:]), rec, duration=2.6)
         q_place = w.ik([*self.PLACE, grasp_z + 0.004], rest=arc[-1])
-        move(w, q_place, rec)
+        move(w, q_place, rec, 1.0)
         w.release()
         move(w, q_place, rec, 0.5, fingers=FINGER_OPEN)
-        move(w, arc[-1], rec)
+        move(w, arc[-1], rec, 1.0)
         settle(w, rec, 0.3)
         pos, _ = w.pose(obj)
         touched_wall = rec.contacts.get(wall.id, False)
         if touched_wall or not w.upright(obj) or np.linalg.norm(pos[:2] - self.PLACE) > 0.03:
             return None
         arrays = rec.arrays()
-        return _demo(rec, {"joints": arrays["joints"], "fingers": arrays["fingers"]}, [h_o, h_w])
+        return _demo(rec, {k: arrays[k] for k in ("joints", "gripper", "fingers")}, [h_o, h_w])
 
 
 @register
@@ -200,12 +270,17 @@ class Containers(RobotTask):
     targets chosen by (shape, weight category). Neither is given to the model: the fingers close to a
     different width on each shape and the F/T sensor feels the weight.
 
-    SM: gripper position (3), finger positions (2), F/T (6).
+    SM: gripper position (3), gripper closure command (1), measured finger positions (2), F/T (6).
     """
 
     name = "ur10-containers"
     description = "UR10 sorts containers by shape and weight, sensed through fingers and F/T (thesis §7.5)"
-    channels = [Channel("tcp", 3, "motor"), Channel("fingers", 2, "motor"), Channel("wrench", 6, "sensor")]
+    channels = [
+        Channel("tcp", 3, "motor"),
+        Channel("gripper", 1, "motor"),
+        Channel("fingers", 2, "sensor"),
+        Channel("wrench", 6, "sensor"),
+    ]
     default_n_demos = 20
     default_n_valid = 4
     default_steps = 0
@@ -247,6 +322,34 @@ class Containers(RobotTask):
         self._container = self.container(index, split, rng)
         return super().make_demo(index, n_train, steps, rng, split)
 
+    def start_episode(self, rng, params, args):
+        shape, mass = self.container(0, "valid", rng)
+        shape, mass = args.get("shape", shape), float(args.get("mass", mass))
+        if shape not in ("cube", "cylinder"):
+            raise CnmpError(f"--arg shape={shape}: expected cube or cylinder")
+        self.world.clear()
+        obj = self.add_container(shape, mass)
+        self.world.step(20)
+        target = np.array(self.TARGETS[(shape, self.category(mass))])
+        return Episode(obj, target, [], settings={"shape": shape, "mass": mass})
+
+    def measure(self, episode):
+        w = self.world
+        return {
+            "tcp": w.tcp_pose()[0],
+            "gripper": np.array([w.gripper_closure()]),
+            "fingers": w.finger_positions(),
+            "wrench": w.wrench(),
+        }
+
+    def target_of(self, shape: str, mass: float) -> np.ndarray:
+        return np.array(self.TARGETS[(shape, self.category(mass))])
+
+    def outcome(self, episode, touched):
+        # the target follows the weight the object has at the end (after a mass change)
+        episode.target = self.target_of(episode.settings["shape"], episode.obj.mass)
+        return super().outcome(episode, touched)
+
     def run_expert(self, index, split, rng, rec):
         w = self.world
         shape, mass = self._container
@@ -256,24 +359,24 @@ class Containers(RobotTask):
         grasp_z = TABLE_TOP + self.HEIGHT - 0.03
         settle(w, rec, 0.3)
         q_above = w.ik([*self.CENTER, self.CARRY_Z])
-        move(w, q_above, rec)
-        move(w, w.ik([*self.CENTER, grasp_z], rest=q_above), rec)
+        move(w, q_above, rec, 1.2)
+        move(w, w.ik([*self.CENTER, grasp_z], rest=q_above), rec, 1.0)
         move(w, w.q_command.copy(), rec, 0.6, fingers=0.0, hold_for=obj)
         if w.held is not obj:
             return None
-        move(w, q_above, rec)
+        move(w, q_above, rec, 1.0)
         q_target_above = w.ik([*target, self.CARRY_Z], rest=q_above)
-        move(w, q_target_above, rec)
+        move(w, q_target_above, rec, 1.6)
         q_place = w.ik([*target, grasp_z + 0.004], rest=q_target_above)
-        move(w, q_place, rec)
+        move(w, q_place, rec, 1.0)
         w.release()
         move(w, q_place, rec, 0.5, fingers=FINGER_OPEN)
-        move(w, q_target_above, rec)
+        move(w, q_target_above, rec, 1.0)
         pos, _ = w.pose(obj)
         if not w.upright(obj) or np.linalg.norm(pos[:2] - target) > 0.03:
             return None
         arrays = rec.arrays()
-        return _demo(rec, {"tcp": arrays["tcp"], "fingers": arrays["fingers"], "wrench": arrays["wrench"]})
+        return _demo(rec, {k: arrays[k] for k in ("tcp", "gripper", "fingers", "wrench")})
 
 
 @register
@@ -281,13 +384,18 @@ class Visual(RobotTask):
     """§7.3: carry an object across the table from the left to the right, between two red obstacles whose
     positions and sizes vary per demo (the rooms heuristic on the table); a fixed top-down camera sees them.
 
-    SM: the gripper position (3) and the top-down image (per demo; per step with ``image_every_step``).
+    SM: the gripper position (3), its closure command (1) and the top-down image (per demo; per step
+    with ``image_every_step``).
     """
 
     name = "ur10-visual"
     description = "UR10 carries an object between two red obstacles seen by a top-down camera (thesis §7.3)"
     IMAGE = 32
-    channels = [Channel("tcp", 3, "motor"), Channel("image", IMAGE * IMAGE * 3, "image", (IMAGE, IMAGE, 3))]
+    channels = [
+        Channel("tcp", 3, "motor"),
+        Channel("gripper", 1, "motor"),
+        Channel("image", IMAGE * IMAGE * 3, "image", (IMAGE, IMAGE, 3)),
+    ]
     default_n_demos = 500
     default_n_valid = 20
     default_steps = 60
@@ -321,6 +429,22 @@ class Visual(RobotTask):
                 )
             )
         return bodies
+
+    def start_episode(self, rng, params, args):
+        w = self.world
+        w.clear()
+        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, 60))
+        path = self.to_table(uv)
+        obstacles = self.add_obstacles(room)
+        obj = w.add_box((0.04, 0.04, 0.06), 0.2, (*path[0], TABLE_TOP + 0.03), color=(0.1, 0.6, 0.2, 1))
+        w.step(20)
+        w.reset_arm(w.ik([*path[0], TABLE_TOP + 0.035]), fingers=0.0)
+        w.step(30)
+        w.grasp(obj)
+        return Episode(obj, path[-1], obstacles, image=self.camera(), settings={"room": room.tolist()})
+
+    def measure(self, episode):
+        return {"tcp": self.world.tcp_pose()[0], "gripper": np.array([self.world.gripper_closure()])}
 
     def camera(self) -> np.ndarray:
         center = (np.mean(self.REGION_X), np.mean(self.REGION_Y))
@@ -360,4 +484,4 @@ class Visual(RobotTask):
             return None
         arrays = rec.arrays()
         images = np.stack(per_step) if per_step else np.repeat(image[None], len(arrays["t"]), axis=0)
-        return _demo(rec, {"tcp": arrays["tcp"], "image": images})
+        return _demo(rec, {"tcp": arrays["tcp"], "gripper": arrays["gripper"], "image": images})

@@ -277,6 +277,10 @@ class World:
             [s[0] for s in p.getJointStates(self.robot, self.fingers, physicsClientId=self.client)]
         )
 
+    def gripper_closure(self) -> float:
+        """The commanded closure of the hand: 0 fully open .. 1 fully closed (the gripper's motor state)."""
+        return 1.0 - self.finger_command / FINGER_OPEN
+
     def wrench(self) -> np.ndarray:
         """The wrist F/T reading (6,): force (N) and torque (N m) in the sensor frame.
 

@@ -1,0 +1,7 @@
+# @package _global_
+task:
+  name: ur10-visual
+  dataset: datasets/ur10-visual.h5
+trainer:
+  n_max: 3
+  batch_size: 64
