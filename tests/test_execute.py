@@ -1,0 +1,124 @@
+"""Closed-loop execution: the perturbation grammar, and CNMPs trained here driving the simulated UR10."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cnmp_cli import CnmpError, compose_config, record, train
+from cnmp_cli.execute import HaltPolicy, Perturbation, execute, parse_perturbation
+
+from .conftest import run_cli
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("mass:+1.5@0.45", Perturbation("mass", [1.5], 0.45)),
+        ("push:[0,40,0]@0.3:0.1", Perturbation("push", [0.0, 40.0, 0.0], 0.3, 0.1)),
+        ("obstacle:[0.05,-0.1]@0.5", Perturbation("obstacle", [0.05, -0.1], 0.5)),
+        ("joint:[0.1,0,0,0,0,0]@0.6", Perturbation("joint", [0.1, 0, 0, 0, 0, 0], 0.6)),
+    ],
+)
+def test_perturbation_specs_parse_into_typed_events(text, expected):
+    assert parse_perturbation(text) == expected
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("mass+1.5@0.45", "not a perturbation"),
+        ("mass:+1.5@1.5", "outside [0, 1]"),
+        ("push:[0,40]@0.3:0.1", "push takes 3 finite value(s)"),
+        ("push:[0,40,0]@0.3", "needs a duration"),
+        ("mass:+1@0.3:0.2", "only push takes a duration"),
+        ("wind:[1,2]@0.3", "not a perturbation"),
+    ],
+)
+def test_a_bad_perturbation_spec_names_itself_and_the_grammar(text, message):
+    with pytest.raises(CnmpError) as err:
+        parse_perturbation(text)
+    assert message in str(err.value) and text in str(err.value)
+
+
+def test_a_bad_perturbation_spec_on_the_cli_exits_2_with_the_grammar(tmp_path):
+    proc = run_cli("execute", str(tmp_path), "--task", "ur10-containers", "--perturb", "mass:heavy@0.5")
+    assert proc.returncode == 2
+    assert "mass:+KG@PHASE | push:[FX,FY,FZ]@PHASE:SECONDS" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.fixture(scope="module")
+def tiny_pick_place_run(tmp_path_factory):
+    """A barely trained pick-place model: enough to drive the loop, not to succeed."""
+    root = tmp_path_factory.mktemp("pick-place")
+    data = record("ur10-pick-place", root / "demos.h5", n_demos=2, n_valid=0).path
+    overrides = [
+        "task=ur10-pick-place",
+        f"task.dataset={data}",
+        f"run_dir={root / 'runs'}",
+        "trainer.steps=100",
+        "trainer.val_every=50",
+        "model.hidden=32",
+        "model.latent=32",
+    ]
+    cfg, raw = compose_config(overrides)
+    return train(cfg, raw, overrides).run_dir
+
+
+def test_the_loop_records_every_tick_and_reports_its_outcome(tiny_pick_place_run, tmp_path):
+    rollout = execute(
+        tiny_pick_place_run,
+        "ur10-pick-place",
+        params=np.array([2.0, 2.0], dtype=np.float32),
+        halt=HaltPolicy(max_halt_s=0.5),
+    )
+    n = rollout.outcome["ticks"]
+    assert n > 10 and rollout.measured.shape == (n, 9) and rollout.predicted.shape == (n, 9)
+    assert np.all(np.diff(rollout.phase) >= 0) and rollout.phase[0] == 0.0
+    assert rollout.outcome["control_rate_hz"] > 30  # faster than real time
+    saved = rollout.save(tmp_path / "rollout.h5")
+    import h5py
+
+    with h5py.File(saved) as f:
+        assert f["rollout/measured"].shape == (n, 9)
+        assert "success" in f["rollout"].attrs["outcome"]
+
+
+def test_a_model_that_predicts_nan_stops_the_arm_and_keeps_the_rollout(tiny_pick_place_run, tmp_path):
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    run = tmp_path / "nan-run"
+    shutil.copytree(tiny_pick_place_run, run)
+    weights = load_file(run / "model.safetensors")
+    key = next(k for k in weights if k.endswith("query.0.bias"))
+    weights[key] = weights[key] * float("nan")
+    save_file(weights, run / "model.safetensors")
+    out = tmp_path / "stopped.h5"
+    proc = run_cli(
+        "execute", str(run), "--task", "ur10-pick-place", "--params", "h_o=2,h_w=2", "--out", str(out)
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "NaN" in proc.stderr and "the arm was stopped" in proc.stderr and "Traceback" not in proc.stderr
+    assert out.exists()
+
+
+def test_a_mass_perturbation_makes_the_held_object_heavier(tiny_pick_place_run):
+    from cnmp_cli.data.tasks import get_task
+    from cnmp_cli.execute import _apply
+
+    task = get_task("ur10-pick-place")
+    try:
+        episode = task.start_episode(np.random.default_rng(0), np.array([2.0, 2.0]), {})
+        before = episode.obj.mass
+        _apply(task, episode, parse_perturbation("mass:+1.5@0.4"), 0, -1, np.zeros(3))
+        assert episode.obj.mass == pytest.approx(before + 1.5)
+        from cnmp_cli.sim import pybullet as p
+
+        assert p.getDynamicsInfo(episode.obj.id, -1, physicsClientId=task.world.client)[0] == pytest.approx(
+            before + 1.5
+        )
+    finally:
+        task.close()
