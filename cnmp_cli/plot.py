@@ -22,6 +22,16 @@ TRUTH_STYLE = {"color": "tab:blue", "lw": 1.2, "ls": "--"}
 COLORS = ["black", "tab:red", "tab:green", "tab:purple"]
 
 
+def _save(fig, path: str | Path) -> Path:
+    """Lay out, write as PNG (creating the folder) and close."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _dims(channels: list[Channel]) -> list[tuple[str, str, int]]:
     """(label, channel, index) per SM dim."""
     return [(c.name if c.dim == 1 else f"{c.name}[{i}]", c.name, i) for c in channels for i in range(c.dim)]
@@ -96,12 +106,7 @@ def plot_predictions(
         flat[0].legend(fontsize=8, loc="best")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_rollout(path: str | Path, rollout) -> Path:
@@ -159,9 +164,4 @@ def plot_rollout(path: str | Path, rollout) -> Path:
         + "  ".join(str(p) for p in rollout.perturbations),
         fontsize=10,
     )
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
