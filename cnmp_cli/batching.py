@@ -85,15 +85,21 @@ class DemoTensors:
         return len(self.lengths)
 
     def sample(
-        self, gen: torch.Generator, batch_size: int, n_max: int, n_targets: int, channel_subset_prob: float
+        self,
+        gen: torch.Generator,
+        batch_size: int,
+        n_max: int,
+        n_targets: int,
+        channel_subset_prob: float,
+        n_min: int = 1,
     ) -> Batch:
-        """B random demos; per sample n in [1, n_max] random observations and ``n_targets`` random targets."""
+        """B random demos; per sample n in [n_min, n_max] random observations and ``n_targets`` targets."""
         dev = self.device
         demo = torch.randint(len(self), (batch_size,), generator=gen, device=dev)
         length = self.lengths[demo].unsqueeze(1)  # (B, 1)
         obs_idx = (torch.rand(batch_size, n_max, generator=gen, device=dev) * length).long()
         tgt_idx = (torch.rand(batch_size, n_targets, generator=gen, device=dev) * length).long()
-        n_obs = torch.randint(1, n_max + 1, (batch_size, 1), generator=gen, device=dev)
+        n_obs = torch.randint(n_min, n_max + 1, (batch_size, 1), generator=gen, device=dev)
         obs_mask = (torch.arange(n_max, device=dev).unsqueeze(0) < n_obs).float()
         rows = demo.unsqueeze(1)
         n_channels = self.channel_dims.shape[0]

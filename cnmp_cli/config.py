@@ -43,7 +43,12 @@ class TrainerConfig(_Strict):
     lr_schedule: Literal["constant", "cosine"] = "cosine"
     lr_min: float = Field(1e-5, ge=0)
     grad_clip: float | None = Field(None, gt=0, description="max gradient norm; null: no clipping")
-    n_max: int = Field(5, ge=1, description="most observations per sample; each sample draws n in [1, n_max]")
+    n_min: int = Field(
+        1, ge=0, description="fewest observations per sample (0: some predict from gamma alone)"
+    )
+    n_max: int = Field(
+        5, ge=1, description="most observations per sample; each sample draws n in [n_min, n_max]"
+    )
     n_targets: int = Field(16, ge=1, description="query points per sample")
     channel_subset_prob: float = Field(
         0.3, ge=0, le=1, description="chance that an observation shows a random subset of SM channels"

@@ -262,7 +262,9 @@ def train(
             for step in range(start + 1, tr.steps + 1):
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(tr, step)
-                batch = train_data.sample(gen, tr.batch_size, tr.n_max, tr.n_targets, tr.channel_subset_prob)
+                batch = train_data.sample(
+                    gen, tr.batch_size, tr.n_max, tr.n_targets, tr.channel_subset_prob, tr.n_min
+                )
                 mu, sigma = model(
                     batch.obs_t,
                     batch.obs_y,

@@ -126,3 +126,16 @@ def test_image_features_join_encoder_and_query():
 def test_too_small_an_image_for_the_pooling_layers_is_refused():
     with pytest.raises(ValueError, match="too small"):
         CNMP(CNMPConfig(sm_dim=2, image_shape=(8, 8)))
+
+
+def test_a_sample_without_observations_predicts_from_its_context_alone():
+    net = model()
+    x = inputs()
+    x["obs_mask"] = torch.zeros(2, 4)
+    with torch.no_grad():
+        mu, sigma = net(**x)
+        changed = dict(x, obs_y=x["obs_y"] + 10.0)
+        assert torch.isfinite(mu).all() and torch.isfinite(sigma).all()
+        torch.testing.assert_close(net(**changed)[0], mu)  # the masked slots do not matter
+        other_params = dict(x, params=x["params"] + 1.0)
+        assert (net(**other_params)[0] - mu).abs().max() > 1e-4  # gamma does

@@ -122,7 +122,8 @@ class CNMP(nn.Module):
         query_t: torch.Tensor,
         sigma_lw: float | None = None,
     ) -> torch.Tensor:
-        """Masked mean of r_i (B, n, latent) over the valid slots obs_mask (B, n).
+        """Masked mean of r_i (B, n, latent) over the valid slots obs_mask (B, n); r = 0 for a sample
+        without any (a prediction from the context, gamma and image, alone).
 
         With ``sigma_lw`` the weights are normalized Gaussians of (t_i - t_q) (§7.6), one r per query:
         returns (B, m, latent); without it, (B, 1, latent).
@@ -131,7 +132,7 @@ class CNMP(nn.Module):
         if sigma_lw is not None:
             dt = query_t - obs_t.transpose(1, 2)  # (B, m, n)
             log_w = log_w - 0.5 * (dt / sigma_lw) ** 2
-        weights = torch.softmax(log_w, dim=-1)
+        weights = torch.softmax(log_w, dim=-1).nan_to_num(0.0)  # no valid slot at all: r = 0
         return weights @ r_i
 
     def decode(self, query_t: torch.Tensor, r: torch.Tensor, context: torch.Tensor):

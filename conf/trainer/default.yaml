@@ -4,7 +4,8 @@ lr: 0.001             # Adam; the thesis used 1e-4 with one sample per step (see
 lr_schedule: cosine  # constant | cosine (decays to lr_min over the run)
 lr_min: 0.00001
 grad_clip: null       # max gradient norm, e.g. 1.0; null for none
-n_max: 5              # observations per sample: n in [1, n_max]
+n_min: 1              # observations per sample: n in [n_min, n_max] (thesis §6.1: [0, n_max])
+n_max: 5
 n_targets: 16         # query points per sample
 channel_subset_prob: 0.3   # chance an observation shows only a random subset of the SM channels
 val_every: 500
