@@ -42,6 +42,7 @@ class TrainerConfig(_Strict):
     lr: float = Field(1e-3, gt=0)
     lr_schedule: Literal["constant", "cosine"] = "cosine"
     lr_min: float = Field(1e-5, ge=0)
+    beta_nll: float = Field(0.0, ge=0, le=1, description="beta-NLL weight sigma^(2 beta); 0: the plain NLL")
     grad_clip: float | None = Field(None, gt=0, description="max gradient norm; null: no clipping")
     n_min: int = Field(
         1, ge=0, description="fewest observations per sample (0: some predict from gamma alone)"

@@ -274,7 +274,7 @@ def train(
                     batch.params,
                     batch.image,
                 )
-                loss = gaussian_nll(mu, sigma, batch.target_y)
+                loss = gaussian_nll(mu, sigma, batch.target_y, tr.beta_nll)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if tr.grad_clip:

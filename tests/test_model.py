@@ -139,3 +139,19 @@ def test_a_sample_without_observations_predicts_from_its_context_alone():
         torch.testing.assert_close(net(**changed)[0], mu)  # the masked slots do not matter
         other_params = dict(x, params=x["params"] + 1.0)
         assert (net(**other_params)[0] - mu).abs().max() > 1e-4  # gamma does
+
+
+def test_beta_nll_with_beta_one_gives_mu_the_gradient_of_squared_error_whatever_sigma():
+    from cnmp_cli.model.cnmp import gaussian_nll
+
+    target = torch.tensor([[[1.0, -2.0]]])
+    grads = []
+    for s in (0.1, 3.0):
+        mu = torch.zeros(1, 1, 2, requires_grad=True)
+        gaussian_nll(mu, torch.full((1, 1, 2), s), target, beta=1.0).backward()
+        grads.append(mu.grad.clone())
+    torch.testing.assert_close(grads[0], grads[1])
+    torch.testing.assert_close(grads[0], -target / 2)  # d/dmu of mean((mu - y)^2 / 2)
+    mu = torch.zeros(1, 1, 2, requires_grad=True)
+    gaussian_nll(mu, torch.full((1, 1, 2), 3.0), target).backward()  # plain NLL: damped by 1/sigma^2
+    torch.testing.assert_close(mu.grad, -target / 2 / 9.0)

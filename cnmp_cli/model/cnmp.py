@@ -165,6 +165,16 @@ class CNMP(nn.Module):
         return self.decode(query_t, r, context)
 
 
-def gaussian_nll(mu: torch.Tensor, sigma: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean negative log-likelihood of target under N(mu, sigma^2), all (B, m, D) (thesis Eq. 5.1)."""
-    return (torch.log(sigma) + 0.5 * ((target - mu) / sigma) ** 2 + 0.5 * math.log(2 * math.pi)).mean()
+def gaussian_nll(
+    mu: torch.Tensor, sigma: torch.Tensor, target: torch.Tensor, beta: float = 0.0
+) -> torch.Tensor:
+    """Mean negative log-likelihood of target under N(mu, sigma^2), all (B, m, D) (thesis Eq. 5.1).
+
+    ``beta`` > 0 weights each term by sigma^(2 beta) (without its gradient), the beta-NLL of Seitzer et al.
+    (2022): plain NLL (beta = 0) learns slowly where it predicts a large sigma, so hard segments of a
+    trajectory stay underfit; beta = 0.5 balances that, beta = 1 gives mean-squared-error gradients for mu.
+    """
+    nll = torch.log(sigma) + 0.5 * ((target - mu) / sigma) ** 2 + 0.5 * math.log(2 * math.pi)
+    if beta:
+        nll = nll * sigma.detach() ** (2 * beta)
+    return nll.mean()

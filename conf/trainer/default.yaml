@@ -3,6 +3,7 @@ batch_size: 32
 lr: 0.001             # Adam; the thesis used 1e-4 with one sample per step (see README)
 lr_schedule: cosine  # constant | cosine (decays to lr_min over the run)
 lr_min: 0.00001
+beta_nll: 0.0         # 0: the thesis's Gaussian NLL; 0.5: beta-NLL, fits hard segments better
 grad_clip: null       # max gradient norm, e.g. 1.0; null for none
 n_min: 1              # observations per sample: n in [n_min, n_max] (thesis §6.1: [0, n_max])
 n_max: 5
