@@ -91,6 +91,7 @@ class HaltPolicy:
     sensor: float = math.inf
     per_channel: dict[str, float] = field(default_factory=dict)
     max_halt_s: float = 4.0
+    sensor_smoothing_s: float = 0.1  # time constant of the low-pass on sensor channels used for conditioning
 
 
 @dataclass
@@ -196,6 +197,9 @@ def _loop(
     push_until, push_force = -1, np.zeros(3)
     start = time.perf_counter()
     touched = False
+    smoothed: dict[str, np.ndarray] = {}
+    tau = halt.sensor_smoothing_s
+    alpha = 1.0 - math.exp(-1.0 / (CONTROL_HZ * tau)) if tau > 0 else 1.0
 
     def split(vector: np.ndarray) -> dict[str, np.ndarray]:
         return {c.name: vector[offsets[k] : offsets[k + 1]] for k, c in enumerate(spec.sm_channels)}
@@ -207,7 +211,11 @@ def _loop(
                 push_until, push_force = _apply(task, episode, pert, tick, push_until, push_force)
         measured_map = task.measure(episode)
         measured = np.concatenate([np.asarray(measured_map[c.name], dtype=float) for c in spec.sm_channels])
-        now = [Observation(phase, {name: measured_map[name] for name in current})] if current else []
+        for c in spec.sm_channels:  # low-pass the sensors: a jerk of the arm must not read as a new load
+            if c.role == "sensor":
+                smoothed[c.name] = measured_map[c.name] if c.name not in smoothed else (
+                    smoothed[c.name] + alpha * (measured_map[c.name] - smoothed[c.name]))
+        now = [Observation(phase, {n: smoothed.get(n, measured_map[n]) for n in current})] if current else []
         try:
             pred = predictor.predict(
                 goals + now, np.array([phase, min(phase + dt, 1.0), 1.0]), params, episode.image

@@ -122,3 +122,33 @@ def test_a_mass_perturbation_makes_the_held_object_heavier(tiny_pick_place_run):
         )
     finally:
         task.close()
+
+
+@pytest.fixture(scope="module")
+def pick_place_run(tmp_path_factory):
+    """The default ur10-pick-place training (8 demos, task config) on a freshly recorded set."""
+    root = tmp_path_factory.mktemp("pick-place-full")
+    data = record("ur10-pick-place", root / "demos.h5").path
+    overrides = ["task=ur10-pick-place", f"task.dataset={data}", f"run_dir={root / 'runs'}"]
+    cfg, raw = compose_config(overrides)
+    return train(cfg, raw, overrides).run_dir
+
+
+@pytest.mark.parametrize("params", [(2.0, 8.0), (3.0, 3.0)])
+def test_unperturbed_pick_place_reaches_its_goal_at_a_training_and_a_novel_setting(pick_place_run, params):
+    rollout = execute(pick_place_run, "ur10-pick-place", params=np.array(params, dtype=np.float32))
+    assert rollout.outcome["success"], rollout.outcome
+    assert rollout.outcome["placement_error_m"] < 0.03 and not rollout.outcome["touched"]
+
+
+def test_time_halts_when_the_arm_is_knocked_and_resumes_once_it_caught_up(pick_place_run):
+    knocked = execute(
+        pick_place_run,
+        "ur10-pick-place",
+        params=np.array([6.0, 4.0], dtype=np.float32),
+        perturbations=[parse_perturbation("joint:[0.25,0,0,0,0,0]@0.7")],
+    )
+    hit = knocked.perturbations[0].applied_at_tick
+    assert knocked.halted[hit : hit + 5].any()  # the base is 14 degrees off the plan: time stops
+    assert not knocked.halted[-5:].any() and knocked.outcome["final_phase"] == 1.0
+    assert knocked.outcome["success"], knocked.outcome

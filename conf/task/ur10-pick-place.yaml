@@ -3,4 +3,5 @@ task:
   name: ur10-pick-place
   dataset: datasets/ur10-pick-place.h5
 trainer:
-  steps: 10000
+  steps: 12000
+  beta_nll: 1.0   # fits the fast segments (the arc, the grasp) that plain NLL leaves underfit

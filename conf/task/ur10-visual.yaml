@@ -5,3 +5,4 @@ task:
 trainer:
   n_max: 3
   batch_size: 64
+  beta_nll: 1.0
