@@ -213,8 +213,11 @@ def _loop(
         measured = np.concatenate([np.asarray(measured_map[c.name], dtype=float) for c in spec.sm_channels])
         for c in spec.sm_channels:  # low-pass the sensors: a jerk of the arm must not read as a new load
             if c.role == "sensor":
-                smoothed[c.name] = measured_map[c.name] if c.name not in smoothed else (
-                    smoothed[c.name] + alpha * (measured_map[c.name] - smoothed[c.name]))
+                smoothed[c.name] = (
+                    measured_map[c.name]
+                    if c.name not in smoothed
+                    else (smoothed[c.name] + alpha * (measured_map[c.name] - smoothed[c.name]))
+                )
         now = [Observation(phase, {n: smoothed.get(n, measured_map[n]) for n in current})] if current else []
         try:
             pred = predictor.predict(
