@@ -141,14 +141,14 @@ def test_unperturbed_pick_place_reaches_its_goal_at_a_training_and_a_novel_setti
     assert rollout.outcome["placement_error_m"] < 0.03 and not rollout.outcome["touched"]
 
 
-def test_time_halts_when_the_arm_is_knocked_and_resumes_once_it_caught_up(pick_place_run):
-    knocked = execute(
+def test_time_halts_under_a_push_and_resumes_after_it(pick_place_run):
+    pushed = execute(
         pick_place_run,
         "ur10-pick-place",
         params=np.array([6.0, 4.0], dtype=np.float32),
-        perturbations=[parse_perturbation("joint:[0.25,0,0,0,0,0]@0.7")],
+        perturbations=[parse_perturbation("push:[0,0,-300]@0.15:0.3")],
     )
-    hit = knocked.perturbations[0].applied_at_tick
-    assert knocked.halted[hit : hit + 5].any()  # the base is 14 degrees off the plan: time stops
-    assert not knocked.halted[-5:].any() and knocked.outcome["final_phase"] == 1.0
-    assert knocked.outcome["success"], knocked.outcome
+    hit = pushed.perturbations[0].applied_at_tick
+    assert pushed.halted[hit : hit + 12].sum() >= 3  # pressed 300 N down, the arm falls behind: time stops
+    assert not pushed.halted[hit + 30 :].any()  # and runs again once the push is over
+    assert pushed.outcome["final_phase"] == 1.0 and pushed.outcome["success"], pushed.outcome
