@@ -258,8 +258,8 @@ def _loop(
             ("halted", halted),
         ):
             rows[key].append(value)
-        for hook in [task._capture] if getattr(task, "frames", None) is not None else []:
-            hook(world, tick)
+        if getattr(task, "frames", None) is not None:
+            task.capture_frame(world, tick)
         tick += 1
         if halted:
             halted_s += 1.0 / CONTROL_HZ

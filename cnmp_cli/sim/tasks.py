@@ -59,7 +59,7 @@ class RobotTask(Task):
     def make_demo(self, index, n_train, steps, rng, split):
         for _ in range(self.max_retries):
             self.world.clear()
-            recording = Recording(hooks=[self._capture] if self.frames is not None else [])
+            recording = Recording(hooks=[self.capture_frame] if self.frames is not None else [])
             self.attempts += 1
             demo = self.run_expert(index, split, rng, recording)
             if demo is not None:
@@ -120,7 +120,7 @@ class RobotTask(Task):
         """Capture frames of the next demo for ``save_render``."""
         self.frames = []
 
-    def _capture(self, world: World, tick: int) -> None:
+    def capture_frame(self, world: World, tick: int) -> None:
         if tick % 2 == 0:
             self.frames.append(world.perspective_image(*RENDER_SIZE))
 
