@@ -233,7 +233,8 @@ def _loop(
         halted = bool(np.any(error > thresholds))
         target = split(pred.mean[0] if halted else pred.mean[1])
         q_target = task.arm_target(target)
-        for _ in range(SUBSTEPS):
+        q_from = world.q_command.copy()
+        for sub in range(1, SUBSTEPS + 1):
             if tick < push_until:
                 p.applyExternalForce(
                     world.robot,
@@ -243,7 +244,9 @@ def _loop(
                     p.WORLD_FRAME,
                     physicsClientId=world.client,
                 )
-            task.drive(episode, target, q_target)
+            task.drive(
+                episode, target, q_from + (q_target - q_from) * sub / SUBSTEPS
+            )  # no jerk within a tick
         touched = touched or any(
             world.touching(world.robot, b.id)
             or (world.held is not None and world.touching(world.held.id, b.id))
