@@ -103,7 +103,8 @@ class RobotTask(Task):
             w.release()
 
     def outcome(self, episode: Episode, touched: bool) -> dict:
-        """Task success as the task defines it, and the final placement error (m)."""
+        """Task success, judged from the simulation alike for the expert's demos and for ``execute``: the
+        object released, upright, on the table within 3 cm of its target, and no watched body touched."""
         pos, _ = self.world.pose(episode.obj)
         error = float(np.linalg.norm(pos[:2] - episode.target))
         upright = self.world.upright(episode.obj)
@@ -256,9 +257,7 @@ class PickPlace(RobotTask):
         move(w, q_place, rec, 0.5, fingers=FINGER_OPEN)
         move(w, arc[-1], rec, 1.0)
         settle(w, rec, 0.3)
-        pos, _ = w.pose(obj)
-        touched_wall = rec.contacts.get(wall.id, False)
-        if touched_wall or not w.upright(obj) or np.linalg.norm(pos[:2] - self.PLACE) > 0.03:
+        if not self.outcome(Episode(obj, self.PLACE.copy(), [wall]), any(rec.contacts.values()))["success"]:
             return None
         arrays = rec.arrays()
         return _demo(rec, {k: arrays[k] for k in ("joints", "gripper", "fingers")}, [h_o, h_w])
@@ -372,8 +371,8 @@ class Containers(RobotTask):
         w.release()
         move(w, q_place, rec, 0.5, fingers=FINGER_OPEN)
         move(w, q_target_above, rec, 1.0)
-        pos, _ = w.pose(obj)
-        if not w.upright(obj) or np.linalg.norm(pos[:2] - target) > 0.03:
+        episode = Episode(obj, target, [], settings={"shape": shape, "mass": mass})
+        if not self.outcome(episode, False)["success"]:
             return None
         arrays = rec.arrays()
         return _demo(rec, {k: arrays[k] for k in ("tcp", "gripper", "fingers", "wrench")})
@@ -479,8 +478,7 @@ class Visual(RobotTask):
         move(w, w.ik([*path[-1], TABLE_TOP + 0.035], rest=q), rec, 0.6)
         w.release()
         settle(w, rec, 0.3)
-        pos, _ = w.pose(obj)
-        if any(rec.contacts.get(b.id, False) for b in obstacles) or np.linalg.norm(pos[:2] - path[-1]) > 0.03:
+        if not self.outcome(Episode(obj, path[-1], obstacles), any(rec.contacts.values()))["success"]:
             return None
         arrays = rec.arrays()
         images = np.stack(per_step) if per_step else np.repeat(image[None], len(arrays["t"]), axis=0)
