@@ -197,9 +197,7 @@ def _loop(
     push_until, push_force = -1, np.zeros(3)
     start = time.perf_counter()
     touched = False
-    smoothed: dict[str, np.ndarray] = {}
-    tau = halt.sensor_smoothing_s
-    alpha = 1.0 - math.exp(-1.0 / (CONTROL_HZ * tau)) if tau > 0 else 1.0
+    sensors = SensorFilter(spec, halt.sensor_smoothing_s)
 
     def split(vector: np.ndarray) -> dict[str, np.ndarray]:
         return {c.name: vector[offsets[k] : offsets[k + 1]] for k, c in enumerate(spec.sm_channels)}
@@ -211,13 +209,7 @@ def _loop(
                 push_until, push_force = _apply(task, episode, pert, tick, push_until, push_force)
         measured_map = task.measure(episode)
         measured = np.concatenate([np.asarray(measured_map[c.name], dtype=float) for c in spec.sm_channels])
-        for c in spec.sm_channels:  # low-pass the sensors: a jerk of the arm must not read as a new load
-            if c.role == "sensor":
-                smoothed[c.name] = (
-                    measured_map[c.name]
-                    if c.name not in smoothed
-                    else (smoothed[c.name] + alpha * (measured_map[c.name] - smoothed[c.name]))
-                )
+        smoothed = sensors(measured_map)
         now = [Observation(phase, {n: smoothed.get(n, measured_map[n]) for n in current})] if current else []
         try:
             pred = predictor.predict(
@@ -313,6 +305,31 @@ def _loop(
         error.rollout = rollout  # type: ignore[attr-defined]
         raise error
     return rollout
+
+
+class SensorFilter:
+    """The sensor channels as the loop conditions on them: clipped to the range the training demos
+    covered (a spike never seen in training carries no information the model can use) and low-passed with
+    time constant ``tau_s`` (so that a jerk of the arm does not read as a new load)."""
+
+    def __init__(self, spec, tau_s: float) -> None:
+        self.spec = spec
+        self.alpha = 1.0 - math.exp(-1.0 / (CONTROL_HZ * tau_s)) if tau_s > 0 else 1.0
+        self.offsets = np.cumsum([0] + [c.dim for c in spec.sm_channels])
+        self.state: dict[str, np.ndarray] = {}
+
+    def __call__(self, measured: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """One tick: measured (name -> (dim,)) -> the filtered sensor channels (name -> (dim,))."""
+        for k, c in enumerate(self.spec.sm_channels):
+            if c.role != "sensor":
+                continue
+            value = np.asarray(measured[c.name], dtype=float)
+            if self.spec.sm_range is not None:
+                sl = slice(self.offsets[k], self.offsets[k + 1])
+                value = np.clip(value, self.spec.sm_range[0, sl], self.spec.sm_range[1, sl])
+            previous = self.state.get(c.name)
+            self.state[c.name] = value if previous is None else previous + self.alpha * (value - previous)
+        return dict(self.state)
 
 
 def _apply(task, episode, pert: Perturbation, tick: int, push_until: int, push_force: np.ndarray):

@@ -74,6 +74,12 @@ def build_spec(demos: DemoSet, cfg: Config) -> ModelSpec:
         p_std,
         task=cfg.task.name,
         duration_s=float(np.mean([d.t[-1] - d.t[0] for d in train_demos])),
+        sm_range=np.stack(
+            [
+                np.min([d.sm(sm_channels).min(0) for d in train_demos], axis=0),
+                np.max([d.sm(sm_channels).max(0) for d in train_demos], axis=0),
+            ]
+        ).astype(np.float32),
     )
 
 

@@ -152,3 +152,23 @@ def test_time_halts_under_a_push_and_resumes_after_it(pick_place_run):
     assert pushed.halted[hit : hit + 12].sum() >= 3  # pressed 300 N down, the arm falls behind: time stops
     assert not pushed.halted[hit + 30 :].any()  # and runs again once the push is over
     assert pushed.outcome["final_phase"] == 1.0 and pushed.outcome["success"], pushed.outcome
+
+
+def test_sensor_readings_are_clipped_to_the_training_range_and_low_passed():
+    from types import SimpleNamespace
+
+    from cnmp_cli import Channel
+    from cnmp_cli.execute import SensorFilter
+
+    spec = SimpleNamespace(
+        sm_channels=[Channel("tcp", 1, "motor"), Channel("wrench", 2, "sensor")],
+        sm_range=np.array([[0.0, -10.0, -1.0], [1.0, 10.0, 1.0]]),
+    )
+    filt = SensorFilter(spec, tau_s=0.1)
+    first = filt({"tcp": np.array([5.0]), "wrench": np.array([3.0, 0.5])})
+    assert set(first) == {"wrench"} and first["wrench"].tolist() == [3.0, 0.5]
+    spike = filt({"tcp": np.array([5.0]), "wrench": np.array([700.0, 0.5])})
+    assert 3.0 < spike["wrench"][0] < 10.0  # clipped to 10, then only part of the way there
+    for _ in range(30):
+        steady = filt({"tcp": np.array([5.0]), "wrench": np.array([700.0, 0.5])})
+    assert steady["wrench"][0] == pytest.approx(10.0, abs=1e-3)

@@ -41,6 +41,7 @@ class ModelSpec:
     param_std: np.ndarray
     task: str = ""
     duration_s: float = 1.0  # mean length of the training demos, to run a movement at its taught speed
+    sm_range: np.ndarray | None = None  # (2, D) smallest and largest SM value seen in training
 
     def to_json(self) -> dict:
         return {
@@ -53,6 +54,7 @@ class ModelSpec:
             },
             "task": self.task,
             "duration_s": self.duration_s,
+            "sm_range": self.sm_range.tolist() if self.sm_range is not None else None,
         }
 
     @staticmethod
@@ -72,6 +74,7 @@ class ModelSpec:
                 },
                 task=data.get("task", ""),
                 duration_s=float(data.get("duration_s", 1.0)),
+                sm_range=np.asarray(data["sm_range"], dtype=np.float32) if data.get("sm_range") else None,
             )
         except (KeyError, TypeError) as exc:
             raise CnmpError(f"{where}: not a cnmp model description (missing {exc})") from exc
