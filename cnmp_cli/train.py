@@ -286,10 +286,11 @@ def train(
                 if tr.grad_clip:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), tr.grad_clip)
                 optimizer.step()
-                running += loss.item()
+                running += loss.detach()  # no device sync per step; read at validation
                 count += 1
                 if step % tr.val_every == 0 or step == tr.steps:
                     val = validation_mae(model, valid_data, spec)
+                    running = float(running)
                     if not np.isfinite(val) or not np.isfinite(running):
                         raise CnmpError(
                             f"training diverged at step {step} (loss {running / count}); "
