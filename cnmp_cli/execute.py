@@ -118,7 +118,7 @@ class Rollout:
                 g[name] = getattr(self, name)
             g.attrs["task"] = self.task
             g.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
-            g.attrs["perturbations"] = json.dumps([asdict(p) for p in self.perturbations])
+            g.attrs["perturbations"] = json.dumps([asdict(pert) for pert in self.perturbations])
             g.attrs["outcome"] = json.dumps(self.outcome)
         return path
 
@@ -239,11 +239,7 @@ def _loop(
             task.drive(
                 episode, target, q_from + (q_target - q_from) * sub / SUBSTEPS
             )  # no jerk within a tick
-        touched = touched or any(
-            world.touching(world.robot, b.id)
-            or (world.held is not None and world.touching(world.held.id, b.id))
-            for b in episode.watch
-        )
+        touched = touched or any(world.hand_touches(b.id) for b in episode.watch)
         for key, value in (
             ("phase", phase),
             ("measured", measured),

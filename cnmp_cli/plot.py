@@ -15,8 +15,6 @@ from cnmp_cli.data.format import Channel, Demo  # noqa: E402
 from cnmp_cli.data.tasks import Task  # noqa: E402
 from cnmp_cli.predict import Observation, Prediction  # noqa: E402
 
-CONTROL_HZ = 30  # ticks per second of cnmp execute (cnmp_cli.sim.expert.CONTROL_HZ)
-
 DEMO_STYLE = {"color": "0.6", "lw": 0.8, "alpha": 0.8}
 TRUTH_STYLE = {"color": "tab:blue", "lw": 1.2, "ls": "--"}
 COLORS = ["black", "tab:red", "tab:green", "tab:purple"]
@@ -119,6 +117,8 @@ def plot_rollout(path: str | Path, rollout) -> Path:
     rows = int(np.ceil(n_panels / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.8 * rows), squeeze=False)
     flat = axes.ravel()
+    from cnmp_cli.sim.expert import CONTROL_HZ
+
     seconds = np.arange(len(rollout.phase)) / CONTROL_HZ
     halted = rollout.halted
     for k, (label, _, _) in enumerate(dims):

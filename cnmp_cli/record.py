@@ -54,6 +54,8 @@ def record(
     task = get_task(task_name, **(task_args or {}))
     n_demos = task.default_n_demos if n_demos is None else n_demos
     n_valid = task.default_n_valid if n_valid is None else n_valid
+    if steps is not None and task.default_steps is None:
+        raise CnmpError(f"--steps {steps}: task {task.name} sets the length of its demos itself (30 Hz)")
     steps = task.default_steps if steps is None else steps
     total = n_demos + n_valid
     settings = {

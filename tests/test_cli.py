@@ -88,6 +88,10 @@ def test_predict_from_a_demo_conditions_on_its_first_point(workspace):
         (["train", "trainer.steps=0"], ["trainer.steps=0", "greater than or equal to 1"]),
         (["train", "task.dataset=NOWHERE.h5"], ["nowhere.h5: no such file"]),
         (["record", "nosuch"], ["unknown task 'nosuch'", "obstacle2d"]),
+        (
+            ["record", "ur10-pick-place", "--steps", "100", "--out", "x.h5"],
+            ["--steps 100", "sets the length"],
+        ),
         (["record", "tanh-blend", "--arg", "q=1", "--out", "x.h5"], ["unknown argument 'q'", "k"]),
     ],
 )

@@ -23,7 +23,7 @@ class Task:
     channels: ClassVar[list[Channel]]
     default_n_demos: ClassVar[int]
     default_n_valid: ClassVar[int]
-    default_steps: ClassVar[int]
+    default_steps: ClassVar[int | None]  # None: the generator sets each demo's length itself
 
     def __init__(self, **kwargs) -> None:
         unknown = set(kwargs) - set(self.arguments())

@@ -32,9 +32,7 @@ class Recording:
 
     def sample(self, world: World) -> None:
         for body in self.watch:
-            if world.touching(world.robot, body) or (
-                world.held is not None and world.touching(world.held.id, body)
-            ):
+            if world.hand_touches(body):
                 self.contacts[body] = True
         for hook in self.hooks:
             hook(world, len(self.t))

@@ -167,7 +167,7 @@ class PickPlace(RobotTask):
     ]
     default_n_demos = 8
     default_n_valid = 1
-    default_steps = 0  # set by the expert's timing
+    default_steps = None  # set by the expert's timing
     PICK = np.array([0.62, 0.32])
     PLACE = np.array([0.62, -0.32])
     WALL = (0.04, 0.5)  # thickness along y, length along x (m)
@@ -282,7 +282,7 @@ class Containers(RobotTask):
     ]
     default_n_demos = 20
     default_n_valid = 4
-    default_steps = 0
+    default_steps = None
     CENTER = np.array([0.7, 0.0])
     TARGETS = {
         ("cube", "light"): (0.5, 0.4),
@@ -397,7 +397,8 @@ class Visual(RobotTask):
     ]
     default_n_demos = 500
     default_n_valid = 20
-    default_steps = 60
+    default_steps = None
+    PATH_POINTS = 60  # waypoints of the heuristic path
     REGION_X = (0.45, 1.05)  # the room's width across the path (room v axis)
     REGION_Y = (0.45, -0.45)  # the path runs from +y to -y (room u axis)
     CARRY_Z = 0.135  # the fingertips clear the obstacles, the carried object does not
@@ -432,7 +433,7 @@ class Visual(RobotTask):
     def start_episode(self, rng, params, args):
         w = self.world
         w.clear()
-        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, 60))
+        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, self.PATH_POINTS))
         path = self.to_table(uv)
         obstacles = self.add_obstacles(room)
         obj = w.add_box((0.04, 0.04, 0.06), 0.2, (*path[0], TABLE_TOP + 0.03), color=(0.1, 0.6, 0.2, 1))
@@ -451,8 +452,7 @@ class Visual(RobotTask):
 
     def run_expert(self, index, split, rng, rec):
         w = self.world
-        steps = 60
-        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, steps))
+        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, self.PATH_POINTS))
         path = self.to_table(uv)
         obstacles = self.add_obstacles(room)
         rec.watch += [b.id for b in obstacles]

@@ -252,6 +252,12 @@ class World:
     def touching(self, a: int, b: int) -> bool:
         return bool(p.getContactPoints(a, b, physicsClientId=self.client))
 
+    def hand_touches(self, body: int) -> bool:
+        """Whether the robot, or the object it holds, is in contact with ``body``."""
+        return self.touching(self.robot, body) or (
+            self.held is not None and self.touching(self.held.id, body)
+        )
+
     # --- robot state -------------------------------------------------------------------------------------
     def reset_arm(self, q: np.ndarray, fingers: float = FINGER_OPEN) -> None:
         """Teleport the arm to ``q`` (6,) with the fingers at ``fingers`` (used only between demos)."""
