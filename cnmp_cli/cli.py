@@ -264,7 +264,7 @@ def execute(
     render: Path | None = typer.Option(None, "--render", help="a GIF of the run"),
 ) -> None:
     """Close the control loop with a trained CNMP on the simulated UR10, with perturbations."""
-    from cnmp_cli.execute import HaltPolicy, parse_perturbation
+    from cnmp_cli.execute import LoopPolicy, parse_perturbation
     from cnmp_cli.execute import execute as run_execution
     from cnmp_cli.predict import Predictor, parse_condition, parse_params
 
@@ -273,7 +273,7 @@ def execute(
     spec = predictor.spec
     goals = [parse_condition(c, spec.sm_channels) for c in cond]
     gamma = parse_params(params, spec.param_channels) if params else None
-    halt = HaltPolicy(max_halt_s=max_halt)
+    halt = LoopPolicy(max_halt_s=max_halt)
     for item in halt_threshold:
         key, _, value = item.partition("=")
         try:
@@ -309,7 +309,7 @@ def execute(
     rows = [
         ("success", str(o["success"])),
         ("final placement error", f"{o['placement_error_m'] * 100:.1f} cm"),
-        ("tracking error (normalized)", f"{o['tracking_error']:.3f}"),
+        ("tracking error (motor dims, normalized)", f"{o['tracking_error']:.3f}"),
         ("total halt time", f"{o['halt_time_s']:.2f} s"),
         ("control rate", f"{o['control_rate_hz']:.0f} ticks/s"),
         ("ticks", str(o["ticks"])),

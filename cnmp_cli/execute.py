@@ -82,16 +82,24 @@ def parse_perturbation(text: str) -> Perturbation:
 
 
 @dataclass
-class HaltPolicy:
-    """Time halting: thresholds on |prediction - measurement| / std (the data's std of each dim), for motor
+class LoopPolicy:
+    """How the loop conditions and halts.
+
+    Time halting: thresholds on |prediction - measurement| / std (the data's std of each dim), for motor
     and sensor channels or per channel by name, and the longest halt before the run counts as failed.
-    By default only the motor channels halt time: the sensors condition the plan, the arm must follow it."""
+    By default only the motor channels halt time: the sensors condition the plan, the arm must follow it.
+    Sensor memory: besides the current reading, the last ``sensor_memory`` readings taken every
+    ``sensor_memory_s`` seconds of phase stay in the conditioning set, so that what the sensors told
+    (the weight that was carried) is not forgotten when they stop telling it (after the release)."""
 
     motor: float = 0.3
     sensor: float = math.inf
     per_channel: dict[str, float] = field(default_factory=dict)
     max_halt_s: float = 4.0
     sensor_smoothing_s: float = 0.1  # time constant of the low-pass on sensor channels used for conditioning
+    sensor_median_ticks: int = 5  # a median over this many ticks before the low-pass drops contact spikes
+    sensor_memory: int = 3
+    sensor_memory_s: float = 0.5
 
 
 @dataclass
@@ -131,7 +139,7 @@ def execute(
     perturbations: list[Perturbation] | None = None,
     seed: int = 0,
     scene: dict | None = None,
-    halt: HaltPolicy | None = None,
+    halt: LoopPolicy | None = None,
     render: str | Path | None = None,
     predictor: Predictor | None = None,
     condition_on: str = "sensors",
@@ -152,7 +160,14 @@ def execute(
         raise CnmpError(f"--task {task_name}: not a simulated task; execute runs ur10-* tasks")
     if spec.task and spec.task != task_name:
         raise CnmpError(f"--task {task_name}: the run was trained on {spec.task!r}")
-    halt = halt or HaltPolicy()
+    task_channels = {(c.name, c.dim) for c in task.channels}
+    missing = [c.name for c in spec.sm_channels if (c.name, c.dim) not in task_channels]
+    if missing:
+        raise CnmpError(
+            f"{predictor.run_dir}: channel {missing[0]!r} is not what task {task_name} measures now "
+            f"({', '.join(c.name for c in task.channels)}); record its demos afresh and retrain"
+        )
+    halt = halt or LoopPolicy()
     unknown = set(halt.per_channel) - {c.name for c in spec.sm_channels}
     if unknown:
         raise CnmpError(
@@ -177,7 +192,7 @@ def execute(
 
 
 def _loop(
-    task, predictor: Predictor, episode, goals, params, perturbations, halt: HaltPolicy, condition_on: str
+    task, predictor: Predictor, episode, goals, params, perturbations, halt: LoopPolicy, condition_on: str
 ) -> Rollout:
     spec = predictor.spec
     current = [c.name for c in spec.sm_channels if condition_on == "all" or c.role == "sensor"]
@@ -197,7 +212,9 @@ def _loop(
     push_until, push_force = -1, np.zeros(3)
     start = time.perf_counter()
     touched = False
-    sensors = SensorFilter(spec, halt.sensor_smoothing_s)
+    sensors = SensorFilter(spec, halt.sensor_smoothing_s, halt.sensor_median_ticks)
+    memory: list[Observation] = []
+    memory_dt = halt.sensor_memory_s / spec.duration_s
 
     def split(vector: np.ndarray) -> dict[str, np.ndarray]:
         return {c.name: vector[offsets[k] : offsets[k + 1]] for k, c in enumerate(spec.sm_channels)}
@@ -213,7 +230,7 @@ def _loop(
         now = [Observation(phase, {n: smoothed.get(n, measured_map[n]) for n in current})] if current else []
         try:
             pred = predictor.predict(
-                goals + now, np.array([phase, min(phase + dt, 1.0), 1.0]), params, episode.image
+                goals + memory + now, np.array([phase, min(phase + dt, 1.0), 1.0]), params, episode.image
             )
         except CnmpError as exc:
             failure, model_failed = f"the model failed at phase {phase:.3f}: {exc}", True
@@ -259,6 +276,8 @@ def _loop(
                 break
         else:
             phase = min(phase + dt, 1.0)
+        if now and halt.sensor_memory and (not memory or now[0].t - memory[-1].t >= memory_dt - 1e-9):
+            memory = (memory + now)[-halt.sensor_memory :]
     wall = time.perf_counter() - start
     if failure:
         world.command(world.joint_positions())  # stop the arm where it is
@@ -267,6 +286,9 @@ def _loop(
         for _ in range(int(0.5 * CONTROL_HZ) * SUBSTEPS):  # let the object settle
             world.step()
     outcome = task.outcome(episode, touched)
+    motor_dims = np.concatenate(
+        [np.arange(offsets[k], offsets[k + 1]) for k, c in enumerate(spec.sm_channels) if c.role == "motor"]
+    )
     if failure:
         outcome["success"] = False
     pred_rows = np.asarray(rows["predicted"]) if rows["predicted"] else np.zeros((0, len(thresholds)))
@@ -276,7 +298,9 @@ def _loop(
             "failure": failure,
             "ticks": tick,
             "halt_time_s": halted_s,
-            "tracking_error": float(np.mean(np.abs(pred_rows[:-1] - measured_rows[1:]) / spec.sm_std))
+            "tracking_error": float(
+                np.mean((np.abs(pred_rows[:-1] - measured_rows[1:]) / spec.sm_std)[:, motor_dims])
+            )
             if tick > 1
             else float("nan"),
             "control_rate_hz": tick / wall if wall > 0 else 0.0,
@@ -305,13 +329,16 @@ def _loop(
 
 class SensorFilter:
     """The sensor channels as the loop conditions on them: clipped to the range the training demos
-    covered (a spike never seen in training carries no information the model can use) and low-passed with
-    time constant ``tau_s`` (so that a jerk of the arm does not read as a new load)."""
+    covered (a reading never seen in training carries no information the model can use), the median of
+    the last ``median_ticks`` readings (a contact spike of a tick or two is dropped, not averaged in), then
+    low-passed with time constant ``tau_s`` (so that a jerk of the arm does not read as a new load)."""
 
-    def __init__(self, spec, tau_s: float) -> None:
+    def __init__(self, spec, tau_s: float, median_ticks: int = 5) -> None:
         self.spec = spec
         self.alpha = 1.0 - math.exp(-1.0 / (CONTROL_HZ * tau_s)) if tau_s > 0 else 1.0
+        self.median_ticks = max(1, median_ticks)
         self.offsets = np.cumsum([0] + [c.dim for c in spec.sm_channels])
+        self.recent: dict[str, list[np.ndarray]] = {}
         self.state: dict[str, np.ndarray] = {}
 
     def __call__(self, measured: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -323,6 +350,9 @@ class SensorFilter:
             if self.spec.sm_range is not None:
                 sl = slice(self.offsets[k], self.offsets[k + 1])
                 value = np.clip(value, self.spec.sm_range[0, sl], self.spec.sm_range[1, sl])
+            recent = (self.recent.get(c.name, []) + [value])[-self.median_ticks :]
+            self.recent[c.name] = recent
+            value = np.median(recent, axis=0)
             previous = self.state.get(c.name)
             self.state[c.name] = value if previous is None else previous + self.alpha * (value - previous)
         return dict(self.state)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cnmp_cli import CnmpError, compose_config, record, train
-from cnmp_cli.execute import HaltPolicy, Perturbation, execute, parse_perturbation
+from cnmp_cli.execute import LoopPolicy, Perturbation, execute, parse_perturbation
 
 from .conftest import run_cli
 
@@ -71,7 +71,7 @@ def test_the_loop_records_every_tick_and_reports_its_outcome(tiny_pick_place_run
         tiny_pick_place_run,
         "ur10-pick-place",
         params=np.array([2.0, 2.0], dtype=np.float32),
-        halt=HaltPolicy(max_halt_s=0.5),
+        halt=LoopPolicy(max_halt_s=0.5),
     )
     n = rollout.outcome["ticks"]
     assert n > 10 and rollout.measured.shape == (n, 9) and rollout.predicted.shape == (n, 9)
@@ -154,6 +154,38 @@ def test_time_halts_under_a_push_and_resumes_after_it(pick_place_run):
     assert pushed.outcome["final_phase"] == 1.0 and pushed.outcome["success"], pushed.outcome
 
 
+@pytest.fixture(scope="module")
+def containers_run(tmp_path_factory):
+    """The default ur10-containers training (20 demos, task config) on a freshly recorded set."""
+    root = tmp_path_factory.mktemp("containers")
+    data = record("ur10-containers", root / "demos.h5").path
+    overrides = ["task=ur10-containers", f"task.dataset={data}", f"run_dir={root / 'runs'}"]
+    cfg, raw = compose_config(overrides)
+    return train(cfg, raw, overrides).run_dir
+
+
+def test_a_mass_increase_during_the_carry_sends_the_box_to_the_heavy_target(containers_run):
+    """§7.5: a light container gets heavier mid-carry; the estimate of the final position jumps to the
+    heavy side (y < 0) and the box is placed at the heavy-category target."""
+    placed = 0
+    for shape, mass, spec in [
+        ("cube", 0.5, "mass:+1.4@0.5"),
+        ("cylinder", 0.4, "mass:+1.5@0.45"),
+        ("cube", 0.6, "mass:+1.3@0.6"),
+    ]:
+        rollout = execute(
+            containers_run,
+            "ur10-containers",
+            perturbations=[parse_perturbation(spec)],
+            scene={"shape": shape, "mass": mass},
+        )
+        hit = rollout.perturbations[0].applied_at_tick
+        assert hit is not None and rollout.outcome["mass"] == mass
+        assert rollout.predicted_final[hit + 10 : hit + 25, 1].mean() < -0.1, (shape, spec)
+        placed += rollout.outcome["success"]
+    assert placed >= 2
+
+
 def test_sensor_readings_are_clipped_to_the_training_range_and_low_passed():
     from types import SimpleNamespace
 
@@ -172,3 +204,7 @@ def test_sensor_readings_are_clipped_to_the_training_range_and_low_passed():
     for _ in range(30):
         steady = filt({"tcp": np.array([5.0]), "wrench": np.array([700.0, 0.5])})
     assert steady["wrench"][0] == pytest.approx(10.0, abs=1e-3)
+    single_spike = SensorFilter(spec, tau_s=0.0)
+    for _ in range(4):
+        single_spike({"tcp": np.array([0.0]), "wrench": np.array([1.0, 0.0])})
+    assert single_spike({"tcp": np.array([0.0]), "wrench": np.array([9.0, 0.0])})["wrench"][0] == 1.0

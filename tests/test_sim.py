@@ -104,7 +104,7 @@ def test_a_grasp_needs_both_fingers_on_the_object():
     "task, args, channels",
     [
         ("ur10-pick-place", ["--n-demos", "2", "--n-valid", "1"], {"joints": 6, "fingers": 2}),
-        ("ur10-containers", ["--n-demos", "4", "--n-valid", "0"], {"tcp": 3, "fingers": 2, "wrench": 6}),
+        ("ur10-containers", ["--n-demos", "4", "--n-valid", "0"], {"tcp": 3, "aperture": 1, "wrench": 6}),
         ("ur10-visual", ["--n-demos", "2", "--n-valid", "0"], {"tcp": 3}),
     ],
 )
@@ -140,13 +140,13 @@ def test_pick_place_expert_puts_the_object_on_the_target_without_touching_the_wa
         task.close()
 
 
-def test_containers_demos_differ_in_fingers_by_shape_and_in_force_by_weight(tmp_path):
+def test_containers_demos_differ_in_aperture_by_shape_and_in_force_by_weight(tmp_path):
     demos = load_demos(record("ur10-containers", tmp_path / "c.h5", n_demos=4, n_valid=0).path).demos
     # demo order: cube-light, cylinder-light, cube-heavy, cylinder-heavy
     mid = [d.num_samples // 2 for d in demos]
-    fingers = [d.obs["fingers"][m].mean() for d, m in zip(demos, mid, strict=True)]
+    aperture = [d.obs["aperture"][m, 0] for d, m in zip(demos, mid, strict=True)]
     force = [np.linalg.norm(d.obs["wrench"][m, :3]) for d, m in zip(demos, mid, strict=True)]
-    assert fingers[0] - fingers[1] > 0.005 and fingers[2] - fingers[3] > 0.005  # the cube is wider
+    assert aperture[0] - aperture[1] > 0.01 and aperture[2] - aperture[3] > 0.01  # the cube is wider
     assert force[2] - force[0] > 9.81 * 1.0 and force[3] - force[1] > 9.81 * 1.0  # heavy by >= 1.2 kg
 
 

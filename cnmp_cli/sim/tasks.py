@@ -269,7 +269,9 @@ class Containers(RobotTask):
     targets chosen by (shape, weight category). Neither is given to the model: the fingers close to a
     different width on each shape and the F/T sensor feels the weight.
 
-    SM: gripper position (3), gripper closure command (1), measured finger positions (2), F/T (6).
+    SM: gripper position (3), gripper closure command (1), measured aperture between the fingers (1), F/T (6).
+    The aperture (the sum of the two finger positions, what a parallel gripper reports) and not each
+    finger: a grasp a few mm off-centre changes the fingers' split, not the width of what they hold.
     """
 
     name = "ur10-containers"
@@ -277,7 +279,7 @@ class Containers(RobotTask):
     channels = [
         Channel("tcp", 3, "motor"),
         Channel("gripper", 1, "motor"),
-        Channel("fingers", 2, "sensor"),
+        Channel("aperture", 1, "sensor"),
         Channel("wrench", 6, "sensor"),
     ]
     default_n_demos = 20
@@ -337,7 +339,7 @@ class Containers(RobotTask):
         return {
             "tcp": w.tcp_pose()[0],
             "gripper": np.array([w.gripper_closure()]),
-            "fingers": w.finger_positions(),
+            "aperture": np.array([w.finger_positions().sum()]),
             "wrench": w.wrench(),
         }
 
@@ -375,7 +377,8 @@ class Containers(RobotTask):
         if not self.outcome(episode, False)["success"]:
             return None
         arrays = rec.arrays()
-        return _demo(rec, {k: arrays[k] for k in ("tcp", "gripper", "fingers", "wrench")})
+        arrays["aperture"] = arrays["fingers"].sum(axis=1, keepdims=True)
+        return _demo(rec, {k: arrays[k] for k in ("tcp", "gripper", "aperture", "wrench")})
 
 
 @register
