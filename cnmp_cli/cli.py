@@ -329,6 +329,47 @@ def execute(
         console.print(f"wrote [bold]{render}[/bold]")
 
 
+@app.command()
+def export(
+    run: Path = typer.Argument(..., help="run folder (or a folder of runs: its newest)"),
+    out: Path = typer.Option(..., "--out", help="the TorchScript file to write (.pt; a .json beside it)"),
+) -> None:
+    """Export a trained model as TorchScript (network units; the .json holds the normalization)."""
+    from cnmp_cli.model.export import export_torchscript
+
+    console.print(f"wrote [bold]{export_torchscript(run, out)}[/bold] and {out.with_suffix('.json')}")
+
+
+@app.command()
+def bench(
+    suite: str = typer.Argument("all", help="inference | training | sim | all"),
+    repeats: int = typer.Option(7, "--repeats", min=1, help="timed repeats per figure (median, min-max)"),
+    quick: bool = typer.Option(False, "--quick", help="tiny sizes: a smoke run, not figures to quote"),
+    out: Path = typer.Option(Path("benchmarks/results"), "--out", help="folder for bench.json and the PNGs"),
+    threads: int = typer.Option(1, "--threads", min=1, help="torch / BLAS / OpenMP threads"),
+) -> None:
+    """Benchmarks, each timed next to its baseline in the same run: a table, JSON and plots."""
+    import os
+    import subprocess
+
+    from cnmp_cli.bench import SUITES, run
+
+    suites = list(SUITES) if suite == "all" else [suite]
+    if suite != "all" and suite not in SUITES:
+        raise CnmpError(f"bench {suite}: unknown suite, expected one of {', '.join(SUITES)} or all")
+    if os.environ.get("CNMP_BENCH_THREADS") != str(threads):  # thread pools are fixed at import: re-exec
+        env = {**os.environ, "CNMP_BENCH_THREADS": str(threads)}
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[var] = str(threads)
+        raise typer.Exit(
+            subprocess.run([sys.executable, "-m", "cnmp_cli.cli", *sys.argv[1:]], env=env).returncode
+        )
+    import torch
+
+    torch.set_num_threads(threads)
+    run(suites, repeats, quick, out, console)
+
+
 def main() -> None:
     """Entry point: user errors print one line and exit 2; everything else is a bug with a traceback."""
     try:

@@ -213,8 +213,9 @@ def _loop(
     start = time.perf_counter()
     touched = False
     sensors = SensorFilter(spec, halt.sensor_smoothing_s, halt.sensor_median_ticks)
-    memory: list[Observation] = []
+    memory: list[tuple[Observation, int]] = []  # (reading, handle in the conditioning)
     memory_dt = halt.sensor_memory_s / spec.duration_s
+    live, live_image = None, None
 
     def split(vector: np.ndarray) -> dict[str, np.ndarray]:
         return {c.name: vector[offsets[k] : offsets[k + 1]] for k, c in enumerate(spec.sm_channels)}
@@ -229,9 +230,10 @@ def _loop(
         smoothed = sensors(measured_map)
         now = [Observation(phase, {n: smoothed.get(n, measured_map[n]) for n in current})] if current else []
         try:
-            pred = predictor.predict(
-                goals + memory + now, np.array([phase, min(phase + dt, 1.0), 1.0]), params, episode.image
-            )
+            if live is None or episode.image is not live_image:  # the first tick, or a new camera image
+                live, live_image = predictor.condition(goals, params, episode.image), episode.image
+                memory = [(obs, live.add(obs)) for obs, _ in memory]
+            pred = live.predict(np.array([phase, min(phase + dt, 1.0), 1.0]), now[0] if now else None)
         except CnmpError as exc:
             failure, model_failed = f"the model failed at phase {phase:.3f}: {exc}", True
             break
@@ -276,8 +278,10 @@ def _loop(
                 break
         else:
             phase = min(phase + dt, 1.0)
-        if now and halt.sensor_memory and (not memory or now[0].t - memory[-1].t >= memory_dt - 1e-9):
-            memory = (memory + now)[-halt.sensor_memory :]
+        if now and halt.sensor_memory and (not memory or now[0].t - memory[-1][0].t >= memory_dt - 1e-9):
+            memory.append((now[0], live.add(now[0])))
+            if len(memory) > halt.sensor_memory:
+                live.remove(memory.pop(0)[1])
     wall = time.perf_counter() - start
     if failure:
         world.command(world.joint_positions())  # stop the arm where it is

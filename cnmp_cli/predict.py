@@ -7,18 +7,19 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
-import torch
 
 from cnmp_cli.data.format import Channel
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint
 from cnmp_cli.model.cnmp import CNMP
+from cnmp_cli.model.frozen import Conditioning, FrozenCNMP
 
 COND_GRAMMAR = "t=PHASE,CHANNEL=VALUE[,CHANNEL=[V1,V2,...]]..., e.g. t=0.2,x=0.2,y=-0.37"
 
@@ -212,6 +213,7 @@ class Predictor:
         self.spec = spec
         self.run_dir = run_dir
         self._offsets = np.cumsum([0] + [c.dim for c in spec.sm_channels])
+        self.frozen = FrozenCNMP(self.model)
 
     @classmethod
     def load(cls, run: str | Path, device: str = "cpu") -> Predictor:
@@ -224,21 +226,47 @@ class Predictor:
     def channels(self) -> list[Channel]:
         return self.spec.sm_channels
 
-    def _encode_conditions(self, conditions: list[Observation]):
+    def _normalize(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """One observation -> y and mask (D,) in network units, y zero where unobserved."""
         D = self.spec.config.sm_dim
-        t = np.zeros((len(conditions), 1), dtype=np.float32)
-        y = np.zeros((len(conditions), D), dtype=np.float32)
-        mask = np.zeros((len(conditions), D), dtype=np.float32)
-        for i, obs in enumerate(conditions):
-            t[i, 0] = obs.t
-            for k, c in enumerate(self.spec.sm_channels):
-                if c.name in obs.values:
-                    sl = slice(self._offsets[k], self._offsets[k + 1])
-                    y[i, sl] = (obs.values[c.name] - self.spec.sm_mean[sl]) / self.spec.sm_std[sl]
-                    mask[i, sl] = 1.0
-        return t, y * mask, mask
+        y = np.zeros(D, dtype=np.float32)
+        mask = np.zeros(D, dtype=np.float32)
+        for k, c in enumerate(self.spec.sm_channels):
+            if c.name in obs.values:
+                sl = slice(self._offsets[k], self._offsets[k + 1])
+                y[sl] = (obs.values[c.name] - self.spec.sm_mean[sl]) / self.spec.sm_std[sl]
+                mask[sl] = 1.0
+        return y * mask, mask
 
-    @torch.no_grad()
+    def _check_inputs(self, params, image) -> None:
+        spec = self.spec
+        if spec.param_channels and params is None:
+            raise CnmpError(
+                f"this model needs --params {','.join(c.name + '=...' for c in spec.param_channels)}"
+            )
+        if spec.image_channel is not None and image is None:
+            raise CnmpError(
+                f"this model needs an image for channel {spec.image_channel.name!r} (e.g. --demo NAME)"
+            )
+
+    def condition(
+        self,
+        conditions: list[Observation] = (),
+        params: np.ndarray | None = None,
+        image: np.ndarray | None = None,
+    ) -> Conditioned:
+        """A conditioning to add observations to one at a time (the control loop's O(1) update)."""
+        self._check_inputs(params, image)
+        spec = self.spec
+        gamma = None
+        if params is not None and spec.param_channels:
+            gamma = ((np.asarray(params) - spec.param_mean) / spec.param_std).astype(np.float32)
+        live = Conditioned(self, self.frozen.condition(self.frozen.context(gamma, image)))
+        if conditions:
+            y, mask = zip(*(self._normalize(obs) for obs in conditions), strict=True)
+            live.conditioning.add_many(np.array([obs.t for obs in conditions]), np.stack(y), np.stack(mask))
+        return live
+
     def predict(
         self,
         conditions: list[Observation],
@@ -254,38 +282,46 @@ class Predictor:
         """
         if not conditions:
             raise CnmpError("no condition given, expected at least one (e.g. --cond t=0,x=0,y=0.1)")
-        spec = self.spec
-        if spec.param_channels and params is None:
-            raise CnmpError(
-                f"this model needs --params {','.join(c.name + '=...' for c in spec.param_channels)}"
-            )
-        if spec.image_channel is not None and image is None:
-            raise CnmpError(
-                f"this model needs an image for channel {spec.image_channel.name!r} (e.g. --demo NAME)"
-            )
+        return self.condition(conditions, params, image).predict(t, sigma_lw=sigma_lw)
+
+
+class Conditioned:
+    """A predictor conditioned on a set of observations that can grow and shrink, in the user's units."""
+
+    def __init__(self, predictor: Predictor, conditioning: Conditioning) -> None:
+        self.predictor = predictor
+        self.conditioning = conditioning
+
+    def add(self, obs: Observation) -> int:
+        """Condition on ``obs`` too; returns a handle for ``remove``."""
+        return self.conditioning.add(obs.t, *self.predictor._normalize(obs))
+
+    def remove(self, handle: int) -> None:
+        self.conditioning.remove(handle)
+
+    def predict(
+        self, t: np.ndarray | int = 200, now: Observation | None = None, sigma_lw: float | None = None
+    ) -> Prediction:
+        """Predict at phases ``t``; ``now`` is an observation counted in this call only."""
+        spec = self.predictor.spec
         query = np.linspace(0.0, 1.0, t) if isinstance(t, int) else np.asarray(t, dtype=np.float64)
-        dev = next(self.model.parameters()).device
-        obs_t, obs_y, mask = (
-            torch.from_numpy(a).unsqueeze(0).to(dev) for a in self._encode_conditions(conditions)
-        )
-        gamma = None
-        if params is not None and spec.param_channels:
-            gamma = torch.from_numpy(((params - spec.param_mean) / spec.param_std).astype(np.float32))[
-                None
-            ].to(dev)
-        img = torch.from_numpy(np.asarray(image, dtype=np.uint8))[None].to(dev) if image is not None else None
-        mu, sigma = self.model(
-            obs_t,
-            obs_y,
-            mask,
-            torch.ones(1, len(conditions), device=dev),
-            torch.from_numpy(query.astype(np.float32))[None, :, None].to(dev),
-            gamma,
-            img,
-            sigma_lw=sigma_lw,
-        )
-        mean = mu[0].cpu().numpy() * spec.sm_std + spec.sm_mean
-        std = sigma[0].cpu().numpy() * spec.sm_std
+        width = spec.config.sigma_lw if sigma_lw is None else sigma_lw
+        width = None if width is None or math.isinf(width) else width
+        conditioning = self.conditioning
+        extra = None
+        handle = None
+        if now is not None:
+            if width is None:
+                extra = conditioning.encode(now.t, *self.predictor._normalize(now))
+            else:
+                handle = self.add(now)
+        try:
+            mu, sigma = conditioning.predict(query, extra, width)
+        finally:
+            if handle is not None:
+                self.remove(handle)
+        mean = mu * spec.sm_std + spec.sm_mean
+        std = sigma * spec.sm_std
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std))):
             raise CnmpError("the model predicted NaN or Inf; the checkpoint may be corrupt")
         return Prediction(query, mean.astype(np.float64), std.astype(np.float64), list(spec.sm_channels))
@@ -295,6 +331,7 @@ __all__ = [
     "Observation",
     "Prediction",
     "Predictor",
+    "Conditioned",
     "parse_condition",
     "parse_params",
     "read_conditions",

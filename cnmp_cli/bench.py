@@ -1,0 +1,470 @@
+"""``cnmp bench``: the benchmark suite. Every figure is timed next to its baseline in the same run, as the
+median and min-max of several repeats, and written as a rich table, JSON and PNG plots.
+
+- inference: the frozen predictor (``cnmp_cli.model.frozen``) against eager per-call torch of the same
+  model (fp32, one thread, 128 wide): a 200-step trajectory from 5 observations, one control tick (add
+  the current observation, query the next step), 1000 trajectories batched vs one by one; and the time
+  against the number of observations (1-100) and of query points (10-10 000).
+- training: batched, masked training against the original scheme (one demo, one target per step, Adam
+  1e-4), to the validation error the original reaches after its steps; and the time to a fixed validation
+  error against the number of demos.
+- sim: physics steps/s and demos recorded/s of the robot tasks.
+
+Run it as ``cnmp bench`` (it re-executes itself with one BLAS/OpenMP thread unless ``--threads`` says so).
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cnmp_cli.model.cnmp import CNMP, CNMPConfig, gaussian_nll
+from cnmp_cli.model.frozen import FrozenCNMP
+
+
+@dataclass
+class Figure:
+    """One measured figure: median and spread of ``values`` (seconds, or a rate), and its baseline."""
+
+    name: str
+    unit: str
+    values: list[float]
+    baseline: str = ""
+    baseline_values: list[float] | None = None
+    higher_is_better: bool = False
+    note: str = ""
+
+    @property
+    def median(self) -> float:
+        return float(np.median(self.values))
+
+    @property
+    def ratio(self) -> float | None:
+        """How many times better than the baseline (speed-up, or rate ratio)."""
+        if not self.baseline_values:
+            return None
+        base = float(np.median(self.baseline_values))
+        return self.median / base if self.higher_is_better else base / self.median
+
+    def to_json(self) -> dict:
+        return {**asdict(self), "median": self.median, "ratio": self.ratio}
+
+
+def timed(fn: Callable[[], object], repeats: int, inner: int) -> list[float]:
+    """Seconds per call of ``fn``: ``repeats`` medians-to-be, each the mean over ``inner`` calls."""
+    fn()  # warm up
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        out.append((time.perf_counter() - t0) / inner)
+    return out
+
+
+# --- inference -------------------------------------------------------------------------------------------
+def _model(sm_dim: int = 9, param_dim: int = 2, seed: int = 0) -> CNMP:
+    torch.manual_seed(seed)
+    return CNMP(CNMPConfig(sm_dim=sm_dim, param_dim=param_dim)).eval()
+
+
+def _observations(rng: np.random.Generator, n: int, sm_dim: int):
+    return rng.random(n).astype(np.float32), rng.standard_normal((n, sm_dim)).astype(np.float32)
+
+
+def _eager(model: CNMP, obs_t: np.ndarray, obs_y: np.ndarray, query: np.ndarray, params: np.ndarray):
+    """The per-call torch baseline: numpy in, one forward under no_grad, numpy out."""
+    with torch.no_grad():
+        n = len(obs_t)
+        mu, sigma = model(
+            torch.from_numpy(obs_t)[None, :, None],
+            torch.from_numpy(obs_y)[None],
+            torch.ones(1, n, obs_y.shape[1]),
+            torch.ones(1, n),
+            torch.from_numpy(query)[None, :, None],
+            torch.from_numpy(params)[None],
+        )
+        return mu[0].numpy(), sigma[0].numpy()
+
+
+def _frozen(net: FrozenCNMP, obs_t, obs_y, query, params):
+    cond = net.condition(net.context(params, None))
+    cond.add_many(obs_t, obs_y, np.ones_like(obs_y))
+    return cond.predict(query)
+
+
+def bench_inference(repeats: int = 7, quick: bool = False) -> tuple[list[Figure], dict]:
+    """The inference figures and the scaling curves (for ``plot_scaling``)."""
+    rng = np.random.default_rng(0)
+    model = _model()
+    net = FrozenCNMP(model)
+    D = model.config.sm_dim
+    params = rng.standard_normal(2).astype(np.float32)
+    obs_t, obs_y = _observations(rng, 5, D)
+    query = np.linspace(0, 1, 200, dtype=np.float32)
+    inner = 20 if quick else 200
+    mu_e, _ = _eager(model, obs_t, obs_y, query, params)
+    mu_f, _ = _frozen(net, obs_t, obs_y, query, params)
+    max_diff = float(np.abs(mu_e - mu_f).max())
+    figures = [
+        Figure(
+            "200-step trajectory from 5 observations",
+            "s",
+            timed(lambda: _frozen(net, obs_t, obs_y, query, params), repeats, inner),
+            "eager torch per call",
+            timed(lambda: _eager(model, obs_t, obs_y, query, params), repeats, inner),
+            note=f"max |frozen - torch| {max_diff:.1e}",
+        )
+    ]
+    # one control tick: 5 fixed observations, add the current one, query t + dt
+    live = net.condition(net.context(params, None))
+    ones = np.ones(D, dtype=np.float32)
+    for t, y in zip(obs_t, obs_y, strict=True):
+        live.add(float(t), y, ones)
+    now_y = rng.standard_normal(D).astype(np.float32)
+    next_t = np.array([0.51], dtype=np.float32)
+    tick_t = np.append(obs_t, np.float32(0.5))
+    tick_y = np.vstack([obs_y, now_y])
+    figures.append(
+        Figure(
+            "control tick (add the current observation, query the next step)",
+            "s",
+            timed(lambda: live.predict(next_t, extra=live.encode(0.5, now_y, ones)), repeats, inner * 5),
+            "eager torch per call",
+            timed(lambda: _eager(model, tick_t, tick_y, next_t, params), repeats, inner),
+        )
+    )
+    # 1000 trajectories: one batched frozen pass vs one eager call each
+    B = 100 if quick else 1000
+    bt = rng.random((B, 5)).astype(np.float32)
+    by = rng.standard_normal((B, 5, D)).astype(np.float32)
+    bp = rng.standard_normal((B, 2)).astype(np.float32)
+    ones_b = np.ones_like(by)
+
+    def one_by_one():
+        for i in range(B):
+            _eager(model, bt[i], by[i], query, bp[i])
+
+    figures.append(
+        Figure(
+            f"{B} trajectories of 200 steps, batched",
+            "trajectories/s",
+            [
+                B / s
+                for s in timed(lambda: net.predict_batch(bt, by, ones_b, bp, query), max(3, repeats // 2), 1)
+            ],
+            "eager torch, one call each",
+            [B / s for s in timed(one_by_one, max(3, repeats // 2), 1)],
+            higher_is_better=True,
+        )
+    )
+    curves: dict[str, dict[str, list[float]]] = {"observations": {}, "queries": {}}
+    sizes_obs = [1, 2, 5, 10, 20, 50, 100]
+    sizes_q = [10, 30, 100, 300, 1000, 3000, 10000]
+    for n in sizes_obs:
+        t_n, y_n = _observations(rng, n, D)
+        for name, fn in (("frozen", _frozen), ("eager", None)):
+            if fn is None:
+                values = timed(lambda: _eager(model, t_n, y_n, query, params), 3, inner // 4 or 1)  # noqa: B023
+            else:
+                values = timed(lambda: _frozen(net, t_n, y_n, query, params), 3, inner // 4 or 1)  # noqa: B023
+            curves["observations"].setdefault(name, []).append(float(np.median(values)))
+    for m in sizes_q:
+        q_m = np.linspace(0, 1, m, dtype=np.float32)
+        reps = max(1, (inner // 4) * 200 // m)
+        curves["queries"].setdefault("frozen", []).append(
+            float(np.median(timed(lambda: _frozen(net, obs_t, obs_y, q_m, params), 3, reps)))  # noqa: B023
+        )
+        curves["queries"].setdefault("eager", []).append(
+            float(np.median(timed(lambda: _eager(model, obs_t, obs_y, q_m, params), 3, reps)))  # noqa: B023
+        )
+    curves["observations"]["sizes"] = sizes_obs
+    curves["queries"]["sizes"] = sizes_q
+    return figures, curves
+
+
+# --- training --------------------------------------------------------------------------------------------
+def naive_training(data, valid, spec, steps: int, lr: float = 1e-4, seed: int = 0, val_every: int = 0):
+    """The original scheme: each step one demo, n in [1, n_max] observations, one target, Adam ``lr``.
+    Returns (model, seconds, [(step, elapsed_s, val_mae)])."""
+    from cnmp_cli.train import validation_mae
+
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    model = CNMP(spec.config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    curve = []
+    t0 = time.perf_counter()
+    for step in range(1, steps + 1):
+        batch = data.sample(gen, 1, 5, 1, 0.0)
+        mu, sigma = model(
+            batch.obs_t, batch.obs_y, batch.obs_dim_mask, batch.obs_mask, batch.query_t, batch.params
+        )
+        loss = gaussian_nll(mu, sigma, batch.target_y)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if (val_every and step % val_every == 0) or step == steps:
+            curve.append((step, time.perf_counter() - t0, validation_mae(model, valid, spec)))
+            model.train()
+    return model, time.perf_counter() - t0, curve
+
+
+def _obstacle_data(root: Path, n_demos: int | None = None, task: str = "obstacle2d"):
+    from cnmp_cli.data.format import load_demos
+    from cnmp_cli.record import record
+
+    kwargs = {"n_demos": n_demos, "n_valid": max(2, (n_demos or 10) // 10)} if n_demos else {}
+    return load_demos(record(task, root / f"{task}-{n_demos}.h5", seed=0, **kwargs).path)
+
+
+def _batched_training(dataset: Path, task: str, root: Path, steps: int, extra: list[str] = ()):
+    """The default trainer on ``dataset``; returns [(step, elapsed_s, val_mae)] from its metrics."""
+    import csv
+
+    from cnmp_cli.config import compose_config
+    from cnmp_cli.train import train
+
+    overrides = [
+        f"task={task}",
+        f"task.dataset={dataset}",
+        f"run_dir={root / 'runs'}",
+        f"trainer.steps={steps}",
+        "trainer.val_every=100",
+        "trainer.checkpoint_every=100000",
+        *extra,
+    ]
+    cfg, raw = compose_config(overrides)
+    result = train(cfg, raw, overrides)
+    with (result.run_dir / "metrics.csv").open() as fh:
+        return [(int(r["step"]), float(r["elapsed_s"]), float(r["val_mae"])) for r in csv.DictReader(fh)]
+
+
+def _time_to(curve, target: float) -> float | None:
+    return next((elapsed for _, elapsed, val in curve if val <= target), None)
+
+
+def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict]:
+    """Batched vs the original scheme, and time to a fixed validation error against the demo count."""
+    from cnmp_cli.batching import DemoTensors
+    from cnmp_cli.config import compose_config
+    from cnmp_cli.train import build_spec
+
+    naive_steps = 3000 if quick else 300_000
+    batched_steps = 2000 if quick else 20_000
+    figures = []
+    curves: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        demos = _obstacle_data(root)
+        cfg, _ = compose_config([f"task.dataset={demos.path}"])
+        spec = build_spec(demos, cfg)
+        train_data = DemoTensors(demos.split("train"), spec)
+        valid_data = DemoTensors(demos.split("valid"), spec)
+        _, naive_s, naive_curve = naive_training(
+            train_data, valid_data, spec, naive_steps, val_every=max(1, naive_steps // 30)
+        )
+        target = naive_curve[-1][2]
+        reached = []
+        for r in range(repeats):
+            curve = _batched_training(
+                demos.path, "obstacle2d", root / f"b{r}", batched_steps, [f"trainer.seed={r}"]
+            )
+            reached.append(_time_to(curve, target))
+        times = [t for t in reached if t is not None]
+        figures.append(
+            Figure(
+                f"train to the original's val_mae after {naive_steps:,} steps ({target:.4f})",
+                "s",
+                times or [float("nan")],
+                f"original scheme, {naive_steps:,} steps",
+                [naive_s],
+                note=f"reached in {len(times)}/{repeats} runs of {batched_steps:,} steps",
+            )
+        )
+        curves["naive"] = naive_curve
+        curves["batched"] = curve
+        # time to a fixed validation error against the number of demos
+        scaling = []
+        fixed = 0.05
+        plan = [(10, "obstacle2d"), (100, "obstacle2d"), (1000, "rooms")]
+        if quick:
+            plan = [(10, "obstacle2d"), (20, "obstacle2d"), (20, "rooms")]
+        for n, task in plan:
+            data = _obstacle_data(root, n, task)
+            curve_n = _batched_training(data.path, task, root / f"n{n}-{task}", batched_steps)
+            scaling.append({"demos": n, "task": task, "seconds": _time_to(curve_n, fixed), "curve": curve_n})
+        curves["scaling"] = {"target_val_mae": fixed, "runs": scaling}
+    return figures, curves
+
+
+# --- simulator -------------------------------------------------------------------------------------------
+def steps_per_second(controlled: bool, n: int = 4800) -> float:
+    """Physics steps/s of the UR10 world, bare or under PD control with an object on the table."""
+    from cnmp_cli.sim.world import HOME, World
+
+    w = World()
+    try:
+        if controlled:
+            w.add_box((0.05, 0.05, 0.08), 1.0, (0.7, 0.1, 0.04))
+        t0 = time.perf_counter()
+        for i in range(n):
+            if controlled:
+                w.command(HOME + 0.3 * np.sin(i / 240))
+            w.step()
+        return n / (time.perf_counter() - t0)
+    finally:
+        w.close()
+
+
+def bench_sim(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict]:
+    """Physics steps/s and demos/s with the expert's success before retries."""
+    from cnmp_cli.record import record
+
+    n = 480 if quick else 4800
+    figures = [
+        Figure(
+            "physics steps/s, arm only",
+            "steps/s",
+            [steps_per_second(False, n) for _ in range(repeats)],
+            higher_is_better=True,
+        ),
+        Figure(
+            "physics steps/s, PD control + object",
+            "steps/s",
+            [steps_per_second(True, n) for _ in range(repeats)],
+            higher_is_better=True,
+        ),
+    ]
+    for task in ("ur10-pick-place", "ur10-containers", "ur10-visual"):
+        rates, attempts, successes = [], 0, 0
+        for r in range(repeats):
+            with tempfile.TemporaryDirectory() as tmp:
+                report = record(task, Path(tmp) / "d.h5", n_demos=1 if quick else 4, n_valid=0, seed=r)
+            rates.append(report.recorded / report.seconds)
+            attempts += report.attempts
+            successes += report.successes
+        figures.append(
+            Figure(
+                f"{task} demos/s",
+                "demos/s",
+                rates,
+                higher_is_better=True,
+                note=f"expert success before retries {successes}/{attempts}",
+            )
+        )
+    return figures, {}
+
+
+SUITES = {"inference": bench_inference, "training": bench_training, "sim": bench_sim}
+
+
+# --- output ----------------------------------------------------------------------------------------------
+def _format(value: float, unit: str) -> str:
+    if unit == "s":
+        return f"{value * 1e6:,.1f} µs" if value < 1e-2 else f"{value:,.2f} s"
+    return f"{value:,.1f} {unit}"
+
+
+def report(figures: list[Figure], title: str):
+    """A rich table of the figures."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("figure", "median", "min-max", "baseline", "baseline median", "ratio", "note"):
+        table.add_column(col)
+    for f in figures:
+        base = f.baseline_values
+        table.add_row(
+            f.name,
+            _format(f.median, f.unit),
+            f"{_format(min(f.values), f.unit)} - {_format(max(f.values), f.unit)}",
+            f.baseline,
+            _format(float(np.median(base)), f.unit) if base else "",
+            f"{f.ratio:.1f}x" if f.ratio is not None and np.isfinite(f.ratio) else "",
+            f.note,
+        )
+    return table
+
+
+def plot_inference(curves: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, label in (
+        (axes[0], "observations", "observations (200 queries)"),
+        (axes[1], "queries", "query points (5 observations)"),
+    ):
+        sizes = curves[key]["sizes"]
+        for name in ("frozen", "eager"):
+            ax.loglog(sizes, np.array(curves[key][name]) * 1e6, "o-", label=name)
+        ax.set_xlabel(label)
+        ax.set_ylabel("µs per trajectory")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.suptitle("CNMP inference time, fp32, one thread")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_training(curves: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    ax = axes[0]
+    for name in ("naive", "batched"):
+        c = np.array(curves[name])
+        ax.loglog(c[:, 1], c[:, 2], "-", label={"naive": "original scheme", "batched": "batched"}[name])
+    ax.set_xlabel("wall time (s)")
+    ax.set_ylabel("validation MAE")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    ax = axes[1]
+    runs = curves["scaling"]["runs"]
+    labels = [f"{r['demos']} {r['task']}" for r in runs]
+    seconds = [r["seconds"] if r["seconds"] is not None else np.nan for r in runs]
+    ax.bar(labels, seconds)
+    ax.set_ylabel(f"seconds to val MAE {curves['scaling']['target_val_mae']}")
+    ax.set_xlabel("demos (rooms: with images)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def run(suites: list[str], repeats: int, quick: bool, out: Path, console) -> dict:
+    """Run the named suites, print their tables, write ``out``/bench.json and the plots."""
+    out.mkdir(parents=True, exist_ok=True)
+    results = {
+        "torch_threads": torch.get_num_threads(),
+        "quick": quick,
+    }
+    from rich.console import Console
+
+    console = Console(width=max(console.width, 170))
+    for name in suites:
+        figures, curves = SUITES[name](repeats=repeats, quick=quick)
+        console.print(report(figures, f"cnmp bench {name}: median and min-max of {repeats} runs"))
+        results[name] = {"figures": [f.to_json() for f in figures], "curves": curves}
+        if name == "inference":
+            console.print(f"wrote {plot_inference(curves, out / 'inference.png')}")
+        if name == "training":
+            console.print(f"wrote {plot_training(curves, out / 'training.png')}")
+    (out / "bench.json").write_text(json.dumps(results, indent=1, default=float))
+    console.print(f"wrote {out / 'bench.json'}")
+    return results

@@ -1,0 +1,117 @@
+"""The frozen inference path computes what the training model computes, and conditions incrementally."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from cnmp_cli.model.cnmp import CNMP, CNMPConfig
+from cnmp_cli.model.frozen import FrozenCNMP
+
+
+def _random_case(config: CNMPConfig, n: int, m: int, seed: int = 0):
+    gen = torch.Generator().manual_seed(seed)
+    D = config.sm_dim
+    obs_t = torch.rand(1, n, 1, generator=gen)
+    obs_mask_dims = (torch.rand(1, n, D, generator=gen) < 0.7).float()
+    obs_y = torch.randn(1, n, D, generator=gen) * obs_mask_dims
+    query_t = torch.rand(1, m, 1, generator=gen)
+    params = torch.randn(1, config.param_dim, generator=gen) if config.param_dim else None
+    image = None
+    if config.image_shape:
+        image = torch.randint(0, 256, (1, *config.image_shape), generator=gen, dtype=torch.uint8)
+    return obs_t, obs_y, obs_mask_dims, query_t, params, image
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        CNMPConfig(sm_dim=2),
+        CNMPConfig(sm_dim=7, param_dim=2, hidden=64, latent=32, query_layers=3),
+        CNMPConfig(sm_dim=3, image_shape=(16, 16, 3), conv_channels=[4, 8], image_features=8),
+        CNMPConfig(sm_dim=1, sigma_lw=0.1),
+    ],
+)
+@pytest.mark.parametrize("m", [3, 600])  # 600 takes the hinge table path
+def test_the_frozen_model_matches_the_training_model_within_1e_5(config, m):
+    torch.manual_seed(0)
+    model = CNMP(config).eval()
+    obs_t, obs_y, dims, query_t, params, image = _random_case(config, n=5, m=m)
+    with torch.no_grad():
+        mu, sigma = model(obs_t, obs_y, dims, torch.ones(1, 5), query_t, params, image)
+    frozen = FrozenCNMP(model)
+    cond = frozen.condition(
+        frozen.context(
+            params[0].numpy() if params is not None else None, image[0].numpy() if image is not None else None
+        )
+    )
+    for i in range(5):
+        cond.add(float(obs_t[0, i, 0]), obs_y[0, i].numpy(), dims[0, i].numpy())
+    f_mu, f_sigma = cond.predict(query_t[0, :, 0].numpy(), sigma_lw=config.sigma_lw)
+    assert np.abs(f_mu - mu[0].numpy()).max() < 1e-5
+    assert np.abs(f_sigma - sigma[0].numpy()).max() < 1e-5
+    again, _ = cond.predict(query_t[0, :, 0].numpy(), sigma_lw=config.sigma_lw)  # cached tables
+    assert np.abs(again - mu[0].numpy()).max() < 1e-5
+
+
+def test_adding_removing_and_a_transient_observation_equal_conditioning_from_scratch():
+    torch.manual_seed(1)
+    model = CNMP(CNMPConfig(sm_dim=4)).eval()
+    frozen = FrozenCNMP(model)
+    obs_t, obs_y, dims, query_t, _, _ = _random_case(model.config, n=6, m=20, seed=3)
+    rows = [(float(obs_t[0, i, 0]), obs_y[0, i].numpy(), dims[0, i].numpy()) for i in range(6)]
+    q = query_t[0, :, 0].numpy()
+
+    def scratch(indices):
+        cond = frozen.condition(frozen.context(None, None))
+        for i in indices:
+            cond.add(*rows[i])
+        return cond.predict(q)[0]
+
+    live = frozen.condition(frozen.context(None, None))
+    handles = [live.add(*row) for row in rows[:4]]
+    live.remove(handles[1])
+    np.testing.assert_allclose(live.predict(q)[0], scratch([0, 2, 3]), atol=1e-5)
+    extra = live.encode(*rows[5])
+    np.testing.assert_allclose(live.predict(q, extra=extra)[0], scratch([0, 2, 3, 5]), atol=1e-5)
+    np.testing.assert_allclose(live.predict(q)[0], scratch([0, 2, 3]), atol=1e-5)  # extra was not kept
+    for h in (handles[0], handles[2], handles[3]):
+        live.remove(h)
+    with torch.no_grad():  # no observation at all: r = 0, as in the training model
+        mu, _ = model(obs_t[:, :1], obs_y[:, :1], dims[:, :1], torch.zeros(1, 1), query_t)
+    np.testing.assert_allclose(live.predict(q)[0], mu[0].numpy(), atol=1e-5)
+
+
+def test_batched_prediction_equals_one_trajectory_at_a_time():
+    torch.manual_seed(2)
+    model = CNMP(CNMPConfig(sm_dim=3, param_dim=2)).eval()
+    frozen = FrozenCNMP(model)
+    rng = np.random.default_rng(0)
+    t, y, ctx = rng.random((4, 5)), rng.standard_normal((4, 5, 3)), rng.standard_normal((4, 2))
+    q = np.linspace(0, 1, 40)
+    mu, sigma = frozen.predict_batch(t, y, np.ones_like(y), ctx.astype(np.float32), q)
+    for b in range(4):
+        cond = frozen.condition(frozen.context(ctx[b], None))
+        cond.add_many(t[b], y[b].astype(np.float32), np.ones((5, 3), dtype=np.float32))
+        one_mu, one_sigma = cond.predict(q)
+        np.testing.assert_allclose(mu[b], one_mu, atol=1e-5)
+        np.testing.assert_allclose(sigma[b], one_sigma, atol=1e-5)
+
+
+def test_a_torchscript_export_computes_what_the_predictor_computes(trained_run, tmp_path):
+    import json
+
+    from cnmp_cli.model.export import example_inputs, export_torchscript
+    from cnmp_cli.predict import Predictor
+
+    out = export_torchscript(trained_run.run_dir, tmp_path / "model.pt")
+    loaded = torch.jit.load(str(out))
+    model = Predictor.load(trained_run.run_dir).model
+    inputs = example_inputs(model, batch=2, n=4, m=30)
+    with torch.no_grad():
+        mu, sigma = model(*inputs)
+        ts_mu, ts_sigma = loaded(*inputs)
+    assert torch.allclose(mu, ts_mu, atol=1e-5) and torch.allclose(sigma, ts_sigma, atol=1e-5)
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert [c["name"] for c in meta["sm_channels"]] == ["x", "y"] and len(meta["sm_std"]) == 2
