@@ -332,12 +332,12 @@ def execute(
 @app.command()
 def export(
     run: Path = typer.Argument(..., help="run folder (or a folder of runs: its newest)"),
-    out: Path = typer.Option(..., "--out", help="the TorchScript file to write (.pt; a .json beside it)"),
+    out: Path = typer.Option(..., "--out", help="the program file to write (.pt2; a .json beside it)"),
 ) -> None:
-    """Export a trained model as TorchScript (network units; the .json holds the normalization)."""
-    from cnmp_cli.model.export import export_torchscript
+    """Export a trained model with torch.export (network units; the .json holds the normalization)."""
+    from cnmp_cli.model.export import export_program
 
-    console.print(f"wrote [bold]{export_torchscript(run, out)}[/bold] and {out.with_suffix('.json')}")
+    console.print(f"wrote [bold]{export_program(run, out)}[/bold] and {out.with_suffix('.json')}")
 
 
 @app.command()

@@ -99,14 +99,14 @@ def test_batched_prediction_equals_one_trajectory_at_a_time():
         np.testing.assert_allclose(sigma[b], one_sigma, atol=1e-5)
 
 
-def test_a_torchscript_export_computes_what_the_predictor_computes(trained_run, tmp_path):
+def test_an_exported_program_computes_what_the_model_computes_at_other_sizes(trained_run, tmp_path):
     import json
 
-    from cnmp_cli.model.export import example_inputs, export_torchscript
+    from cnmp_cli.model.export import example_inputs, export_program
     from cnmp_cli.predict import Predictor
 
-    out = export_torchscript(trained_run.run_dir, tmp_path / "model.pt")
-    loaded = torch.jit.load(str(out))
+    out = export_program(trained_run.run_dir, tmp_path / "model.pt2")
+    loaded = torch.export.load(str(out)).module()
     model = Predictor.load(trained_run.run_dir).model
     inputs = example_inputs(model, batch=2, n=4, m=30)
     with torch.no_grad():

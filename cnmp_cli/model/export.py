@@ -1,4 +1,6 @@
-"""``cnmp export``: a trained CNMP as TorchScript, for use outside this package (libtorch, C++).
+"""``cnmp export``: a trained CNMP as a ``torch.export`` program (.pt2), for use outside this package's
+training stack (``torch.export.load(path).module()``, or AOTInductor / ExecuTorch for C++ and devices).
+Batch, observation and query counts are dynamic.
 
 The exported module takes and returns network units (B samples, n observations, m queries, D SM dims):
 ``(obs_t (B, n, 1), obs_y (B, n, D), obs_dim_mask (B, n, D), obs_mask (B, n), query_t (B, m, 1)
@@ -24,10 +26,7 @@ class _Forward(torch.nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, obs_t, obs_y, obs_dim_mask, obs_mask, query_t, *extra):
-        c = self.model.config
-        params = extra[0] if c.param_dim else None
-        image = extra[-1] if c.image_shape else None
+    def forward(self, obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params=None, image=None):
         return self.model(obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params, image)
 
 
@@ -42,20 +41,28 @@ def example_inputs(model: CNMP, batch: int = 1, n: int = 3, m: int = 5) -> tuple
     ]
     if c.param_dim:
         inputs.append(torch.randn(batch, c.param_dim))
+    inputs.append(torch.randn(batch, c.param_dim) if c.param_dim else None)
     if c.image_shape:
         inputs.append(torch.randint(0, 256, (batch, *c.image_shape), dtype=torch.uint8))
     return tuple(inputs)
 
 
-def export_torchscript(run: str | Path, out: str | Path) -> Path:
-    """Trace the best model of ``run`` to ``out`` (.pt) and write ``out`` with suffix .json beside it."""
+def export_program(run: str | Path, out: str | Path) -> Path:
+    """Export the best model of ``run`` to ``out`` (.pt2) and write ``out`` with suffix .json beside it."""
+    from torch.export import Dim, export, save
+
     predictor = Predictor.load(run)
     model = predictor.model.eval()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    inputs = example_inputs(model, batch=2, n=3, m=5)
+    batch, n, m = Dim("batch"), Dim("n_obs"), Dim("n_query")
+    shapes = [{0: batch, 1: n}] * 4 + [{0: batch, 1: m}, {0: batch} if model.config.param_dim else None]
+    if model.config.image_shape:
+        shapes.append({0: batch})
     with torch.no_grad():
-        traced = torch.jit.trace(_Forward(model), example_inputs(model))
-    traced.save(str(out))
+        program = export(_Forward(model), inputs, dynamic_shapes=tuple(shapes))
+    save(program, str(out))
     spec = predictor.spec
     meta = {
         "inputs": "obs_t, obs_y, obs_dim_mask, obs_mask, query_t"
