@@ -24,6 +24,12 @@ class Batch:
     params: torch.Tensor | None  # (B, P)
     image: torch.Tensor | None  # (B, H, W[, C]) uint8
 
+    def rows(self, which: slice) -> Batch:
+        """The samples ``which`` of the batch (a process's share of the global batch)."""
+        if which == slice(0, self.obs_t.shape[0]):
+            return self
+        return Batch(*(None if v is None else v[which] for v in vars(self).values()))
+
 
 def normalization(demos: list[Demo], sm_channels, param_dim: int):
     """Per-dim mean and std of the SM values (D,) and of the params (P,), over ``demos``.

@@ -131,6 +131,9 @@ def inspect(file: Path = typer.Argument(..., help="HDF5 demonstration file")) ->
 def train(
     overrides: list[str] = typer.Argument(None, help="Hydra overrides, e.g. task=rooms model.hidden=256"),
     config_dir: Path | None = typer.Option(None, "--config-dir", help="a config folder instead of conf/"),
+    nproc: int = typer.Option(
+        1, "--nproc", min=1, help="processes of DistributedDataParallel training (torchrun; gloo or nccl)"
+    ),
 ) -> None:
     """Train a CNMP; writes runs/<task>/<stamp>/ with config, metrics and checkpoints."""
     from cnmp_cli.config import compose_config
@@ -138,6 +141,13 @@ def train(
     from cnmp_cli.train import train as train_model
 
     overrides = overrides or []
+    if nproc > 1:
+        import subprocess
+
+        compose_config(overrides, config_dir)  # a bad key fails here, once, not in every process
+        command = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}"]
+        command += ["-m", "cnmp_cli.ddp"] + (["--config-dir", str(config_dir)] if config_dir else [])
+        raise typer.Exit(subprocess.run(command + overrides).returncode)
     cfg, raw = compose_config(overrides, config_dir)
     with _progress() as progress:
         bar = progress.add_task(f"train {cfg.task.name}", total=cfg.trainer.steps, info="")

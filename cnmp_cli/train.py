@@ -116,6 +116,35 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.run_dir, self.step = run_dir, step
 
 
+class _MetricsLog:
+    """``metrics.csv``, appended row by row and flushed (``None``: a rank that writes nothing)."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self.fh = None
+
+    def __enter__(self) -> _MetricsLog:
+        if self.path is not None:
+            new_file = not self.path.exists()
+            self.fh = self.path.open("a", newline="")
+            self.writer = csv.DictWriter(self.fh, METRICS)
+            if new_file:
+                self.writer.writeheader()
+        return self
+
+    def write(self, step: int, loss: float, val: float, elapsed: float) -> None:
+        if self.fh is None:
+            return
+        self.writer.writerow(
+            {"step": step, "loss": f"{loss:.6g}", "val_mae": f"{val:.6g}", "elapsed_s": f"{elapsed:.3f}"}
+        )
+        self.fh.flush()
+
+    def __exit__(self, *exc) -> None:
+        if self.fh is not None:
+            self.fh.close()
+
+
 class _StopRequest:
     """Turns SIGINT/SIGTERM into a flag the loop checks between steps, so no step is cut in half."""
 
@@ -142,6 +171,57 @@ def learning_rate(tr: TrainerConfig, step: int) -> float:
         return tr.lr
     progress = (step - 1) / max(tr.steps - 1, 1)
     return tr.lr_min + 0.5 * (tr.lr - tr.lr_min) * (1 + math.cos(math.pi * progress))
+
+
+@dataclass
+class Distributed:
+    """This process's place in a ``torchrun`` job (rank 0 of 1 when run alone)."""
+
+    rank: int = 0
+    world: int = 1
+
+    @staticmethod
+    def from_env(device: torch.device) -> Distributed:
+        """Join the process group that torchrun's environment describes: gloo on CPU, nccl on GPU."""
+        import os
+
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        if world == 1:
+            return Distributed()
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        return Distributed(dist.get_rank(), world)
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def any(self, flag: bool) -> bool:
+        """Whether ``flag`` is set on any rank (so that all stop at the same step)."""
+        if self.world == 1:
+            return flag
+        import torch.distributed as dist
+
+        value = torch.tensor([int(flag)])
+        dist.all_reduce(value)
+        return bool(value.item())
+
+    def mean(self, value: float) -> float:
+        if self.world == 1:
+            return value
+        import torch.distributed as dist
+
+        t = torch.tensor([float(value)], dtype=torch.float64)
+        dist.all_reduce(t)
+        return float(t.item()) / self.world
+
+    def close(self) -> None:
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
 
 
 def _device(name: str) -> torch.device:
@@ -204,6 +284,14 @@ def train(
         cfg, raw, resume_dir = _resume_config(cfg.trainer.resume, overrides)
     tr = cfg.trainer
     device = _device(tr.device)
+    if device.type == "cuda" and "LOCAL_RANK" in __import__("os").environ:
+        device = torch.device("cuda", int(__import__("os").environ["LOCAL_RANK"]))
+    dist = Distributed.from_env(device)
+    if tr.batch_size % dist.world:
+        raise CnmpError(
+            f"trainer.batch_size={tr.batch_size}: not divisible by the {dist.world} processes, "
+            "expected a multiple of --nproc"
+        )
     demos = load_demos(cfg.task.dataset)
     if not demos.demos:
         raise CnmpError(f"{demos.path}: holds no demos yet; record some with cnmp record")
@@ -216,9 +304,10 @@ def train(
     if resume_dir is None:
         spec = build_spec(demos, cfg)
         model = CNMP(spec.config).to(device)
-        run_dir = _new_run_dir(cfg)
-        (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
-        (run_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+        run_dir = _new_run_dir(cfg) if dist.main else None
+        if dist.main:
+            (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+            (run_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
         start, best, best_step, elapsed0 = 0, float("inf"), 0, 0.0
         optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
     else:
@@ -234,17 +323,22 @@ def train(
             info["best_step"],
             info["elapsed_s"],
         )
-        (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
-        _truncate_metrics(run_dir / "metrics.csv", start)
+        if dist.main:
+            (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+            _truncate_metrics(run_dir / "metrics.csv", start)
 
     train_data = DemoTensors(demos.split("train") or demos.demos, spec, device)
     valid_data = DemoTensors(demos.split("valid") or demos.split("train") or demos.demos, spec, device)
-    metrics_path = run_dir / "metrics.csv"
-    new_file = not metrics_path.exists()
+    net = model
+    if dist.world > 1:  # every rank draws the same global batch and trains on its slice of it
+        net = torch.nn.parallel.DistributedDataParallel(model)
+    share = slice(dist.rank * tr.batch_size // dist.world, (dist.rank + 1) * tr.batch_size // dist.world)
     t0 = time.perf_counter()
     model.train()
 
     def save_last(step: int) -> None:
+        if not dist.main:
+            return
         info = {
             "step": step,
             "best_val_mae": best,
@@ -259,19 +353,17 @@ def train(
             {"optimizer": optimizer.state_dict(), "generator": gen.get_state()},
         )
 
-    with metrics_path.open("a", newline="") as fh:
-        writer = csv.DictWriter(fh, METRICS)
-        if new_file:
-            writer.writeheader()
-        running, count, val = 0.0, 0, float("nan")
-        with _StopRequest() as stop:
+    metrics = _MetricsLog(run_dir / "metrics.csv" if dist.main else None)
+    running, count, val = 0.0, 0, float("nan")
+    try:
+        with metrics, _StopRequest() as stop:
             for step in range(start + 1, tr.steps + 1):
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(tr, step)
                 batch = train_data.sample(
                     gen, tr.batch_size, tr.n_max, tr.n_targets, tr.channel_subset_prob, tr.n_min
-                )
-                mu, sigma = model(
+                ).rows(share)
+                mu, sigma = net(
                     batch.obs_t,
                     batch.obs_y,
                     batch.obs_dim_mask,
@@ -290,35 +382,58 @@ def train(
                 count += 1
                 if step % tr.val_every == 0 or step == tr.steps:
                     val = validation_mae(model, valid_data, spec)
-                    running = float(running)
+                    running = dist.mean(float(running))
                     if not np.isfinite(val) or not np.isfinite(running):
                         raise CnmpError(
                             f"training diverged at step {step} (loss {running / count}); "
                             "lower trainer.lr or raise model.sigma_min"
                         )
-                    writer.writerow(
-                        {
-                            "step": step,
-                            "loss": f"{running / count:.6g}",
-                            "val_mae": f"{val:.6g}",
-                            "elapsed_s": f"{elapsed0 + time.perf_counter() - t0:.3f}",
-                        }
-                    )
-                    fh.flush()
+                    metrics.write(step, running / count, val, elapsed0 + time.perf_counter() - t0)
                     if val < best:
                         best, best_step = val, step
-                        save_checkpoint(
-                            run_dir / "model",
-                            model,
-                            spec,
-                            {"step": step, "val_mae": val, "run_dir": str(run_dir)},
-                        )
+                        if dist.main:
+                            save_checkpoint(
+                                run_dir / "model",
+                                model,
+                                spec,
+                                {"step": step, "val_mae": val, "run_dir": str(run_dir)},
+                            )
                     running, count = 0.0, 0
                 if step % tr.checkpoint_every == 0 or step == tr.steps:
                     save_last(step)
                 if on_progress and (step % 50 == 0 or step == tr.steps):
                     on_progress(step, tr.steps, loss.item(), val)
-                if stop.requested:
+                if dist.any(stop.requested):
                     save_last(step)
                     raise TrainingInterrupted(run_dir, step)
+    finally:
+        dist.close()
     return TrainResult(run_dir, best, best_step, tr.steps, elapsed0 + time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m cnmp_cli.ddp OVERRIDES...``: the entry point that ``torchrun`` starts per process
+    (``cnmp train --nproc N`` runs it). Rank 0 prints the result and writes the run folder."""
+    import os
+    import sys
+
+    from cnmp_cli.config import compose_config
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    config_dir = None
+    if args[:1] == ["--config-dir"]:
+        config_dir, args = Path(args[1]), args[2:]
+    try:
+        cfg, raw = compose_config(args, config_dir)
+        result = train(cfg, raw, args)
+    except CnmpError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except TrainingInterrupted as exc:
+        print(str(exc), file=sys.stderr)
+        sys.exit(130)
+    if os.environ.get("RANK", "0") == "0":
+        print(
+            f"best val_mae {result.best_val_mae:.4f} at step {result.best_step}, {result.wall_s:.1f} s; "
+            f"run: {result.run_dir}"
+        )

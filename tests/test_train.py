@@ -15,7 +15,7 @@ from cnmp_cli import CNMP, CnmpError, compose_config, load_demos, train
 from cnmp_cli.batching import DemoTensors
 from cnmp_cli.train import TrainingInterrupted, build_spec, validation_mae
 
-from .conftest import SMALL_TRAINING
+from .conftest import SMALL_TRAINING, run_cli
 
 
 def small(obstacle_file, run_dir, *extra):
@@ -113,3 +113,26 @@ def test_dataset_of_another_task_is_refused(obstacle_file, tmp_path):
     cfg, raw, overrides = small(obstacle_file, tmp_path, "task.name=rooms")
     with pytest.raises(CnmpError, match="recorded for task 'obstacle2d', but task.name is 'rooms'"):
         train(cfg, raw, overrides)
+
+
+def test_two_process_ddp_training_matches_the_single_process_run(obstacle_file, tmp_path):
+    """Same global batch and seed: DistributedDataParallel over 2 CPU processes (gloo) computes the same
+    steps as one process, up to floating-point summation order."""
+    import csv
+
+    common = [f"task.dataset={obstacle_file}", "trainer.steps=60", "trainer.val_every=20"]
+    proc = run_cli("train", "--nproc", "2", *common, f"run_dir={tmp_path / 'ddp'}")
+    assert proc.returncode == 0, proc.stderr
+    single = run_cli("train", *common, f"run_dir={tmp_path / 'single'}")
+    assert single.returncode == 0, single.stderr
+    runs = {k: list((tmp_path / k / "obstacle2d").iterdir()) for k in ("ddp", "single")}
+    assert len(runs["ddp"]) == 1  # only rank 0 writes a run folder
+
+    def rows(run):
+        with (run / "metrics.csv").open() as fh:
+            return [(float(r["loss"]), float(r["val_mae"])) for r in csv.DictReader(fh)]
+
+    ddp, one = rows(runs["ddp"][0]), rows(runs["single"][0])
+    assert len(ddp) == len(one) == 3
+    for (loss_d, val_d), (loss_s, val_s) in zip(ddp, one, strict=True):
+        assert abs(val_d - val_s) <= 1e-3 * val_s and abs(loss_d - loss_s) <= 1e-3 * abs(loss_s) + 1e-4
