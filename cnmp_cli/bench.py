@@ -257,8 +257,8 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
     from cnmp_cli.config import compose_config
     from cnmp_cli.train import build_spec
 
-    naive_steps = 3000 if quick else 300_000
-    batched_steps = 2000 if quick else 20_000
+    naive_steps = 2000 if quick else 300_000
+    batched_steps = 500 if quick else 20_000
     figures = []
     curves: dict = {}
     with tempfile.TemporaryDirectory() as tmp:

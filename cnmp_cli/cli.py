@@ -134,6 +134,9 @@ def train(
     nproc: int = typer.Option(
         1, "--nproc", min=1, help="processes of DistributedDataParallel training (torchrun; gloo or nccl)"
     ),
+    multirun: bool = typer.Option(
+        False, "-m", "--multirun", help="a Hydra sweep: one training per point, e.g. -m model.hidden=64,128"
+    ),
 ) -> None:
     """Train a CNMP; writes runs/<task>/<stamp>/ with config, metrics and checkpoints."""
     from cnmp_cli.config import compose_config
@@ -141,6 +144,15 @@ def train(
     from cnmp_cli.train import train as train_model
 
     overrides = overrides or []
+    if multirun:
+        import subprocess
+
+        from cnmp_cli.sweep import check_sweep
+
+        console.print(f"sweep of {check_sweep(overrides, config_dir)} trainings")
+        command = [sys.executable, "-m", "cnmp_cli.sweep", "-m"]
+        command += ["--config-path", str(config_dir.resolve())] if config_dir else []
+        raise typer.Exit(subprocess.run(command + overrides).returncode)
     if nproc > 1:
         import subprocess
 

@@ -68,7 +68,7 @@ class Config(_Strict):
     run_dir: str = "runs"
 
 
-def _validate(raw: dict, where: str) -> Config:
+def validate(raw: dict, where: str) -> Config:
     try:
         return Config.model_validate(raw)
     except ValidationError as exc:
@@ -104,7 +104,7 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
         raw = OmegaConf.to_container(cfg, resolve=True)
     except (HydraException, OmegaConfBaseException) as exc:
         raise CnmpError(f"config: {_explain(exc, config_dir)}") from exc
-    return _validate(raw, "config"), raw  # type: ignore[arg-type]
+    return validate(raw, "config"), raw  # type: ignore[arg-type]
 
 
 def merge_overrides(raw: dict, overrides: list[str], where: str) -> tuple[Config, dict]:
@@ -116,7 +116,7 @@ def merge_overrides(raw: dict, overrides: list[str], where: str) -> tuple[Config
     except Exception as exc:  # omegaconf raises several types for bad keys
         raise CnmpError(f"{where}: {_first_line(exc)}") from exc
     plain = OmegaConf.to_container(merged, resolve=True)
-    return _validate(plain, where), plain  # type: ignore[arg-type]
+    return validate(plain, where), plain  # type: ignore[arg-type]
 
 
 def _explain(exc: Exception, config_dir: Path) -> str:

@@ -234,13 +234,16 @@ def _device(name: str) -> torch.device:
 
 def _new_run_dir(cfg: Config) -> Path:
     stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
-    run_dir = Path(cfg.run_dir) / cfg.task.name / stamp
-    suffix = 1
-    while run_dir.exists():
-        run_dir = Path(cfg.run_dir) / cfg.task.name / f"{stamp}_{suffix}"
-        suffix += 1
-    run_dir.mkdir(parents=True)
-    return run_dir
+    parent = Path(cfg.run_dir) / cfg.task.name
+    parent.mkdir(parents=True, exist_ok=True)
+    for suffix in range(10_000):  # parallel sweep jobs may start in the same second: first mkdir wins
+        run_dir = parent / (stamp if suffix == 0 else f"{stamp}_{suffix}")
+        try:
+            run_dir.mkdir()
+            return run_dir
+        except FileExistsError:
+            continue
+    raise CnmpError(f"{parent}: could not create a new run folder")
 
 
 def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path]:

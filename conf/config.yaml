@@ -7,3 +7,13 @@ defaults:
   - _self_
 
 run_dir: runs
+
+# where `cnmp train -m ...` (Hydra multirun, cnmp_cli/sweep.py) keeps its logs and sweep.csv
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: ${run_dir}/sweeps/single/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${run_dir}/sweeps/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}

@@ -6,6 +6,7 @@ import csv
 import json
 import os
 import signal
+from pathlib import Path
 
 import pytest
 import torch
@@ -136,3 +137,34 @@ def test_two_process_ddp_training_matches_the_single_process_run(obstacle_file, 
     assert len(ddp) == len(one) == 3
     for (loss_d, val_d), (loss_s, val_s) in zip(ddp, one, strict=True):
         assert abs(val_d - val_s) <= 1e-3 * val_s and abs(loss_d - loss_s) <= 1e-3 * abs(loss_s) + 1e-4
+
+
+def test_a_hydra_multirun_sweep_trains_each_point_in_parallel_with_joblib(obstacle_file, tmp_path):
+    import csv
+
+    proc = run_cli(
+        "train",
+        "-m",
+        f"task.dataset={obstacle_file}",
+        "trainer.steps=40",
+        "trainer.val_every=20",
+        "model.hidden=16,32",
+        f"run_dir={tmp_path}",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+    )
+    assert proc.returncode == 0, proc.stderr
+    (table,) = (tmp_path / "sweeps").glob("*/sweep.csv")
+    with table.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted(r["overrides"].split()[3] for r in rows) == ["model.hidden=16", "model.hidden=32"]
+    hidden = sorted(
+        json.loads((Path(r["run_dir"]) / "model.json").read_text())["model"]["hidden"] for r in rows
+    )
+    assert hidden == [16, 32]
+
+
+def test_a_bad_key_in_a_sweep_is_one_error_before_any_job_starts(tmp_path):
+    proc = run_cli("train", "-m", "model.hidden=16,32", "trainer.stepz=3", f"run_dir={tmp_path}")
+    assert proc.returncode == 2 and "unknown key 'trainer.stepz'" in proc.stderr
+    assert not (tmp_path / "sweeps").exists()

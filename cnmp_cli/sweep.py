@@ -1,0 +1,86 @@
+"""Hydra multirun sweeps over the training config: one training per point of the sweep.
+
+    cnmp train -m model.hidden=64,128,256 trainer.lr=0.001,0.0003          # local, one after the other
+    cnmp train -m model.hidden=64,128 hydra/launcher=joblib hydra.launcher.n_jobs=2   # parallel processes
+    cnmp train -m model.hidden=64,128,256 hydra/launcher=cnmp_slurm          # SLURM, with submitit
+
+(``cnmp train -m ...`` runs ``python -m cnmp_cli.sweep -m ...``, a ``@hydra.main`` app on ``conf/``.)
+Each job writes its run folder as ``cnmp train`` does; Hydra's own logs and a ``sweep.csv`` of every
+job's overrides and best validation error go to ``runs/sweeps/<stamp>/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from cnmp_cli.config import CONF_DIR, validate
+from cnmp_cli.errors import CnmpError
+
+
+def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
+    """Validate every value of every swept key (the others at their first value) before launching, so
+    that a bad key or value is one clear error, not one per job; returns the number of jobs."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from cnmp_cli.config import compose_config
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+    except Exception as exc:  # Hydra's grammar errors
+        raise CnmpError(f"-m {' '.join(overrides)}: {str(exc).splitlines()[0]}") from None
+    own = [o for o in parsed if not o.key_or_group.startswith("hydra")]
+    choices = [list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.input_line] for o in own]
+    keys = [o.get_key_element() for o in own]
+
+    def line(k: int, value: str) -> str:
+        return value if not own[k].is_sweep_override() else f"{keys[k]}={value}"
+
+    first = [line(k, c[0]) for k, c in enumerate(choices)]
+    compose_config(first, config_dir)
+    jobs = 1
+    for k, values in enumerate(choices):
+        jobs *= len(values)
+        for value in values[1:]:
+            compose_config(first[:k] + [line(k, value)] + first[k + 1 :], config_dir)
+    return jobs
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+def main(cfg: DictConfig) -> float:
+    """One job of the sweep: validate, train, append to sweep.csv; returns the best val_mae."""
+    from cnmp_cli.train import train
+
+    raw = OmegaConf.to_container(cfg, resolve=True)
+    hc = HydraConfig.get()
+    overrides = list(hc.overrides.task)
+    try:
+        result = train(validate(raw, "config"), raw, overrides)
+    except CnmpError as exc:
+        raise SystemExit(f"error: {exc}") from None
+    table = Path(hc.sweep.dir) / "sweep.csv"
+    with table.open("a", newline="") as fh:  # jobs may run in parallel: one locked append each
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        writer = csv.writer(fh)
+        if fh.tell() == 0:
+            writer.writerow(["job", "overrides", "best_val_mae", "best_step", "wall_s", "run_dir"])
+        writer.writerow(
+            [
+                hc.job.num,
+                " ".join(overrides),
+                f"{result.best_val_mae:.6g}",
+                result.best_step,
+                f"{result.wall_s:.1f}",
+                result.run_dir,
+            ]
+        )
+    return result.best_val_mae
+
+
+if __name__ == "__main__":
+    main()
