@@ -436,9 +436,21 @@ def plot_training(curves: dict, path: Path) -> Path:
     ax.legend()
     ax = axes[1]
     runs = curves["scaling"]["runs"]
-    labels = [f"{r['demos']} {r['task']}" for r in runs]
-    seconds = [r["seconds"] if r["seconds"] is not None else np.nan for r in runs]
-    ax.bar(labels, seconds)
+    for i, r in enumerate(runs):
+        label = f"{r['demos']} {r['task']}"
+        if r["seconds"] is not None:
+            ax.bar(label, r["seconds"], color="tab:blue")
+            ax.annotate(f"{r['seconds']:.1f} s", (i, r["seconds"]), ha="center", va="bottom")
+        else:  # not reached: the whole run, hatched, with the error it got to
+            last = r["curve"][-1]
+            ax.bar(label, last[1], color="white", edgecolor="tab:red", hatch="//")
+            ax.annotate(
+                f"not reached\n(val {last[2]:.3f} after {last[1]:.0f} s)",
+                (i, last[1]),
+                ha="center",
+                va="bottom",
+            )
+    ax.set_yscale("log")
     ax.set_ylabel(f"seconds to val MAE {curves['scaling']['target_val_mae']}")
     ax.set_xlabel("demos (rooms: with images)")
     fig.tight_layout()
