@@ -124,14 +124,19 @@ def test_a_mass_perturbation_makes_the_held_object_heavier(tiny_pick_place_run):
         task.close()
 
 
+def _default_training(tmp_path_factory, task: str):
+    """A task's default recording and training (its task config), made here."""
+    root = tmp_path_factory.mktemp(task)
+    data = record(task, root / "demos.h5").path
+    overrides = [f"task={task}", f"task.dataset={data}", f"run_dir={root / 'runs'}"]
+    cfg, raw = compose_config(overrides)
+    return train(cfg, raw, overrides).run_dir
+
+
 @pytest.fixture(scope="module")
 def pick_place_run(tmp_path_factory):
     """The default ur10-pick-place training (8 demos, task config) on a freshly recorded set."""
-    root = tmp_path_factory.mktemp("pick-place-full")
-    data = record("ur10-pick-place", root / "demos.h5").path
-    overrides = ["task=ur10-pick-place", f"task.dataset={data}", f"run_dir={root / 'runs'}"]
-    cfg, raw = compose_config(overrides)
-    return train(cfg, raw, overrides).run_dir
+    return _default_training(tmp_path_factory, "ur10-pick-place")
 
 
 @pytest.mark.parametrize("params", [(2.0, 8.0), (3.0, 3.0)])
@@ -157,11 +162,7 @@ def test_time_halts_under_a_push_and_resumes_after_it(pick_place_run):
 @pytest.fixture(scope="module")
 def containers_run(tmp_path_factory):
     """The default ur10-containers training (20 demos, task config) on a freshly recorded set."""
-    root = tmp_path_factory.mktemp("containers")
-    data = record("ur10-containers", root / "demos.h5").path
-    overrides = ["task=ur10-containers", f"task.dataset={data}", f"run_dir={root / 'runs'}"]
-    cfg, raw = compose_config(overrides)
-    return train(cfg, raw, overrides).run_dir
+    return _default_training(tmp_path_factory, "ur10-containers")
 
 
 def test_a_mass_increase_during_the_carry_sends_the_box_to_the_heavy_target(containers_run):
