@@ -60,11 +60,24 @@ def record(
     arg: list[str] = typer.Option([], "--arg", help="generator argument KEY=VALUE, repeatable"),
     commit_every: float = typer.Option(1.0, "--commit-every", min=0, help="seconds between commits to disk"),
     render: Path | None = typer.Option(None, "--render", help="write a GIF of the first demo (ur10-* tasks)"),
+    n_shapes: int = typer.Option(100, "--n-shapes", min=1, help="lever-up only: random shapes to simulate"),
 ) -> None:
-    """Record demonstrations of a task into an HDF5 file (an interrupted run resumes when repeated)."""
+    """Record demonstrations of a task into an HDF5 file (an interrupted run resumes when repeated).
+
+    ``lever-up`` (thesis ch. 3) records lever-up experiments on random prisms instead of demos."""
     from cnmp_cli.record import record as record_demos
 
     out = out or Path("datasets") / f"{task}.h5"
+    if task == "lever-up":
+        from cnmp_cli.leverup import record_lever_up
+
+        with _progress() as progress:
+            bar = progress.add_task("record lever-up", total=n_shapes, info="")
+            path, seconds = record_lever_up(
+                out, n_shapes, seed, lambda done, total: progress.update(bar, completed=done)
+            )
+        console.print(f"wrote [bold]{path}[/bold]: {n_shapes} shapes in {seconds:.1f} s")
+        return
     with _progress() as progress:
         bar = progress.add_task(f"record {task}", total=None, info="")
 
@@ -349,6 +362,19 @@ def execute(
         console.print(f"wrote [bold]{plot_rollout(plot, rollout)}[/bold]")
     if render:
         console.print(f"wrote [bold]{render}[/bold]")
+
+
+@app.command("lever-up")
+def lever_up(
+    data: Path = typer.Argument(Path("datasets/lever-up.h5"), help="a file made by cnmp record lever-up"),
+    out: Path = typer.Option(Path("reports/lever-up"), "--out", help="folder for report.md and the PNGs"),
+    quick: bool = typer.Option(False, "--quick", help="3 points of the learning curve instead of 5"),
+    seed: int = typer.Option(0, "--seed", help="splits and learner initialization"),
+) -> None:
+    """Thesis ch. 3: predict the lever-up support corners with ForcePose vs shape-context features."""
+    from cnmp_cli.leverup import write_report
+
+    console.print(f"wrote [bold]{write_report(data, out, quick, seed)}[/bold]")
 
 
 @app.command()

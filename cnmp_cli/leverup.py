@@ -1,0 +1,519 @@
+"""The thesis's chapter 3: which corners of a flat object support it when it is levered up at a point of
+one of its edges, predicted from the force point alone (ForcePose) or with shape contexts (ShapeCon).
+
+- ``random_polygon``: 3-10 corners on a circle of radius 20 cm, scaled by a factor in [1, 3], ordered by
+  angle (§3.1.4); ``lever_up``: the prism lies flat on a plane in PyBullet, an upward force at the point
+  grows until the prism has tilted by ``TILT`` rad, and the corners still on the ground are the labels.
+- ``shape_context``: per corner a log-polar histogram (10 rings x 20 wedges, the first wedge along the edge
+  to the next corner) of contour points sampled uniformly along the edges, the shape scaled to fit a 1x1
+  window by its diameter, normalized to sum to one (200 features); ``force_pose``: the force point in
+  each corner's frame (origin at the corner, y towards the previous corner), scaled like the shape.
+- ``record_lever_up`` writes ``/shapes/shape_<i>/{corners, force_points, force_edges, labels}`` (HDF5, a
+  sibling of the demonstration format, ``format="cnmp-lever-up"``); ``evaluate`` trains an MLP (50 sigmoid
+  units, cross-entropy) and an SVM on both feature sets and reports corner- and shape-level accuracy.
+
+Shapes: K corners, F force points (5 per edge), 200 shape-context features.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from cnmp_cli.errors import CnmpError
+
+FORMAT = "cnmp-lever-up"
+RADIUS = 0.2  # m, the circle the corners are picked on (before scaling)
+THICKNESS = 0.02  # m
+POINTS_PER_EDGE = 5
+TILT = 0.1  # rad of tilt at which the supports are read
+SUPPORT_Z = 0.004  # m: a corner this close to the ground supports the lever-up
+RINGS, WEDGES = 10, 20
+
+
+# --- shapes and the simulator ----------------------------------------------------------------------------
+def random_polygon(rng: np.random.Generator, n_corners: int | None = None) -> np.ndarray:
+    """Corners (K, 2) in metres, counter-clockwise by angle, centred on the circle's centre."""
+    k = int(rng.integers(3, 11)) if n_corners is None else n_corners
+    while True:
+        angles = np.sort(rng.uniform(0, 2 * math.pi, k))
+        gaps = np.diff(np.append(angles, angles[0] + 2 * math.pi))
+        if gaps.min() > 0.15 and gaps.max() < math.pi - 0.05:  # no sliver corner; the centre is inside
+            break
+    scale = rng.uniform(1.0, 3.0)
+    return (RADIUS * scale * np.stack([np.cos(angles), np.sin(angles)], axis=1)).astype(np.float64)
+
+
+def force_points(rng: np.random.Generator, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """5 random points on every edge: points (F, 2) and the edge index of each (F,), edge i = i -> i+1."""
+    k = len(corners)
+    edges = np.repeat(np.arange(k), POINTS_PER_EDGE)
+    s = rng.uniform(0.05, 0.95, len(edges))
+    a, b = corners[edges], corners[(edges + 1) % k]
+    return a + s[:, None] * (b - a), edges
+
+
+def centroid(corners: np.ndarray) -> np.ndarray:
+    """Area centroid (2,) of a simple polygon."""
+    x, y = corners[:, 0], corners[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = cross.sum() / 2
+    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6 * area)
+
+
+class LeverUpWorld:
+    """A plane and one prism at a time, in a headless PyBullet client."""
+
+    def __init__(self) -> None:
+        from cnmp_cli.sim import pybullet as p
+
+        self.p = p
+        self.client = p.connect(p.DIRECT)
+        import pybullet_data
+
+        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        p.setTimeStep(1 / 240, physicsClientId=self.client)
+        p.loadURDF(os.path.join(pybullet_data.getDataPath(), "plane.urdf"), physicsClientId=self.client)
+        self.body: int | None = None
+
+    def set_shape(self, corners: np.ndarray) -> None:
+        """Replace the prism by one with these corners (K, 2), its centre of mass at the area centroid."""
+        p = self.p
+        if self.body is not None:
+            p.removeBody(self.body, physicsClientId=self.client)
+        local = corners - centroid(corners)
+        half = THICKNESS / 2
+        vertices = [[x, y, z] for z in (-half, half) for x, y in local]
+        shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices, physicsClientId=self.client)
+        self.body = p.createMultiBody(1.0, shape, basePosition=[0, 0, half], physicsClientId=self.client)
+        p.changeDynamics(self.body, -1, lateralFriction=1.0, physicsClientId=self.client)
+        self.local = local
+        self.offset = centroid(corners)
+
+    def lever_up(self, point: np.ndarray, max_s: float = 2.0) -> np.ndarray:
+        """Lift at ``point`` (2,) (shape coordinates) until the prism tilts by TILT; supports (K,) bool."""
+        p, c = self.p, self.client
+        p.resetBasePositionAndOrientation(self.body, [0, 0, THICKNESS / 2], [0, 0, 0, 1], physicsClientId=c)
+        p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        for _ in range(10):
+            p.stepSimulation(physicsClientId=c)
+        at = np.append(point - self.offset, 0.0)  # in the body frame, at mid-thickness
+        steps = int(max_s * 240)
+        for i in range(steps):
+            pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
+            rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+            if math.acos(min(1.0, rot[2, 2])) >= TILT:
+                break
+            force = 9.81 * 2.0 * (i + 1) / steps  # ramps to twice the weight
+            world_at = np.asarray(pos) + rot @ at
+            p.applyExternalForce(
+                self.body, -1, [0, 0, force], world_at.tolist(), p.WORLD_FRAME, physicsClientId=c
+            )
+            p.stepSimulation(physicsClientId=c)
+        pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        bottom = np.column_stack([self.local, np.full(len(self.local), -THICKNESS / 2)])
+        z = (bottom @ rot.T + np.asarray(pos))[:, 2]
+        return z < SUPPORT_Z
+
+    def close(self) -> None:
+        self.p.disconnect(self.client)
+
+
+# --- features --------------------------------------------------------------------------------------------
+def normalized(corners: np.ndarray) -> tuple[np.ndarray, float]:
+    """The shape scaled to fit a 1x1 window by its diameter (the largest corner-to-corner distance is 1,
+    a measure that does not change when the shape turns): corners (K, 2) from the first corner, scale."""
+    span = float(np.linalg.norm(corners[:, None] - corners[None], axis=-1).max())
+    return (corners - corners[0]) / span, span
+
+
+def contour(corners: np.ndarray, n: int = 200) -> np.ndarray:
+    """n points (n, 2) sampled uniformly along the closed polygon's edges."""
+    closed = np.vstack([corners, corners[:1]])
+    lengths = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    s = np.linspace(0, lengths.sum(), n, endpoint=False)
+    edge = np.minimum(np.searchsorted(np.cumsum(lengths), s, side="right"), len(corners) - 1)
+    start = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    frac = (s - start[edge]) / lengths[edge]
+    return closed[edge] + frac[:, None] * (closed[edge + 1] - closed[edge])
+
+
+def shape_context(corners: np.ndarray, n_points: int = 200) -> np.ndarray:
+    """Per corner, the log-polar histogram (K, RINGS * WEDGES) of the contour, normalized to sum to 1."""
+    shape, _ = normalized(corners)
+    points = contour(shape, n_points)
+    k = len(shape)
+    out = np.zeros((k, RINGS * WEDGES))
+    edges_r = np.logspace(np.log10(1 / 64), np.log10(np.sqrt(2)), RINGS + 1)
+    for i in range(k):
+        d = points - shape[i]
+        r = np.linalg.norm(d, axis=1)
+        keep = r > 1e-9
+        ref = shape[(i + 1) % k] - shape[i]
+        # the points on the edge to the next corner lie on the first wedge's boundary: keep them inside it
+        angle = (np.arctan2(d[keep, 1], d[keep, 0]) - math.atan2(ref[1], ref[0]) + 1e-9) % (2 * math.pi)
+        ring = np.clip(np.searchsorted(edges_r, r[keep]) - 1, 0, RINGS - 1)
+        wedge = np.minimum((angle / (2 * math.pi) * WEDGES).astype(int), WEDGES - 1)
+        np.add.at(out[i], ring * WEDGES + wedge, 1.0)
+        out[i] /= out[i].sum()
+    return out
+
+
+def force_pose(corners: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """The force point in every corner's frame (K, 2): origin at corner i, y towards corner i-1, x to its
+    right-hand side; divided by the shape's scale (Table 3.1)."""
+    _, span = normalized(corners)
+    y_axis = np.roll(corners, 1, axis=0) - corners
+    y_axis /= np.linalg.norm(y_axis, axis=1, keepdims=True)
+    x_axis = np.stack([y_axis[:, 1], -y_axis[:, 0]], axis=1)
+    d = (point[None, :] - corners) / span
+    return np.stack([(d * x_axis).sum(1), (d * y_axis).sum(1)], axis=1)
+
+
+# --- the dataset -----------------------------------------------------------------------------------------
+@dataclass
+class Shape:
+    corners: np.ndarray  # (K, 2) m
+    force_points: np.ndarray  # (F, 2) m
+    force_edges: np.ndarray  # (F,)
+    labels: np.ndarray  # (F, K) bool: corner supports the lever-up at that force point
+
+
+def record_lever_up(
+    path: str | Path,
+    n_shapes: int = 100,
+    seed: int = 0,
+    on_shape: Callable[[int, int], None] | None = None,
+) -> tuple[Path, float]:
+    """Simulate ``n_shapes`` random shapes x 5 force points per edge and write them; (path, seconds).
+    Written to a temporary file and renamed when complete, so an interrupted run leaves no broken file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    world = LeverUpWorld()
+    t0 = time.perf_counter()
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = FORMAT
+            f.attrs["format_version"] = 1
+            f.attrs["settings"] = json.dumps(
+                {
+                    "seed": seed,
+                    "radius_m": RADIUS,
+                    "thickness_m": THICKNESS,
+                    "tilt_rad": TILT,
+                    "points_per_edge": POINTS_PER_EDGE,
+                }
+            )
+            group = f.create_group("shapes")
+            for i in range(n_shapes):
+                rng = np.random.default_rng([seed, i])
+                corners = random_polygon(rng)
+                points, edges = force_points(rng, corners)
+                world.set_shape(corners)
+                labels = np.stack([world.lever_up(pt) for pt in points])
+                g = group.create_group(f"shape_{i}")
+                g["corners"], g["force_points"], g["force_edges"] = corners, points, edges
+                g["labels"] = labels.astype(np.uint8)
+                if on_shape:
+                    on_shape(i + 1, n_shapes)
+        os.replace(tmp, path)
+    finally:
+        world.close()
+        tmp.unlink(missing_ok=True)
+    return path, time.perf_counter() - t0
+
+
+def load_lever_up(path: str | Path) -> list[Shape]:
+    """Read and validate a lever-up file; a CnmpError naming the file and what is wrong otherwise."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != FORMAT:
+                raise CnmpError(f"{path}: not a lever-up file (format attribute {FORMAT!r} missing)")
+            shapes = []
+            for name in sorted(f["shapes"], key=lambda n: int(n.split("_")[1])):
+                g = f["shapes"][name]
+                s = Shape(g["corners"][()], g["force_points"][()], g["force_edges"][()], g["labels"][()] > 0)
+                k, n = len(s.corners), len(s.force_points)
+                if s.corners.shape != (k, 2) or s.labels.shape != (n, k) or not np.isfinite(s.corners).all():
+                    raise CnmpError(
+                        f"{path}: shapes/{name} has inconsistent shapes or NaN, expected corners "
+                        "(K, 2), force_points (F, 2), labels (F, K)"
+                    )
+                shapes.append(s)
+    except OSError as exc:
+        raise CnmpError(f"{path}: cannot read as HDF5 ({exc})") from exc
+    except KeyError as exc:
+        raise CnmpError(f"{path}: missing {exc}, expected /shapes/shape_<i>/...") from exc
+    if not shapes:
+        raise CnmpError(f"{path}: holds no shapes")
+    return shapes
+
+
+# --- learning --------------------------------------------------------------------------------------------
+def features(shapes: list[Shape], with_shape_context: bool):
+    """Per (shape, force point, corner): X (N, 2 [+ 200]), y (N,), and group ids (N,) of (shape, point)."""
+    rows, labels, groups = [], [], []
+    gid = 0
+    for s in shapes:
+        context = shape_context(s.corners) if with_shape_context else None
+        for point, lab in zip(s.force_points, s.labels, strict=True):
+            fp = force_pose(s.corners, point)
+            rows.append(np.hstack([fp, context]) if context is not None else fp)
+            labels.append(lab)
+            groups.append(np.full(len(lab), gid))
+            gid += 1
+    return np.vstack(rows), np.concatenate(labels).astype(int), np.concatenate(groups)
+
+
+def shape_accuracy(pred: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> float:
+    """The fraction of (shape, force point) cases whose every corner is classified right."""
+    wrong = np.zeros(groups.max() + 1, dtype=bool)
+    np.logical_or.at(wrong, groups, pred != truth)
+    present = np.unique(groups)
+    return float(1.0 - wrong[present].mean())
+
+
+def classifiers(seed: int = 0) -> dict:
+    """The thesis's two learners: an MLP of 50 sigmoid units (cross-entropy) and an RBF SVM."""
+    from sklearn.neural_network import MLPClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
+    return {
+        "MLP": make_pipeline(
+            StandardScaler(),
+            MLPClassifier((50,), activation="logistic", max_iter=200, random_state=seed),
+        ),
+        "SVM": make_pipeline(StandardScaler(), SVC(C=10.0, gamma="scale")),
+    }
+
+
+SVM_MAX_ROWS = 4000  # an RBF SVM is quadratic in its training rows: it trains on a seeded subsample
+
+
+def _fit(name: str, model, x: np.ndarray, y: np.ndarray, seed: int):
+    if name == "SVM" and len(y) > SVM_MAX_ROWS:
+        keep = np.random.default_rng(seed).choice(len(y), SVM_MAX_ROWS, replace=False)
+        x, y = x[keep], y[keep]
+    return model.fit(x, y)
+
+
+def fit_and_score(train: list[Shape], test: list[Shape], seed: int = 0) -> dict:
+    """{(learner, features): (corner accuracy, shape accuracy)} on ``test`` after training on ``train``."""
+    out = {}
+    for feats, with_sc in (("ForcePose", False), ("ShapeCon", True)):
+        x_tr, y_tr, _ = features(train, with_sc)
+        x_te, y_te, g_te = features(test, with_sc)
+        for name, model in classifiers(seed).items():
+            if len(np.unique(y_tr)) < 2:
+                pred = np.full_like(y_te, y_tr[0])
+            else:
+                pred = _fit(name, model, x_tr, y_tr, seed).predict(x_te)
+            out[(name, feats)] = (float((pred == y_te).mean()), shape_accuracy(pred, y_te, g_te))
+    return out
+
+
+# --- the report (Figures 3.7-3.13) -----------------------------------------------------------------------
+THESIS = {
+    "ForcePose": "76 % (shape level)",
+    "ShapeCon": "about 35 points above ForcePose; 72 % at 10 % of the data rising to 90 % at 90 %",
+}
+
+
+def learning_curve(shapes: list[Shape], fractions, seed: int = 0) -> list[dict]:
+    """Shape-level and corner-level accuracy on held-out shapes, training on each fraction of shapes."""
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(shapes))
+    rows = []
+    for frac in fractions:
+        n_train = max(1, min(len(shapes) - 1, int(round(frac * len(shapes)))))
+        train = [shapes[i] for i in order[:n_train]]
+        test = [shapes[i] for i in order[n_train:]]
+        for (learner, feats), (corner, shape) in fit_and_score(train, test, seed).items():
+            rows.append(
+                {
+                    "fraction": frac,
+                    "learner": learner,
+                    "features": feats,
+                    "corner_acc": corner,
+                    "shape_acc": shape,
+                    "n_train": n_train,
+                    "n_test": len(test),
+                }
+            )
+    return rows
+
+
+def type_matrix(shapes: list[Shape], learner: str = "MLP", seed: int = 0) -> dict:
+    """Train on the shapes of one corner count, test on each corner count: {features: (types, (T, T))}."""
+    types = sorted({len(s.corners) for s in shapes})
+    out = {}
+    for feats, with_sc in (("ForcePose", False), ("ShapeCon", True)):
+        matrix = np.full((len(types), len(types)), np.nan)
+        for i, k_train in enumerate(types):
+            train = [s for s in shapes if len(s.corners) == k_train]
+            x_tr, y_tr, _ = features(train, with_sc)
+            model = classifiers(seed)[learner]
+            constant = len(np.unique(y_tr)) < 2
+            if not constant:
+                _fit(learner, model, x_tr, y_tr, seed)
+            for j, k_test in enumerate(types):
+                test = [s for s in shapes if len(s.corners) == k_test]
+                x_te, y_te, g_te = features(test, with_sc)
+                pred = np.full_like(y_te, y_tr[0]) if constant else model.predict(x_te)
+                matrix[i, j] = shape_accuracy(pred, y_te, g_te)
+        out[feats] = (types, matrix)
+    return out
+
+
+def write_report(data: str | Path, out: str | Path, quick: bool = False, seed: int = 0) -> Path:
+    """The chapter-3 report: learning curves, the train-on-one-type matrices, the learning-space scatter."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shapes = load_lever_up(data)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    fractions = [0.1, 0.5, 0.9] if quick else [0.1, 0.3, 0.5, 0.7, 0.9]
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+
+    with warnings.catch_warnings():  # the MLP runs its fixed 200 epochs; that it could go on is expected
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        curve = learning_curve(shapes, fractions, seed)
+        matrices = type_matrix(shapes, "MLP", seed)
+    # learning curves (Figures 3.10, 3.11)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for ax, learner in zip(axes, ("MLP", "SVM"), strict=True):
+        for feats in ("ForcePose", "ShapeCon"):
+            pts = [
+                (r["fraction"], r["shape_acc"])
+                for r in curve
+                if r["learner"] == learner and r["features"] == feats
+            ]
+            ax.plot(*zip(*pts, strict=True), "o-", label=feats)
+        ax.set_title(f"{learner}: shape-level accuracy on held-out shapes")
+        ax.set_xlabel("fraction of shapes used for training")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    axes[0].set_ylabel("accuracy")
+    fig.tight_layout()
+    fig.savefig(out / "learning_curve.png", dpi=110)
+    plt.close(fig)
+    # train-on-one-type matrices (Figures 3.12, 3.13)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+    for ax, feats in zip(axes, ("ForcePose", "ShapeCon"), strict=True):
+        types, matrix = matrices[feats]
+        im = ax.imshow(matrix, vmin=0, vmax=1, cmap="viridis")
+        ax.set_xticks(range(len(types)), types)
+        ax.set_yticks(range(len(types)), types)
+        ax.set_xlabel("corners of the test shapes")
+        ax.set_ylabel("corners of the training shapes")
+        ax.set_title(f"MLP, {feats}")
+        for i in range(len(types)):
+            for j in range(len(types)):
+                ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=7, color="w")
+    fig.colorbar(im, ax=axes, shrink=0.8)
+    fig.savefig(out / "type_matrix.png", dpi=110)
+    plt.close(fig)
+    # the learning space (Figures 3.7-3.9): force points in the corner frame, by label
+    x, y, _ = features(shapes, False)
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for label, color in ((0, "tab:gray"), (1, "tab:red")):
+        sel = y == label
+        ax.scatter(x[sel, 0], x[sel, 1], s=3, c=color, alpha=0.4, label=["not support", "support"][label])
+    ax.set_xlabel("force point x in the corner frame (shape scale)")
+    ax.set_ylabel("force point y (towards the previous corner)")
+    ax.legend(markerscale=4)
+    fig.tight_layout()
+    fig.savefig(out / "learning_space.png", dpi=110)
+    plt.close(fig)
+
+    n_cases = sum(len(s.force_points) for s in shapes)
+    lines = [
+        "# Lever-up support prediction with shape contexts (thesis chapter 3)",
+        "",
+        f"Data: `{data}`, {len(shapes)} shapes, {n_cases} lever-ups, "
+        f"{sum(s.labels.size for s in shapes)} corner labels; support rate "
+        f"{np.mean(np.concatenate([s.labels.ravel() for s in shapes])):.2f}. "
+        f"Run time {time.perf_counter() - t0:.0f} s"
+        + (" (--quick)." if quick else ".")
+        + f" The MLP trains 200 epochs (Adam); the SVM (RBF, C = 10) on at most {SVM_MAX_ROWS} corner rows"
+        " (a seeded subsample). Shapes are split into training and test shapes at random (seeded).",
+        "",
+        "## Learning curve (Figures 3.10, 3.11): shape-level accuracy on held-out shapes",
+        "",
+        "A case counts as right only when every corner of the shape is classified right.",
+        "",
+        "| fraction | train / test shapes | MLP ForcePose | MLP ShapeCon | SVM ForcePose | SVM ShapeCon |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for frac in fractions:
+        cell = {(r["learner"], r["features"]): r for r in curve if r["fraction"] == frac}
+        any_row = next(iter(cell.values()))
+        lines.append(
+            f"| {frac:.0%} | {any_row['n_train']} / {any_row['n_test']} | "
+            + " | ".join(
+                f"{cell[(lr, ft)]['shape_acc']:.1%}"
+                for lr in ("MLP", "SVM")
+                for ft in ("ForcePose", "ShapeCon")
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        f"Thesis: ForcePose {THESIS['ForcePose']}; ShapeCon {THESIS['ShapeCon']}.",
+        "",
+        "![learning curve](learning_curve.png)",
+        "",
+        "## Train on one polygon type, test on each (Figures 3.12, 3.13), MLP, shape-level accuracy",
+        "",
+    ]
+    for feats in ("ForcePose", "ShapeCon"):
+        types, matrix = matrices[feats]
+        lines += [
+            f"**{feats}** (rows: corners of the training shapes, columns: of the test shapes)",
+            "",
+            "| train \\ test | " + " | ".join(map(str, types)) + " |",
+            "| --- |" + " --- |" * len(types),
+        ]
+        for i, k in enumerate(types):
+            lines.append(f"| {k} | " + " | ".join(f"{v:.2f}" for v in matrix[i]) + " |")
+        lines.append("")
+    lines += [
+        "![type matrix](type_matrix.png)",
+        "",
+        "## The learning space (Figures 3.7-3.9)",
+        "",
+        "![learning space](learning_space.png)",
+        "",
+    ]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "learning_curve": curve,
+                "type_matrix": {k: {"types": v[0], "matrix": v[1].tolist()} for k, v in matrices.items()},
+            },
+            indent=1,
+        )
+    )
+    return path

@@ -1,0 +1,98 @@
+"""Thesis ch. 3: the lever-up simulation, the shape-context descriptor and the support classifiers."""
+
+from __future__ import annotations
+
+import math
+
+import h5py
+import numpy as np
+import pytest
+
+from cnmp_cli import CnmpError
+from cnmp_cli.leverup import (
+    LeverUpWorld,
+    force_pose,
+    load_lever_up,
+    random_polygon,
+    record_lever_up,
+    shape_accuracy,
+    shape_context,
+)
+
+from .conftest import run_cli
+
+
+def _turn(points: np.ndarray, angle: float, scale: float, shift) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return scale * points @ np.array([[c, s], [-s, c]]) + np.asarray(shift)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_descriptor_does_not_change_when_the_shape_turns_grows_or_moves(seed):
+    corners = random_polygon(np.random.default_rng(seed))
+    moved = _turn(corners, 0.7 + seed, 2.5, [1.0, -3.0])
+    a, b = shape_context(corners), shape_context(moved)
+    assert a.shape == (len(corners), 200) and np.allclose(a.sum(1), 1.0)
+    assert np.abs(a - b).sum(1).max() < 0.011  # at most one of 200 contour points flips a bin edge
+    point = 0.3 * corners[0] + 0.7 * corners[1]
+    assert np.allclose(
+        force_pose(corners, point), force_pose(moved, _turn(point[None], 0.7 + seed, 2.5, [1.0, -3.0])[0])
+    )
+    other = random_polygon(np.random.default_rng(seed + 10), n_corners=len(corners))
+    assert np.abs(shape_context(other) - a).sum() > 0.5  # and it does tell shapes apart
+
+
+def test_a_square_levered_at_the_middle_of_an_edge_rests_on_the_opposite_edge():
+    world = LeverUpWorld()
+    try:
+        square = np.array([[0.2, 0.2], [-0.2, 0.2], [-0.2, -0.2], [0.2, -0.2]])
+        world.set_shape(square)
+        assert world.lever_up(np.array([0.0, 0.2])).tolist() == [False, False, True, True]
+        assert world.lever_up(np.array([-0.2, 0.0])).tolist() == [True, False, False, True]
+    finally:
+        world.close()
+
+
+def test_a_small_dataset_round_trips_and_a_broken_one_is_refused(tmp_path):
+    path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=3, seed=4)
+    shapes = load_lever_up(path)
+    assert len(shapes) == 3
+    for i, s in enumerate(shapes):
+        assert np.allclose(s.corners, random_polygon(np.random.default_rng([4, i])))
+        assert s.labels.shape == (5 * len(s.corners), len(s.corners)) and s.labels.any(axis=1).all()
+    with h5py.File(path, "a") as f:
+        del f["shapes/shape_1/labels"]
+    with pytest.raises(CnmpError, match="missing"):
+        load_lever_up(path)
+
+
+def test_shape_level_accuracy_needs_every_corner_of_a_case_right():
+    truth = np.array([1, 1, 0, 0, 1, 0])
+    pred = np.array([1, 1, 0, 0, 0, 0])
+    groups = np.array([0, 0, 0, 1, 1, 1])
+    assert shape_accuracy(pred, truth, groups) == 0.5
+
+
+def test_the_report_learns_with_shape_context_and_writes_its_figures(tmp_path):
+    path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=40, seed=0)
+    proc = run_cli("lever-up", str(path), "--out", str(tmp_path / "report"), "--quick", timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "| fraction |" in report and "Thesis: ForcePose 76 %" in report
+    for png in ("learning_curve.png", "type_matrix.png", "learning_space.png"):
+        assert (tmp_path / "report" / png).stat().st_size > 10_000
+    import json
+
+    curve = json.loads((tmp_path / "report" / "results.json").read_text())["learning_curve"]
+    best = {(r["learner"], r["features"]): r["shape_acc"] for r in curve if r["fraction"] == 0.9}
+    assert best[("MLP", "ShapeCon")] > 0.5  # far above chance for a whole-shape label
+
+
+def test_record_lever_up_on_the_cli_writes_the_file_and_a_missing_file_is_one_error(tmp_path):
+    out = tmp_path / "lu.h5"
+    proc = run_cli("record", "lever-up", "--n-shapes", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert len(load_lever_up(out)) == 2
+    missing = run_cli("lever-up", str(tmp_path / "nope.h5"), "--out", str(tmp_path / "r"))
+    assert missing.returncode == 2 and "nope.h5: cannot read as HDF5" in missing.stderr
+    assert "Traceback" not in missing.stderr
