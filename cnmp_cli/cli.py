@@ -169,7 +169,15 @@ def train(
     if nproc > 1:
         import subprocess
 
-        compose_config(overrides, config_dir)  # a bad key fails here, once, not in every process
+        checked, _ = compose_config(overrides, config_dir)  # a bad key fails here, once, not in every process
+        if checked.trainer.batch_size % nproc:
+            raise CnmpError(
+                f"trainer.batch_size={checked.trainer.batch_size}: not divisible by --nproc {nproc}, "
+                "expected a multiple of it"
+            )
+        from cnmp_cli.data.format import load_demos
+
+        load_demos(checked.task.dataset)  # a missing or broken file: one error here, not one per rank
         command = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}"]
         command += ["-m", "cnmp_cli.ddp"] + (["--config-dir", str(config_dir)] if config_dir else [])
         raise typer.Exit(subprocess.run(command + overrides).returncode)

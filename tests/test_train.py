@@ -168,3 +168,11 @@ def test_a_bad_key_in_a_sweep_is_one_error_before_any_job_starts(tmp_path):
     proc = run_cli("train", "-m", "model.hidden=16,32", "trainer.stepz=3", f"run_dir={tmp_path}")
     assert proc.returncode == 2 and "unknown key 'trainer.stepz'" in proc.stderr
     assert not (tmp_path / "sweeps").exists()
+
+
+def test_a_bad_ddp_request_is_one_error_before_any_process_starts(tmp_path):
+    odd = run_cli("train", "--nproc", "3", f"run_dir={tmp_path}")
+    assert odd.returncode == 2 and "not divisible by --nproc 3" in odd.stderr
+    missing = run_cli("train", "--nproc", "2", f"task.dataset={tmp_path / 'none.h5'}", f"run_dir={tmp_path}")
+    assert missing.returncode == 2 and "none.h5: no such file" in missing.stderr
+    assert "Traceback" not in missing.stderr + odd.stderr and not (tmp_path / "obstacle2d").exists()
