@@ -168,23 +168,21 @@ def bench_inference(repeats: int = 7, quick: bool = False) -> tuple[list[Figure]
     curves: dict[str, dict[str, list[float]]] = {"observations": {}, "queries": {}}
     sizes_obs = [1, 2, 5, 10, 20, 50, 100]
     sizes_q = [10, 30, 100, 300, 1000, 3000, 10000]
+    paths = {"frozen": (_frozen, net), "eager": (_eager, model)}
+
+    def curve_point(key: str, name: str, t_, y_, q_, reps: int) -> None:
+        fn, target = paths[name]
+        seconds = timed(lambda: fn(target, t_, y_, q_, params), 3, reps)
+        curves[key].setdefault(name, []).append(float(np.median(seconds)))
+
     for n in sizes_obs:
         t_n, y_n = _observations(rng, n, D)
-        for name, fn in (("frozen", _frozen), ("eager", None)):
-            if fn is None:
-                values = timed(lambda: _eager(model, t_n, y_n, query, params), 3, inner // 4 or 1)  # noqa: B023
-            else:
-                values = timed(lambda: _frozen(net, t_n, y_n, query, params), 3, inner // 4 or 1)  # noqa: B023
-            curves["observations"].setdefault(name, []).append(float(np.median(values)))
+        for name in paths:
+            curve_point("observations", name, t_n, y_n, query, inner // 4 or 1)
     for m in sizes_q:
         q_m = np.linspace(0, 1, m, dtype=np.float32)
-        reps = max(1, (inner // 4) * 200 // m)
-        curves["queries"].setdefault("frozen", []).append(
-            float(np.median(timed(lambda: _frozen(net, obs_t, obs_y, q_m, params), 3, reps)))  # noqa: B023
-        )
-        curves["queries"].setdefault("eager", []).append(
-            float(np.median(timed(lambda: _eager(model, obs_t, obs_y, q_m, params), 3, reps)))  # noqa: B023
-        )
+        for name in paths:
+            curve_point("queries", name, obs_t, obs_y, q_m, max(1, (inner // 4) * 200 // m))
     curves["observations"]["sizes"] = sizes_obs
     curves["queries"]["sizes"] = sizes_q
     return figures, curves
@@ -217,7 +215,8 @@ def naive_training(data, valid, spec, steps: int, lr: float = 1e-4, seed: int = 
     return model, time.perf_counter() - t0, curve
 
 
-def _obstacle_data(root: Path, n_demos: int | None = None, task: str = "obstacle2d"):
+def _recorded(root: Path, n_demos: int | None = None, task: str = "obstacle2d"):
+    """A freshly recorded set of ``task`` (its default size, or ``n_demos`` with a tenth valid)."""
     from cnmp_cli.data.format import load_demos
     from cnmp_cli.record import record
 
@@ -263,7 +262,7 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
     curves: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        demos = _obstacle_data(root)
+        demos = _recorded(root)
         cfg, _ = compose_config([f"task.dataset={demos.path}"])
         spec = build_spec(demos, cfg)
         train_data = DemoTensors(demos.split("train"), spec)
@@ -298,7 +297,7 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
         if quick:
             plan = [(10, "obstacle2d"), (20, "obstacle2d"), (20, "rooms")]
         for n, task in plan:
-            data = _obstacle_data(root, n, task)
+            data = _recorded(root, n, task)
             curve_n = _batched_training(data.path, task, root / f"n{n}-{task}", batched_steps)
             scaling.append({"demos": n, "task": task, "seconds": _time_to(curve_n, fixed), "curve": curve_n})
         curves["scaling"] = {"target_val_mae": fixed, "runs": scaling}

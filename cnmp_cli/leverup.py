@@ -23,6 +23,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import h5py
@@ -188,6 +189,11 @@ class Shape:
     force_edges: np.ndarray  # (F,)
     labels: np.ndarray  # (F, K) bool: corner supports the lever-up at that force point
 
+    @cached_property
+    def context(self) -> np.ndarray:
+        """The shape context of every corner (K, 200), computed once per shape."""
+        return shape_context(self.corners)
+
 
 def record_lever_up(
     path: str | Path,
@@ -267,10 +273,9 @@ def features(shapes: list[Shape], with_shape_context: bool):
     rows, labels, groups = [], [], []
     gid = 0
     for s in shapes:
-        context = shape_context(s.corners) if with_shape_context else None
         for point, lab in zip(s.force_points, s.labels, strict=True):
             fp = force_pose(s.corners, point)
-            rows.append(np.hstack([fp, context]) if context is not None else fp)
+            rows.append(np.hstack([fp, s.context]) if with_shape_context else fp)
             labels.append(lab)
             groups.append(np.full(len(lab), gid))
             gid += 1

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import signal
 import threading
 import time
@@ -183,8 +184,6 @@ class Distributed:
     @staticmethod
     def from_env(device: torch.device) -> Distributed:
         """Join the process group that torchrun's environment describes: gloo on CPU, nccl on GPU."""
-        import os
-
         world = int(os.environ.get("WORLD_SIZE", "1"))
         if world == 1:
             return Distributed()
@@ -287,8 +286,8 @@ def train(
         cfg, raw, resume_dir = _resume_config(cfg.trainer.resume, overrides)
     tr = cfg.trainer
     device = _device(tr.device)
-    if device.type == "cuda" and "LOCAL_RANK" in __import__("os").environ:
-        device = torch.device("cuda", int(__import__("os").environ["LOCAL_RANK"]))
+    if device.type == "cuda" and "LOCAL_RANK" in os.environ:  # torchrun: one GPU per local rank
+        device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))
     dist = Distributed.from_env(device)
     if tr.batch_size % dist.world:
         raise CnmpError(
@@ -417,7 +416,6 @@ def train(
 def main(argv: list[str] | None = None) -> None:
     """``python -m cnmp_cli.ddp OVERRIDES...``: the entry point that ``torchrun`` starts per process
     (``cnmp train --nproc N`` runs it). Rank 0 prints the result and writes the run folder."""
-    import os
     import sys
 
     from cnmp_cli.config import compose_config
