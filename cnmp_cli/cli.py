@@ -426,6 +426,26 @@ def bench(
     run(suites, repeats, quick, out, console)
 
 
+@app.command()
+def reproduce(
+    experiments: list[str] = typer.Argument(
+        None,
+        help="all, or any of: obstacle2d rooms ur10-visual ur10-pick-place ur10-containers "
+        "tanh-blend lever-up",
+    ),
+    quick: bool = typer.Option(False, "--quick", help="small settings: every experiment in a few minutes"),
+    out: Path = typer.Option(
+        Path("reports"), "--out", help="folder for <experiment>/report.md and README.md"
+    ),
+    seed: int = typer.Option(0, "--seed", help="recordings, trainings and test draws"),
+) -> None:
+    """The thesis's experiments against ProMP, DMP and GMR: data, training, evaluation, one report each."""
+    from cnmp_cli.reproduce import reproduce as run
+
+    path = run(list(experiments or ["all"]), out, quick, seed, log=console.print)
+    console.print(f"wrote [bold]{path}[/bold]")
+
+
 def main() -> None:
     """Entry point: user errors print one line and exit 2; everything else is a bug with a traceback."""
     try:

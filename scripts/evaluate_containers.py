@@ -16,22 +16,8 @@ from rich.console import Console
 from rich.table import Table
 
 from cnmp_cli.errors import CnmpError
-from cnmp_cli.execute import Perturbation, execute
-from cnmp_cli.sim.tasks import Containers
-
-
-def scene(seed: int, mass_change: bool) -> tuple[dict, list[Perturbation]]:
-    """The scene arguments and perturbations of one seed."""
-    rng = np.random.default_rng(10_000 + seed)
-    shape = ("cube", "cylinder")[int(rng.integers(2))]
-    light, heavy = Containers.WEIGHTS["light"], Containers.WEIGHTS["heavy"]
-    if not mass_change:
-        category = ("light", "heavy")[int(rng.integers(2))]
-        weights = Containers.WEIGHTS[category]
-        return {"shape": shape, "mass": float(rng.uniform(min(weights), max(weights)))}, []
-    mass = float(rng.uniform(min(light), max(light)))
-    added = float(rng.uniform(min(heavy), max(heavy))) - mass
-    return {"shape": shape, "mass": mass}, [Perturbation("mass", [added], float(rng.uniform(0.3, 0.7)))]
+from cnmp_cli.execute import execute
+from cnmp_cli.reproduce import containers_scene
 
 
 def main() -> None:
@@ -46,7 +32,7 @@ def main() -> None:
     rates = []
     for mass_change in (False, True):
         for seed in range(args.seeds):
-            args_, perturbations = scene(seed, mass_change)
+            args_, perturbations = containers_scene(seed, mass_change)
             try:
                 o = execute(
                     args.run, "ur10-containers", perturbations=perturbations, seed=seed, scene=args_

@@ -411,10 +411,11 @@ class Visual(RobotTask):
     def arguments(cls):
         return {"image_every_step": False}
 
-    def to_table(self, uv: np.ndarray) -> np.ndarray:
+    @classmethod
+    def to_table(cls, uv: np.ndarray) -> np.ndarray:
         """Room coordinates (N, 2) in [0, 1]^2 -> table (x, y) (N, 2)."""
-        y = self.REGION_Y[0] + (self.REGION_Y[1] - self.REGION_Y[0]) * uv[:, 0]
-        x = self.REGION_X[0] + (self.REGION_X[1] - self.REGION_X[0]) * uv[:, 1]
+        y = cls.REGION_Y[0] + (cls.REGION_Y[1] - cls.REGION_Y[0]) * uv[:, 0]
+        x = cls.REGION_X[0] + (cls.REGION_X[1] - cls.REGION_X[0]) * uv[:, 1]
         return np.stack([x, y], axis=1)
 
     def add_obstacles(self, room: np.ndarray) -> list[Body]:
