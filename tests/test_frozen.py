@@ -115,3 +115,21 @@ def test_an_exported_program_computes_what_the_model_computes_at_other_sizes(tra
     assert torch.allclose(mu, ts_mu, atol=1e-5) and torch.allclose(sigma, ts_sigma, atol=1e-5)
     meta = json.loads(out.with_suffix(".json").read_text())
     assert [c["name"] for c in meta["sm_channels"]] == ["x", "y"] and len(meta["sm_std"]) == 2
+
+
+def test_query_times_outside_zero_one_and_a_cached_table_stay_exact():
+    """The hinge table covers [0, 1] (and any wider query range); queries beyond it rebuild it."""
+    torch.manual_seed(4)
+    model = CNMP(CNMPConfig(sm_dim=2)).eval()
+    frozen = FrozenCNMP(model)
+    obs_t, obs_y, dims, _, _, _ = _random_case(model.config, n=3, m=1, seed=5)
+    cond = frozen.condition(frozen.context(None, None))
+    cond.add_many(obs_t[0, :, 0].numpy(), obs_y[0].numpy(), dims[0].numpy())
+    for q in (np.linspace(0, 1, 50), np.linspace(-0.5, 1.5, 300), np.linspace(0.2, 0.3, 20)):
+        with torch.no_grad():
+            mu, sigma = model(
+                obs_t, obs_y, dims, torch.ones(1, 3), torch.tensor(q, dtype=torch.float32)[None, :, None]
+            )
+        f_mu, f_sigma = cond.predict(q)
+        assert np.abs(f_mu - mu[0].numpy()).max() < 1e-5
+        assert np.abs(f_sigma - sigma[0].numpy()).max() < 1e-5

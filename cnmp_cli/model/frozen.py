@@ -1,17 +1,18 @@
 """A trained CNMP frozen for inference: the same network as ``cnmp_cli.model.cnmp.CNMP``, its weights
-copied into float32 numpy arrays, evaluated without autograd or per-call framework overhead.
+copied into one float32 buffer, evaluated by compiled kernels (``kernels.py``, numba) without autograd or
+per-call framework overhead.
 
 What makes it fast (thesis §6: generation is O(n_o + n_q)):
 - conditioning keeps a running masked sum of the encoder outputs r_i and their count, so adding or
   removing one observation is one encoder pass, never a re-encoding of the history;
 - the query network's first layer is split into its time, r and context columns; the r and context
-  contribution is computed once per conditioning and reused for every query time, so a trajectory is
-  one outer product plus a chain of batched matmuls;
+  contribution is computed once per conditioning and reused for every query time;
 - after that, the first hidden layer is ReLU(t w + c): each unit is a hinge in the scalar t, so the
-  second layer's pre-activation is piecewise linear in t with at most ``hidden`` breakpoints. For many
-  query times it is evaluated exactly from a table of slopes and intercepts built once per conditioning
-  (a sort and a cumulative sum), which replaces the (m, hidden) x (hidden, hidden) matmul by a gather;
-- buffers for the hidden activations are kept per query count and reused.
+  second layer's pre-activation is piecewise linear in t with at most ``hidden`` breakpoints. For more
+  than a few query times it is evaluated exactly from a table of slopes and intercepts built once per
+  conditioning (a sort and a running sum), which replaces the (m, hidden) x (hidden, hidden) matmul;
+- a control tick (encode the current observation, query a few times) is two compiled calls.
+Large batches (``predict_batch``) go through BLAS matmuls instead.
 
 Shapes: n observations, m query times, D SM dims, C context features; all in normalized units.
 """
@@ -21,9 +22,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from cnmp_cli.model import kernels
 from cnmp_cli.model.cnmp import CNMP
 
-HINGE_MIN_QUERIES = 512  # from this many query times on, building the hinge table beats the matmul
+HINGE_MIN_QUERIES = 8  # from this many query times on, building the hinge table beats the direct path
+BLAS_MIN_ROWS = 64  # encoding this many rows at once goes through BLAS matmuls
+NO_EXTRA = np.zeros(0, dtype=np.float32)
 
 
 def _layers(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -57,10 +61,17 @@ class FrozenCNMP:
         self.query_w_c = first_w[1 + latent :].copy()  # (C, hidden)
         self.query_rest = query[1:]
         self.sigma_min = np.float32(model.config.sigma_min)
-        if len(self.query_rest) >= 2:  # the hinge table of the second layer (see the module docstring)
-            w2 = self.query_rest[0][0].astype(np.float64)  # (hidden, hidden2)
-            self.hinge_slope_rows = self.query_w_t.astype(np.float64)[:, None] * w2  # w_j W2[j]
-            self.hinge_w2 = w2
+        # one buffer for the kernels: encoder layers, w_t, W_r, the query layers after the first
+        parts: list[np.ndarray] = []
+        self.encoder_table, size = kernels.pack(self.encoder, False, parts, 0)
+        self.w_t_offset = size
+        parts.append(self.query_w_t)
+        size += self.query_w_t.size
+        self.w_r_meta = np.array([size, *self.query_w_r.shape], dtype=np.int64)
+        parts.append(self.query_w_r.ravel())
+        size += self.query_w_r.size
+        self.query_table, size = kernels.pack(self.query_rest, False, parts, size)
+        self.blob = np.concatenate(parts).astype(np.float32)
 
     def context(self, params: np.ndarray | None, image: np.ndarray | None) -> np.ndarray:
         """gamma (P,) normalized and image (H, W[, C]) uint8 -> context (C,)."""
@@ -82,6 +93,16 @@ class FrozenCNMP:
 
     def encode(self, t: np.ndarray, y: np.ndarray, mask: np.ndarray, context: np.ndarray) -> np.ndarray:
         """t (n,), y and mask (n, D) (y already zero where unobserved), context (C,) -> r_i (n, latent)."""
+        if len(t) < BLAS_MIN_ROWS:
+
+            def f32(a):
+                return np.ascontiguousarray(a, dtype=np.float32)
+
+            return kernels.encode_rows(self.blob, self.encoder_table, f32(t), f32(y), f32(mask), f32(context))
+        return self.encode_matmul(t, y, mask, context)
+
+    def encode_matmul(self, t, y, mask, context) -> np.ndarray:
+        """``encode`` as BLAS matmuls, for many rows; context (C,) or one row per observation (n, C)."""
         n = len(t)
         x = np.empty((n, 1 + 2 * self.sm_dim + self.context_dim), dtype=np.float32)
         x[:, 0] = t
@@ -120,7 +141,7 @@ class FrozenCNMP:
             return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         B, n = obs_t.shape
         ctx = np.repeat(context, n, axis=0)
-        r = self.encode(obs_t.reshape(-1), obs_y.reshape(B * n, -1), obs_mask.reshape(B * n, -1), ctx)
+        r = self.encode_matmul(obs_t.reshape(-1), obs_y.reshape(B * n, -1), obs_mask.reshape(B * n, -1), ctx)
         r = r.reshape(B, n, -1).mean(axis=1)  # (B, latent)
         bias = self.query_bias + context @ self.query_w_c + r @ self.query_w_r  # (B, hidden)
         q = np.asarray(query_t, dtype=np.float32)
@@ -133,23 +154,6 @@ class FrozenCNMP:
                 np.maximum(h, 0.0, out=h)
         h = h.reshape(B, len(q), -1)
         return h[..., : self.sm_dim], self.sigma_min + softplus(h[..., self.sm_dim :])
-
-    def hinge_table(self, bias: np.ndarray):
-        """For first-layer bias c (hidden,): sorted breakpoints (K,) and the second layer's slope and
-        intercept (K + 1, hidden2) on each interval between them (float32)."""
-        w = self.query_w_t.astype(np.float64)
-        c = bias.astype(np.float64)
-        moving = w != 0
-        active_first = np.where(moving, w < 0, c > 0)  # active as t -> -inf
-        slope0 = self.hinge_slope_rows[active_first].sum(0)
-        icpt0 = (c[active_first, None] * self.hinge_w2[active_first]).sum(0) + self.query_rest[0][1]
-        idx = np.flatnonzero(moving)
-        tau = -c[idx] / w[idx]
-        order = idx[np.argsort(tau)]
-        sign = np.where(w[order] > 0, 1.0, -1.0)[:, None]
-        slope = np.vstack([slope0, slope0 + np.cumsum(sign * self.hinge_slope_rows[order], axis=0)])
-        icpt = np.vstack([icpt0, icpt0 + np.cumsum(sign * c[order, None] * self.hinge_w2[order], axis=0)])
-        return np.sort(tau), slope.astype(np.float32), icpt.astype(np.float32)
 
 
 class Conditioning:
@@ -170,7 +174,6 @@ class Conditioning:
         self._context_bias = net.query_bias + self.context @ net.query_w_c  # (hidden,)
         self._bias: np.ndarray | None = None
         self._hinge: tuple | None = None
-        self._buffers: dict[int, list[np.ndarray]] = {}
 
     def encode(self, t: float, y: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """One observation: t, y and mask (D,) -> r_i (latent,)."""
@@ -210,12 +213,11 @@ class Conditioning:
         """b + W_r r + W_c context (hidden,) for the mean r, counting ``extra`` (latent,) as one more r_i."""
         if extra is None and self._bias is not None:
             return self._bias
-        total, count = self.r_sum, self.count
-        if extra is not None:
-            total, count = total + extra, count + 1
-        r = (total / count).astype(np.float32) if count else np.zeros_like(self.net.query_w_r[:, 0])
-        bias = self._context_bias + r @ self.net.query_w_r
-        if extra is None:
+        net = self.net
+        count = self.count + (extra is not None)
+        extra = NO_EXTRA if extra is None else np.asarray(extra, dtype=np.float32)
+        bias = kernels.mean_bias(net.blob, net.w_r_meta, self.r_sum, extra, count, self._context_bias)
+        if not len(extra):
             self._bias = bias
         return bias
 
@@ -224,44 +226,29 @@ class Conditioning:
     ) -> tuple[np.ndarray, np.ndarray]:
         """query_t (m,) -> mu, sigma (m, D); ``extra`` (latent,) an observation counted only in this call."""
         net = self.net
-        query_t = np.asarray(query_t, dtype=np.float32)
-        m = len(query_t)
-        buffers = self._buffers.get(m)
-        if buffers is None:
-            buffers = [np.empty((m, w.shape[1]), dtype=np.float32) for w, _ in net.query_rest]
-            buffers.insert(0, np.empty((m, net.query_w_t.shape[0]), dtype=np.float32))
-            self._buffers[m] = buffers
-        h = buffers[0]
-        layers = list(enumerate(net.query_rest))
+        query_t = np.ascontiguousarray(query_t, dtype=np.float32)
+        args = (net.sigma_min, net.sm_dim)
+        if sigma_lw is not None:
+            bias = self._local_bias(query_t, extra, sigma_lw)
+            return kernels.query_points(net.blob, net.query_table, net.w_t_offset, query_t, bias, *args)
         cached = extra is None and self._hinge is not None
-        if sigma_lw is None and len(net.query_rest) >= 2 and (cached or m >= HINGE_MIN_QUERIES):
-            if extra is not None or self._hinge is None:
-                table = net.hinge_table(self.first_layer_bias(extra))
-                if extra is None:
-                    self._hinge = table
-            else:
-                table = self._hinge
-            tau, slope, icpt = table
-            k = np.searchsorted(tau, query_t)
-            h = buffers[1]
-            np.multiply(query_t[:, None], slope[k], out=h)
-            h += icpt[k]
-            layers = layers[1:]
-        elif sigma_lw is None:  # [t, 1] (m, 2) @ [w_t; bias] (2, hidden): one BLAS call
-            t1 = np.empty((m, 2), dtype=np.float32)
-            t1[:, 0], t1[:, 1] = query_t, 1.0
-            np.matmul(t1, np.vstack([net.query_w_t, self.first_layer_bias(extra)]), out=h)
-        else:
-            h[:] = self._local_bias(query_t, extra, sigma_lw)
-            h += query_t[:, None] * net.query_w_t[None, :]
-        np.maximum(h, 0.0, out=h)
-        for k, (w, b) in layers:
-            out = buffers[k + 1]
-            np.matmul(h, w, out=out)
-            out += b
-            if k < len(net.query_rest) - 1:
-                np.maximum(out, 0.0, out=out)
-            h = out
+        if len(net.query_rest) < 2 or not (cached or len(query_t) >= HINGE_MIN_QUERIES):
+            bias = self.first_layer_bias(extra)[None]
+            return kernels.query_points(net.blob, net.query_table, net.w_t_offset, query_t, bias, *args)
+        lo, hi = min(0.0, float(query_t.min())), max(1.0, float(query_t.max()))
+        table = self._hinge if cached and self._hinge[0] <= lo and hi <= self._hinge[1] else None
+        if table is None:
+            bias = self.first_layer_bias(extra)
+            table = (lo, hi, *kernels.hinge_table(net.blob, net.w_t_offset, net.query_table[0], bias, lo, hi))
+            if extra is None:
+                self._hinge = table
+        h = kernels.hinge_layer(query_t, *table[2:])
+        last = len(net.query_rest) - 1
+        for k, (w, b) in enumerate(net.query_rest[1:], start=1):  # the rest as BLAS matmuls
+            h = h @ w
+            h += b
+            if k < last:
+                np.maximum(h, 0.0, out=h)
         return h[:, : net.sm_dim].copy(), net.sigma_min + softplus(h[:, net.sm_dim :])
 
     def _local_bias(self, query_t: np.ndarray, extra: np.ndarray | None, sigma_lw: float) -> np.ndarray:
@@ -270,10 +257,10 @@ class Conditioning:
         if extra is not None:
             raise ValueError("locally weighted prediction takes its observations through add()")
         if not items:
-            return np.broadcast_to(self.first_layer_bias(), (len(query_t), len(self._context_bias)))
+            return self.first_layer_bias()[None]
         t_i = np.array([t for t, _ in items], dtype=np.float32)
         r_i = np.stack([r for _, r in items])
         log_w = -0.5 * ((query_t[:, None] - t_i[None, :]) / sigma_lw) ** 2
         w = np.exp(log_w - log_w.max(axis=1, keepdims=True))
         w /= w.sum(axis=1, keepdims=True)
-        return self._context_bias + (w @ r_i).astype(np.float32) @ self.net.query_w_r
+        return np.ascontiguousarray(self._context_bias + (w @ r_i).astype(np.float32) @ self.net.query_w_r)

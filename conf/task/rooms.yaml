@@ -7,3 +7,4 @@ trainer:
   batch_size: 64
   lr: 0.001
   steps: 20000
+  beta_nll: 1.0   # plain NLL collapses y to its mean: x (= phase) is fit so well that its sigma dominates
