@@ -240,7 +240,10 @@ def _loop(
         if np.any(pred.std > 50 * spec.sm_std):
             failure, model_failed = f"sigma blew up at phase {phase:.3f}", True
             break
-        error = np.abs(pred.mean[0] - measured) / spec.sm_std
+        planned = pred.mean[0]
+        if spec.sm_range is not None:  # a plan beyond what the demos reached (a closure below 0) can't be met
+            planned = np.clip(planned, spec.sm_range[0], spec.sm_range[1])
+        error = np.abs(planned - measured) / spec.sm_std
         halted = bool(np.any(error > thresholds))
         target = split(pred.mean[0] if halted else pred.mean[1])
         q_target = task.arm_target(target)

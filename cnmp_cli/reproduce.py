@@ -203,6 +203,19 @@ def _plt():
     return plt
 
 
+def _execute(predictor: Predictor, task: str, **kwargs):
+    """One ``cnmp execute`` run; a run stopped by an error counts as a failure with its rollout so far."""
+    from cnmp_cli.execute import execute
+
+    try:
+        return execute(None, task, predictor=predictor, **kwargs)
+    except CnmpError as exc:
+        if getattr(exc, "rollout", None) is None:  # refused before the arm moved: the user's error
+            raise
+        exc.rollout.outcome["failure"] = str(exc)
+        return exc.rollout
+
+
 def _pct(x: float) -> str:
     return f"{100 * x:.0f} %"
 
@@ -429,7 +442,7 @@ MOVE_AT = 0.3  # ... at this phase
     "ur10-visual", "§7.3", "§7.3 Dynamic visual conditioning: the UR10 avoids obstacles moved mid-run"
 )
 def _visual(ctx: Context) -> None:
-    from cnmp_cli.execute import Perturbation, execute
+    from cnmp_cli.execute import Perturbation
     from cnmp_cli.sim.tasks import Visual
 
     plt = _plt()
@@ -441,13 +454,7 @@ def _visual(ctx: Context) -> None:
     for seed in seeds:
         for case in ("still", "moved"):
             perts = [Perturbation("obstacle", list(MOVE), MOVE_AT)] if case == "moved" else []
-            try:
-                rollout = execute(
-                    None, "ur10-visual", perturbations=perts, seed=1000 + seed, predictor=predictor
-                )
-            except CnmpError as exc:
-                rollout = exc.rollout
-                rollout.outcome["failure"] = str(exc)
+            rollout = _execute(predictor, "ur10-visual", perturbations=perts, seed=1000 + seed)
             o = rollout.outcome
             wins[case] += bool(o["success"])
             rows.append(
@@ -508,8 +515,6 @@ def _visual(ctx: Context) -> None:
     "§7.4 Task parameters: pick and place over a wall, inside and outside the demos",
 )
 def _pick_place(ctx: Context) -> None:
-    from cnmp_cli.execute import execute
-
     plt = _plt()
     settings = list(THESIS_TABLE_7_1)
     demos = ctx.record("ur10-pick-place")
@@ -563,13 +568,8 @@ def _pick_place(ctx: Context) -> None:
     axes[0, 0].legend(fontsize=7)
     axes[0, 0].set_ylabel("degrees")
     for setting in run_settings:
-        try:
-            o = execute(
-                None, "ur10-pick-place", params=np.array(setting, dtype=np.float32), predictor=predictor
-            ).outcome
-        except CnmpError as exc:
-            o = {**exc.rollout.outcome, "failure": str(exc)}
-        executed[setting] = o
+        gamma = np.array(setting, dtype=np.float32)
+        executed[setting] = _execute(predictor, "ur10-pick-place", params=gamma).outcome
     ctx.text(
         "Trained on the thesis's 8 settings h_o in {2, 6} x h_w in {2, 4, 6, 8} "
         "(`cnmp record ur10-pick-place`); "
@@ -635,7 +635,6 @@ def _pick_place(ctx: Context) -> None:
     "§7.5 Containers: sorting by sensed shape and weight, and a mid-carry mass change",
 )
 def _containers(ctx: Context) -> None:
-    from cnmp_cli.execute import execute
     from cnmp_cli.sim.tasks import Containers
 
     plt = _plt()
@@ -646,13 +645,7 @@ def _containers(ctx: Context) -> None:
     for mass_change in (False, True):
         for seed in range(n):
             scene, perts = containers_scene(seed, mass_change)
-            try:
-                rollout = execute(
-                    None, "ur10-containers", perturbations=perts, seed=seed, scene=scene, predictor=predictor
-                )
-            except CnmpError as exc:
-                rollout = exc.rollout
-                rollout.outcome["failure"] = str(exc)
+            rollout = _execute(predictor, "ur10-containers", perturbations=perts, seed=seed, scene=scene)
             o = rollout.outcome
             wins[mass_change] += bool(o["success"])
             if mass_change and example is None:

@@ -162,3 +162,20 @@ def test_an_expert_that_fails_in_the_simulator_is_never_written():
 
 def test_physics_runs_at_240_hz():
     assert PHYSICS_HZ == 240
+
+
+def test_the_visual_camera_draws_the_arm_at_home_and_leaves_the_arm_where_it_was():
+    task = get_task("ur10-visual")
+    try:
+        w = task.world
+        w.clear()
+        w.add_box((0.1, 0.1, 0.1), 0.0, (0.7, 0.0, 0.05), color=(0.9, 0.1, 0.1, 1))
+        at_home = task.camera()
+        over_table = w.ik([0.75, 0.0, 0.3])
+        w.reset_arm(over_table)
+        seen = w.top_down_image(task.IMAGE, (0.75, 0.0))
+        assert np.abs(seen.astype(int) - w.top_down_image_arm_home(task.IMAGE, (0.75, 0.0))).sum() > 0
+        np.testing.assert_array_equal(task.camera(), at_home)  # the image the demos saw
+        np.testing.assert_allclose(w.joint_positions(), over_table, atol=1e-9)
+    finally:
+        task.close()

@@ -442,17 +442,18 @@ class Visual(RobotTask):
         obstacles = self.add_obstacles(room)
         obj = w.add_box((0.04, 0.04, 0.06), 0.2, (*path[0], TABLE_TOP + 0.03), color=(0.1, 0.6, 0.2, 1))
         w.step(20)
-        w.reset_arm(w.ik([*path[0], TABLE_TOP + 0.035]), fingers=0.0)
-        w.step(30)
-        w.grasp(obj)
+        w.reset_arm(w.ik([*path[0], TABLE_TOP + 0.035]))  # open around the object, as the demos start:
+        w.step(30)  # the CNMP's gripper command closes the fingers, and what both touch is grasped
         return Episode(obj, path[-1], obstacles, image=self.camera(), settings={"room": room.tolist()})
 
     def measure(self, episode):
         return {"tcp": self.world.tcp_pose()[0], "gripper": np.array([self.world.gripper_closure()])}
 
     def camera(self) -> np.ndarray:
+        """The top-down image (IMAGE, IMAGE, 3) of the obstacles, the arm drawn at HOME as in every demo's
+        image (so that an image re-rendered mid-run, when an obstacle moves, is one the model knows)."""
         center = (np.mean(self.REGION_X), np.mean(self.REGION_Y))
-        return self.world.top_down_image(self.IMAGE, center, extent=1.0)
+        return self.world.top_down_image_arm_home(self.IMAGE, center, extent=1.0)
 
     def run_expert(self, index, split, rng, rec):
         w = self.world
@@ -479,8 +480,10 @@ class Visual(RobotTask):
             q = w.ik([*xy, self.CARRY_Z], rest=q)
             waypoints.append(q)
         move_through(w, np.array(waypoints), rec)
-        move(w, w.ik([*path[-1], TABLE_TOP + 0.035], rest=q), rec, 0.6)
+        q_place = w.ik([*path[-1], TABLE_TOP + 0.035], rest=q)
+        move(w, q_place, rec, 0.6)
         w.release()
+        move(w, q_place, rec, 0.5, fingers=FINGER_OPEN)  # the opening is recorded: the CNMP learns to let go
         settle(w, rec, 0.3)
         if not self.outcome(Episode(obj, path[-1], obstacles), any(rec.contacts.values()))["success"]:
             return None

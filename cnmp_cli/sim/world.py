@@ -436,6 +436,18 @@ class World:
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3]
 
+    def top_down_image_arm_home(self, size: int, center=(0.75, 0.0), extent: float = 1.0) -> np.ndarray:
+        """``top_down_image`` with the arm drawn at HOME, as the demos' images saw it; the arm's joint
+        states are put back right after (no physics step runs in between)."""
+        states = p.getJointStates(self.robot, self.arm, physicsClientId=self.client)
+        for j, angle in zip(self.arm, HOME, strict=True):
+            p.resetJointState(self.robot, j, float(angle), 0.0, physicsClientId=self.client)
+        try:
+            return self.top_down_image(size, center, extent)
+        finally:
+            for j, (angle, velocity, *_) in zip(self.arm, states, strict=True):
+                p.resetJointState(self.robot, j, angle, velocity, physicsClientId=self.client)
+
     def perspective_image(self, width: int, height: int) -> np.ndarray:
         """An RGB view (height, width, 3) uint8 of the workcell from the front left, for GIFs."""
         view = p.computeViewMatrixFromYawPitchRoll(
