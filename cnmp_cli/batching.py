@@ -55,7 +55,8 @@ def normalization(demos: list[Demo], sm_channels, param_dim: int):
 
 class DemoTensors:
     """Demos padded to the longest: ``t`` (J, L) phase in [0, 1], ``sm`` (J, L, D) normalized,
-    ``lengths`` (J,), ``params`` (J, P) normalized, ``images`` (J, L, H, W[, C]) uint8 or None."""
+    ``lengths`` (J,), ``params`` (J, P) normalized, ``images`` (J, L, H, W[, C]) uint8 (or (J, 1, ...) when
+    no demo's image changes over time) or None."""
 
     def __init__(self, demos: list[Demo], spec: ModelSpec, device: str | torch.device = "cpu") -> None:
         lengths = [d.num_samples for d in demos]
@@ -75,17 +76,26 @@ class DemoTensors:
             self.params = torch.from_numpy(params.astype(np.float32)).to(self.device)
         self.images = None
         if spec.image_channel is not None:
-            shape = demos[0].obs[spec.image_channel.name].shape[1:]
-            images = np.zeros((J, L, *shape), dtype=np.uint8)
-            for j, d in enumerate(demos):
-                images[j, : lengths[j]] = d.obs[spec.image_channel.name]
+            frames = [d.obs[spec.image_channel.name] for d in demos]
+            # a scene image that never changes within a demo is held once per demo, not once per step
+            static = all(np.array_equal(f, np.broadcast_to(f[:1], f.shape)) for f in frames)
+            images = np.zeros((J, 1 if static else L, *frames[0].shape[1:]), dtype=np.uint8)
+            for j, f in enumerate(frames):
+                images[j, : 1 if static else lengths[j]] = f[:1] if static else f
             self.images = torch.from_numpy(images).to(self.device)
+
         # (n_channels, D): which SM dims belong to which channel, to hide whole channels at once
         dims = np.cumsum([0] + [c.dim for c in spec.sm_channels])
         groups = np.zeros((len(spec.sm_channels), D), dtype=np.float32)
         for i in range(len(spec.sm_channels)):
             groups[i, dims[i] : dims[i + 1]] = 1.0
         self.channel_dims = torch.from_numpy(groups).to(self.device)
+
+    def image_at(self, demo: torch.Tensor, step: torch.Tensor) -> torch.Tensor | None:
+        """The images (B, H, W[, C]) of demos ``demo`` (B,) at sample indices ``step`` (B,)."""
+        if self.images is None:
+            return None
+        return self.images[demo, step if self.images.shape[1] > 1 else torch.zeros_like(step)]
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -124,5 +134,5 @@ class DemoTensors:
             query_t=self.t[rows, tgt_idx].unsqueeze(-1),
             target_y=self.sm[rows, tgt_idx],
             params=self.params[demo] if self.params is not None else None,
-            image=self.images[demo, obs_idx[:, 0]] if self.images is not None else None,
+            image=self.image_at(demo, obs_idx[:, 0]),
         )

@@ -100,7 +100,7 @@ def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec) -> float:
         ones,
         data.t.unsqueeze(-1),
         data.params,
-        data.images[rows, first] if data.images is not None else None,
+        data.image_at(rows, first),
     )
     valid = (torch.arange(L, device=data.device).unsqueeze(0) < data.lengths.unsqueeze(1)).unsqueeze(-1)
     std = torch.as_tensor(spec.sm_std, device=data.device)

@@ -176,3 +176,22 @@ def test_a_bad_ddp_request_is_one_error_before_any_process_starts(tmp_path):
     missing = run_cli("train", "--nproc", "2", f"task.dataset={tmp_path / 'none.h5'}", f"run_dir={tmp_path}")
     assert missing.returncode == 2 and "none.h5: no such file" in missing.stderr
     assert "Traceback" not in missing.stderr + odd.stderr and not (tmp_path / "obstacle2d").exists()
+
+
+def test_a_static_scene_image_is_held_once_per_demo_and_a_changing_one_per_step(tmp_path):
+    from cnmp_cli import record
+
+    path = record("rooms", tmp_path / "rooms.h5", n_demos=3, n_valid=0, steps=20).path
+    demos = load_demos(path)
+    cfg, _ = compose_config(["task=rooms", f"task.dataset={path}"])
+    spec = build_spec(demos, cfg)
+    static = DemoTensors(demos.demos, spec)
+    assert static.images.shape == (3, 1, 32, 32)
+    demo, step = torch.tensor([2, 0]), torch.tensor([7, 19])
+    for k in range(2):
+        want = demos.demos[int(demo[k])].obs["image"][int(step[k])]
+        assert torch.equal(static.image_at(demo, step)[k], torch.from_numpy(want))
+    demos.demos[1].obs["image"][5:] = 0  # the scene changes in demo 1: frames are kept per step
+    moving = DemoTensors(demos.demos, spec)
+    assert moving.images.shape == (3, 20, 32, 32)
+    assert int(moving.image_at(torch.tensor([1]), torch.tensor([6]))[0].sum()) == 0
