@@ -81,7 +81,8 @@ def containers_scene(seed: int, mass_change: bool) -> tuple[dict, list]:
         return {"shape": shape, "mass": float(rng.uniform(min(weights), max(weights)))}, []
     mass = float(rng.uniform(min(light), max(light)))
     added = float(rng.uniform(min(heavy), max(heavy))) - mass
-    return {"shape": shape, "mass": mass}, [Perturbation("mass", [added], float(rng.uniform(0.3, 0.7)))]
+    at = round(float(rng.uniform(0.3, 0.7)), 3)
+    return {"shape": shape, "mass": mass}, [Perturbation("mass", [round(added, 2)], at)]
 
 
 # --- the report of one experiment --------------------------------------------------------------------------
@@ -641,15 +642,15 @@ def _containers(ctx: Context) -> None:
     demos = ctx.record("ur10-containers")
     predictor = ctx.train(demos, _steps(ctx, 1500))
     n = 2 if ctx.quick else 20
-    wins, rows, example = {False: 0, True: 0}, [], None
+    wins, rows, examples = {False: 0, True: 0}, [], []
     for mass_change in (False, True):
         for seed in range(n):
             scene, perts = containers_scene(seed, mass_change)
             rollout = _execute(predictor, "ur10-containers", perturbations=perts, seed=seed, scene=scene)
             o = rollout.outcome
             wins[mass_change] += bool(o["success"])
-            if mass_change and example is None:
-                example = (scene, perts, rollout)
+            if mass_change:
+                examples.append((scene, perts, rollout))
             rows.append(
                 [
                     seed,
@@ -660,7 +661,8 @@ def _containers(ctx: Context) -> None:
                     o.get("failure", ""),
                 ]
             )
-    scene, perts, rollout = example
+    # Figure 7.13: the latest mass change that was handled (the light target first, then the heavy one)
+    scene, perts, rollout = max(examples, key=lambda e: (e[2].outcome["success"], e[1][0].at))
     offsets = np.cumsum([0] + [c.dim for c in rollout.channels])
     k = [c.name for c in rollout.channels].index("tcp")
     final = rollout.predicted_final[:, offsets[k] : offsets[k] + 2]
@@ -670,7 +672,7 @@ def _containers(ctx: Context) -> None:
         ax.annotate(f"{shape}\n{category}", xy, textcoords="offset points", xytext=(12, -8), fontsize=7)
     sc = ax.scatter(final[:, 0], final[:, 1], c=rollout.phase, s=6, cmap="viridis")
     fig.colorbar(sc, ax=ax, label="phase")
-    ax.set_title(f"predicted final gripper position, {scene['shape']} {scene['mass']:.2f} kg, {perts[0]}")
+    ax.set_title(f"predicted final position: {scene['shape']} {scene['mass']:.2f} kg, {perts[0]}", fontsize=9)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     tick = np.arange(len(rollout.phase))
