@@ -388,9 +388,11 @@ def lever_up(
 @app.command()
 def export(
     run: Path = typer.Argument(..., help="run folder (or a folder of runs: its newest)"),
-    out: Path = typer.Option(..., "--out", help="the program file to write (.pt2; a .json beside it)"),
+    out: Path = typer.Option(
+        ..., "--out", help="the file to write: .pt2 (torch.export) or .onnx; a .json beside it"
+    ),
 ) -> None:
-    """Export a trained model with torch.export (network units; the .json holds the normalization)."""
+    """Export a trained model to torch.export or ONNX (network units; the .json holds the normalization)."""
     from cnmp_cli.model.export import export_program
 
     console.print(f"wrote [bold]{export_program(run, out)}[/bold] and {out.with_suffix('.json')}")

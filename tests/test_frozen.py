@@ -9,6 +9,8 @@ import torch
 from cnmp_cli.model.cnmp import CNMP, CNMPConfig
 from cnmp_cli.model.frozen import FrozenCNMP
 
+from .conftest import run_cli
+
 
 def _random_case(config: CNMPConfig, n: int, m: int, seed: int = 0):
     gen = torch.Generator().manual_seed(seed)
@@ -115,6 +117,29 @@ def test_an_exported_program_computes_what_the_model_computes_at_other_sizes(tra
     assert torch.allclose(mu, ts_mu, atol=1e-5) and torch.allclose(sigma, ts_sigma, atol=1e-5)
     meta = json.loads(out.with_suffix(".json").read_text())
     assert [c["name"] for c in meta["sm_channels"]] == ["x", "y"] and len(meta["sm_std"]) == 2
+
+
+def test_an_onnx_export_runs_in_onnxruntime_with_the_models_outputs(trained_run, tmp_path):
+    import onnxruntime
+
+    from cnmp_cli.model.export import example_inputs, export_program, input_names
+    from cnmp_cli.predict import Predictor
+
+    out = export_program(trained_run.run_dir, tmp_path / "model.onnx")
+    session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    model = Predictor.load(trained_run.run_dir).model
+    inputs = example_inputs(model, batch=3, n=4, m=40)  # other sizes than at export
+    feed = {name: x.numpy() for name, x in zip(input_names(model), inputs, strict=True) if x is not None}
+    mu, sigma = session.run(["mu", "sigma"], feed)
+    with torch.no_grad():
+        want_mu, want_sigma = model(*inputs)
+    np.testing.assert_allclose(mu, want_mu.numpy(), atol=1e-5)
+    np.testing.assert_allclose(sigma, want_sigma.numpy(), atol=1e-5)
+
+
+def test_an_export_to_an_unknown_format_is_one_clear_error(trained_run, tmp_path):
+    proc = run_cli("export", str(trained_run.run_dir), "--out", str(tmp_path / "model.tflite"))
+    assert proc.returncode == 2 and "expected a .pt2 (torch.export) or .onnx file" in proc.stderr
 
 
 def test_query_times_outside_zero_one_and_a_cached_table_stay_exact():

@@ -1,6 +1,6 @@
-"""``cnmp export``: a trained CNMP as a ``torch.export`` program (.pt2), for use outside this package's
-training stack (``torch.export.load(path).module()``, or AOTInductor / ExecuTorch for C++ and devices).
-Batch, observation and query counts are dynamic.
+"""``cnmp export``: a trained CNMP as a ``torch.export`` program (.pt2: ``torch.export.load(path).module()``,
+or AOTInductor / ExecuTorch for C++ and devices) or as ONNX (.onnx: onnxruntime or any ONNX runtime), for
+use outside this package's training stack. Batch, observation and query counts are dynamic.
 
 The exported module takes and returns network units (B samples, n observations, m queries, D SM dims):
 ``(obs_t (B, n, 1), obs_y (B, n, D), obs_dim_mask (B, n, D), obs_mask (B, n), query_t (B, m, 1)
@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.cnmp import CNMP
 from cnmp_cli.predict import Predictor
 
@@ -39,35 +40,59 @@ def example_inputs(model: CNMP, batch: int = 1, n: int = 3, m: int = 5) -> tuple
         torch.ones(batch, n),
         torch.rand(batch, m, 1),
     ]
-    if c.param_dim:
-        inputs.append(torch.randn(batch, c.param_dim))
     inputs.append(torch.randn(batch, c.param_dim) if c.param_dim else None)
     if c.image_shape:
         inputs.append(torch.randint(0, 256, (batch, *c.image_shape), dtype=torch.uint8))
     return tuple(inputs)
 
 
+def input_names(model: CNMP) -> list[str]:
+    """The exported program's inputs, in order."""
+    names = ["obs_t", "obs_y", "obs_dim_mask", "obs_mask", "query_t", "params"]
+    return names + ["image"] if model.config.image_shape else names
+
+
 def export_program(run: str | Path, out: str | Path) -> Path:
-    """Export the best model of ``run`` to ``out`` (.pt2) and write ``out`` with suffix .json beside it."""
+    """Export the best model of ``run`` to ``out`` (.pt2 or .onnx) and write ``out`` with suffix .json
+    beside it."""
+    import warnings
+
     from torch.export import Dim, export, save
 
     predictor = Predictor.load(run)
     model = predictor.model.eval()
     out = Path(out)
+    if out.suffix not in (".pt2", ".onnx"):
+        raise CnmpError(f"--out {out}: expected a .pt2 (torch.export) or .onnx file")
     out.parent.mkdir(parents=True, exist_ok=True)
     inputs = example_inputs(model, batch=2, n=3, m=5)
     batch, n, m = Dim("batch"), Dim("n_obs"), Dim("n_query")
     shapes = [{0: batch, 1: n}] * 4 + [{0: batch, 1: m}, {0: batch} if model.config.param_dim else None]
     if model.config.image_shape:
         shapes.append({0: batch})
-    with torch.no_grad():
-        program = export(_Forward(model), inputs, dynamic_shapes=tuple(shapes))
-    save(program, str(out))
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the exporters' notes on merged dims and deprecations
+        if out.suffix == ".onnx":
+            import logging
+
+            logging.getLogger("torch.onnx").setLevel(logging.ERROR)  # its notes on skipped torchvision ops
+            names = input_names(model)
+            kept = [name for name, x in zip(names, inputs, strict=True) if x is not None]
+            torch.onnx.export(
+                _Forward(model),
+                inputs,
+                str(out),
+                dynamo=True,
+                dynamic_shapes=tuple(shapes),
+                input_names=kept,
+                output_names=["mu", "sigma"],
+                verbose=False,
+            )
+        else:
+            save(export(_Forward(model), inputs, dynamic_shapes=tuple(shapes)), str(out))
     spec = predictor.spec
     meta = {
-        "inputs": "obs_t, obs_y, obs_dim_mask, obs_mask, query_t"
-        + (", params" if model.config.param_dim else "")
-        + (", image" if model.config.image_shape else ""),
+        "inputs": [name for name, x in zip(input_names(model), inputs, strict=True) if x is not None],
         "sm_channels": [c.to_json() for c in spec.sm_channels],
         "sm_mean": spec.sm_mean.tolist(),
         "sm_std": spec.sm_std.tolist(),
