@@ -158,3 +158,17 @@ def test_query_times_outside_zero_one_and_a_cached_table_stay_exact():
         f_mu, f_sigma = cond.predict(q)
         assert np.abs(f_mu - mu[0].numpy()).max() < 1e-5
         assert np.abs(f_sigma - sigma[0].numpy()).max() < 1e-5
+
+
+@pytest.mark.parametrize("layer", ["query.0.bias", "encoder.0.weight"])
+@pytest.mark.parametrize("m", [3, 200])  # the direct path and the hinge table
+def test_a_nan_weight_reaches_every_output_as_in_the_training_model(layer, m):
+    torch.manual_seed(6)
+    model = CNMP(CNMPConfig(sm_dim=2)).eval()
+    with torch.no_grad():
+        model.get_parameter(layer).view(-1)[0] = float("nan")
+    frozen = FrozenCNMP(model)
+    cond = frozen.condition(frozen.context(None, None))
+    cond.add(0.2, np.ones(2, dtype=np.float32), np.ones(2, dtype=np.float32))
+    mu, sigma = cond.predict(np.linspace(0, 1, m))
+    assert np.isnan(mu).all() and np.isnan(sigma).all()

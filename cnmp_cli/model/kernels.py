@@ -12,6 +12,8 @@ import numba as nb
 import numpy as np
 
 LAYER_FIELDS = 5  # weight offset, bias offset, n_in, n_out, relu
+# fast-math without assuming finite values: a NaN from a corrupt checkpoint must reach the output
+FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 def pack(layers: list[tuple[np.ndarray, np.ndarray]], relu_last: bool, blob: list[np.ndarray], size: int):
@@ -26,7 +28,7 @@ def pack(layers: list[tuple[np.ndarray, np.ndarray]], relu_last: bool, blob: lis
     return np.array(rows, dtype=np.int64).reshape(-1, LAYER_FIELDS), size
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _chain(blob, layers, x):
     """x (n_in,) through the layers of ``layers`` -> (n_out,) float32."""
     h = x
@@ -47,7 +49,7 @@ def _chain(blob, layers, x):
     return h
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FAST)
 def encode_rows(blob, layers, t, y, mask, context):
     """Observations t (n,), y and mask (n, D), context (C,) -> r (n, latent), one row at a time; the
     encoder's input row is [t, y * mask, mask, context]."""
@@ -64,14 +66,14 @@ def encode_rows(blob, layers, t, y, mask, context):
     return r
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _softplus(x):
     if x > 30.0:
         return x
     return np.log1p(np.exp(x))
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FAST)
 def mean_bias(blob, w_r, r_sum, extra, count, context_bias):
     """b + W_c c + W_r mean(r) (H,): r_sum (latent,) float64 over ``count`` r_i, plus ``extra`` if count
     is one more than the sum holds (``extra`` empty otherwise). ``w_r`` = (offset, latent, H)."""
@@ -90,14 +92,14 @@ def mean_bias(blob, w_r, r_sum, extra, count, context_bias):
     return out
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _output(h, sigma_min, sm_dim, mu, sigma, q):
     for d in range(sm_dim):
         mu[q, d] = h[d]
         sigma[q, d] = sigma_min + _softplus(h[sm_dim + d])
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FAST)
 def query_points(blob, layers, w_t_off, query_t, bias, sigma_min, sm_dim):
     """Each query time through the whole query network: h1 = ReLU(t w_t + bias), then ``layers``.
     query_t (m,), bias (1, H) shared or (m, H) per query -> mu, sigma (m, D). For a few query times (the
@@ -113,12 +115,12 @@ def query_points(blob, layers, w_t_off, query_t, bias, sigma_min, sm_dim):
         c = bias[0] if shared else bias[q]
         for j in range(hidden):
             v = t * w_t[j] + c[j]
-            h1[j] = v if v > 0.0 else 0.0
+            h1[j] = 0.0 if v < 0.0 else v
         _output(_chain(blob, layers, h1), sigma_min, sm_dim, mu, sigma, q)
     return mu, sigma
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FAST)
 def hinge_table(blob, w_t_off, second, bias, t_lo, t_hi):
     """The second query layer's pre-activation as a piecewise-linear function of t on [t_lo, t_hi] (exact).
 
@@ -138,6 +140,8 @@ def hinge_table(blob, w_t_off, second, bias, t_lo, t_hi):
     for i in range(hidden):
         w = np.float64(blob[w_t_off + i])
         c = np.float64(bias[i])
+        if np.isnan(w) or np.isnan(c):  # a corrupt model: every output NaN, as the network would give
+            icpt[:] = np.nan
         if w != 0.0 and t_lo < -c / w < t_hi:
             tau[k] = -c / w
             units[k] = i
@@ -167,7 +171,7 @@ def hinge_table(blob, w_t_off, second, bias, t_lo, t_hi):
     return tau[:k][order], slopes, icpts
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FAST)
 def hinge_layer(query_t, tau, slopes, icpts):
     """The second query layer's activations from the hinge table: ReLU(t slope_k + icpt_k) with k the
     interval of t. query_t (m,) -> (m, H2)."""
@@ -179,5 +183,5 @@ def hinge_layer(query_t, tau, slopes, icpts):
         a, c, out = slopes[k], icpts[k], h2[q]
         for j in range(hidden2):
             v = t * a[j] + c[j]
-            out[j] = v if v > 0.0 else 0.0
+            out[j] = 0.0 if v < 0.0 else v
     return h2
