@@ -461,21 +461,28 @@ def plot_training(curves: dict, path: Path) -> Path:
 def run(suites: list[str], repeats: int, quick: bool, out: Path, console) -> dict:
     """Run the named suites, print their tables, write ``out``/bench.json and the plots."""
     out.mkdir(parents=True, exist_ok=True)
-    results = {
-        "torch_threads": torch.get_num_threads(),
-        "quick": quick,
-    }
+    path = out / "bench.json"
+    try:  # the suites not run now keep their last results
+        results = json.loads(path.read_text()) if path.exists() else {}
+    except json.JSONDecodeError:
+        results = {}
+    results.update({"torch_threads": torch.get_num_threads(), "quick": quick})
     from rich.console import Console
 
     console = Console(width=max(console.width, 170))
     for name in suites:
         figures, curves = SUITES[name](repeats=repeats, quick=quick)
         console.print(report(figures, f"cnmp bench {name}: median and min-max of {repeats} runs"))
-        results[name] = {"figures": [f.to_json() for f in figures], "curves": curves}
+        results[name] = {
+            "figures": [f.to_json() for f in figures],
+            "curves": curves,
+            "when": time.strftime("%Y-%m-%d %H:%M"),
+            "repeats": repeats,
+        }
         if name == "inference":
             console.print(f"wrote {plot_inference(curves, out / 'inference.png')}")
         if name == "training":
             console.print(f"wrote {plot_training(curves, out / 'training.png')}")
-    (out / "bench.json").write_text(json.dumps(results, indent=1, default=float))
-    console.print(f"wrote {out / 'bench.json'}")
+    path.write_text(json.dumps(results, indent=1, default=float))
+    console.print(f"wrote {path}")
     return results

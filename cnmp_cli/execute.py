@@ -203,6 +203,11 @@ def _loop(
     thresholds = np.concatenate(
         [np.full(c.dim, halt.per_channel.get(c.name, getattr(halt, c.role))) for c in spec.sm_channels]
     )
+    limits = getattr(task, "ACTUATOR_LIMITS", {})  # channel -> (low, high) the actuator can reach
+    low = np.concatenate([np.full(c.dim, limits.get(c.name, (-np.inf, np.inf))[0]) for c in spec.sm_channels])
+    high = np.concatenate(
+        [np.full(c.dim, limits.get(c.name, (-np.inf, np.inf))[1]) for c in spec.sm_channels]
+    )
     dt = 1.0 / (spec.duration_s * CONTROL_HZ)
     max_ticks = int((spec.duration_s + halt.max_halt_s) * CONTROL_HZ * 2) + 10
     rows: dict[str, list] = {
@@ -240,9 +245,7 @@ def _loop(
         if np.any(pred.std > 50 * spec.sm_std):
             failure, model_failed = f"sigma blew up at phase {phase:.3f}", True
             break
-        planned = pred.mean[0]
-        if spec.sm_range is not None:  # a plan beyond what the demos reached (a closure below 0) can't be met
-            planned = np.clip(planned, spec.sm_range[0], spec.sm_range[1])
+        planned = np.clip(pred.mean[0], low, high)  # a closure below 0 is met by an open hand
         error = np.abs(planned - measured) / spec.sm_std
         halted = bool(np.any(error > thresholds))
         target = split(pred.mean[0] if halted else pred.mean[1])

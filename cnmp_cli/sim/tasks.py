@@ -37,6 +37,8 @@ class RobotTask(Task):
     """A task in the PyBullet world. ``attempts`` and ``successes`` count expert runs before retries."""
 
     max_retries: ClassVar[int] = 5
+    # what the actuators can reach: a predicted closure beyond [0, 1] is tracked as its nearest bound
+    ACTUATOR_LIMITS: ClassVar[dict[str, tuple[float, float]]] = {"gripper": (0.0, 1.0)}
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
