@@ -595,12 +595,14 @@ def _pick_place(ctx: Context) -> None:
     )
     ctx.text("## Executed in the simulator (`cnmp execute`)")
     ctx.table(
-        ["(h_o, h_w)", "success", "placement error", "halted", "failure"],
+        ["(h_o, h_w)", "success", "placement error", "upright", "wall touched", "halted", "failure"],
         [
             [
                 s,
                 o["success"],
                 f"{100 * o['placement_error_m']:.1f} cm",
+                o["upright"],
+                o["touched"],
                 f"{o['halt_time_s']:.1f} s",
                 o.get("failure", ""),
             ]
