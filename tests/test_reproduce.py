@@ -23,7 +23,7 @@ from cnmp_cli.reproduce import (
 )
 from tests.conftest import run_cli
 
-T = np.linspace(0.0, 1.0, 300)
+T = np.linspace(0.0, 1.0, 301)  # holds t = 0.5, where the obstacle is widest
 
 
 def test_a_path_through_the_obstacle_collides_and_one_around_it_does_not():
