@@ -204,10 +204,9 @@ def _loop(
         [np.full(c.dim, halt.per_channel.get(c.name, getattr(halt, c.role))) for c in spec.sm_channels]
     )
     limits = getattr(task, "ACTUATOR_LIMITS", {})  # channel -> (low, high) the actuator can reach
-    low = np.concatenate([np.full(c.dim, limits.get(c.name, (-np.inf, np.inf))[0]) for c in spec.sm_channels])
-    high = np.concatenate(
-        [np.full(c.dim, limits.get(c.name, (-np.inf, np.inf))[1]) for c in spec.sm_channels]
-    )
+    low, high = np.concatenate(
+        [np.repeat([limits.get(c.name, (-np.inf, np.inf))], c.dim, axis=0) for c in spec.sm_channels]
+    ).T
     dt = 1.0 / (spec.duration_s * CONTROL_HZ)
     max_ticks = int((spec.duration_s + halt.max_halt_s) * CONTROL_HZ * 2) + 10
     rows: dict[str, list] = {

@@ -99,6 +99,7 @@ class Context:
     lines: list[str] = field(default_factory=list)
     results: dict = field(default_factory=dict)
     summary: list[dict] = field(default_factory=list)
+    own_report: bool = False  # the experiment wrote report.md and results.json itself
 
     @property
     def out(self) -> Path:
@@ -611,17 +612,18 @@ def _pick_place(ctx: Context) -> None:
     )
     ctx.results["joint_errors_deg"] = {m: {str(s): e for s, e in v.items()} for m, v in errs.items()}
     ctx.results["executed"] = {str(s): o for s, o in executed.items()}
-    inter = max(max(errs["CNMP"][s]) for s in INTERPOLATION)
-    extra = max(max(errs["CNMP"][s]) for s in settings if s not in INTERPOLATION)
+
+    def worst(model: str) -> str:
+        """The worst joint error in interpolation / in extrapolation."""
+        inside = max(max(errs[model][s]) for s in INTERPOLATION)
+        outside = max(max(errs[model][s]) for s in settings if s not in INTERPOLATION)
+        return f"{inside:.2f}° / {outside:.1f}°"
+
     ctx.compare(
         "Table 7.1 worst joint error, interpolation / extrapolation",
-        f"{inter:.2f}° / {extra:.1f}°",
+        worst("CNMP"),
         "0.28° / 18.0°",
-        {
-            m: f"{max(max(errs[m][s]) for s in INTERPOLATION):.2f}° / "
-            f"{max(max(errs[m][s]) for s in settings if s not in INTERPOLATION):.1f}°"
-            for m in ("GMR", "ProMP")
-        },
+        {m: worst(m) for m in ("GMR", "ProMP")},
     )
     wins = sum(o["success"] for o in executed.values())
     ctx.compare(
@@ -797,6 +799,10 @@ def _lever_up(ctx: Context) -> None:
         "90 % / 76 %",
         {"SVM": f"{_pct(best[('SVM', 'ShapeCon')])} / {_pct(best[('SVM', 'ForcePose')])}"},
     )
+    # the chapter-3 report writes its own report.md and results.json; the summary rows join the latter
+    results = json.loads((ctx.out / "results.json").read_text())
+    (ctx.out / "results.json").write_text(json.dumps({**results, "summary": ctx.summary}, indent=1))
+    ctx.own_report = True
 
 
 # --- all of it ----------------------------------------------------------------------------------------------
@@ -810,7 +816,12 @@ def reproduce(
         raise CnmpError(f"unknown experiment {unknown[0]!r}, expected all or one of {', '.join(EXPERIMENTS)}")
     out = Path(out)
     summary_path = out / "summary.json"
-    previous = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    try:  # the experiments reproduced into ``out`` before, kept in the summary
+        done = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    except json.JSONDecodeError as exc:
+        raise CnmpError(
+            f"{summary_path}: not a summary written by cnmp reproduce ({exc}); delete it"
+        ) from exc
     for name in names:
         exp = EXPERIMENTS[name]
         ctx = Context(name, exp.title, out, quick, seed, log)
@@ -818,14 +829,11 @@ def reproduce(
         t0 = time.perf_counter()
         exp.run(ctx)
         seconds = time.perf_counter() - t0
-        if name == "lever-up":  # the chapter-3 report writes its own report.md and results.json
-            results = json.loads((ctx.out / "results.json").read_text())
-            (ctx.out / "results.json").write_text(json.dumps({**results, "summary": ctx.summary}, indent=1))
-        else:
+        if not ctx.own_report:
             ctx.write(seconds)
-        previous[name] = {"section": exp.section, "rows": ctx.summary, "seconds": seconds, "quick": quick}
-        summary_path.write_text(json.dumps(previous, indent=1))  # after each: an interruption keeps them
-        write_summary(previous, out)
+        done[name] = {"section": exp.section, "rows": ctx.summary, "seconds": seconds, "quick": quick}
+        summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
+        write_summary(done, out)
         log(f"  wrote {ctx.out / 'report.md'} ({seconds:.0f} s)")
     return out / "README.md"
 

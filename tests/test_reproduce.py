@@ -122,3 +122,14 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
         assert json.loads((tmp_path / name / "results.json").read_text())["summary"], name
     rows = [line for line in summary.splitlines() if line.startswith("| [")]
     assert len(rows) >= len(EXPERIMENTS)
+
+
+def test_a_corrupt_summary_is_one_clear_error_before_any_work(tmp_path):
+    (tmp_path / "summary.json").write_text("{not json")
+    proc = run_cli("reproduce", "tanh-blend", "--quick", "--out", str(tmp_path))
+    assert proc.returncode == 2
+    assert (
+        "summary.json: not a summary written by cnmp reproduce" in proc.stderr
+        and "Traceback" not in proc.stderr
+    )
+    assert not (tmp_path / "tanh-blend").exists()

@@ -71,7 +71,7 @@ class FrozenCNMP:
         parts.append(self.query_w_r.ravel())
         size += self.query_w_r.size
         self.query_table, size = kernels.pack(self.query_rest, False, parts, size)
-        self.blob = np.concatenate(parts).astype(np.float32)
+        self.blob = np.concatenate(parts, dtype=np.float32)
 
     def context(self, params: np.ndarray | None, image: np.ndarray | None) -> np.ndarray:
         """gamma (P,) normalized and image (H, W[, C]) uint8 -> context (C,)."""
@@ -94,11 +94,8 @@ class FrozenCNMP:
     def encode(self, t: np.ndarray, y: np.ndarray, mask: np.ndarray, context: np.ndarray) -> np.ndarray:
         """t (n,), y and mask (n, D) (y already zero where unobserved), context (C,) -> r_i (n, latent)."""
         if len(t) < BLAS_MIN_ROWS:
-
-            def f32(a):
-                return np.ascontiguousarray(a, dtype=np.float32)
-
-            return kernels.encode_rows(self.blob, self.encoder_table, f32(t), f32(y), f32(mask), f32(context))
+            t, y, mask, context = (np.ascontiguousarray(a, dtype=np.float32) for a in (t, y, mask, context))
+            return kernels.encode_rows(self.blob, self.encoder_table, t, y, mask, context)
         return self.encode_matmul(t, y, mask, context)
 
     def encode_matmul(self, t, y, mask, context) -> np.ndarray:
