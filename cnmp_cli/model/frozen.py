@@ -11,8 +11,9 @@ What makes it fast (thesis §6: generation is O(n_o + n_q)):
   second layer's pre-activation is piecewise linear in t with at most ``hidden`` breakpoints. For more
   than a few query times it is evaluated exactly from a table of slopes and intercepts built once per
   conditioning (a sort and a running sum), which replaces the (m, hidden) x (hidden, hidden) matmul;
-- a control tick (encode the current observation, query a few times) is two compiled calls.
-Large batches (``predict_batch``) go through BLAS matmuls instead.
+- a new conditioning's whole trajectory (mean, bias, hinge table, every query time) is one compiled
+  call, and a control tick (encode the current observation, query a few times) is two;
+- the remaining layers, and whole batches (``predict_batch``), are BLAS matmuls.
 
 Shapes: n observations, m query times, D SM dims, C context features; all in normalized units.
 """
@@ -26,7 +27,6 @@ from cnmp_cli.model import kernels
 from cnmp_cli.model.cnmp import CNMP
 
 HINGE_MIN_QUERIES = 8  # from this many query times on, building the hinge table beats the direct path
-BLAS_MIN_ROWS = 64  # encoding this many rows at once goes through BLAS matmuls
 NO_EXTRA = np.zeros(0, dtype=np.float32)
 
 
@@ -41,7 +41,10 @@ def _layers(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def softplus(x: np.ndarray) -> np.ndarray:
     """log(1 + exp(x)) without overflow, in x's dtype (softplus(x) >= x, equal to it beyond 30)."""
-    return np.maximum(np.log1p(np.exp(np.minimum(x, 30.0, dtype=x.dtype))), x)
+    out = np.minimum(x, 30.0, dtype=x.dtype)
+    np.exp(out, out=out)
+    np.log1p(out, out=out)
+    return np.maximum(out, x, out=out)
 
 
 class FrozenCNMP:
@@ -52,25 +55,23 @@ class FrozenCNMP:
         self.config = model.config
         self.sm_dim = model.config.sm_dim
         self.context_dim = model.context_dim
-        self.encoder = _layers(model.encoder)
         query = _layers(model.query)
         first_w, self.query_bias = query[0]  # (1 + latent + C, hidden), (hidden,)
         latent = model.config.latent
         self.query_w_t = first_w[0].copy()  # (hidden,)
         self.query_w_r = first_w[1 : 1 + latent].copy()  # (latent, hidden)
         self.query_w_c = first_w[1 + latent :].copy()  # (C, hidden)
-        self.query_rest = query[1:]
         self.sigma_min = np.float32(model.config.sigma_min)
         # one buffer for the kernels: encoder layers, w_t, W_r, the query layers after the first
         parts: list[np.ndarray] = []
-        self.encoder_table, size = kernels.pack(self.encoder, False, parts, 0)
+        self.encoder_table, size = kernels.pack(_layers(model.encoder), False, parts, 0)
         self.w_t_offset = size
         parts.append(self.query_w_t)
         size += self.query_w_t.size
         self.w_r_meta = np.array([size, *self.query_w_r.shape], dtype=np.int64)
         parts.append(self.query_w_r.ravel())
         size += self.query_w_r.size
-        self.query_table, size = kernels.pack(self.query_rest, False, parts, size)
+        self.query_table, size = kernels.pack(query[1:], False, parts, size)
         self.blob = np.concatenate(parts, dtype=np.float32)
 
     def context(self, params: np.ndarray | None, image: np.ndarray | None) -> np.ndarray:
@@ -93,25 +94,14 @@ class FrozenCNMP:
 
     def encode(self, t: np.ndarray, y: np.ndarray, mask: np.ndarray, context: np.ndarray) -> np.ndarray:
         """t (n,), y and mask (n, D) (y already zero where unobserved), context (C,) -> r_i (n, latent)."""
-        if len(t) < BLAS_MIN_ROWS:
-            t, y, mask, context = (np.ascontiguousarray(a, dtype=np.float32) for a in (t, y, mask, context))
-            return kernels.encode_rows(self.blob, self.encoder_table, t, y, mask, context)
-        return self.encode_matmul(t, y, mask, context)
+        t, y, mask, context = (np.ascontiguousarray(a, dtype=np.float32) for a in (t, y, mask, context))
+        return kernels.encode_rows(self.blob, self.encoder_table, t, y, mask, context)
 
-    def encode_matmul(self, t, y, mask, context) -> np.ndarray:
-        """``encode`` as BLAS matmuls, for many rows; context (C,) or one row per observation (n, C)."""
-        n = len(t)
-        x = np.empty((n, 1 + 2 * self.sm_dim + self.context_dim), dtype=np.float32)
-        x[:, 0] = t
-        x[:, 1 : 1 + self.sm_dim] = y * mask
-        x[:, 1 + self.sm_dim : 1 + 2 * self.sm_dim] = mask
-        x[:, 1 + 2 * self.sm_dim :] = context
-        for k, (w, b) in enumerate(self.encoder):
-            x = x @ w
-            x += b
-            if k < len(self.encoder) - 1:
-                np.maximum(x, 0.0, out=x)
-        return x
+    def gaussian(self, mu: np.ndarray, pre_sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The query network's output split in two halves (..., D) -> mu, sigma (..., D)."""
+        sigma = softplus(pre_sigma)
+        sigma += self.sigma_min
+        return mu, sigma
 
     def condition(self, context: np.ndarray) -> Conditioning:
         """An empty conditioning for ``context`` (C,); add observations to it."""
@@ -137,20 +127,19 @@ class FrozenCNMP:
             ]
             return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         B, n = obs_t.shape
-        ctx = np.repeat(context, n, axis=0)
-        r = self.encode_matmul(obs_t.reshape(-1), obs_y.reshape(B * n, -1), obs_mask.reshape(B * n, -1), ctx)
-        r = r.reshape(B, n, -1).mean(axis=1)  # (B, latent)
+        D = self.sm_dim
+        x = np.empty((B, n, 1 + 2 * D + self.context_dim), dtype=np.float32)
+        x[..., 0] = obs_t
+        x[..., 1 : 1 + D] = obs_y * obs_mask
+        x[..., 1 + D : 1 + 2 * D] = obs_mask
+        x[..., 1 + 2 * D :] = context[:, None]
+        r = kernels.mlp(self.blob, self.encoder_table, x.reshape(B * n, -1)).reshape(B, n, -1).mean(axis=1)
         bias = self.query_bias + context @ self.query_w_c + r @ self.query_w_r  # (B, hidden)
         q = np.asarray(query_t, dtype=np.float32)
         h = q[None, :, None] * self.query_w_t[None, None, :] + bias[:, None, :]  # (B, m, hidden)
         h = np.maximum(h, 0.0, out=h).reshape(B * len(q), -1)
-        for k, (w, b) in enumerate(self.query_rest):
-            h = h @ w
-            h += b
-            if k < len(self.query_rest) - 1:
-                np.maximum(h, 0.0, out=h)
-        h = h.reshape(B, len(q), -1)
-        return h[..., : self.sm_dim], self.sigma_min + softplus(h[..., self.sm_dim :])
+        halves = kernels.split_output(kernels.mlp(self.blob, self.query_table, h), D)
+        return self.gaussian(*(half.reshape(B, len(q), D) for half in halves))
 
 
 class Conditioning:
@@ -224,29 +213,36 @@ class Conditioning:
         """query_t (m,) -> mu, sigma (m, D); ``extra`` (latent,) an observation counted only in this call."""
         net = self.net
         query_t = np.ascontiguousarray(query_t, dtype=np.float32)
-        args = (net.sigma_min, net.sm_dim)
+        table = self._hinge if extra is None else None
+        if table is not None and not (
+            table[0] <= min(0.0, query_t.min()) and max(1.0, query_t.max()) <= table[1]
+        ):
+            table = None
         if sigma_lw is not None:
             bias = self._local_bias(query_t, extra, sigma_lw)
-            return kernels.query_points(net.blob, net.query_table, net.w_t_offset, query_t, bias, *args)
-        cached = extra is None and self._hinge is not None
-        if len(net.query_rest) < 2 or not (cached or len(query_t) >= HINGE_MIN_QUERIES):
+            out = kernels.query_points(net.blob, net.query_table, net.w_t_offset, query_t, bias)
+        elif table is not None:
+            out = kernels.query_hinge(net.blob, net.query_table, query_t, *table[2:])
+        elif len(net.query_table) < 2 or len(query_t) < HINGE_MIN_QUERIES:
             bias = self.first_layer_bias(extra)[None]
-            return kernels.query_points(net.blob, net.query_table, net.w_t_offset, query_t, bias, *args)
-        lo, hi = min(0.0, float(query_t.min())), max(1.0, float(query_t.max()))
-        table = self._hinge if cached and self._hinge[0] <= lo and hi <= self._hinge[1] else None
-        if table is None:
-            bias = self.first_layer_bias(extra)
-            table = (lo, hi, *kernels.hinge_table(net.blob, net.w_t_offset, net.query_table[0], bias, lo, hi))
+            out = kernels.query_points(net.blob, net.query_table, net.w_t_offset, query_t, bias)
+        else:
+            extra_r = NO_EXTRA if extra is None else np.asarray(extra, dtype=np.float32)
+            count = self.count + (extra is not None)
+            out, bias, *table = kernels.trajectory(
+                net.blob,
+                net.w_r_meta,
+                net.w_t_offset,
+                net.query_table,
+                self.r_sum,
+                extra_r,
+                count,
+                self._context_bias,
+                query_t,
+            )
             if extra is None:
-                self._hinge = table
-        h = kernels.hinge_layer(query_t, *table[2:])
-        last = len(net.query_rest) - 1
-        for k, (w, b) in enumerate(net.query_rest[1:], start=1):  # the rest as BLAS matmuls
-            h = h @ w
-            h += b
-            if k < last:
-                np.maximum(h, 0.0, out=h)
-        return h[:, : net.sm_dim].copy(), net.sigma_min + softplus(h[:, net.sm_dim :])
+                self._bias, self._hinge = bias, table
+        return net.gaussian(*out)
 
     def _local_bias(self, query_t: np.ndarray, extra: np.ndarray | None, sigma_lw: float) -> np.ndarray:
         """First-layer bias (m, hidden) with a normalized Gaussian weighting of the r_i per query time."""
