@@ -438,6 +438,7 @@ def _rooms(ctx: Context) -> None:
 # --- §7.3 ---------------------------------------------------------------------------------------------------
 MOVE = [0.06, 0.0]  # the floor-side obstacle moves 6 cm into the room (across the path) ...
 MOVE_AT = 0.3  # ... at this phase
+VISUAL_DEMOS = 1500
 
 
 @experiment(
@@ -448,17 +449,28 @@ def _visual(ctx: Context) -> None:
     from cnmp_cli.sim.tasks import Visual
 
     plt = _plt()
-    demos = ctx.record("ur10-visual", *((12, 2) if ctx.quick else (None, None)))
+    demos = ctx.record("ur10-visual", *((12, 2) if ctx.quick else (VISUAL_DEMOS, None)))
     predictor = ctx.train(demos, _steps(ctx, 300))
+    n_train = len(demos.split("train"))
+    place_z = float(np.mean([d.obs["tcp"][-1, 2] for d in demos.split("train")]))
     seeds = range(1) if ctx.quick else range(10)
     rows, wins = [], {"still": 0, "moved": 0}
-    shown = {}
+    crossed = {"still": 0, "moved": 0}
+    shown, rooms = {}, {}
     for seed in seeds:
+        # the scene's place target (its x is drawn per scene, independently of the obstacles): as in
+        # §7.2's start + end conditioning, the CNMP is given it at t = 1, besides the measured start
+        rooms[seed], uv = Rooms.room_and_path(
+            np.random.default_rng(1000 + seed), np.linspace(0, 1, Visual.PATH_POINTS)
+        )
+        goal = Observation(1.0, {"tcp": np.array([*Visual.to_table(uv)[-1], place_z])})
         for case in ("still", "moved"):
             perts = [Perturbation("obstacle", list(MOVE), MOVE_AT)] if case == "moved" else []
-            rollout = _execute(predictor, "ur10-visual", perturbations=perts, seed=1000 + seed)
+            rollout = _execute(predictor, "ur10-visual", goals=[goal], perturbations=perts, seed=1000 + seed)
             o = rollout.outcome
             wins[case] += bool(o["success"])
+            far_side = bool(rollout.measured[-1, 1] < Visual.REGION_Y[1] + 0.05)
+            crossed[case] += far_side and not o["touched"]
             rows.append(
                 [
                     1000 + seed,
@@ -466,16 +478,14 @@ def _visual(ctx: Context) -> None:
                     o["success"],
                     f"{100 * o['placement_error_m']:.1f} cm",
                     o["touched"],
+                    far_side,
                     o.get("failure", ""),
                 ]
             )
             if seed == seeds[0]:
                 shown[case] = rollout
     fig, ax = plt.subplots(figsize=(6, 6))
-    room = Rooms.room_and_path(np.random.default_rng(1000 + seeds[0]), np.linspace(0, 1, Visual.PATH_POINTS))[
-        0
-    ]
-    for k, (u0, u1, v0, v1) in enumerate(Rooms.walls(room)):
+    for k, (u0, u1, v0, v1) in enumerate(Rooms.walls(rooms[seeds[0]])):
         corners = Visual.to_table(np.array([[u0, v0], [u1, v1]]))
         for moved, style in ((False, "-"), (True, ":")):
             shift = np.array(MOVE) if moved and k == 0 else np.zeros(2)
@@ -490,21 +500,38 @@ def _visual(ctx: Context) -> None:
     ax.legend(fontsize=8)
     n = len(seeds)
     ctx.text(
-        f"{len(demos.split('train'))} demos (`cnmp record ur10-visual`: two red obstacles per demo, a fixed "
-        "top-down camera); the CNMP drives the simulated UR10 with `cnmp execute`. In each test scene "
+        f"{n_train} demos (`cnmp record ur10-visual --n-demos {n_train}`: two red "
+        "obstacles per demo, a fixed top-down camera; the thesis recorded 500, but with 500 here the CNMP "
+        "learned each training image's end point by heart and missed held-out end points by 8.8 cm on "
+        "average even when given them, 4.4 cm with 1500); the CNMP drives the simulated UR10 with "
+        "`cnmp execute`. In each test scene "
         f"(seeds {', '.join(str(1000 + s) for s in seeds)}) it runs once with the obstacles still "
         "and once with the floor-side obstacle "
         f"moved by {MOVE} m at phase {MOVE_AT}: the camera image is re-rendered "
-        "and the conditioning rebuilt. "
-        "Success: the object placed within 3 cm of the target, upright, no obstacle touched.",
+        "and the conditioning rebuilt. Each run is conditioned on the measured start and on the scene's "
+        "place target at t = 1 (its x is drawn per scene, independently of the obstacles, so no image "
+        "tells it). "
+        "Success: the object placed within 3 cm of the target, upright, no obstacle touched. Crossed clear "
+        "(the thesis's criterion): the gripper ends on the far side of the table, within 5 cm of the "
+        "target's y, and no obstacle was touched.",
         "## Closed-loop success (Figure 7.6)",
     )
-    ctx.table(["seed", "obstacles", "success", "placement error", "touched", "failure"], rows)
+    ctx.table(
+        ["seed", "obstacles", "success", "placement error", "touched", "crossed to the far side", "failure"],
+        rows,
+    )
     ctx.figure(fig, "figure_7_6.png", "Figure 7.6: executed gripper paths; dotted: the moved obstacle")
     ctx.results["success"] = {case: wins[case] / n for case in wins}
+    ctx.results["crossed_clear"] = {case: crossed[case] / n for case in crossed}
     ctx.compare(
-        "success, obstacles still / moved mid-run",
+        "success (placed within 3 cm), obstacles still / moved mid-run",
         f"{wins['still']}/{n} / {wins['moved']}/{n}",
+        "not reported",
+        {"ProMP": "n/a (no image input)"},
+    )
+    ctx.compare(
+        "crossed clear, obstacles still / moved mid-run",
+        f"{crossed['still']}/{n} / {crossed['moved']}/{n}",
         "adapts in the shown runs",
         {"ProMP": "n/a (no image input)"},
     )

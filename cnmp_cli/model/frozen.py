@@ -200,12 +200,18 @@ class Conditioning:
         if extra is None and self._bias is not None:
             return self._bias
         net = self.net
-        count = self.count + (extra is not None)
-        extra = NO_EXTRA if extra is None else np.asarray(extra, dtype=np.float32)
-        bias = kernels.mean_bias(net.blob, net.w_r_meta, self.r_sum, extra, count, self._context_bias)
-        if not len(extra):
+        bias = kernels.mean_bias(
+            net.blob, net.w_r_meta, self.r_sum, *self._counting(extra), self._context_bias
+        )
+        if extra is None:
             self._bias = bias
         return bias
+
+    def _counting(self, extra: np.ndarray | None) -> tuple[np.ndarray, int]:
+        """``extra`` as the kernels take it (empty for none) and the count of r_i including it."""
+        if extra is None:
+            return NO_EXTRA, self.count
+        return np.asarray(extra, dtype=np.float32), self.count + 1
 
     def predict(
         self, query_t: np.ndarray, extra: np.ndarray | None = None, sigma_lw: float | None = None
@@ -227,16 +233,13 @@ class Conditioning:
             bias = self.first_layer_bias(extra)[None]
             out = kernels.query_points(net.blob, net.query_table, net.w_t_offset, query_t, bias)
         else:
-            extra_r = NO_EXTRA if extra is None else np.asarray(extra, dtype=np.float32)
-            count = self.count + (extra is not None)
             out, bias, *table = kernels.trajectory(
                 net.blob,
                 net.w_r_meta,
                 net.w_t_offset,
                 net.query_table,
                 self.r_sum,
-                extra_r,
-                count,
+                *self._counting(extra),
                 self._context_bias,
                 query_t,
             )
