@@ -441,6 +441,14 @@ MOVE_AT = 0.3  # ... at this phase
 VISUAL_DEMOS = 1500
 
 
+def visual_scene(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The room (6,) and place target (x, y) that ``cnmp execute --task ur10-visual --seed SEED`` draws."""
+    from cnmp_cli.sim.tasks import Visual
+
+    room, uv = Rooms.room_and_path(np.random.default_rng(seed), np.linspace(0, 1, Visual.PATH_POINTS))
+    return room, Visual.to_table(uv)[-1]
+
+
 @experiment(
     "ur10-visual", "§7.3", "§7.3 Dynamic visual conditioning: the UR10 avoids obstacles moved mid-run"
 )
@@ -460,10 +468,8 @@ def _visual(ctx: Context) -> None:
     for seed in seeds:
         # the scene's place target (its x is drawn per scene, independently of the obstacles): as in
         # §7.2's start + end conditioning, the CNMP is given it at t = 1, besides the measured start
-        rooms[seed], uv = Rooms.room_and_path(
-            np.random.default_rng(1000 + seed), np.linspace(0, 1, Visual.PATH_POINTS)
-        )
-        goal = Observation(1.0, {"tcp": np.array([*Visual.to_table(uv)[-1], place_z])})
+        rooms[seed], target = visual_scene(1000 + seed)
+        goal = Observation(1.0, {"tcp": np.array([*target, place_z])})
         for case in ("still", "moved"):
             perts = [Perturbation("obstacle", list(MOVE), MOVE_AT)] if case == "moved" else []
             rollout = _execute(predictor, "ur10-visual", goals=[goal], perturbations=perts, seed=1000 + seed)

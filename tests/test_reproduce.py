@@ -20,6 +20,7 @@ from cnmp_cli.reproduce import (
     joint_errors_deg,
     reproduce,
     room_of,
+    visual_scene,
 )
 from tests.conftest import run_cli
 
@@ -59,6 +60,22 @@ def test_a_recorded_room_is_regenerated_exactly_and_a_path_through_a_wall_collid
         np.testing.assert_array_equal(Rooms.render(room), d.obs["image"][0])
         assert avoids_walls(np.hstack([d.obs["x"], d.obs["y"]]), room)
         assert not avoids_walls(np.stack([T, np.full_like(T, 0.02)], 1), room)  # along the floor wall
+
+
+@pytest.mark.parametrize("seed", [1000, 1003])
+def test_the_visual_scene_reproduce_conditions_on_is_the_one_execute_builds(seed):
+    from cnmp_cli.sim.tasks import Visual
+
+    task = Visual()
+    try:
+        episode = task.start_episode(np.random.default_rng(seed), None, {})
+        room, target = visual_scene(seed)
+        np.testing.assert_allclose(target, episode.target)
+        assert episode.settings["room"] == room.tolist()
+        other_room, other_target = visual_scene(seed + 1)
+        assert np.linalg.norm(other_target - target) > 0 or other_room.tolist() != room.tolist()
+    finally:
+        task.close()
 
 
 def test_the_promp_has_the_thesis_basis_width():
