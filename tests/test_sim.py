@@ -179,3 +179,18 @@ def test_the_visual_camera_draws_the_arm_at_home_and_leaves_the_arm_where_it_was
         np.testing.assert_allclose(w.joint_positions(), over_table, atol=1e-9)
     finally:
         task.close()
+
+
+def test_visual_paths_per_scene_share_the_obstacles_and_differ_in_the_end(tmp_path):
+    out = record("ur10-visual", tmp_path / "v.h5", 4, 2, seed=3, task_args={"paths_per_scene": 2}).path
+    demos = load_demos(out)
+    train, valid = demos.split("train"), demos.split("valid")
+    frames = [d.obs["image"][0].astype(int) for d in train + valid]
+    red = [(f[..., 0] > 150) & (f[..., 1] < 100) for f in frames]  # the obstacles (the object is green)
+    ends = [d.obs["tcp"][-1, :2] for d in train + valid]
+    for a, b in ((0, 1), (2, 3), (4, 5)):  # pairs of one scene: the same obstacles, another end point
+        assert red[a].sum() > 20
+        np.testing.assert_array_equal(red[a], red[b])
+        assert np.linalg.norm(ends[a] - ends[b]) > 1e-3
+    for a, b in ((1, 2), (3, 4), (0, 4)):  # different scenes, and validation scenes are not training ones
+        assert (red[a] != red[b]).any()

@@ -206,15 +206,21 @@ class Rooms(Task):
         return (mask * 255).astype(np.uint8)
 
     @classmethod
-    def room_and_path(cls, rng: np.random.Generator, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A random room (6,) and a heuristic path (N, 2) across it at ``phase`` (N,), clear of both walls."""
+    def room_and_path(
+        cls, rng: np.random.Generator, phase: np.ndarray, room: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """A random room (6,) and a heuristic path (N, 2) across it at ``phase`` (N,), clear of both walls;
+        with ``room`` given, a random path across that room."""
+        given = room
         while True:
-            wa, wb = rng.uniform(0.08, 0.2, size=2)
-            ha, hb = rng.uniform(0.25, 0.55, size=2)
-            xa, xb = rng.uniform(0.25, 0.75, size=2)
-            if abs(xa - xb) < (wa + wb) / 2 + 0.2:
-                continue
-            room = np.array([xa, wa, ha, xb, wb, hb])
+            if given is None:
+                wa, wb = rng.uniform(0.08, 0.2, size=2)
+                ha, hb = rng.uniform(0.25, 0.55, size=2)
+                xa, xb = rng.uniform(0.25, 0.75, size=2)
+                if abs(xa - xb) < (wa + wb) / 2 + 0.2:
+                    continue
+                room = np.array([xa, wa, ha, xb, wb, hb])
+            xa, wa, ha, xb, wb, hb = room
             y_start, y_end = rng.uniform(0.1, 0.9, size=2)
             knots_x, knots_y = [0.0], [y_start]
             for xc, w, y_pass in sorted([(xa, wa, (ha + 1.0) / 2), (xb, wb, (1.0 - hb) / 2)]):

@@ -18,6 +18,7 @@ from cnmp_cli.sim.expert import CONTROL_HZ, Recording, move, move_through, settl
 from cnmp_cli.sim.world import FINGER_OPEN, TABLE_TOP, Body, World
 
 RENDER_SIZE = (200, 150)
+SCENE_STREAM = 7919  # ur10-visual draws shared scenes from (seed, SCENE_STREAM, split, scene), not (seed, i)
 GRASPING = 0.5  # a predicted gripper closure above which the hand holds what both fingers touch
 
 
@@ -411,7 +412,21 @@ class Visual(RobotTask):
 
     @classmethod
     def arguments(cls):
-        return {"image_every_step": False}
+        return {"image_every_step": False, "paths_per_scene": 1}
+
+    def scene_and_path(
+        self, index: int, split: str, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Demo ``index``'s room (6,) and path (PATH_POINTS, 2) in room coordinates. With
+        ``paths_per_scene`` k > 1, k consecutive demos of a split share one room (drawn from the recording's
+        seed and the scene's number) and differ in their start and end, so that no image tells the end."""
+        phase = np.linspace(0, 1, self.PATH_POINTS)
+        k = int(self.kwargs.get("paths_per_scene", 1))
+        if k <= 1:
+            return Rooms.room_and_path(rng, phase)
+        seed = int(np.atleast_1d(rng.bit_generator.seed_seq.entropy)[0])  # demo i is drawn from (seed, i)
+        scene = np.random.default_rng([seed, SCENE_STREAM, int(split == "valid"), index // k])
+        return Rooms.room_and_path(rng, phase, room=Rooms.room_and_path(scene, phase)[0])
 
     @classmethod
     def to_table(cls, uv: np.ndarray) -> np.ndarray:
@@ -459,7 +474,7 @@ class Visual(RobotTask):
 
     def run_expert(self, index, split, rng, rec):
         w = self.world
-        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, self.PATH_POINTS))
+        room, uv = self.scene_and_path(index, split, rng)
         path = self.to_table(uv)
         obstacles = self.add_obstacles(room)
         rec.watch += [b.id for b in obstacles]
