@@ -438,7 +438,8 @@ def _rooms(ctx: Context) -> None:
 # --- §7.3 ---------------------------------------------------------------------------------------------------
 MOVE = [0.06, 0.0]  # the floor-side obstacle moves 6 cm into the room (across the path) ...
 MOVE_AT = 0.3  # ... at this phase
-VISUAL_DEMOS = 1500
+VISUAL_DEMOS = 1500  # in scenes of 3 paths: see the report's text for why not the thesis's 500
+VISUAL_PATHS_PER_SCENE = 3
 
 
 def visual_scene(seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -457,7 +458,11 @@ def _visual(ctx: Context) -> None:
     from cnmp_cli.sim.tasks import Visual
 
     plt = _plt()
-    demos = ctx.record("ur10-visual", *((12, 2) if ctx.quick else (VISUAL_DEMOS, None)))
+    demos = ctx.record(
+        "ur10-visual",
+        *((12, 2) if ctx.quick else (VISUAL_DEMOS, None)),
+        task_args={"paths_per_scene": VISUAL_PATHS_PER_SCENE},
+    )
     predictor = ctx.train(demos, _steps(ctx, 300))
     n_train = len(demos.split("train"))
     place_z = float(np.mean([d.obs["tcp"][-1, 2] for d in demos.split("train")]))
@@ -506,10 +511,12 @@ def _visual(ctx: Context) -> None:
     ax.legend(fontsize=8)
     n = len(seeds)
     ctx.text(
-        f"{n_train} demos (`cnmp record ur10-visual --n-demos {n_train}`: two red "
-        "obstacles per demo, a fixed top-down camera; the thesis recorded 500, but with 500 here the CNMP "
-        "learned each training image's end point by heart and missed held-out end points by 8.8 cm on "
-        "average even when given them, 4.4 cm with 1500); the CNMP drives the simulated UR10 with "
+        f"{n_train} demos (`cnmp record ur10-visual --n-demos {n_train} --arg "
+        f"paths_per_scene={VISUAL_PATHS_PER_SCENE}`: two red obstacles per scene, a fixed top-down camera, "
+        f"{VISUAL_PATHS_PER_SCENE} paths with other start and end points per scene). The thesis recorded "
+        "500 demos, one per scene; with those the CNMP learned each training image's end point by heart and "
+        "missed the end points of held-out demos by 8.8 cm on average even when given them; with 1500, one "
+        "per scene, by 4.4 cm; with 1500 in scenes of 3, by 2.5 cm. The CNMP drives the simulated UR10 with "
         "`cnmp execute`. In each test scene "
         f"(seeds {', '.join(str(1000 + s) for s in seeds)}) it runs once with the obstacles still "
         "and once with the floor-side obstacle "
