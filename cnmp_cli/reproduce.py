@@ -446,8 +446,8 @@ def visual_scene(seed: int) -> tuple[np.ndarray, np.ndarray]:
     """The room (6,) and place target (x, y) that ``cnmp execute --task ur10-visual --seed SEED`` draws."""
     from cnmp_cli.sim.tasks import Visual
 
-    room, uv = Rooms.room_and_path(np.random.default_rng(seed), np.linspace(0, 1, Visual.PATH_POINTS))
-    return room, Visual.to_table(uv)[-1]
+    room, path = Visual.scene(np.random.default_rng(seed))
+    return room, path[-1]
 
 
 @experiment(

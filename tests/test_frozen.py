@@ -172,3 +172,14 @@ def test_a_nan_weight_reaches_every_output_as_in_the_training_model(layer, m):
     cond.add(0.2, np.ones(2, dtype=np.float32), np.ones(2, dtype=np.float32))
     mu, sigma = cond.predict(np.linspace(0, 1, m))
     assert np.isnan(mu).all() and np.isnan(sigma).all()
+
+
+def test_no_query_times_give_empty_predictions_also_after_the_table_is_cached():
+    torch.manual_seed(1)
+    frozen = FrozenCNMP(CNMP(CNMPConfig(sm_dim=2)).eval())
+    cond = frozen.condition(frozen.context(None, None))
+    cond.add(0.3, np.ones(2, dtype=np.float32), np.ones(2, dtype=np.float32))
+    for _ in range(2):  # the second time from the cached hinge table
+        mu, sigma = cond.predict(np.zeros(0))
+        assert mu.shape == sigma.shape == (0, 2)
+        assert cond.predict(np.linspace(0, 1, 50))[0].shape == (50, 2)

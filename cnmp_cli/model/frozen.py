@@ -93,8 +93,9 @@ class FrozenCNMP:
             return self.model.context(1, gamma, img)[0].cpu().numpy().astype(np.float32)
 
     def encode(self, t: np.ndarray, y: np.ndarray, mask: np.ndarray, context: np.ndarray) -> np.ndarray:
-        """t (n,), y and mask (n, D) (y already zero where unobserved), context (C,) -> r_i (n, latent)."""
-        t, y, mask, context = (np.ascontiguousarray(a, dtype=np.float32) for a in (t, y, mask, context))
+        """t (n,), y and mask (n, D), context (C,) shared or (n, C) per row -> r_i (n, latent)."""
+        t, y, mask = (np.ascontiguousarray(a, dtype=np.float32) for a in (t, y, mask))
+        context = np.ascontiguousarray(np.atleast_2d(context), dtype=np.float32)
         return kernels.encode_rows(self.blob, self.encoder_table, t, y, mask, context)
 
     def gaussian(self, mu: np.ndarray, pre_sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -127,19 +128,18 @@ class FrozenCNMP:
             ]
             return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         B, n = obs_t.shape
-        D = self.sm_dim
-        x = np.empty((B, n, 1 + 2 * D + self.context_dim), dtype=np.float32)
-        x[..., 0] = obs_t
-        x[..., 1 : 1 + D] = obs_y * obs_mask
-        x[..., 1 + D : 1 + 2 * D] = obs_mask
-        x[..., 1 + 2 * D :] = context[:, None]
-        r = kernels.mlp(self.blob, self.encoder_table, x.reshape(B * n, -1)).reshape(B, n, -1).mean(axis=1)
+        flat = (a.reshape(B * n, *a.shape[2:]) for a in (obs_t, obs_y, obs_mask))
+        r = self.encode(*flat, np.repeat(context, n, axis=0)).reshape(B, n, -1).mean(axis=1)  # (B, latent)
         bias = self.query_bias + context @ self.query_w_c + r @ self.query_w_r  # (B, hidden)
         q = np.asarray(query_t, dtype=np.float32)
-        h = q[None, :, None] * self.query_w_t[None, None, :] + bias[:, None, :]  # (B, m, hidden)
-        h = np.maximum(h, 0.0, out=h).reshape(B * len(q), -1)
-        halves = kernels.split_output(kernels.mlp(self.blob, self.query_table, h), D)
-        return self.gaussian(*(half.reshape(B, len(q), D) for half in halves))
+        halves = kernels.query_points(
+            self.blob,
+            self.query_table,
+            self.w_t_offset,
+            np.tile(q, B),
+            np.ascontiguousarray(np.repeat(bias, len(q), axis=0), dtype=np.float32),
+        )
+        return self.gaussian(*(half.reshape(B, len(q), self.sm_dim) for half in halves))
 
 
 class Conditioning:
@@ -220,8 +220,10 @@ class Conditioning:
         net = self.net
         query_t = np.ascontiguousarray(query_t, dtype=np.float32)
         table = self._hinge if extra is None else None
-        if table is not None and not (
-            table[0] <= min(0.0, query_t.min()) and max(1.0, query_t.max()) <= table[1]
+        if (
+            table is not None
+            and len(query_t)
+            and not (table[0] <= min(0.0, query_t.min()) and max(1.0, query_t.max()) <= table[1])
         ):
             table = None
         if sigma_lw is not None:

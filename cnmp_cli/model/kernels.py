@@ -64,16 +64,16 @@ def split_output(out, sm_dim):
 
 @nb.njit(cache=True, fastmath=FAST)
 def encode_rows(blob, layers, t, y, mask, context):
-    """Observations t (n,), y and mask (n, D), context (C,) -> r_i (n, latent); the encoder's input row is
-    [t, y * mask, mask, context]."""
+    """Observations t (n,), y and mask (n, D), context (1, C) shared or (n, C) per row -> r_i (n, latent);
+    the encoder's input row is [t, y * mask, mask, context]."""
     n, dims = t.shape[0], y.shape[1]
-    x = np.empty((n, 1 + 2 * dims + context.shape[0]), dtype=np.float32)
+    x = np.empty((n, 1 + 2 * dims + context.shape[1]), dtype=np.float32)
     for i in range(n):
         x[i, 0] = t[i]
         for d in range(dims):
             x[i, 1 + d] = y[i, d] * mask[i, d]
             x[i, 1 + dims + d] = mask[i, d]
-        x[i, 1 + 2 * dims :] = context
+        x[i, 1 + 2 * dims :] = context[0] if context.shape[0] == 1 else context[i]
     return mlp(blob, layers, x)
 
 

@@ -414,19 +414,23 @@ class Visual(RobotTask):
     def arguments(cls):
         return {"image_every_step": False, "paths_per_scene": 1}
 
-    def scene_and_path(
-        self, index: int, split: str, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Demo ``index``'s room (6,) and path (PATH_POINTS, 2) in room coordinates. With
-        ``paths_per_scene`` k > 1, k consecutive demos of a split share one room (drawn from the recording's
-        seed and the scene's number) and differ in their start and end, so that no image tells the end."""
-        phase = np.linspace(0, 1, self.PATH_POINTS)
+    @classmethod
+    def scene(cls, rng: np.random.Generator, room: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A room (6,) (``room`` if given) and a heuristic path across it on the table, (PATH_POINTS, 2) x, y;
+        the path's last point is the place target."""
+        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, cls.PATH_POINTS), room)
+        return room, cls.to_table(uv)
+
+    def demo_scene(self, index: int, split: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Demo ``index``'s ``scene``. With ``paths_per_scene`` k > 1, k consecutive demos of a split share
+        one room (drawn from the recording's seed and the scene's number) and differ in their start and
+        end, so that no image tells the end."""
         k = int(self.kwargs.get("paths_per_scene", 1))
         if k <= 1:
-            return Rooms.room_and_path(rng, phase)
+            return self.scene(rng)
         seed = int(np.atleast_1d(rng.bit_generator.seed_seq.entropy)[0])  # demo i is drawn from (seed, i)
-        scene = np.random.default_rng([seed, SCENE_STREAM, int(split == "valid"), index // k])
-        return Rooms.room_and_path(rng, phase, room=Rooms.room_and_path(scene, phase)[0])
+        shared = np.random.default_rng([seed, SCENE_STREAM, int(split == "valid"), index // k])
+        return self.scene(rng, room=self.scene(shared)[0])
 
     @classmethod
     def to_table(cls, uv: np.ndarray) -> np.ndarray:
@@ -454,8 +458,7 @@ class Visual(RobotTask):
     def start_episode(self, rng, params, args):
         w = self.world
         w.clear()
-        room, uv = Rooms.room_and_path(rng, np.linspace(0, 1, self.PATH_POINTS))
-        path = self.to_table(uv)
+        room, path = self.scene(rng)
         obstacles = self.add_obstacles(room)
         obj = w.add_box((0.04, 0.04, 0.06), 0.2, (*path[0], TABLE_TOP + 0.03), color=(0.1, 0.6, 0.2, 1))
         w.step(20)
@@ -474,8 +477,7 @@ class Visual(RobotTask):
 
     def run_expert(self, index, split, rng, rec):
         w = self.world
-        room, uv = self.scene_and_path(index, split, rng)
-        path = self.to_table(uv)
+        room, path = self.demo_scene(index, split, rng)
         obstacles = self.add_obstacles(room)
         rec.watch += [b.id for b in obstacles]
         start = path[0]
