@@ -2,55 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 
 from cnmp_cli.data.format import Demo
 from cnmp_cli.model.checkpoint import ModelSpec
-
-
-@dataclass
-class Batch:
-    """One training batch in network units: B samples, n observation slots, m targets, D SM dims."""
-
-    obs_t: torch.Tensor  # (B, n, 1)
-    obs_y: torch.Tensor  # (B, n, D)
-    obs_dim_mask: torch.Tensor  # (B, n, D) 1 where the dim is observed
-    obs_mask: torch.Tensor  # (B, n) 1 for a valid slot
-    query_t: torch.Tensor  # (B, m, 1)
-    target_y: torch.Tensor  # (B, m, D)
-    params: torch.Tensor | None  # (B, P)
-    image: torch.Tensor | None  # (B, H, W[, C]) uint8
-
-    def rows(self, which: slice) -> Batch:
-        """The samples ``which`` of the batch (a process's share of the global batch)."""
-        if which == slice(0, self.obs_t.shape[0]):
-            return self
-        return Batch(*(None if v is None else v[which] for v in vars(self).values()))
-
-
-def normalization(demos: list[Demo], sm_channels, param_dim: int):
-    """Per-dim mean and std of the SM values (D,) and of the params (P,), over ``demos``.
-
-    A dim's std is floored at 5 % of the largest std of its channel (an almost constant joint would
-    otherwise turn tiny deviations into huge normalized errors); constant channels keep std 1.
-    """
-    sm = np.concatenate([d.sm(sm_channels) for d in demos])
-    sm_mean, sm_std = sm.mean(0), sm.std(0)
-    start = 0
-    for c in sm_channels:
-        block = sm_std[start : start + c.dim]
-        sm_std[start : start + c.dim] = np.maximum(block, 0.05 * block.max())
-        start += c.dim
-    if param_dim:
-        params = np.stack([d.params for d in demos])
-        p_mean, p_std = params.mean(0), params.std(0)
-    else:
-        p_mean = p_std = np.zeros(0, dtype=np.float32)
-    floor = lambda s: np.where(s > 1e-6, s, 1.0).astype(np.float32)  # noqa: E731
-    return sm_mean.astype(np.float32), floor(sm_std), p_mean.astype(np.float32), floor(p_std)
+from cnmp_cli.model.cnmp import Batch
 
 
 class DemoTensors:
@@ -65,14 +22,14 @@ class DemoTensors:
         sm = np.zeros((J, L, D), dtype=np.float32)
         for j, d in enumerate(demos):
             t[j, : lengths[j]] = d.phase()
-            sm[j, : lengths[j]] = (d.sm(spec.sm_channels) - spec.sm_mean) / spec.sm_std
+            sm[j, : lengths[j]] = spec.norm.sm(d.sm(spec.sm_channels))
         self.device = torch.device(device)
         self.t = torch.from_numpy(t).to(self.device)
         self.sm = torch.from_numpy(sm).to(self.device)
         self.lengths = torch.tensor(lengths, device=self.device)
         self.params = None
         if spec.param_channels:
-            params = np.stack([(d.params - spec.param_mean) / spec.param_std for d in demos])
+            params = np.stack([spec.norm.params(d.params) for d in demos])
             self.params = torch.from_numpy(params.astype(np.float32)).to(self.device)
         self.images = None
         if spec.image_channel is not None:
@@ -85,7 +42,7 @@ class DemoTensors:
             self.images = torch.from_numpy(images).to(self.device)
 
         # (n_channels, D): which SM dims belong to which channel, to hide whole channels at once
-        dims = np.cumsum([0] + [c.dim for c in spec.sm_channels])
+        dims = spec.offsets
         groups = np.zeros((len(spec.sm_channels), D), dtype=np.float32)
         for i in range(len(spec.sm_channels)):
             groups[i, dims[i] : dims[i + 1]] = 1.0

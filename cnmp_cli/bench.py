@@ -9,6 +9,8 @@ median and min-max of several repeats, and written as a rich table, JSON and PNG
   1e-4), to the validation error the original reaches after its steps; and the time to a fixed validation
   error against the number of demos.
 - sim: physics steps/s and demos recorded/s of the robot tasks.
+- cli: the start-up of ``cnmp --help`` and ``cnmp record --help`` in fresh processes, against importing what
+  the package loaded eagerly before its names became lazy.
 
 Run it as ``cnmp bench`` (it re-executes itself with one BLAS/OpenMP thread unless ``--threads`` says so).
 """
@@ -25,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cnmp_cli.model.cnmp import CNMP, CNMPConfig, gaussian_nll
+from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig, gaussian_nll
 from cnmp_cli.model.frozen import FrozenCNMP
 
 
@@ -84,12 +86,14 @@ def _eager(model: CNMP, obs_t: np.ndarray, obs_y: np.ndarray, query: np.ndarray,
     with torch.no_grad():
         n = len(obs_t)
         mu, sigma = model(
-            torch.from_numpy(obs_t)[None, :, None],
-            torch.from_numpy(obs_y)[None],
-            torch.ones(1, n, obs_y.shape[1]),
-            torch.ones(1, n),
-            torch.from_numpy(query)[None, :, None],
-            torch.from_numpy(params)[None],
+            Batch(
+                torch.from_numpy(obs_t)[None, :, None],
+                torch.from_numpy(obs_y)[None],
+                torch.ones(1, n, obs_y.shape[1]),
+                torch.ones(1, n),
+                torch.from_numpy(query)[None, :, None],
+                torch.from_numpy(params)[None],
+            )
         )
         return mu[0].numpy(), sigma[0].numpy()
 
@@ -202,9 +206,7 @@ def naive_training(data, valid, spec, steps: int, lr: float = 1e-4, seed: int = 
     t0 = time.perf_counter()
     for step in range(1, steps + 1):
         batch = data.sample(gen, 1, 5, 1, 0.0)
-        mu, sigma = model(
-            batch.obs_t, batch.obs_y, batch.obs_dim_mask, batch.obs_mask, batch.query_t, batch.params
-        )
+        mu, sigma = model(batch)
         loss = gaussian_nll(mu, sigma, batch.target_y)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -226,9 +228,8 @@ def _recorded(root: Path, n_demos: int | None = None, task: str = "obstacle2d"):
 
 def _batched_training(dataset: Path, task: str, root: Path, steps: int, extra: list[str] = ()):
     """The default trainer on ``dataset``; returns [(step, elapsed_s, val_mae)] from its metrics."""
-    import csv
-
     from cnmp_cli.config import compose_config
+    from cnmp_cli.run import Run
     from cnmp_cli.train import train
 
     overrides = [
@@ -242,8 +243,7 @@ def _batched_training(dataset: Path, task: str, root: Path, steps: int, extra: l
     ]
     cfg, raw = compose_config(overrides)
     result = train(cfg, raw, overrides)
-    with (result.run_dir / "metrics.csv").open() as fh:
-        return [(int(r["step"]), float(r["elapsed_s"]), float(r["val_mae"])) for r in csv.DictReader(fh)]
+    return [(int(r["step"]), r["elapsed_s"], r["val_mae"]) for r in Run(result.run_dir).metrics()]
 
 
 def _time_to(curve, target: float) -> float | None:
@@ -362,7 +362,41 @@ def bench_sim(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict
     return figures, {}
 
 
-SUITES = {"inference": bench_inference, "training": bench_training, "sim": bench_sim}
+# --- start-up --------------------------------------------------------------------------------------------
+EAGER_IMPORTS = (  # what `cnmp --help` loaded before the package's names became lazy: the baseline
+    "cnmp_cli.config, cnmp_cli.data.format, cnmp_cli.tasks, cnmp_cli.model.cnmp, cnmp_cli.predict, "
+    "cnmp_cli.record, cnmp_cli.train, cnmp_cli.cli"
+)
+
+
+def _wall(command: list[str]) -> float:
+    import subprocess
+    import sys
+
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, *command], check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def bench_cli(repeats: int = 5, quick: bool = False) -> tuple[list[Figure], dict]:
+    """Wall time of ``cnmp --help`` and ``cnmp record --help`` (fresh processes) against importing what the
+    eager package loaded at start-up."""
+    n = max(repeats, 5)
+    baseline = [_wall(["-c", f"import {EAGER_IMPORTS}"]) for _ in range(n)]
+    figures = [
+        Figure(
+            f"cnmp {args}",
+            "s",
+            [_wall(["-m", "cnmp_cli.cli", *args.split()]) for _ in range(n)],
+            "importing the eager package (torch, numba, h5py, ...)",
+            baseline,
+        )
+        for args in ("--help", "record --help")
+    ]
+    return figures, {}
+
+
+SUITES = {"inference": bench_inference, "training": bench_training, "sim": bench_sim, "cli": bench_cli}
 
 
 # --- output ----------------------------------------------------------------------------------------------

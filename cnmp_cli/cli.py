@@ -5,14 +5,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import numpy as np
 import typer
-import yaml
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.tasks import LEVER_UP, task_names
 
 app = typer.Typer(
     add_completion=False,
@@ -36,6 +35,8 @@ def _progress() -> Progress:
 
 
 def _task_args(items: list[str]) -> dict:
+    import yaml
+
     args = {}
     for item in items:
         if "=" not in item:
@@ -47,9 +48,7 @@ def _task_args(items: list[str]) -> dict:
 
 @app.command()
 def record(
-    task: str = typer.Argument(
-        ..., help="obstacle2d, tanh-blend, rooms, ur10-pick-place, ur10-containers, ur10-visual"
-    ),
+    task: str = typer.Argument(..., help=", ".join(task_names() + [LEVER_UP])),
     n_demos: int | None = typer.Option(
         None, "--n-demos", min=1, help="training demos (task default if unset)"
     ),
@@ -68,16 +67,6 @@ def record(
     from cnmp_cli.record import record as record_demos
 
     out = out or Path("datasets") / f"{task}.h5"
-    if task == "lever-up":
-        from cnmp_cli.leverup import record_lever_up
-
-        with _progress() as progress:
-            bar = progress.add_task("record lever-up", total=n_shapes, info="")
-            path, seconds = record_lever_up(
-                out, n_shapes, seed, lambda done, total: progress.update(bar, completed=done)
-            )
-        console.print(f"wrote [bold]{path}[/bold]: {n_shapes} shapes in {seconds:.1f} s")
-        return
     with _progress() as progress:
         bar = progress.add_task(f"record {task}", total=None, info="")
 
@@ -86,15 +75,25 @@ def record(
 
         try:
             report = record_demos(
-                task, out, n_demos, n_valid, steps, seed, _task_args(arg), on_demo, commit_every, render
+                task,
+                out,
+                n_demos,
+                n_valid,
+                steps,
+                seed,
+                _task_args(arg),
+                on_demo,
+                commit_every,
+                render,
+                n_shapes,
             )
         except KeyboardInterrupt:
             err_console.print(f"interrupted; {out} holds the complete demos; run the same command to resume")
             raise typer.Exit(130) from None
     rate = report.recorded / report.seconds if report.seconds > 0 else 0.0
     console.print(
-        f"wrote [bold]{report.path}[/bold]: {report.recorded} demos in {report.seconds:.1f} s "
-        f"({rate:.2f} demos/s); expert succeeded {report.successes}/{report.attempts} before retries"
+        f"wrote [bold]{report.path}[/bold]: {report.recorded} {report.unit} in {report.seconds:.1f} s "
+        f"({rate:.2f} {report.unit}/s); expert succeeded {report.successes}/{report.attempts} before retries"
     )
     if report.render:
         console.print(f"wrote [bold]{report.render}[/bold]")
@@ -103,6 +102,8 @@ def record(
 @app.command()
 def inspect(file: Path = typer.Argument(..., help="HDF5 demonstration file")) -> None:
     """Show a file's channels, demos, lengths, value ranges, params and masks."""
+    import numpy as np
+
     from cnmp_cli.data.format import load_demos
 
     demos = load_demos(file)
@@ -215,40 +216,29 @@ def predict(
     plot: Path | None = typer.Option(None, "--plot", help="write a PNG like the thesis's Figure 7.2"),
 ) -> None:
     """Condition a trained CNMP on any subset of channels and predict the whole trajectory."""
-    from cnmp_cli.data.format import load_demos
-    from cnmp_cli.data.tasks import get_task, task_names
-    from cnmp_cli.predict import Predictor, parse_condition, parse_params, read_conditions
+    import numpy as np
 
-    predictor = Predictor.load(run)
+    from cnmp_cli.data.format import load_demos
+    from cnmp_cli.predict import Observation, parse_condition, parse_params, read_conditions
+    from cnmp_cli.run import Run
+    from cnmp_cli.tasks import get_task
+
+    the_run = Run(run)
+    predictor = the_run.best()
     spec = predictor.spec
     conditions = [parse_condition(c, spec.sm_channels) for c in cond]
     if cond_file:
         conditions += read_conditions(cond_file, spec.sm_channels)
     gamma = parse_params(params, spec.param_channels) if params else None
-    dataset_path = data or Path(
-        yaml.safe_load((predictor.run_dir / "config.yaml").read_text())["task"]["dataset"]
-    )
+    dataset_path = data or the_run.dataset
     demos = load_demos(dataset_path) if (demo or plot or data) and dataset_path.exists() else None
     truth = None
     if demo:
         if demos is None:
             raise CnmpError(f"--demo {demo}: dataset {dataset_path} is missing, give --data FILE")
-        matches = [d for d in demos.demos if d.name == demo]
-        if not matches:
-            raise CnmpError(f"--demo {demo}: not in {dataset_path}, expected e.g. {demos.demos[0].name}")
-        truth = matches[0]
-        if gamma is None and truth.params is not None:
-            gamma = truth.params
-        if not conditions:
-            conditions = [
-                parse_condition(
-                    "t=0,"
-                    + ",".join(
-                        f"{c.name}=[{','.join(map(str, truth.obs[c.name][0]))}]" for c in spec.sm_channels
-                    ),
-                    spec.sm_channels,
-                )
-            ]
+        truth = demos.demo(demo)
+        gamma = truth.params if gamma is None else gamma
+        conditions = conditions or [Observation.start_of(truth, spec.sm_channels)]
     image = truth.obs[spec.image_channel.name][0] if truth is not None and spec.image_channel else None
     prediction = predictor.predict(conditions, steps, gamma, image, sigma_lw)
     table = Table(title=f"prediction of {predictor.run_dir}")
@@ -284,7 +274,9 @@ def predict(
 @app.command()
 def execute(
     run: Path = typer.Argument(..., help="run folder (or a folder of runs: its newest)"),
-    task: str = typer.Option(..., "--task", help="the simulated task to run, e.g. ur10-containers"),
+    task: str | None = typer.Option(
+        None, "--task", help=f"{', '.join(task_names(simulated=True))} (default: the run's task)"
+    ),
     cond: list[str] = typer.Option([], "--cond", help="an external goal, as for predict; repeatable"),
     params: str | None = typer.Option(None, "--params", help="task parameters, e.g. h_o=3,h_w=3"),
     perturb: list[str] = typer.Option(
@@ -316,17 +308,7 @@ def execute(
     spec = predictor.spec
     goals = [parse_condition(c, spec.sm_channels) for c in cond]
     gamma = parse_params(params, spec.param_channels) if params else None
-    halt = LoopPolicy(max_halt_s=max_halt)
-    for item in halt_threshold:
-        key, _, value = item.partition("=")
-        try:
-            number = float(value)
-        except ValueError:
-            raise CnmpError(f"--halt-threshold {item}: expected NAME=NUMBER") from None
-        if key in ("motor", "sensor"):
-            setattr(halt, key, number)
-        else:
-            halt.per_channel[key] = number
+    halt = LoopPolicy.with_thresholds(halt_threshold, max_halt_s=max_halt)
     try:
         rollout = run_execution(
             run,
@@ -346,7 +328,7 @@ def execute(
             exc.rollout.save(out)
         raise
     o = rollout.outcome
-    table = Table(title=f"execute {task} with {predictor.run_dir}")
+    table = Table(title=f"execute {rollout.task} with {predictor.run_dir}")
     table.add_column("measure")
     table.add_column("value")
     rows = [
@@ -394,13 +376,16 @@ def export(
 ) -> None:
     """Export a trained model to torch.export or ONNX (network units; the .json holds the normalization)."""
     from cnmp_cli.model.export import export_program
+    from cnmp_cli.run import Run
 
-    console.print(f"wrote [bold]{export_program(run, out)}[/bold] and {out.with_suffix('.json')}")
+    predictor = Run(run).best()
+    path = export_program(predictor.model, predictor.spec, out)
+    console.print(f"wrote [bold]{path}[/bold] and {out.with_suffix('.json')}")
 
 
 @app.command()
 def bench(
-    suite: str = typer.Argument("all", help="inference | training | sim | all"),
+    suite: str = typer.Argument("all", help="inference | training | sim | cli | all"),
     repeats: int = typer.Option(7, "--repeats", min=1, help="timed repeats per figure (median, min-max)"),
     quick: bool = typer.Option(False, "--quick", help="tiny sizes: a smoke run, not figures to quote"),
     out: Path = typer.Option(Path("benchmarks/results"), "--out", help="folder for bench.json and the PNGs"),
@@ -440,11 +425,14 @@ def reproduce(
         Path("reports"), "--out", help="folder for <experiment>/report.md and README.md"
     ),
     seed: int = typer.Option(0, "--seed", help="recordings, trainings and test draws"),
+    run: Path | None = typer.Option(
+        None, "--run", help="evaluate this run folder instead of training (one experiment)"
+    ),
 ) -> None:
     """The thesis's experiments against ProMP, DMP and GMR: data, training, evaluation, one report each."""
-    from cnmp_cli.reproduce import reproduce as run
+    from cnmp_cli.experiments import reproduce as reproduce_all
 
-    path = run(list(experiments or ["all"]), out, quick, seed, log=console.print)
+    path = reproduce_all(list(experiments or ["all"]), out, quick, seed, log=console.print, run=run)
     console.print(f"wrote [bold]{path}[/bold]")
 
 

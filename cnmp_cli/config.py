@@ -1,4 +1,9 @@
-"""The experiment configuration: Hydra composes ``conf/``, pydantic validates it (the only place)."""
+"""The experiment configuration: Hydra composes the configs, pydantic validates them (the only place).
+
+The default configs ship inside the package (``cnmp_cli/conf``, read as ``pkg://cnmp_cli.conf``); a user's
+folder (``--config-dir DIR``, or a ``conf/`` in the working folder) is layered over them: its files win
+where both have one, and its new groups and options join the package's.
+"""
 
 from __future__ import annotations
 
@@ -6,34 +11,33 @@ import re
 from pathlib import Path
 from typing import Literal
 
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.model.cnmp import ModelConfig
 
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+CONF_DIR = Path(__file__).resolve().parent / "conf"  # the packaged defaults
+PACKAGE_CONFIGS = "pkg://cnmp_cli.conf"
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+def _register_model_defaults() -> None:
+    """The ``model`` group's default option ``cnmp`` is ModelConfig's own defaults (one copy of them)."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(group="model", name="cnmp", node=ModelConfig().model_dump())
+
+
+_register_model_defaults()  # at import: the multirun app (sweep.py) composes without compose_config
+
+
 class TaskConfig(_Strict):
     name: str = Field(description="task name, as recorded in the dataset")
     dataset: str = Field(description="HDF5 demonstration file")
-
-
-class ModelConfig(_Strict):
-    hidden: int = Field(128, ge=1)
-    encoder_layers: int = Field(2, ge=1)
-    query_layers: int = Field(2, ge=1)
-    latent: int = Field(128, ge=1)
-    sigma_min: float = Field(1e-3, gt=0)
-    sigma_lw: float | None = Field(
-        None, gt=0, description="locally weighted aggregation width; null: plain mean"
-    )
-    conv_channels: list[int] = Field(default_factory=lambda: [8, 16, 32, 64], min_length=1)
-    image_features: int = Field(32, ge=1)
 
 
 class TrainerConfig(_Strict):
@@ -89,21 +93,45 @@ def _allowed_keys(section: str) -> list[str]:
     return [f"{section}.{k}" if section else k for k in model.model_fields]
 
 
+def user_config_dir(config_dir: Path | None = None) -> Path | None:
+    """The user's config folder layered over the packaged one: ``config_dir``, else ``./conf`` if present."""
+    if config_dir is not None:
+        config_dir = Path(config_dir).resolve()
+        if not config_dir.is_dir():
+            raise CnmpError(f"--config-dir {config_dir}: no such folder, expected a Hydra config folder")
+        return config_dir
+    local = Path("conf")
+    return local.resolve() if local.is_dir() else None
+
+
 def compose_config(overrides: list[str], config_dir: Path | None = None) -> tuple[Config, dict]:
-    """Compose ``conf/config.yaml`` with Hydra ``overrides`` and validate it: (Config, the plain dict)."""
-    from hydra import compose, initialize_config_dir
+    """Compose ``config.yaml`` with Hydra ``overrides`` and validate it: (Config, the plain dict).
+
+    The packaged configs, with ``config_dir`` (or ``./conf``) layered over them."""
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_config_search_path
+    from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
+    from hydra.types import RunMode
     from omegaconf.errors import OmegaConfBaseException
 
-    config_dir = (config_dir or CONF_DIR).resolve()
-    if not (config_dir / "config.yaml").exists():
-        raise CnmpError(f"{config_dir}: no config.yaml, expected a Hydra config folder")
+    user = user_config_dir(config_dir)
+    search = create_config_search_path(PACKAGE_CONFIGS)
+    if user is not None:
+        search.prepend("user", f"file://{user}")
+    GlobalHydra.instance().clear()
     try:
-        with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
-            cfg = compose(config_name="config", overrides=list(overrides))
+        hydra = Hydra.create_main_hydra2(task_name="cnmp", config_search_path=search)
+        cfg = hydra.compose_config(
+            "config", list(overrides), run_mode=RunMode.RUN, with_log_configuration=False
+        )
+        with open_dict(cfg):
+            del cfg["hydra"]  # Hydra's own settings (sweep folders): the multirun app reads them
         raw = OmegaConf.to_container(cfg, resolve=True)
     except (HydraException, OmegaConfBaseException) as exc:
-        raise CnmpError(f"config: {_explain(exc, config_dir)}") from exc
+        raise CnmpError(f"config: {_explain(exc, user)}") from exc
+    finally:
+        GlobalHydra.instance().clear()
     return validate(raw, "config"), raw  # type: ignore[arg-type]
 
 
@@ -119,7 +147,7 @@ def merge_overrides(raw: dict, overrides: list[str], where: str) -> tuple[Config
     return validate(plain, where), plain  # type: ignore[arg-type]
 
 
-def _explain(exc: Exception, config_dir: Path) -> str:
+def _explain(exc: Exception, user: Path | None) -> str:
     """Hydra's complaint, with what is allowed instead."""
     text = _first_line(exc)
     if match := re.search(r"Could not override '([^']+)'", text):
@@ -132,9 +160,10 @@ def _explain(exc: Exception, config_dir: Path) -> str:
         return f"unknown key {key!r}, expected one of {allowed}"
     if match := re.search(r"Could not find '([^'/]+)/([^']+)'", text):
         group = match.group(1)
-        options = sorted(p.stem for p in (config_dir / group).glob("*.yaml"))
+        folders = [CONF_DIR / group] + ([user / group] if user is not None else [])
+        options = sorted({p.stem for folder in folders for p in folder.glob("*.yaml")})
         return f"{group}={match.group(2)} does not exist, expected one of {', '.join(options)}"
-    return f"{text} (groups and keys are in {config_dir})"
+    return f"{text} (groups and keys are in {CONF_DIR}{' and ' + str(user) if user else ''})"
 
 
 def _first_line(exc: Exception) -> str:

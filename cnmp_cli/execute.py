@@ -19,11 +19,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from cnmp_cli.data.tasks import get_task
+from cnmp_cli.data.format import offsets
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.predict import Observation, Predictor
-from cnmp_cli.sim import pybullet as p
-from cnmp_cli.sim.expert import CONTROL_HZ, SUBSTEPS
+from cnmp_cli.sim.env import Perturbation
+from cnmp_cli.sim.expert import CONTROL_HZ
+from cnmp_cli.tasks import get_task, task_names
 
 PERTURB_GRAMMAR = (
     "mass:+KG@PHASE | push:[FX,FY,FZ]@PHASE:SECONDS | obstacle:[DX,DY]@PHASE | joint:[D1,...,D6]@PHASE "
@@ -31,26 +32,6 @@ PERTURB_GRAMMAR = (
 )
 _SPEC = re.compile(r"^(mass|push|obstacle|joint):(.+?)@([-+0-9.eE]+)(?::([0-9.eE]+))?$")
 _DIMS = {"mass": 1, "push": 3, "obstacle": 2, "joint": 6}
-
-
-@dataclass
-class Perturbation:
-    """An event at phase ``at``: ``kind`` with ``value`` (kg; N; m; rad) lasting ``duration_s`` (push)."""
-
-    kind: str
-    value: list[float]
-    at: float
-    duration_s: float = 0.0
-    applied_at_tick: int | None = None
-
-    def __str__(self) -> str:
-        value = (
-            f"{self.value[0]:+g}"
-            if self.kind == "mass"
-            else "[" + ",".join(f"{v:g}" for v in self.value) + "]"
-        )
-        tail = f":{self.duration_s:g}" if self.kind == "push" else ""
-        return f"{self.kind}:{value}@{self.at:g}{tail}"
 
 
 def parse_perturbation(text: str) -> Perturbation:
@@ -101,6 +82,24 @@ class LoopPolicy:
     sensor_memory: int = 3
     sensor_memory_s: float = 0.5
 
+    @classmethod
+    def with_thresholds(cls, items: list[str], **settings) -> LoopPolicy:
+        """A policy halting at ``motor=X``, ``sensor=X`` or ``CHANNEL=X`` (X >= 0, normalized units)."""
+        policy = cls(**settings)
+        for item in items:
+            key, _, value = item.partition("=")
+            try:
+                number = float(value)
+            except ValueError:
+                raise CnmpError(f"--halt-threshold {item}: expected NAME=NUMBER") from None
+            if not number >= 0:
+                raise CnmpError(f"--halt-threshold {item}: expected a threshold >= 0 (normalized units)")
+            if key in ("motor", "sensor"):
+                setattr(policy, key, number)
+            else:
+                policy.per_channel[key] = number
+        return policy
+
 
 @dataclass
 class Rollout:
@@ -116,6 +115,7 @@ class Rollout:
     perturbations: list[Perturbation]
     outcome: dict
     channels: list = field(default_factory=list)
+    scene: dict = field(default_factory=dict)  # the scene the episode ran in
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -128,12 +128,58 @@ class Rollout:
             g.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
             g.attrs["perturbations"] = json.dumps([asdict(pert) for pert in self.perturbations])
             g.attrs["outcome"] = json.dumps(self.outcome)
+            g.attrs["scene"] = json.dumps(self.scene)
         return path
 
 
+@dataclass
+class Episode:
+    """One closed-loop run to make: the scene (a whole scene, or some ``--arg`` keys with the rest drawn
+    from ``seed``), external goals, gamma (P,) and perturbations."""
+
+    scene: dict = field(default_factory=dict)
+    seed: int = 0
+    goals: list[Observation] = field(default_factory=list)
+    params: np.ndarray | None = None
+    perturbations: list[Perturbation] = field(default_factory=list)
+
+
+def robot_task(task_name: str | None, predictor: Predictor):
+    """The simulated task ``task_name`` (default: the run's), checked against the run's channels."""
+    spec = predictor.spec
+    task_name = task_name or spec.task
+    if task_name not in task_names(simulated=True):
+        raise CnmpError(
+            f"--task {task_name}: not a simulated task; execute runs "
+            f"{', '.join(task_names(simulated=True))} (a model of imported data can only predict)"
+        )
+    if spec.task and spec.task != task_name:
+        raise CnmpError(f"--task {task_name}: the run was trained on {spec.task!r}")
+    task = get_task(task_name)
+    task_channels = {(c.name, c.dim) for c in task.channels}
+    missing = [c.name for c in spec.sm_channels if (c.name, c.dim) not in task_channels]
+    if missing:
+        raise CnmpError(
+            f"{predictor.run_dir}: channel {missing[0]!r} is not what task {task_name} measures now "
+            f"({', '.join(c.name for c in task.channels)}); record its demos afresh and retrain"
+        )
+    return task
+
+
+def _check_policy(predictor: Predictor, halt: LoopPolicy, condition_on: str) -> None:
+    unknown = set(halt.per_channel) - {c.name for c in predictor.spec.sm_channels}
+    if unknown:
+        raise CnmpError(
+            f"--halt-threshold: unknown channel {sorted(unknown)[0]!r}, expected one of "
+            f"{', '.join(c.name for c in predictor.spec.sm_channels)}"
+        )
+    if condition_on not in ("sensors", "all"):
+        raise CnmpError(f"--condition-on {condition_on}: expected sensors or all")
+
+
 def execute(
-    run: str | Path,
-    task_name: str,
+    run: str | Path | None,
+    task_name: str | None = None,
     goals: list[Observation] | None = None,
     params: np.ndarray | None = None,
     perturbations: list[Perturbation] | None = None,
@@ -144,66 +190,76 @@ def execute(
     predictor: Predictor | None = None,
     condition_on: str = "sensors",
 ) -> Rollout:
-    """Run the CNMP-driven control loop of a trained run on ``task_name`` and return the rollout.
+    """Run the CNMP-driven control loop of a trained run on ``task_name`` (default: the run's task) and
+    return the rollout.
 
-    ``goals`` are external conditions, ``params`` gamma (P,), ``scene`` task-specific scene arguments
-    (e.g. ``{"shape": "cube", "mass": 0.5}``). Each tick conditions on the goals, the SM measured at the
-    start, and the SM measured now: its sensor channels (``condition_on="sensors"``, so that the predicted
-    motor values at t_c are the plan, and their gap to the measured ones is a real tracking error), or every
-    channel (``"all"``, the literal §6.3 loop, which follows any drift). A NaN or a sigma blow-up stops the
-    arm, and the rollout so far is attached to the CnmpError raised (``exc.rollout``).
+    ``goals`` are external conditions, ``params`` gamma (P,), ``scene`` the scene or some of its keys
+    (e.g. ``{"shape": "cube", "mass": 0.5}``; the rest is drawn from ``seed``). Each tick conditions on the
+    goals, the SM measured at the start, and the SM measured now: its sensor channels
+    (``condition_on="sensors"``, so that the predicted motor values at t_c are the plan, and their gap to
+    the measured ones is a real tracking error), or every channel (``"all"``, the literal §6.3 loop, which
+    follows any drift). A NaN or a sigma blow-up stops the arm, and the rollout so far is attached to the
+    CnmpError raised (``exc.rollout``).
     """
     predictor = predictor or Predictor.load(run)
-    spec = predictor.spec
-    task = get_task(task_name)
-    if not hasattr(task, "start_episode"):
-        raise CnmpError(f"--task {task_name}: not a simulated task; execute runs ur10-* tasks")
-    if spec.task and spec.task != task_name:
-        raise CnmpError(f"--task {task_name}: the run was trained on {spec.task!r}")
-    task_channels = {(c.name, c.dim) for c in task.channels}
-    missing = [c.name for c in spec.sm_channels if (c.name, c.dim) not in task_channels]
-    if missing:
-        raise CnmpError(
-            f"{predictor.run_dir}: channel {missing[0]!r} is not what task {task_name} measures now "
-            f"({', '.join(c.name for c in task.channels)}); record its demos afresh and retrain"
-        )
     halt = halt or LoopPolicy()
-    unknown = set(halt.per_channel) - {c.name for c in spec.sm_channels}
-    if unknown:
-        raise CnmpError(
-            f"--halt-threshold: unknown channel {sorted(unknown)[0]!r}, expected one of "
-            f"{', '.join(c.name for c in spec.sm_channels)}"
-        )
-    if condition_on not in ("sensors", "all"):
-        raise CnmpError(f"--condition-on {condition_on}: expected sensors or all")
-    perturbations = list(perturbations or [])
-    goals = list(goals or [])
+    _check_policy(predictor, halt, condition_on)
+    task = robot_task(task_name, predictor)
+    episode = Episode(dict(scene or {}), seed, list(goals or []), params, list(perturbations or []))
     try:
-        episode = task.start_episode(np.random.default_rng(seed), params, dict(scene or {}))
-        if params is None and episode.params is not None:
-            params = episode.params
         if render is not None:
-            task.start_render()
-        return _loop(task, predictor, episode, goals, params, perturbations, halt, condition_on)
+            task.env.start_capture()
+        return run_episode(task, predictor, episode, halt, condition_on)
     finally:
-        if render is not None and getattr(task, "frames", None):
-            task.save_render(Path(render))
+        if render is not None and task.env.frames:
+            task.env.save_capture(render)
         task.close()
 
 
-def _loop(
-    task, predictor: Predictor, episode, goals, params, perturbations, halt: LoopPolicy, condition_on: str
-) -> Rollout:
+def evaluate(
+    predictor: Predictor,
+    task_name: str | None,
+    episodes: list[Episode],
+    halt: LoopPolicy | None = None,
+    condition_on: str = "sensors",
+) -> list[Rollout]:
+    """Run every episode with one policy in one simulated world: a rollout each. A run the model stopped
+    (NaN, sigma blow-up) counts as a failure with its rollout so far (``outcome["failure"]``)."""
+    halt = halt or LoopPolicy()
+    _check_policy(predictor, halt, condition_on)
+    task = robot_task(task_name, predictor)
+    rollouts = []
+    try:
+        for episode in episodes:
+            try:
+                rollouts.append(run_episode(task, predictor, episode, halt, condition_on))
+            except CnmpError as exc:
+                if getattr(exc, "rollout", None) is None:  # refused before the arm moved: the user's error
+                    raise
+                exc.rollout.outcome["failure"] = str(exc)
+                rollouts.append(exc.rollout)
+    finally:
+        task.close()
+    return rollouts
+
+
+def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, condition_on: str) -> Rollout:
+    """One closed-loop run of ``episode`` in ``task``'s environment."""
     spec = predictor.spec
+    env = task.env
+    scene = task.episode_scene(np.random.default_rng(episode.seed), episode.params, episode.scene)
+    start_map = env.reset(scene, settle=True)
+    params = episode.params if episode.params is not None else env.layout.params
     current = [c.name for c in spec.sm_channels if condition_on == "all" or c.role == "sensor"]
-    start_map = task.measure(episode)
-    goals = goals + [Observation(0.0, {c.name: np.asarray(start_map[c.name]) for c in spec.sm_channels})]
-    world = task.world
-    offsets = np.cumsum([0] + [c.dim for c in spec.sm_channels])
+    goals = list(episode.goals) + [
+        Observation(0.0, {c.name: np.asarray(start_map[c.name]) for c in spec.sm_channels})
+    ]
+    perturbations = episode.perturbations
+    offsets = spec.offsets
     thresholds = np.concatenate(
         [np.full(c.dim, halt.per_channel.get(c.name, getattr(halt, c.role))) for c in spec.sm_channels]
     )
-    limits = getattr(task, "ACTUATOR_LIMITS", {})  # channel -> (low, high) the actuator can reach
+    limits = task.ACTUATOR_LIMITS  # channel -> (low, high) the actuator can reach
     low, high = np.concatenate(
         [np.repeat([limits.get(c.name, (-np.inf, np.inf))], c.dim, axis=0) for c in spec.sm_channels]
     ).T
@@ -213,9 +269,7 @@ def _loop(
         k: [] for k in ("phase", "measured", "predicted", "predicted_std", "predicted_final", "halted")
     }
     phase, halted_s, failure, tick, model_failed = 0.0, 0.0, "", 0, False
-    push_until, push_force = -1, np.zeros(3)
     start = time.perf_counter()
-    touched = False
     sensors = SensorFilter(spec, halt.sensor_smoothing_s, halt.sensor_median_ticks)
     memory: list[tuple[Observation, int]] = []  # (reading, handle in the conditioning)
     memory_dt = halt.sensor_memory_s / spec.duration_s
@@ -228,42 +282,26 @@ def _loop(
         for pert in perturbations:
             if pert.applied_at_tick is None and phase >= pert.at:
                 pert.applied_at_tick = tick
-                push_until, push_force = _apply(task, episode, pert, tick, push_until, push_force)
-        measured_map = task.measure(episode)
+                env.perturb(pert)
+        measured_map = env.observe()
         measured = np.concatenate([np.asarray(measured_map[c.name], dtype=float) for c in spec.sm_channels])
         smoothed = sensors(measured_map)
         now = [Observation(phase, {n: smoothed.get(n, measured_map[n]) for n in current})] if current else []
         try:
-            if live is None or episode.image is not live_image:  # the first tick, or a new camera image
-                live, live_image = predictor.condition(goals, params, episode.image), episode.image
+            if live is None or env.image is not live_image:  # the first tick, or a new camera image
+                live, live_image = predictor.condition(goals, params, env.image), env.image
                 memory = [(obs, live.add(obs)) for obs, _ in memory]
             pred = live.predict(np.array([phase, min(phase + dt, 1.0), 1.0]), now[0] if now else None)
         except CnmpError as exc:
             failure, model_failed = f"the model failed at phase {phase:.3f}: {exc}", True
             break
-        if np.any(pred.std > 50 * spec.sm_std):
+        if np.any(pred.std > 50 * spec.norm.sm_std):
             failure, model_failed = f"sigma blew up at phase {phase:.3f}", True
             break
         planned = np.clip(pred.mean[0], low, high)  # a closure below 0 is met by an open hand
-        error = np.abs(planned - measured) / spec.sm_std
+        error = np.abs(planned - measured) / spec.norm.sm_std
         halted = bool(np.any(error > thresholds))
-        target = split(pred.mean[0] if halted else pred.mean[1])
-        q_target = task.arm_target(target)
-        q_from = world.q_command.copy()
-        for sub in range(1, SUBSTEPS + 1):
-            if tick < push_until:
-                p.applyExternalForce(
-                    world.robot,
-                    world.tcp_link,
-                    push_force.tolist(),
-                    world.tcp_pose()[0].tolist(),
-                    p.WORLD_FRAME,
-                    physicsClientId=world.client,
-                )
-            task.drive(
-                episode, target, q_from + (q_target - q_from) * sub / SUBSTEPS
-            )  # no jerk within a tick
-        touched = touched or any(world.hand_touches(b.id) for b in episode.watch)
+        env.act(split(pred.mean[0] if halted else pred.mean[1]))
         for key, value in (
             ("phase", phase),
             ("measured", measured),
@@ -273,8 +311,6 @@ def _loop(
             ("halted", halted),
         ):
             rows[key].append(value)
-        if getattr(task, "frames", None) is not None:
-            task.capture_frame(world, tick)
         tick += 1
         if halted:
             halted_s += 1.0 / CONTROL_HZ
@@ -289,12 +325,10 @@ def _loop(
                 live.remove(memory.pop(0)[1])
     wall = time.perf_counter() - start
     if failure:
-        world.command(world.joint_positions())  # stop the arm where it is
-        world.step(SUBSTEPS)
+        env.stop_arm()
     else:
-        for _ in range(int(0.5 * CONTROL_HZ) * SUBSTEPS):  # let the object settle
-            world.step()
-    outcome = task.outcome(episode, touched)
+        env.hold(0.5)  # let the object settle
+    outcome = env.outcome()
     motor_dims = np.concatenate(
         [np.arange(offsets[k], offsets[k + 1]) for k, c in enumerate(spec.sm_channels) if c.role == "motor"]
     )
@@ -308,13 +342,13 @@ def _loop(
             "ticks": tick,
             "halt_time_s": halted_s,
             "tracking_error": float(
-                np.mean((np.abs(pred_rows[:-1] - measured_rows[1:]) / spec.sm_std)[:, motor_dims])
+                np.mean((np.abs(pred_rows[:-1] - measured_rows[1:]) / spec.norm.sm_std)[:, motor_dims])
             )
             if tick > 1
             else float("nan"),
             "control_rate_hz": tick / wall if wall > 0 else 0.0,
             "final_phase": phase,
-            **{k: v for k, v in episode.settings.items() if k != "room"},
+            **{k: v for k, v in scene.items() if not isinstance(v, list)},
         }
     )
     rollout = Rollout(
@@ -328,6 +362,7 @@ def _loop(
         perturbations,
         outcome,
         list(spec.sm_channels),
+        scene,
     )
     if model_failed:
         error = CnmpError(failure + "; the arm was stopped")
@@ -346,7 +381,7 @@ class SensorFilter:
         self.spec = spec
         self.alpha = 1.0 - math.exp(-1.0 / (CONTROL_HZ * tau_s)) if tau_s > 0 else 1.0
         self.median_ticks = max(1, median_ticks)
-        self.offsets = np.cumsum([0] + [c.dim for c in spec.sm_channels])
+        self.offsets = offsets(spec.sm_channels)
         self.recent: dict[str, list[np.ndarray]] = {}
         self.state: dict[str, np.ndarray] = {}
 
@@ -365,30 +400,3 @@ class SensorFilter:
             previous = self.state.get(c.name)
             self.state[c.name] = value if previous is None else previous + self.alpha * (value - previous)
         return dict(self.state)
-
-
-def _apply(task, episode, pert: Perturbation, tick: int, push_until: int, push_force: np.ndarray):
-    """Inject one perturbation into the world; returns the push window (until tick, force)."""
-    world = task.world
-    if pert.kind == "mass":
-        target = world.held or episode.obj
-        world.set_mass(target, max(0.01, target.mass + pert.value[0]))
-    elif pert.kind == "push":
-        return tick + max(1, int(round(pert.duration_s * CONTROL_HZ))), np.array(pert.value)
-    elif pert.kind == "joint":
-        for j, offset, q in zip(world.arm, pert.value, world.joint_positions(), strict=True):
-            p.resetJointState(world.robot, j, float(q + offset), physicsClientId=world.client)
-    elif pert.kind == "obstacle":
-        if not episode.watch:
-            raise CnmpError(f"--perturb {pert}: task {task.name} has no obstacle to move")
-        body = episode.watch[0]
-        pos, orn = p.getBasePositionAndOrientation(body.id, physicsClientId=world.client)
-        p.resetBasePositionAndOrientation(
-            body.id,
-            [pos[0] + pert.value[0], pos[1] + pert.value[1], pos[2]],
-            orn,
-            physicsClientId=world.client,
-        )
-        if episode.image is not None:
-            episode.image = task.camera()
-    return push_until, push_force

@@ -30,13 +30,11 @@ import h5py
 import numpy as np
 
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.sim.leverup import THICKNESS, TILT
 
 FORMAT = "cnmp-lever-up"
 RADIUS = 0.2  # m, the circle the corners are picked on (before scaling)
-THICKNESS = 0.02  # m
 POINTS_PER_EDGE = 5
-TILT = 0.1  # rad of tilt at which the supports are read
-SUPPORT_Z = 0.004  # m: a corner this close to the ground supports the lever-up
 RINGS, WEDGES = 10, 20
 
 
@@ -69,65 +67,6 @@ def centroid(corners: np.ndarray) -> np.ndarray:
     cross = x * yn - xn * y
     area = cross.sum() / 2
     return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6 * area)
-
-
-class LeverUpWorld:
-    """A plane and one prism at a time, in a headless PyBullet client."""
-
-    def __init__(self) -> None:
-        from cnmp_cli.sim import pybullet as p
-
-        self.p = p
-        self.client = p.connect(p.DIRECT)
-        import pybullet_data
-
-        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
-        p.setTimeStep(1 / 240, physicsClientId=self.client)
-        p.loadURDF(os.path.join(pybullet_data.getDataPath(), "plane.urdf"), physicsClientId=self.client)
-        self.body: int | None = None
-
-    def set_shape(self, corners: np.ndarray) -> None:
-        """Replace the prism by one with these corners (K, 2), its centre of mass at the area centroid."""
-        p = self.p
-        if self.body is not None:
-            p.removeBody(self.body, physicsClientId=self.client)
-        local = corners - centroid(corners)
-        half = THICKNESS / 2
-        vertices = [[x, y, z] for z in (-half, half) for x, y in local]
-        shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices, physicsClientId=self.client)
-        self.body = p.createMultiBody(1.0, shape, basePosition=[0, 0, half], physicsClientId=self.client)
-        p.changeDynamics(self.body, -1, lateralFriction=1.0, physicsClientId=self.client)
-        self.local = local
-        self.offset = centroid(corners)
-
-    def lever_up(self, point: np.ndarray, max_s: float = 2.0) -> np.ndarray:
-        """Lift at ``point`` (2,) (shape coordinates) until the prism tilts by TILT; supports (K,) bool."""
-        p, c = self.p, self.client
-        p.resetBasePositionAndOrientation(self.body, [0, 0, THICKNESS / 2], [0, 0, 0, 1], physicsClientId=c)
-        p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
-        for _ in range(10):
-            p.stepSimulation(physicsClientId=c)
-        at = np.append(point - self.offset, 0.0)  # in the body frame, at mid-thickness
-        steps = int(max_s * 240)
-        for i in range(steps):
-            pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
-            rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-            if math.acos(min(1.0, rot[2, 2])) >= TILT:
-                break
-            force = 9.81 * 2.0 * (i + 1) / steps  # ramps to twice the weight
-            world_at = np.asarray(pos) + rot @ at
-            p.applyExternalForce(
-                self.body, -1, [0, 0, force], world_at.tolist(), p.WORLD_FRAME, physicsClientId=c
-            )
-            p.stepSimulation(physicsClientId=c)
-        pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
-        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        bottom = np.column_stack([self.local, np.full(len(self.local), -THICKNESS / 2)])
-        z = (bottom @ rot.T + np.asarray(pos))[:, 2]
-        return z < SUPPORT_Z
-
-    def close(self) -> None:
-        self.p.disconnect(self.client)
 
 
 # --- features --------------------------------------------------------------------------------------------
@@ -206,6 +145,8 @@ def record_lever_up(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
+    from cnmp_cli.sim.leverup import LeverUpWorld
+
     world = LeverUpWorld()
     t0 = time.perf_counter()
     try:
@@ -226,7 +167,7 @@ def record_lever_up(
                 rng = np.random.default_rng([seed, i])
                 corners = random_polygon(rng)
                 points, edges = force_points(rng, corners)
-                world.set_shape(corners)
+                world.set_shape(corners, centroid(corners))
                 labels = np.stack([world.lever_up(pt) for pt in points])
                 g = group.create_group(f"shape_{i}")
                 g["corners"], g["force_points"], g["force_edges"] = corners, points, edges

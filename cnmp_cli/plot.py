@@ -12,8 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cnmp_cli.data.format import Channel, Demo  # noqa: E402
-from cnmp_cli.data.tasks import Task  # noqa: E402
 from cnmp_cli.predict import Observation, Prediction  # noqa: E402
+from cnmp_cli.tasks import Task  # noqa: E402
 
 DEMO_STYLE = {"color": "0.6", "lw": 0.8, "alpha": 0.8}
 TRUTH_STYLE = {"color": "tab:blue", "lw": 1.2, "ls": "--"}
@@ -80,7 +80,7 @@ def plot_predictions(
         ax = flat[len(dims)]
         (xn, _, _), (yn, _, _) = dims
         if task is not None:
-            task.draw(ax, truth)
+            task.draw(ax, truth.scene if truth is not None else None)
         for d in demos:
             ax.plot(d.obs[xn][:, 0], d.obs[yn][:, 0], **DEMO_STYLE)
         if truth is not None:

@@ -31,6 +31,11 @@ class Observation:
     t: float
     values: dict[str, np.ndarray]
 
+    @classmethod
+    def start_of(cls, demo, channels: list[Channel]) -> Observation:
+        """A demo's first sample of ``channels``, at t = 0."""
+        return cls(0.0, {c.name: np.asarray(demo.obs[c.name][0], dtype=np.float64) for c in channels})
+
 
 @dataclass
 class Prediction:
@@ -192,19 +197,6 @@ def read_conditions(path: str | Path, channels: list[Channel]) -> list[Observati
     return out
 
 
-def find_run(run: str | Path) -> Path:
-    """The run folder ``run``, or the newest run under it (``runs/obstacle2d`` -> its latest run)."""
-    path = Path(run)
-    if (path / "model.json").exists():
-        return path
-    candidates = sorted(path.glob("**/model.json"), key=lambda p: p.stat().st_mtime) if path.is_dir() else []
-    if not candidates:
-        raise CnmpError(
-            f"{path}: no trained model here (model.json), expected a run folder made by cnmp train"
-        )
-    return candidates[-1].parent
-
-
 class Predictor:
     """A trained CNMP for conditioning and prediction, in the user's units."""
 
@@ -212,14 +204,19 @@ class Predictor:
         self.model = model.eval()
         self.spec = spec
         self.run_dir = run_dir
-        self._offsets = np.cumsum([0] + [c.dim for c in spec.sm_channels])
+        self._offsets = spec.offsets
         self.frozen = FrozenCNMP(self.model)
 
     @classmethod
     def load(cls, run: str | Path, device: str = "cpu") -> Predictor:
         """The best model of a run folder (or of the newest run under ``run``)."""
-        run_dir = find_run(run)
-        model, spec, _, _ = load_checkpoint(run_dir / "model", device=device)
+        from cnmp_cli.run import Run
+
+        return Run(run).best(device)
+
+    @classmethod
+    def from_checkpoint(cls, stem: Path, run_dir: Path | None = None, device: str = "cpu") -> Predictor:
+        model, spec, _, _ = load_checkpoint(stem, device=device)
         return cls(model, spec, run_dir)
 
     @property
@@ -229,14 +226,14 @@ class Predictor:
     def _normalize(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         """One observation -> y and mask (D,) in network units, y zero where unobserved."""
         D = self.spec.config.sm_dim
-        y = np.zeros(D, dtype=np.float32)
+        values = np.zeros(D, dtype=np.float32)
         mask = np.zeros(D, dtype=np.float32)
         for k, c in enumerate(self.spec.sm_channels):
             if c.name in obs.values:
                 sl = slice(self._offsets[k], self._offsets[k + 1])
-                y[sl] = (obs.values[c.name] - self.spec.sm_mean[sl]) / self.spec.sm_std[sl]
+                values[sl] = obs.values[c.name]
                 mask[sl] = 1.0
-        return y * mask, mask
+        return self.spec.norm.sm(values) * mask, mask
 
     def _check_inputs(self, params, image) -> None:
         spec = self.spec
@@ -260,7 +257,7 @@ class Predictor:
         spec = self.spec
         gamma = None
         if params is not None and spec.param_channels:
-            gamma = ((np.asarray(params) - spec.param_mean) / spec.param_std).astype(np.float32)
+            gamma = spec.norm.params(params)
         live = Conditioned(self, self.frozen.condition(self.frozen.context(gamma, image)))
         if conditions:
             y, mask = zip(*(self._normalize(obs) for obs in conditions), strict=True)
@@ -320,8 +317,7 @@ class Conditioned:
         finally:
             if handle is not None:
                 self.remove(handle)
-        mean = mu * spec.sm_std + spec.sm_mean
-        std = sigma * spec.sm_std
+        mean, std = spec.norm.sm_back(mu, sigma)
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std))):
             raise CnmpError("the model predicted NaN or Inf; the checkpoint may be corrupt")
         return Prediction(query, mean.astype(np.float64), std.astype(np.float64), list(spec.sm_channels))
@@ -335,6 +331,5 @@ __all__ = [
     "parse_condition",
     "parse_params",
     "read_conditions",
-    "find_run",
     "COND_GRAMMAR",
 ]

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from cnmp_cli.data.format import DemoWriter
-from cnmp_cli.data.tasks import get_task
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.tasks import LEVER_UP, get_task
 
 
 @dataclass
@@ -25,6 +25,7 @@ class RecordReport:
     successes: int
     seconds: float
     render: Path | None = None
+    unit: str = "demos"  # what was recorded (lever-up: shapes)
 
 
 def record(
@@ -38,6 +39,7 @@ def record(
     on_demo: Callable[[int, int], None] | None = None,
     commit_every_s: float = 1.0,
     render: str | os.PathLike | None = None,
+    n_shapes: int = 100,
 ) -> RecordReport:
     """Record ``n_demos`` training and ``n_valid`` validation demos of ``task_name`` into ``out``.
 
@@ -45,13 +47,20 @@ def record(
     where it stopped (same arguments, same file) and gives the file an uninterrupted run would.
     ``on_demo(done, total)`` is called after each demo; complete demos reach the disk at least every
     ``commit_every_s`` seconds (0: after every demo). ``render`` writes a GIF of the first demo recorded
-    now (simulated tasks).
+    now (simulated tasks). ``lever-up`` (thesis ch. 3) simulates ``n_shapes`` random prisms instead.
     """
+    if task_name == LEVER_UP:
+        from cnmp_cli.leverup import record_lever_up
+
+        path, seconds = record_lever_up(out, n_shapes, seed, on_demo)
+        return RecordReport(path, n_shapes, n_shapes, n_shapes, seconds, unit="shapes")
     if n_demos is not None and n_demos < 1:
         raise CnmpError(f"--n-demos {n_demos}: expected at least 1")
     if steps is not None and steps < 2:
         raise CnmpError(f"--steps {steps}: expected at least 2")
     task = get_task(task_name, **(task_args or {}))
+    if render is not None and not task.simulated:
+        raise CnmpError(f"--render {render}: task {task.name} is not simulated; --render draws ur10-* tasks")
     n_demos = task.default_n_demos if n_demos is None else n_demos
     n_valid = task.default_n_valid if n_valid is None else n_valid
     if steps is not None and task.default_steps is None:
@@ -72,24 +81,20 @@ def record(
         with DemoWriter(out, task.channels, settings, commit_every_s=commit_every_s) as writer:
             first = writer.count
             if render is not None and first < total:
-                task.start_render()
+                task.env.start_capture()
             for index in range(first, total):
                 split = "train" if index < n_demos else "valid"
                 rng = np.random.default_rng([seed, index])
-                writer.append(task.make_demo(index, n_demos, steps, rng, split), split)
+                demo = task.make_demo(index, split, rng, n_train=n_demos, steps=steps, seed=seed)
+                writer.append(demo, split)
                 if render is not None and index == first:
-                    rendered = task.save_render(Path(render))
+                    task.env.save_capture(render)
+                    rendered = Path(render)
                 if on_demo:
                     on_demo(index + 1, total)
     finally:
         task.close()
     recorded = total - first
-    attempts = getattr(task, "attempts", recorded)
-    return RecordReport(
-        Path(out),
-        recorded,
-        attempts,
-        getattr(task, "successes", recorded),
-        time.perf_counter() - start,
-        rendered,
-    )
+    attempts = task.attempts or recorded  # a synthetic generator never fails
+    successes = task.successes or recorded
+    return RecordReport(Path(out), recorded, attempts, successes, time.perf_counter() - start, rendered)

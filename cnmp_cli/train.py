@@ -22,12 +22,14 @@ import numpy as np
 import torch
 import yaml
 
-from cnmp_cli.batching import DemoTensors, normalization
+from cnmp_cli import run as run_folder
+from cnmp_cli.batching import DemoTensors
 from cnmp_cli.config import Config, TrainerConfig, merge_overrides
-from cnmp_cli.data.format import DemoSet, load_demos
+from cnmp_cli.data.format import DemoSet, load_demos, offsets
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
-from cnmp_cli.model.cnmp import CNMP, CNMPConfig, gaussian_nll
+from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig, gaussian_nll
+from cnmp_cli.model.normalizer import Normalizer
 
 METRICS = ["step", "loss", "val_mae", "elapsed_s"]
 
@@ -49,30 +51,23 @@ def build_spec(demos: DemoSet, cfg: Config) -> ModelSpec:
     params = demos.by_role("param")
     train_demos = demos.split("train") or demos.demos
     sm_channels = demos.sm_channels
-    m = cfg.model
     config = CNMPConfig(
+        **cfg.model.model_dump(),
         sm_dim=sum(c.dim for c in sm_channels),
         param_dim=sum(c.dim for c in params),
         image_shape=tuple(train_demos[0].obs[images[0].name].shape[1:]) if images else None,
-        hidden=m.hidden,
-        encoder_layers=m.encoder_layers,
-        query_layers=m.query_layers,
-        latent=m.latent,
-        sigma_min=m.sigma_min,
-        sigma_lw=m.sigma_lw,
-        conv_channels=list(m.conv_channels),
-        image_features=m.image_features,
     )
-    sm_mean, sm_std, p_mean, p_std = normalization(train_demos, sm_channels, config.param_dim)
+    norm = Normalizer.fit(
+        np.concatenate([d.sm(sm_channels) for d in train_demos]),
+        offsets(sm_channels),
+        np.stack([d.params for d in train_demos]) if params else None,
+    )
     return ModelSpec(
         config,
         sm_channels,
         params,
         images[0] if images else None,
-        sm_mean,
-        sm_std,
-        p_mean,
-        p_std,
+        norm,
         task=cfg.task.name,
         duration_s=float(np.mean([d.t[-1] - d.t[0] for d in train_demos])),
         sm_range=np.stack(
@@ -94,16 +89,18 @@ def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec) -> float:
     first = torch.zeros(J, dtype=torch.long, device=data.device)
     rows = torch.arange(J, device=data.device)
     mu, _ = model(
-        data.t[:, :1].unsqueeze(-1),
-        data.sm[:, :1],
-        torch.ones_like(data.sm[:, :1]),
-        ones,
-        data.t.unsqueeze(-1),
-        data.params,
-        data.image_at(rows, first),
+        Batch(
+            data.t[:, :1].unsqueeze(-1),
+            data.sm[:, :1],
+            torch.ones_like(data.sm[:, :1]),
+            ones,
+            data.t.unsqueeze(-1),
+            data.params,
+            data.image_at(rows, first),
+        )
     )
     valid = (torch.arange(L, device=data.device).unsqueeze(0) < data.lengths.unsqueeze(1)).unsqueeze(-1)
-    std = torch.as_tensor(spec.sm_std, device=data.device)
+    std = torch.as_tensor(spec.norm.sm_std, device=data.device)
     err = ((mu - data.sm).abs() * std * valid).sum() / (valid.sum() * mu.shape[-1])
     model.train(was_training)
     return float(err)
@@ -247,7 +244,7 @@ def _new_run_dir(cfg: Config) -> Path:
 
 def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path]:
     run_dir = Path(run)
-    saved = run_dir / "config.yaml"
+    saved = run_dir / run_folder.CONFIG
     if not saved.exists():
         raise CnmpError(f"trainer.resume={run}: no {saved}, expected a run folder made by cnmp train")
     raw = yaml.safe_load(saved.read_text())
@@ -308,13 +305,13 @@ def train(
         model = CNMP(spec.config).to(device)
         run_dir = _new_run_dir(cfg) if dist.main else None
         if dist.main:
-            (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
-            (run_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+            (run_dir / run_folder.CONFIG).write_text(yaml.safe_dump(raw, sort_keys=False))
+            (run_dir / run_folder.OVERRIDES).write_text(yaml.safe_dump(overrides))
         start, best, best_step, elapsed0 = 0, float("inf"), 0, 0.0
         optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
     else:
         run_dir = resume_dir
-        model, spec, info, state = load_checkpoint(run_dir / "last", device=str(device))
+        model, spec, info, state = load_checkpoint(run_dir / run_folder.LAST, device=str(device))
         model.train()
         optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
         optimizer.load_state_dict(state["optimizer"])
@@ -326,8 +323,8 @@ def train(
             info["elapsed_s"],
         )
         if dist.main:
-            (run_dir / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
-            _truncate_metrics(run_dir / "metrics.csv", start)
+            (run_dir / run_folder.CONFIG).write_text(yaml.safe_dump(raw, sort_keys=False))
+            _truncate_metrics(run_dir / run_folder.METRICS, start)
 
     train_data = DemoTensors(demos.split("train") or demos.demos, spec, device)
     valid_data = DemoTensors(demos.split("valid") or demos.split("train") or demos.demos, spec, device)
@@ -348,14 +345,14 @@ def train(
             "elapsed_s": elapsed0 + time.perf_counter() - t0,
         }
         save_checkpoint(
-            run_dir / "last",
+            run_dir / run_folder.LAST,
             model,
             spec,
             info,
             {"optimizer": optimizer.state_dict(), "generator": gen.get_state()},
         )
 
-    metrics = _MetricsLog(run_dir / "metrics.csv" if dist.main else None)
+    metrics = _MetricsLog(run_dir / run_folder.METRICS if dist.main else None)
     running, count, val = 0.0, 0, float("nan")
     try:
         with metrics, _StopRequest() as stop:
@@ -365,15 +362,7 @@ def train(
                 batch = train_data.sample(
                     gen, tr.batch_size, tr.n_max, tr.n_targets, tr.channel_subset_prob, tr.n_min
                 ).rows(share)
-                mu, sigma = net(
-                    batch.obs_t,
-                    batch.obs_y,
-                    batch.obs_dim_mask,
-                    batch.obs_mask,
-                    batch.query_t,
-                    batch.params,
-                    batch.image,
-                )
+                mu, sigma = net(batch)
                 loss = gaussian_nll(mu, sigma, batch.target_y, tr.beta_nll)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -395,7 +384,7 @@ def train(
                         best, best_step = val, step
                         if dist.main:
                             save_checkpoint(
-                                run_dir / "model",
+                                run_dir / run_folder.BEST,
                                 model,
                                 spec,
                                 {"step": step, "val_mae": val, "run_dir": str(run_dir)},

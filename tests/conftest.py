@@ -30,6 +30,7 @@ def trained_run(obstacle_file, tmp_path_factory):
         f"task.dataset={obstacle_file}",
         f"run_dir={tmp_path_factory.mktemp('runs')}",
         "trainer.steps=10000",
+        "trainer.beta_nll=1.0",  # plain NLL at this budget leaves some demos' starts 3-12 cm off (seeds 0-2)
         *SMALL_TRAINING,
     ]
     cfg, raw = compose_config(overrides)

@@ -106,18 +106,19 @@ def test_a_model_that_predicts_nan_stops_the_arm_and_keeps_the_rollout(tiny_pick
 
 
 def test_a_mass_perturbation_makes_the_held_object_heavier(tiny_pick_place_run):
-    from cnmp_cli.data.tasks import get_task
-    from cnmp_cli.execute import _apply
+    from cnmp_cli.tasks import get_task
 
     task = get_task("ur10-pick-place")
     try:
-        episode = task.start_episode(np.random.default_rng(0), np.array([2.0, 2.0]), {})
-        before = episode.obj.mass
-        _apply(task, episode, parse_perturbation("mass:+1.5@0.4"), 0, -1, np.zeros(3))
-        assert episode.obj.mass == pytest.approx(before + 1.5)
+        env = task.env
+        env.reset(task.episode_scene(np.random.default_rng(0), np.array([2.0, 2.0]), {}))
+        obj = env.layout.obj
+        before = obj.mass
+        env.perturb(parse_perturbation("mass:+1.5@0.4"))
+        assert obj.mass == pytest.approx(before + 1.5)
         from cnmp_cli.sim import pybullet as p
 
-        assert p.getDynamicsInfo(episode.obj.id, -1, physicsClientId=task.world.client)[0] == pytest.approx(
+        assert p.getDynamicsInfo(obj.id, -1, physicsClientId=env.world.client)[0] == pytest.approx(
             before + 1.5
         )
     finally:
@@ -182,7 +183,8 @@ def test_a_mass_increase_during_the_carry_sends_the_box_to_the_heavy_target(cont
         )
         hit = rollout.perturbations[0].applied_at_tick
         assert hit is not None and rollout.outcome["mass"] == mass
-        assert rollout.predicted_final[hit + 10 : hit + 25, 1].mean() < -0.1, (shape, spec)
+        # within 1-2 s of the change the estimate has committed to the heavy side (heavy targets: y = -0.4)
+        assert np.median(rollout.predicted_final[hit + 30 : hit + 60, 1]) < -0.3, (shape, spec)
         placed += rollout.outcome["success"]
     assert placed >= 2
 

@@ -10,7 +10,7 @@ import pytest
 
 from cnmp_cli import CnmpError
 from cnmp_cli.leverup import (
-    LeverUpWorld,
+    centroid,
     force_pose,
     load_lever_up,
     random_polygon,
@@ -18,6 +18,7 @@ from cnmp_cli.leverup import (
     shape_accuracy,
     shape_context,
 )
+from cnmp_cli.sim.leverup import LeverUpWorld
 
 from .conftest import run_cli
 
@@ -46,7 +47,7 @@ def test_a_square_levered_at_the_middle_of_an_edge_rests_on_the_opposite_edge():
     world = LeverUpWorld()
     try:
         square = np.array([[0.2, 0.2], [-0.2, 0.2], [-0.2, -0.2], [0.2, -0.2]])
-        world.set_shape(square)
+        world.set_shape(square, centroid(square))
         assert world.lever_up(np.array([0.0, 0.2])).tolist() == [False, False, True, True]
         assert world.lever_up(np.array([-0.2, 0.0])).tolist() == [True, False, False, True]
     finally:

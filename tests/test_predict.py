@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from cnmp_cli import CnmpError, Observation, Predictor, load_demos
-from cnmp_cli.data.tasks import Obstacle2D
 from cnmp_cli.predict import parse_condition, parse_params, read_conditions
+from cnmp_cli.tasks.synthetic import Obstacle2D
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@
 Layout (``format = "cnmp-demos"``)::
 
     /data                 attrs: total, format, format_version, channels (JSON), task (JSON), env_args (JSON)
-    /data/demo_<i>        attrs: num_samples
+    /data/demo_<i>        attrs: num_samples, scene (JSON: what the demo was drawn in, e.g. a room)
         t                 (N,) float64, seconds, strictly increasing
         obs/<channel>     (N, dim) float32; image channels (N, H, W[, C]) uint8
         params            (P,) float32, task parameters gamma (channels with role "param", in order)
@@ -67,12 +67,17 @@ class Channel:
         return Channel(name, dim, role, shape)  # type: ignore[arg-type]
 
 
+def offsets(channels: list[Channel]) -> np.ndarray:
+    """Where each channel starts in the concatenated SM vector: (n_channels + 1,), the last is the total."""
+    return np.cumsum([0] + [c.dim for c in channels])
+
+
 @dataclass
 class Demo:
     """One demonstration.
 
     ``t`` (N,) seconds; ``obs[name]`` (N, dim) float32 or (N, H, W[, C]) uint8; ``params`` (P,);
-    ``actions`` (N, A).
+    ``actions`` (N, A); ``scene`` the scene it was drawn in (JSON-able: a room, a setting, a container).
     """
 
     name: str
@@ -80,6 +85,7 @@ class Demo:
     obs: dict[str, np.ndarray]
     params: np.ndarray | None = None
     actions: np.ndarray | None = None
+    scene: dict = field(default_factory=dict)
 
     @property
     def num_samples(self) -> int:
@@ -113,6 +119,14 @@ class DemoSet:
         """Channels the CNMP predicts and can be conditioned on (motor and sensor)."""
         return self.by_role(*SM_ROLES)
 
+    def demo(self, name: str) -> Demo:
+        """The demo called ``name``."""
+        for d in self.demos:
+            if d.name == name:
+                return d
+        example = self.demos[0].name if self.demos else "none: the file holds no demos"
+        raise CnmpError(f"{self.path}: no demo {name!r}, expected e.g. {example}")
+
     def split(self, key: str) -> list[Demo]:
         """The demos of filter key ``key`` (all demos when the file has no such mask)."""
         if key not in self.masks:
@@ -133,7 +147,7 @@ def _json_attr(group: h5py.Group, key: str, path: Path, default):
     try:
         return json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
     except json.JSONDecodeError as exc:
-        raise CnmpError(f"{path}: /data attr {key!r} is not valid JSON ({exc.msg})") from exc
+        raise CnmpError(f"{path}: {group.name} attr {key!r} is not valid JSON ({exc.msg})") from exc
 
 
 def _infer_role(name: str, array: h5py.Dataset) -> Role:
@@ -219,7 +233,8 @@ def _read_demo(path: Path, name: str, group: h5py.Group, channels: list[Channel]
         actions = np.asarray(group["actions"][()], dtype=np.float32)
         if actions.shape[0] != n:
             raise CnmpError(f"{where}/actions: {actions.shape[0]} samples, expected {n} like t (ragged)")
-    return Demo(name, t, obs, params, actions)
+    scene = _json_attr(group, "scene", path, {})
+    return Demo(name, t, obs, params, actions, scene)
 
 
 def load_demos(path: str | os.PathLike) -> DemoSet:
@@ -364,6 +379,8 @@ class DemoWriter:
     def _write_demo(self, data: h5py.Group, demo: Demo) -> None:
         group = data.create_group(demo.name)
         group.attrs["num_samples"] = demo.num_samples
+        if demo.scene:
+            group.attrs["scene"] = json.dumps(demo.scene)
         group.create_dataset("t", data=np.asarray(demo.t, dtype=np.float64))
         obs = group.create_group("obs")
         for ch in self.channels:

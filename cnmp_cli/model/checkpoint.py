@@ -13,12 +13,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from pydantic import ValidationError
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from cnmp_cli.data.format import Channel
+from cnmp_cli.data.format import Channel, offsets
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.cnmp import CNMP, CNMPConfig
+from cnmp_cli.model.normalizer import Normalizer
 
 CHECKPOINT_FORMAT = "cnmp-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -28,20 +30,22 @@ CHECKPOINT_VERSION = 1
 class ModelSpec:
     """What a trained model needs besides its weights: architecture, channels, normalization.
 
-    ``sm_mean``/``sm_std`` (D,) and ``param_mean``/``param_std`` (P,) map user units to network units.
+    ``norm`` maps the user's units to the network's and back.
     """
 
     config: CNMPConfig
     sm_channels: list[Channel]
     param_channels: list[Channel]
     image_channel: Channel | None
-    sm_mean: np.ndarray
-    sm_std: np.ndarray
-    param_mean: np.ndarray
-    param_std: np.ndarray
+    norm: Normalizer
     task: str = ""
     duration_s: float = 1.0  # mean length of the training demos, to run a movement at its taught speed
     sm_range: np.ndarray | None = None  # (2, D) smallest and largest SM value seen in training
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """Where each SM channel starts in the SM vector, (n_channels + 1,)."""
+        return offsets(self.sm_channels)
 
     def to_json(self) -> dict:
         return {
@@ -49,9 +53,7 @@ class ModelSpec:
             "sm_channels": [c.to_json() for c in self.sm_channels],
             "param_channels": [c.to_json() for c in self.param_channels],
             "image_channel": self.image_channel.to_json() if self.image_channel else None,
-            "normalization": {
-                k: getattr(self, k).tolist() for k in ("sm_mean", "sm_std", "param_mean", "param_std")
-            },
+            "normalization": self.norm.to_json(),
             "task": self.task,
             "duration_s": self.duration_s,
             "sm_range": self.sm_range.tolist() if self.sm_range is not None else None,
@@ -60,7 +62,6 @@ class ModelSpec:
     @staticmethod
     def from_json(data: dict, where: str) -> ModelSpec:
         try:
-            norm = data["normalization"]
             return ModelSpec(
                 config=CNMPConfig.from_json(data["model"]),
                 sm_channels=[Channel.from_json(c, where) for c in data["sm_channels"]],
@@ -68,16 +69,17 @@ class ModelSpec:
                 image_channel=Channel.from_json(data["image_channel"], where)
                 if data["image_channel"]
                 else None,
-                **{
-                    k: np.asarray(norm[k], dtype=np.float32)
-                    for k in ("sm_mean", "sm_std", "param_mean", "param_std")
-                },
+                norm=Normalizer.from_json(data["normalization"]),
                 task=data.get("task", ""),
                 duration_s=float(data.get("duration_s", 1.0)),
                 sm_range=np.asarray(data["sm_range"], dtype=np.float32) if data.get("sm_range") else None,
             )
         except (KeyError, TypeError) as exc:
             raise CnmpError(f"{where}: not a cnmp model description (missing {exc})") from exc
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            key = ".".join(str(p) for p in err["loc"])
+            raise CnmpError(f"{where}: model.{key}={err.get('input')!r}: {err['msg']}") from exc
 
 
 def _atomic_write(path: Path, write) -> None:

@@ -2,43 +2,134 @@
 
 Shapes: B samples, n observation slots, m query times, D sensorimotor (SM) dims, P task parameters.
 Everything is in normalized units; ``cnmp_cli.predict.Predictor`` maps to and from the user's units.
+This file owns every fact about the layers: the frozen inference path reads them from ``frozen_layout``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 
-@dataclass
-class CNMPConfig:
-    """The architecture, stored with every checkpoint."""
+class ModelConfig(BaseModel):
+    """The architecture's hyperparameters: the ``model`` config group (defaults: the thesis's §7.1 CNMP,
+    encoder and query networks of 2 hidden layers, 128 wide), validated here and nowhere else."""
 
-    sm_dim: int
-    param_dim: int = 0
-    image_shape: tuple[int, ...] | None = None  # (H, W) or (H, W, C) of the one image channel
-    hidden: int = 128
-    encoder_layers: int = 2
-    query_layers: int = 2
-    latent: int = 128
-    sigma_min: float = 1e-3
-    sigma_lw: float | None = None  # None: the plain mean; else the width of locally weighted aggregation
-    conv_channels: list[int] = field(default_factory=lambda: [8, 16, 32, 64])
-    image_features: int = 32
+    model_config = ConfigDict(extra="forbid")
+
+    hidden: int = Field(128, ge=1, description="width of every hidden layer")
+    encoder_layers: int = Field(2, ge=1, description="hidden layers of the encoder E")
+    query_layers: int = Field(2, ge=1, description="hidden layers of the query network Q")
+    latent: int = Field(128, ge=1, description="size of the representation r")
+    sigma_min: float = Field(1e-3, gt=0, description="floor on the predicted sigma")
+    sigma_lw: float | None = Field(
+        None, gt=0, description="locally weighted aggregation width (§7.6); null: the plain mean"
+    )
+    conv_channels: list[int] = Field(
+        default_factory=lambda: [8, 16, 32, 64], min_length=1, description="conv layers for images (§7.2)"
+    )
+    image_features: int = Field(32, ge=1, description="image features after the conv layers")
+
+
+class CNMPConfig(ModelConfig):
+    """The architecture stored with every checkpoint: the hyperparameters and what the data decides."""
+
+    sm_dim: int = Field(ge=1, description="SM dims D the network predicts")
+    param_dim: int = Field(0, ge=0, description="task parameters P")
+    image_shape: tuple[int, ...] | None = Field(None, description="(H, W) or (H, W, C) of the image channel")
 
     def to_json(self) -> dict:
-        return asdict(self)
+        return self.model_dump(mode="json")
 
     @staticmethod
     def from_json(data: dict) -> CNMPConfig:
-        data = dict(data)
-        if data.get("image_shape") is not None:
-            data["image_shape"] = tuple(data["image_shape"])
-        return CNMPConfig(**data)
+        return CNMPConfig.model_validate(data)
+
+
+@dataclass
+class Batch:
+    """The network's input, in network units: B samples, n observation slots, m query times, D SM dims;
+    ``target_y`` only in training."""
+
+    obs_t: torch.Tensor  # (B, n, 1)
+    obs_y: torch.Tensor  # (B, n, D)
+    obs_dim_mask: torch.Tensor  # (B, n, D) 1 where the dim is observed
+    obs_mask: torch.Tensor  # (B, n) 1 for a valid slot
+    query_t: torch.Tensor  # (B, m, 1)
+    params: torch.Tensor | None = None  # (B, P)
+    image: torch.Tensor | None = None  # (B, H, W[, C]) uint8
+    target_y: torch.Tensor | None = None  # (B, m, D)
+
+    def rows(self, which: slice) -> Batch:
+        """The samples ``which`` of the batch (a process's share of the global batch)."""
+        if which == slice(0, self.obs_t.shape[0]):
+            return self
+        return Batch(*(None if v is None else v[which] for v in vars(self).values()))
+
+
+@dataclass(frozen=True)
+class Dense:
+    """One linear layer for the frozen path: ``weight`` (in, out) and ``bias`` (out,) float32, and whether
+    a ReLU follows it."""
+
+    weight: np.ndarray
+    bias: np.ndarray
+    relu: bool
+
+
+ENCODER_INPUT = ("t", "y * mask", "mask", "context")  # the encoder's input row, in this order
+
+
+@dataclass(frozen=True)
+class FrozenLayout:
+    """Every fact the compiled inference path needs about the network, as the network states it.
+
+    E: ``encoder`` over the row ENCODER_INPUT (1 + 2D + C) -> r_i (latent,); r = the mean of the r_i
+    (r = 0 without any); Q's first layer is split into its columns for t_q (``query_t`` (H,)), r
+    (``query_r`` (latent, H)) and the context (``query_context`` (C, H)) plus ``query_bias`` (H,), then a
+    ReLU, then ``query_rest`` -> (2D,) = [mu, pre-sigma]; sigma = ``sigma_min`` + softplus(pre-sigma).
+    """
+
+    encoder: list[Dense]
+    query_t: np.ndarray
+    query_r: np.ndarray
+    query_context: np.ndarray
+    query_bias: np.ndarray
+    query_rest: list[Dense]
+    sm_dim: int
+    latent: int
+    context_dim: int
+    sigma_min: float
+    encoder_input: tuple[str, ...] = ENCODER_INPUT
+
+
+def _dense(seq: nn.Sequential, where: str) -> list[Dense]:
+    """The Linear layers of ``seq`` with the ReLUs after them; anything else cannot be frozen."""
+    layers: list[list] = []
+    for module in seq:
+        if isinstance(module, nn.Linear):
+            layers.append([module, False])
+        elif isinstance(module, nn.ReLU) and layers and not layers[-1][1]:
+            layers[-1][1] = True
+        else:
+            raise ValueError(
+                f"{where}: the frozen inference path runs Linear layers with ReLU between them, "
+                f"not {type(module).__name__}"
+            )
+    return [
+        Dense(
+            m.weight.detach().cpu().numpy().T.astype(np.float32).copy(),
+            m.bias.detach().cpu().numpy().astype(np.float32).copy(),
+            relu,
+        )
+        for m, relu in layers
+    ]
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -143,26 +234,37 @@ class CNMP(nn.Module):
         mu, raw_sigma = out.chunk(2, dim=-1)
         return mu, self.config.sigma_min + F.softplus(raw_sigma)
 
-    def forward(
-        self,
-        obs_t,
-        obs_y,
-        obs_dim_mask,
-        obs_mask,
-        query_t,
-        params=None,
-        image=None,
-        sigma_lw: float | None = None,
-    ):
-        """Predict mu, sigma (B, m, D) at query_t (B, m, 1) from the observations (see ``encode``).
+    def forward(self, batch: Batch, sigma_lw: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predict mu, sigma (B, m, D) at ``batch.query_t`` from its observations (see ``encode``).
 
         ``sigma_lw`` overrides the configured aggregation width for this call (query-time change, §7.6).
         """
-        context = self.context(obs_t.shape[0], params, image)
-        r_i = self.encode(obs_t, obs_y, obs_dim_mask, context)
+        context = self.context(batch.obs_t.shape[0], batch.params, batch.image)
+        r_i = self.encode(batch.obs_t, batch.obs_y, batch.obs_dim_mask, context)
         width = self.config.sigma_lw if sigma_lw is None else sigma_lw
-        r = self.aggregate(r_i, obs_t, obs_mask, query_t, width)
-        return self.decode(query_t, r, context)
+        r = self.aggregate(r_i, batch.obs_t, batch.obs_mask, batch.query_t, width)
+        return self.decode(batch.query_t, r, context)
+
+    def frozen_layout(self) -> FrozenLayout:
+        """The network as the compiled inference path runs it; a ValueError for a layer it cannot run."""
+        c = self.config
+        encoder = _dense(self.encoder, "encoder")
+        first, *rest = _dense(self.query, "query network")
+        if not first.relu:
+            raise ValueError("query network: the frozen path needs a ReLU after the first layer")
+        w = first.weight  # (1 + latent + C, H): the columns of [t_q, r, context]
+        return FrozenLayout(
+            encoder=encoder,
+            query_t=w[0].copy(),
+            query_r=w[1 : 1 + c.latent].copy(),
+            query_context=w[1 + c.latent :].copy(),
+            query_bias=first.bias,
+            query_rest=rest,
+            sm_dim=c.sm_dim,
+            latent=c.latent,
+            context_dim=self.context_dim,
+            sigma_min=c.sigma_min,
+        )
 
 
 def gaussian_nll(

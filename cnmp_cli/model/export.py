@@ -16,8 +16,8 @@ from pathlib import Path
 import torch
 
 from cnmp_cli.errors import CnmpError
-from cnmp_cli.model.cnmp import CNMP
-from cnmp_cli.predict import Predictor
+from cnmp_cli.model.checkpoint import ModelSpec
+from cnmp_cli.model.cnmp import CNMP, Batch
 
 
 class _Forward(torch.nn.Module):
@@ -28,7 +28,7 @@ class _Forward(torch.nn.Module):
         self.model = model
 
     def forward(self, obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params=None, image=None):
-        return self.model(obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params, image)
+        return self.model(Batch(obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params, image))
 
 
 def example_inputs(model: CNMP, batch: int = 1, n: int = 3, m: int = 5) -> tuple[torch.Tensor, ...]:
@@ -52,15 +52,14 @@ def input_names(model: CNMP) -> list[str]:
     return names + ["image"] if model.config.image_shape else names
 
 
-def export_program(run: str | Path, out: str | Path) -> Path:
-    """Export the best model of ``run`` to ``out`` (.pt2 or .onnx) and write ``out`` with suffix .json
-    beside it."""
+def export_program(model: CNMP, spec: ModelSpec, out: str | Path) -> Path:
+    """Export ``model`` to ``out`` (.pt2 or .onnx) and write ``out`` with suffix .json beside it (the
+    inputs, the channels and the normalization ``spec`` holds)."""
     import warnings
 
     from torch.export import Dim, export, save
 
-    predictor = Predictor.load(run)
-    model = predictor.model.eval()
+    model = model.eval()
     out = Path(out)
     if out.suffix not in (".pt2", ".onnx"):
         raise CnmpError(f"--out {out}: expected a .pt2 (torch.export) or .onnx file")
@@ -90,14 +89,10 @@ def export_program(run: str | Path, out: str | Path) -> Path:
             )
         else:
             save(export(_Forward(model), inputs, dynamic_shapes=tuple(shapes)), str(out))
-    spec = predictor.spec
     meta = {
         "inputs": [name for name, x in zip(input_names(model), inputs, strict=True) if x is not None],
         "sm_channels": [c.to_json() for c in spec.sm_channels],
-        "sm_mean": spec.sm_mean.tolist(),
-        "sm_std": spec.sm_std.tolist(),
-        "param_mean": spec.param_mean.tolist(),
-        "param_std": spec.param_std.tolist(),
+        **spec.norm.to_json(),
         "config": model.config.to_json(),
     }
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1))

@@ -30,15 +30,6 @@ HINGE_MIN_QUERIES = 8  # from this many query times on, building the hinge table
 NO_EXTRA = np.zeros(0, dtype=np.float32)
 
 
-def _layers(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(W^T (in, out), b (out,)) float32 of each Linear in ``seq``."""
-    return [
-        (m.weight.detach().cpu().numpy().T.astype(np.float32).copy(), m.bias.detach().cpu().numpy().copy())
-        for m in seq
-        if isinstance(m, torch.nn.Linear)
-    ]
-
-
 def softplus(x: np.ndarray) -> np.ndarray:
     """log(1 + exp(x)) without overflow, in x's dtype (softplus(x) >= x, equal to it beyond 30)."""
     out = np.minimum(x, 30.0, dtype=x.dtype)
@@ -52,26 +43,29 @@ class FrozenCNMP:
 
     def __init__(self, model: CNMP) -> None:
         self.model = model.eval()  # kept for the image encoder (run once per image)
+        layout = model.frozen_layout()
+        if layout.encoder_input != kernels.ENCODER_INPUT:
+            raise ValueError(
+                f"the encoder takes {layout.encoder_input}, the kernels build {kernels.ENCODER_INPUT}"
+            )
         self.config = model.config
-        self.sm_dim = model.config.sm_dim
-        self.context_dim = model.context_dim
-        query = _layers(model.query)
-        first_w, self.query_bias = query[0]  # (1 + latent + C, hidden), (hidden,)
-        latent = model.config.latent
-        self.query_w_t = first_w[0].copy()  # (hidden,)
-        self.query_w_r = first_w[1 : 1 + latent].copy()  # (latent, hidden)
-        self.query_w_c = first_w[1 + latent :].copy()  # (C, hidden)
-        self.sigma_min = np.float32(model.config.sigma_min)
+        self.sm_dim = layout.sm_dim
+        self.context_dim = layout.context_dim
+        self.query_bias = layout.query_bias  # (hidden,)
+        self.query_w_t = layout.query_t  # (hidden,)
+        self.query_w_r = layout.query_r  # (latent, hidden)
+        self.query_w_c = layout.query_context  # (C, hidden)
+        self.sigma_min = np.float32(layout.sigma_min)
         # one buffer for the kernels: encoder layers, w_t, W_r, the query layers after the first
         parts: list[np.ndarray] = []
-        self.encoder_table, size = kernels.pack(_layers(model.encoder), False, parts, 0)
+        self.encoder_table, size = kernels.pack(layout.encoder, parts, 0)
         self.w_t_offset = size
         parts.append(self.query_w_t)
         size += self.query_w_t.size
         self.w_r_meta = np.array([size, *self.query_w_r.shape], dtype=np.int64)
         parts.append(self.query_w_r.ravel())
         size += self.query_w_r.size
-        self.query_table, size = kernels.pack(query[1:], False, parts, size)
+        self.query_table, size = kernels.pack(layout.query_rest, parts, size)
         self.blob = np.concatenate(parts, dtype=np.float32)
 
     def context(self, params: np.ndarray | None, image: np.ndarray | None) -> np.ndarray:

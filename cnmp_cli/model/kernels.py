@@ -14,17 +14,18 @@ import numba as nb
 import numpy as np
 
 LAYER_FIELDS = 5  # weight offset, bias offset, n_in, n_out, relu
+ENCODER_INPUT = ("t", "y * mask", "mask", "context")  # the row encode_rows builds: must be the model's
 # fast-math without assuming finite values: a NaN from a corrupt checkpoint must reach the output
 FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
-def pack(layers: list[tuple[np.ndarray, np.ndarray]], relu_last: bool, blob: list[np.ndarray], size: int):
-    """Append ``layers`` ((W (in, out), b (out,)) each) to ``blob``; returns their table (L, 5) and the new
-    size. ReLU after every layer but the last (and after the last too with ``relu_last``)."""
+def pack(layers, blob: list[np.ndarray], size: int):
+    """Append ``layers`` (``cnmp.Dense``: weight (in, out), bias (out,), relu) to ``blob``; returns their
+    table (L, 5) and the new size."""
     rows = []
-    for k, (w, b) in enumerate(layers):
-        relu = 1 if (k < len(layers) - 1 or relu_last) else 0
-        rows.append((size, size + w.size, w.shape[0], w.shape[1], relu))
+    for layer in layers:
+        w, b = layer.weight, layer.bias
+        rows.append((size, size + w.size, w.shape[0], w.shape[1], int(layer.relu)))
         blob += [np.ascontiguousarray(w, dtype=np.float32).ravel(), np.asarray(b, dtype=np.float32)]
         size += w.size + b.size
     return np.array(rows, dtype=np.int64).reshape(-1, LAYER_FIELDS), size
@@ -65,7 +66,7 @@ def split_output(out, sm_dim):
 @nb.njit(cache=True, fastmath=FAST)
 def encode_rows(blob, layers, t, y, mask, context):
     """Observations t (n,), y and mask (n, D), context (1, C) shared or (n, C) per row -> r_i (n, latent);
-    the encoder's input row is [t, y * mask, mask, context]."""
+    the encoder's input row is ``ENCODER_INPUT``."""
     n, dims = t.shape[0], y.shape[1]
     x = np.empty((n, 1 + 2 * dims + context.shape[1]), dtype=np.float32)
     for i in range(n):

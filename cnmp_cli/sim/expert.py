@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cnmp_cli.data.tasks import min_jerk
 from cnmp_cli.sim.world import ARM_SPEED_LIMITS, PHYSICS_HZ, World
+from cnmp_cli.tasks.geometry import min_jerk
 
 CONTROL_HZ = 30
 SUBSTEPS = PHYSICS_HZ // CONTROL_HZ
@@ -17,38 +17,28 @@ SUBSTEPS = PHYSICS_HZ // CONTROL_HZ
 
 @dataclass
 class Recording:
-    """What the sensors measured at each control tick, and what was commanded."""
+    """What the sensors measured at each control tick (``read``: channel name -> (dim,), the task's
+    channel table), what was commanded, and whether a watched body was touched."""
 
+    read: Callable[[], dict[str, np.ndarray]]
     t: list[float] = field(default_factory=list)
-    joints: list[np.ndarray] = field(default_factory=list)  # (6,) rad
-    fingers: list[np.ndarray] = field(default_factory=list)  # (2,) m, as measured
-    gripper: list[np.ndarray] = field(default_factory=list)  # (1,) commanded closure, 0 open .. 1 closed
-    wrench: list[np.ndarray] = field(default_factory=list)  # (6,) N, N m
-    tcp: list[np.ndarray] = field(default_factory=list)  # (3,) m
+    samples: list[dict[str, np.ndarray]] = field(default_factory=list)
     actions: list[np.ndarray] = field(default_factory=list)  # (7,) commanded joints + finger target
     watch: list[int] = field(default_factory=list)  # bodies that the robot or its load must not touch
-    contacts: dict[int, bool] = field(default_factory=dict)  # watched body -> touched at some tick
+    touched: bool = False
     hooks: list[Callable[[World, int], None]] = field(default_factory=list)  # called at every tick
 
     def sample(self, world: World) -> None:
-        for body in self.watch:
-            if world.hand_touches(body):
-                self.contacts[body] = True
+        self.touched = self.touched or any(world.hand_touches(body) for body in self.watch)
         for hook in self.hooks:
             hook(world, len(self.t))
         self.t.append(len(self.t) / CONTROL_HZ)
-        self.joints.append(world.joint_positions())
-        self.fingers.append(world.finger_positions())
-        self.gripper.append(np.array([world.gripper_closure()]))
-        self.wrench.append(world.wrench())
-        self.tcp.append(world.tcp_pose()[0])
+        self.samples.append(self.read())
         self.actions.append(np.append(world.q_command, world.finger_command))
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {
-            k: np.asarray(getattr(self, k))
-            for k in ("t", "joints", "fingers", "gripper", "wrench", "tcp", "actions")
-        }
+    def channel(self, name: str) -> np.ndarray:
+        """One channel over the ticks, (N, dim)."""
+        return np.asarray([s[name] for s in self.samples])
 
 
 def segment_duration(

@@ -239,6 +239,12 @@ class World:
         p.changeDynamics(body.id, -1, mass=mass, physicsClientId=self.client)
         body.mass = mass
 
+    def move_body(self, body: Body, shift) -> None:
+        """Teleport ``body`` by ``shift`` (2,) m on the table, keeping its height and orientation."""
+        pos, orn = p.getBasePositionAndOrientation(body.id, physicsClientId=self.client)
+        moved = [pos[0] + float(shift[0]), pos[1] + float(shift[1]), pos[2]]
+        p.resetBasePositionAndOrientation(body.id, moved, orn, physicsClientId=self.client)
+
     def pose(self, body: Body) -> tuple[np.ndarray, np.ndarray]:
         pos, orn = p.getBasePositionAndOrientation(body.id, physicsClientId=self.client)
         return np.array(pos), np.array(orn)
@@ -269,6 +275,22 @@ class World:
         self.q_command = np.array(q, dtype=float)
         self.finger_command = fingers
         self._apply_commands()
+
+    def knock_joints(self, offsets) -> None:
+        """Displace the arm's joints by ``offsets`` (6,) rad at once (a knock; the setpoint stays)."""
+        for j, offset, q in zip(self.arm, offsets, self.joint_positions(), strict=True):
+            p.resetJointState(self.robot, j, float(q + offset), physicsClientId=self.client)
+
+    def push_hand(self, force) -> None:
+        """Apply ``force`` (3,) N, in the world frame, at the TCP for the next physics step."""
+        p.applyExternalForce(
+            self.robot,
+            self.tcp_link,
+            [float(f) for f in force],
+            self.tcp_pose()[0].tolist(),
+            p.WORLD_FRAME,
+            physicsClientId=self.client,
+        )
 
     def joint_positions(self) -> np.ndarray:
         """Measured arm joint angles (6,)."""

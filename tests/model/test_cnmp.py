@@ -8,6 +8,12 @@ import pytest
 import torch
 
 from cnmp_cli import CNMP, CNMPConfig
+from cnmp_cli.model.cnmp import Batch
+
+
+def run(net: CNMP, sigma_lw: float | None = None, **tensors):
+    """The network on a batch given as keyword tensors."""
+    return net(Batch(**tensors), sigma_lw)
 
 
 def model(**kw) -> CNMP:
@@ -30,13 +36,13 @@ def inputs(n=4, m=7, B=2):
 def test_padded_observation_slots_leave_the_representation_unchanged():
     net = model()
     x = inputs(n=3)
-    mu, sigma = net(**x)
+    mu, sigma = run(net, **x)
     padded = dict(x)
     padded["obs_t"] = torch.cat([x["obs_t"], torch.rand(2, 4, 1) * 9], dim=1)
     padded["obs_y"] = torch.cat([x["obs_y"], torch.randn(2, 4, 3) * 50], dim=1)
     padded["obs_dim_mask"] = torch.ones(2, 7, 3)
     padded["obs_mask"] = torch.cat([torch.ones(2, 3), torch.zeros(2, 4)], dim=1)
-    mu_p, sigma_p = net(**padded)
+    mu_p, sigma_p = run(net, **padded)
     torch.testing.assert_close(mu_p, mu, rtol=0, atol=1e-6)
     torch.testing.assert_close(sigma_p, sigma, rtol=0, atol=1e-6)
 
@@ -45,7 +51,7 @@ def test_samples_with_different_numbers_of_observations_batch_like_alone():
     net = model()
     x = inputs(n=4)
     x["obs_mask"] = torch.tensor([[1.0, 1, 0, 0], [1, 1, 1, 1]])
-    mu, _ = net(**x)
+    mu, _ = run(net, **x)
     alone = {k: v[:1] for k, v in x.items()}
     alone = {
         **alone,
@@ -54,7 +60,7 @@ def test_samples_with_different_numbers_of_observations_batch_like_alone():
         "obs_dim_mask": alone["obs_dim_mask"][:, :2],
         "obs_mask": alone["obs_mask"][:, :2],
     }
-    mu_alone, _ = net(**alone)
+    mu_alone, _ = run(net, **alone)
     torch.testing.assert_close(mu[:1], mu_alone, rtol=0, atol=1e-6)
 
 
@@ -62,21 +68,21 @@ def test_conditioning_on_a_subset_of_dims_ignores_the_values_of_the_others():
     net = model()
     x = inputs()
     x["obs_dim_mask"] = torch.tensor([1.0, 0.0, 0.0]).expand(2, 4, 3).clone()
-    mu, _ = net(**x)
+    mu, _ = run(net, **x)
     changed = dict(x, obs_y=x["obs_y"].clone())
     changed["obs_y"][..., 1:] += 100.0
-    mu_changed, _ = net(**changed)
+    mu_changed, _ = run(net, **changed)
     torch.testing.assert_close(mu_changed, mu, rtol=0, atol=1e-6)
     changed["obs_y"][..., 0] += 1.0  # the observed dim does matter
-    assert (net(**changed)[0] - mu).abs().max() > 1e-3
+    assert (run(net, **changed)[0] - mu).abs().max() > 1e-3
 
 
 def test_locally_weighted_aggregation_tends_to_the_plain_mean_as_sigma_lw_grows():
     net = model()
     x = inputs()
     with torch.no_grad():
-        mean_mu, _ = net(**x, sigma_lw=math.inf)
-        gaps = [float((net(**x, sigma_lw=s)[0] - mean_mu).abs().max()) for s in (0.05, 0.5, 5.0, 500.0)]
+        mean_mu, _ = run(net, **x, sigma_lw=math.inf)
+        gaps = [float((run(net, **x, sigma_lw=s)[0] - mean_mu).abs().max()) for s in (0.05, 0.5, 5.0, 500.0)]
     assert gaps[0] > 1e-3
     assert all(a >= b for a, b in zip(gaps, gaps[1:], strict=False))
     assert gaps[-1] < 1e-5
@@ -87,16 +93,16 @@ def test_locally_weighted_aggregation_follows_the_nearest_observation_for_a_smal
     x = inputs(n=2, m=1, B=1)
     x["obs_t"] = torch.tensor([[[0.0], [1.0]]])
     x["query_t"] = torch.tensor([[[0.05]]])
-    near_first, _ = net(**x, sigma_lw=0.01)
+    near_first, _ = run(net, **x, sigma_lw=0.01)
     only_first = dict(x, obs_mask=torch.tensor([[1.0, 0.0]]))
-    torch.testing.assert_close(near_first, net(**only_first, sigma_lw=0.01)[0], rtol=0, atol=1e-5)
+    torch.testing.assert_close(near_first, run(net, **only_first, sigma_lw=0.01)[0], rtol=0, atol=1e-5)
 
 
 def test_sigma_never_falls_below_its_floor():
     net = model(sigma_min=0.05)
     with torch.no_grad():
         net.query[-1].bias[3:] = -1e4
-    _, sigma = net(**inputs())
+    _, sigma = run(net, **inputs())
     assert torch.all(sigma >= 0.05)
     assert torch.all(torch.isfinite(sigma))
 
@@ -120,7 +126,7 @@ def test_image_features_join_encoder_and_query():
     blank = torch.zeros(1, 32, 32, dtype=torch.uint8)
     wall = blank.clone()
     wall[:, :16, 10:14] = 255
-    assert (net(**x, image=blank)[0] - net(**x, image=wall)[0]).abs().max() > 1e-4
+    assert (run(net, **x, image=blank)[0] - run(net, **x, image=wall)[0]).abs().max() > 1e-4
 
 
 def test_too_small_an_image_for_the_pooling_layers_is_refused():
@@ -133,12 +139,12 @@ def test_a_sample_without_observations_predicts_from_its_context_alone():
     x = inputs()
     x["obs_mask"] = torch.zeros(2, 4)
     with torch.no_grad():
-        mu, sigma = net(**x)
+        mu, sigma = run(net, **x)
         changed = dict(x, obs_y=x["obs_y"] + 10.0)
         assert torch.isfinite(mu).all() and torch.isfinite(sigma).all()
-        torch.testing.assert_close(net(**changed)[0], mu)  # the masked slots do not matter
+        torch.testing.assert_close(run(net, **changed)[0], mu)  # the masked slots do not matter
         other_params = dict(x, params=x["params"] + 1.0)
-        assert (net(**other_params)[0] - mu).abs().max() > 1e-4  # gamma does
+        assert (run(net, **other_params)[0] - mu).abs().max() > 1e-4  # gamma does
 
 
 def test_beta_nll_with_beta_one_gives_mu_the_gradient_of_squared_error_whatever_sigma():

@@ -6,10 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from cnmp_cli.model.cnmp import CNMP, CNMPConfig
+from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig
 from cnmp_cli.model.frozen import FrozenCNMP
-
-from .conftest import run_cli
 
 
 def _random_case(config: CNMPConfig, n: int, m: int, seed: int = 0):
@@ -41,7 +39,7 @@ def test_the_frozen_model_matches_the_training_model_within_1e_5(config, m):
     model = CNMP(config).eval()
     obs_t, obs_y, dims, query_t, params, image = _random_case(config, n=5, m=m)
     with torch.no_grad():
-        mu, sigma = model(obs_t, obs_y, dims, torch.ones(1, 5), query_t, params, image)
+        mu, sigma = model(Batch(obs_t, obs_y, dims, torch.ones(1, 5), query_t, params, image))
     frozen = FrozenCNMP(model)
     cond = frozen.condition(
         frozen.context(
@@ -81,7 +79,7 @@ def test_adding_removing_and_a_transient_observation_equal_conditioning_from_scr
     for h in (handles[0], handles[2], handles[3]):
         live.remove(h)
     with torch.no_grad():  # no observation at all: r = 0, as in the training model
-        mu, _ = model(obs_t[:, :1], obs_y[:, :1], dims[:, :1], torch.zeros(1, 1), query_t)
+        mu, _ = model(Batch(obs_t[:, :1], obs_y[:, :1], dims[:, :1], torch.zeros(1, 1), query_t))
     np.testing.assert_allclose(live.predict(q)[0], mu[0].numpy(), atol=1e-5)
 
 
@@ -101,47 +99,6 @@ def test_batched_prediction_equals_one_trajectory_at_a_time():
         np.testing.assert_allclose(sigma[b], one_sigma, atol=1e-5)
 
 
-def test_an_exported_program_computes_what_the_model_computes_at_other_sizes(trained_run, tmp_path):
-    import json
-
-    from cnmp_cli.model.export import example_inputs, export_program
-    from cnmp_cli.predict import Predictor
-
-    out = export_program(trained_run.run_dir, tmp_path / "model.pt2")
-    loaded = torch.export.load(str(out)).module()
-    model = Predictor.load(trained_run.run_dir).model
-    inputs = example_inputs(model, batch=2, n=4, m=30)
-    with torch.no_grad():
-        mu, sigma = model(*inputs)
-        ts_mu, ts_sigma = loaded(*inputs)
-    assert torch.allclose(mu, ts_mu, atol=1e-5) and torch.allclose(sigma, ts_sigma, atol=1e-5)
-    meta = json.loads(out.with_suffix(".json").read_text())
-    assert [c["name"] for c in meta["sm_channels"]] == ["x", "y"] and len(meta["sm_std"]) == 2
-
-
-def test_an_onnx_export_runs_in_onnxruntime_with_the_models_outputs(trained_run, tmp_path):
-    import onnxruntime
-
-    from cnmp_cli.model.export import example_inputs, export_program, input_names
-    from cnmp_cli.predict import Predictor
-
-    out = export_program(trained_run.run_dir, tmp_path / "model.onnx")
-    session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
-    model = Predictor.load(trained_run.run_dir).model
-    inputs = example_inputs(model, batch=3, n=4, m=40)  # other sizes than at export
-    feed = {name: x.numpy() for name, x in zip(input_names(model), inputs, strict=True) if x is not None}
-    mu, sigma = session.run(["mu", "sigma"], feed)
-    with torch.no_grad():
-        want_mu, want_sigma = model(*inputs)
-    np.testing.assert_allclose(mu, want_mu.numpy(), atol=1e-5)
-    np.testing.assert_allclose(sigma, want_sigma.numpy(), atol=1e-5)
-
-
-def test_an_export_to_an_unknown_format_is_one_clear_error(trained_run, tmp_path):
-    proc = run_cli("export", str(trained_run.run_dir), "--out", str(tmp_path / "model.tflite"))
-    assert proc.returncode == 2 and "expected a .pt2 (torch.export) or .onnx file" in proc.stderr
-
-
 def test_query_times_outside_zero_one_and_a_cached_table_stay_exact():
     """The hinge table covers [0, 1] (and any wider query range); queries beyond it rebuild it."""
     torch.manual_seed(4)
@@ -153,7 +110,9 @@ def test_query_times_outside_zero_one_and_a_cached_table_stay_exact():
     for q in (np.linspace(0, 1, 50), np.linspace(-0.5, 1.5, 300), np.linspace(0.2, 0.3, 20)):
         with torch.no_grad():
             mu, sigma = model(
-                obs_t, obs_y, dims, torch.ones(1, 3), torch.tensor(q, dtype=torch.float32)[None, :, None]
+                Batch(
+                    obs_t, obs_y, dims, torch.ones(1, 3), torch.tensor(q, dtype=torch.float32)[None, :, None]
+                )
             )
         f_mu, f_sigma = cond.predict(q)
         assert np.abs(f_mu - mu[0].numpy()).max() < 1e-5
@@ -183,3 +142,13 @@ def test_no_query_times_give_empty_predictions_also_after_the_table_is_cached():
         mu, sigma = cond.predict(np.zeros(0))
         assert mu.shape == sigma.shape == (0, 2)
         assert cond.predict(np.linspace(0, 1, 50))[0].shape == (50, 2)
+
+
+@pytest.mark.parametrize("swap", ["gelu", "layernorm"])
+def test_a_layer_the_kernels_cannot_run_is_refused_not_skipped(swap):
+    model = CNMP(CNMPConfig(sm_dim=2)).eval()
+    seq = model.query if swap == "gelu" else model.encoder
+    index = 1  # the ReLU after the first layer
+    seq[index] = torch.nn.GELU() if swap == "gelu" else torch.nn.LayerNorm(model.config.hidden)
+    with pytest.raises(ValueError, match="Linear layers with ReLU between them, not"):
+        FrozenCNMP(model)

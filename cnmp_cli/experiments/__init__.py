@@ -1,0 +1,94 @@
+"""``cnmp reproduce``: the thesis's experiments (§7.1-§7.6 and chapter 3), each against its baselines, one
+file each.
+
+Every experiment records its data, trains, evaluates and writes ``OUT/<experiment>/report.md`` with its
+PNG figures and ``results.json``; ``OUT/README.md`` holds the table across experiments (this tool's
+number, the thesis's, the baselines'). ``quick`` runs each with small settings (a few minutes in all);
+the default settings are the thesis's (and the task configs'), and each report states its run time.
+``run`` evaluates an existing run folder instead of training the experiment's model.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from cnmp_cli.errors import CnmpError
+from cnmp_cli.experiments import (  # noqa: F401  (each module registers its experiment, in this order)
+    containers,
+    lever_up,
+    obstacle2d,
+    pick_place,
+    rooms,
+    tanh_blend,
+    visual,
+)
+from cnmp_cli.experiments.report import EXPERIMENTS, Context
+
+ORDER = ["obstacle2d", "rooms", "ur10-visual", "ur10-pick-place", "ur10-containers", "tanh-blend", "lever-up"]
+EXPERIMENTS.update({name: EXPERIMENTS.pop(name) for name in ORDER})  # the thesis's order
+
+
+def reproduce(
+    names: list[str],
+    out: str | Path = "reports",
+    quick: bool = False,
+    seed: int = 0,
+    log=print,
+    run: str | Path | None = None,
+) -> Path:
+    """Run the experiments ``names`` (``["all"]``: every one) and write their reports and the summary;
+    ``run``: evaluate that run folder instead of training (one experiment, of the run's task)."""
+    names = list(EXPERIMENTS) if names in (["all"], []) else names
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown:
+        raise CnmpError(f"unknown experiment {unknown[0]!r}, expected all or one of {', '.join(EXPERIMENTS)}")
+    if run is not None and len(names) != 1:
+        raise CnmpError(f"--run {run}: evaluates one experiment's model, expected one experiment name")
+    out = Path(out)
+    summary_path = out / "summary.json"
+    try:  # the experiments reproduced into ``out`` before, kept in the summary
+        done = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    except json.JSONDecodeError as exc:
+        raise CnmpError(
+            f"{summary_path}: not a summary written by cnmp reproduce ({exc}); delete it"
+        ) from exc
+    for name in names:
+        exp = EXPERIMENTS[name]
+        ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
+        log(f"{exp.section} {name}: {exp.title}")
+        t0 = time.perf_counter()
+        exp.run(ctx)
+        seconds = time.perf_counter() - t0
+        if not ctx.own_report:
+            ctx.write(seconds)
+        done[name] = {"section": exp.section, "rows": ctx.summary, "seconds": seconds, "quick": quick}
+        summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
+        write_summary(done, out)
+        log(f"  wrote {ctx.out / 'report.md'} ({seconds:.0f} s)")
+    return out / "README.md"
+
+
+def write_summary(experiments: dict, out: Path) -> Path:
+    """``OUT/README.md``: one table across every experiment reproduced so far in ``out``."""
+    columns = ["ProMP", "DMP", "GMR", "plain CNMP", "SVM"]
+    lines = [
+        "# cnmp reproduce: the thesis's experiments",
+        "",
+        "| experiment | metric | this tool | thesis | " + " | ".join(columns) + " | run time |",
+        "| --- | --- | --- | --- | " + " | ".join("---" for _ in columns) + " | --- |",
+    ]
+    order = [n for n in EXPERIMENTS if n in experiments]
+    for name in order:
+        exp = experiments[name]
+        when = f"{exp['seconds']:.0f} s" + (" (quick)" if exp["quick"] else "")
+        for row in exp["rows"]:
+            cells = [row.get(c, "") for c in columns]
+            lines.append(
+                f"| [{exp['section']} {name}]({name}/report.md) | {row['metric']} | {row['cnmp']} | "
+                f"{row['thesis']} | " + " | ".join(cells) + f" | {when} |"
+            )
+    path = out / "README.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

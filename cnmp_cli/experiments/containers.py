@@ -1,0 +1,109 @@
+"""§7.5: sorting containers by sensed shape and weight, and a mid-carry mass change."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cnmp_cli.data.format import offsets as channel_offsets
+from cnmp_cli.execute import Episode, Perturbation, evaluate
+from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
+from cnmp_cli.tasks.robot import Containers
+
+
+def containers_scene(seed: int, mass_change: bool) -> tuple[dict, list]:
+    """§7.5 test episode ``seed``: scene arguments and perturbations.
+
+    Without a mass change: a cube or cylinder, light or heavy, a mass within the category's range. With one:
+    a light container that, at a random phase in [0.3, 0.7], gets the mass that makes it heavy (the
+    thesis's marbles); it must then be placed at the heavy target."""
+    rng = np.random.default_rng(10_000 + seed)
+    shape = ("cube", "cylinder")[int(rng.integers(2))]
+    light, heavy = Containers.WEIGHTS["light"], Containers.WEIGHTS["heavy"]
+    if not mass_change:
+        weights = Containers.WEIGHTS[("light", "heavy")[int(rng.integers(2))]]
+        return {"shape": shape, "mass": float(rng.uniform(min(weights), max(weights)))}, []
+    mass = float(rng.uniform(min(light), max(light)))
+    added = float(rng.uniform(min(heavy), max(heavy))) - mass
+    at = round(float(rng.uniform(0.3, 0.7)), 3)
+    return {"shape": shape, "mass": mass}, [Perturbation("mass", [round(added, 2)], at)]
+
+
+@experiment(
+    "ur10-containers",
+    "§7.5",
+    "§7.5 Containers: sorting by sensed shape and weight, and a mid-carry mass change",
+)
+def _containers(ctx: Context) -> None:
+    plt = pyplot()
+    demos = ctx.record("ur10-containers")
+    predictor = ctx.train(demos, quick_steps(ctx, 1500))
+    n = 2 if ctx.quick else 20
+    wins, rows, examples = {False: 0, True: 0}, [], []
+    plan = [
+        (mass_change, seed, *containers_scene(seed, mass_change))
+        for mass_change in (False, True)
+        for seed in range(n)
+    ]
+    episodes = [Episode(scene, seed, perturbations=perts) for _, seed, scene, perts in plan]
+    for (mass_change, seed, scene, perts), rollout in zip(
+        plan, evaluate(predictor, "ur10-containers", episodes), strict=True
+    ):
+        o = rollout.outcome
+        wins[mass_change] += bool(o["success"])
+        if mass_change:
+            examples.append((scene, perts, rollout))
+        rows.append(
+            [
+                seed,
+                f"{scene['shape']} {scene['mass']:.2f} kg",
+                ", ".join(map(str, perts)) or "-",
+                o["success"],
+                f"{100 * o['placement_error_m']:.1f} cm",
+                o.get("failure", ""),
+            ]
+        )
+    # Figure 7.13: the latest mass change that was handled (the light target first, then the heavy one)
+    scene, perts, rollout = max(examples, key=lambda e: (e[2].outcome["success"], e[1][0].at))
+    offsets = channel_offsets(rollout.channels)
+    k = [c.name for c in rollout.channels].index("tcp")
+    final = rollout.predicted_final[:, offsets[k] : offsets[k] + 2]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5))
+    for (shape, category), xy in Containers.TARGETS.items():
+        ax.plot(*xy, "s", ms=14, mfc="none", color="k")
+        ax.annotate(f"{shape}\n{category}", xy, textcoords="offset points", xytext=(12, -8), fontsize=7)
+    sc = ax.scatter(final[:, 0], final[:, 1], c=rollout.phase, s=6, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="phase")
+    ax.set_title(f"predicted final position: {scene['shape']} {scene['mass']:.2f} kg, {perts[0]}", fontsize=9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    tick = np.arange(len(rollout.phase))
+    ax2.plot(tick, final[:, 0], label="final x")
+    ax2.plot(tick, final[:, 1], label="final y")
+    if perts[0].applied_at_tick is not None:
+        ax2.axvline(perts[0].applied_at_tick, color="k", ls=":", label="mass added")
+    ax2.set_xlabel("control tick")
+    ax2.set_ylabel("m")
+    ax2.legend()
+    ctx.text(
+        f"{len(demos.split('train'))} demos (`cnmp record ur10-containers`: cube or cylinder, "
+        "light or heavy, "
+        "each sorted to its own target); the model is told neither, it senses them "
+        "through the finger aperture "
+        f"and the wrist F/T sensor. {n} test episodes without and {n} with a mass change: a light container "
+        "gets the mass that makes it heavy at a random phase in [0.3, 0.7] "
+        "and must then go to the heavy target.",
+        "## Closed-loop success",
+    )
+    ctx.table(["seed", "container", "perturbation", "success", "placement error", "failure"], rows)
+    ctx.figure(
+        fig,
+        "figure_7_13.png",
+        "Figure 7.13: the predicted final position over the run (mass added mid-carry)",
+    )
+    ctx.results["success"] = {"without": wins[False] / n, "with_mass_change": wins[True] / n}
+    ctx.compare(
+        "success without / with mid-carry mass change",
+        f"{wins[False]}/{n} / {wins[True]}/{n}",
+        "placed at the heavy target in the shown run",
+        {"ProMP": "n/a (no sensor conditioning in the loop)"},
+    )

@@ -1,0 +1,135 @@
+"""§7.1: two modes of one skill, obstacle avoidance; the CNMP against ProMP, GMR and DMP."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cnmp_cli.baselines import DMPBaseline, GMRBaseline, ProMPBaseline
+from cnmp_cli.experiments.metrics import avoids_obstacle, distance_to_nearest_demo
+from cnmp_cli.experiments.report import Context, experiment, pct, pyplot, quick_steps
+from cnmp_cli.predict import Observation
+from cnmp_cli.tasks.synthetic import Obstacle2D
+
+
+@experiment("obstacle2d", "§7.1", "§7.1 Multiple modes of one skill: obstacle avoidance, CNMP against ProMP")
+def _obstacle2d(ctx: Context) -> None:
+    plt = pyplot()
+    demos = ctx.record("obstacle2d")
+    predictor = ctx.train(demos, quick_steps(ctx, 3000))
+    channels = demos.sm_channels
+    train_demos = demos.split("train")
+    phases = [d.phase() for d in train_demos]
+    paths = [d.sm(channels) for d in train_demos]
+    t = np.linspace(0.0, 1.0, 300)
+    demo_paths = [
+        np.stack([np.interp(t, p, y[:, k]) for k in range(2)], 1) for p, y in zip(phases, paths, strict=True)
+    ]
+    promp, dmp, gmr = ProMPBaseline(phases, paths), DMPBaseline(phases, paths), GMRBaseline(phases, paths)
+
+    def predict(model: str, tc: float, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
+        if model == "CNMP":
+            p = predictor.predict([Observation(tc, {"x": xy[:1], "y": xy[1:]})], t)
+            return p.mean, p.std
+        if model == "ProMP":
+            return promp.predict([(tc, xy, np.ones(2))], t)
+        if model == "GMR":
+            return gmr.predict([(tc, xy, np.ones(2))], t), None
+        if tc in (0.0, 1.0):  # a DMP is conditioned by its start or goal only
+            return dmp.predict(xy if tc == 0 else None, xy if tc == 1 else None, t), None
+        return None
+
+    models = ("CNMP", "ProMP", "GMR", "DMP")
+    named = {
+        "avoiding point (t=0.5, x=0.5, y=0.45)": (0.5, np.array([0.5, 0.45])),
+        "intermediate (t=0.2, x=0.2, y=-0.37)": (0.2, np.array([0.2, -0.37])),
+        "end (t=1, x=1, y=0.13)": (1.0, np.array([1.0, 0.13])),
+    }
+    thesis = {"CNMP": ("avoids", "avoids", "avoids"), "ProMP": ("avoids", "fails", "fails")}
+    rows, outcome = [], {}
+    fig, axes = plt.subplots(len(models), 3, figsize=(12, 3 * len(models)), sharex=True, sharey=True)
+    for j, (label, (tc, xy)) in enumerate(named.items()):
+        for i, model in enumerate(models):
+            ax = axes[i, j]
+            Obstacle2D().draw(ax)
+            for d in demo_paths:
+                ax.plot(d[:, 0], d[:, 1], color="0.7", lw=0.8)
+            pred = predict(model, tc, xy)
+            if pred is None:
+                ax.text(0.5, 0.0, "cannot condition\non a via-point", ha="center", va="center")
+                outcome[(model, label)] = None
+            else:
+                mean, std = pred
+                if std is not None:
+                    ax.fill_between(
+                        mean[:, 0], mean[:, 1] - std[:, 1], mean[:, 1] + std[:, 1], color="k", alpha=0.15
+                    )
+                ok = avoids_obstacle(mean)
+                outcome[(model, label)] = ok
+                ax.plot(mean[:, 0], mean[:, 1], color="k" if ok else "tab:red", lw=1.6)
+            ax.plot(*xy, "ko")
+            ax.set_aspect("equal")
+            ax.set_title(f"{model}: {label}", fontsize=8)
+    for model in models:
+        verdicts = [outcome[(model, label)] for label in named]
+        rows.append(
+            [model]
+            + ["n/a" if v is None else ("avoids" if v else "**collides**") for v in verdicts]
+            + [" / ".join(thesis.get(model, ("-",) * 3))]
+        )
+    ctx.text(
+        "Six demonstrations (three above, three below the obstacle, `cnmp record obstacle2d`) train the CNMP "
+        "(encoder and query networks 2 x 128), a ProMP (31 basis functions, sigma 0.05), a GMR (2-component "
+        "mixture over whole demos) and a DMP (on the mean demo; start/goal conditioning only).",
+    )
+    ctx.text("## The thesis's conditions (Figure 7.2)")
+    ctx.table(["model", *named, "thesis (same order)"], rows)
+    ctx.figure(
+        fig, "figure_7_2.png", "Figure 7.2: the predicted mean (black: avoids, red: collides) and ±1 sd"
+    )
+
+    # 100 random conditions near the demonstrations
+    rng = np.random.default_rng(ctx.seed)
+    n = 20 if ctx.quick else 100
+    conditions = []
+    for _ in range(n):
+        d = demo_paths[int(rng.integers(len(demo_paths)))]
+        k = int(rng.integers(len(t)))
+        conditions.append((float(t[k]), d[k] + np.array([0.0, rng.normal(0.0, 0.03)])))
+    random_rows, stats = [], {}
+    for model in ("CNMP", "ProMP", "GMR"):
+        means = [predict(model, tc, xy)[0] for tc, xy in conditions]
+        avoid = float(np.mean([avoids_obstacle(m) for m in means]))
+        dist = [distance_to_nearest_demo(m, demo_paths) for m in means]
+        stats[model] = {
+            "avoid_fraction": avoid,
+            "distance_median": float(np.median(dist)),
+            "distance_max": max(dist),
+        }
+        random_rows.append([model, pct(avoid), f"{np.median(dist):.3f}", f"{max(dist):.3f}"])
+    ctx.text(
+        f"## {n} random conditions near the demonstrations",
+        "Each is a point of a random training demo at a random phase, its y moved by N(0, 0.03^2). "
+        "The DMP is "
+        "left out (it cannot be conditioned on a via-point). Distance: mean pointwise distance of the "
+        "predicted mean to the nearest demonstration.",
+    )
+    ctx.table(["model", "avoid the obstacle", "distance to nearest demo (median)", "(max)"], random_rows)
+    ctx.results.update({"named": {f"{m}: {c}": v for (m, c), v in outcome.items()}, "random": stats})
+    end, mid = list(named)[2], list(named)[1]
+
+    def verdict(model, label):
+        v = outcome[(model, label)]
+        return "n/a" if v is None else ("avoids" if v else "collides")
+
+    ctx.compare(
+        "Fig. 7.2 intermediate / end condition",
+        f"{verdict('CNMP', mid)} / {verdict('CNMP', end)}",
+        "CNMP avoids / avoids; ProMP fails / fails",
+        {m: f"{verdict(m, mid)} / {verdict(m, end)}" for m in ("ProMP", "GMR", "DMP")},
+    )
+    ctx.compare(
+        f"avoiding fraction, {n} random conditions",
+        pct(stats["CNMP"]["avoid_fraction"]),
+        "not reported",
+        {m: pct(stats[m]["avoid_fraction"]) for m in ("ProMP", "GMR")} | {"DMP": "n/a"},
+    )

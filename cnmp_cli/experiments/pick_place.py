@@ -1,0 +1,144 @@
+"""§7.4: task parameters; pick and place over a wall, inside and outside the demonstrated settings."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cnmp_cli.baselines import GMRBaseline, ProMPBaseline, resample
+from cnmp_cli.execute import Episode, evaluate
+from cnmp_cli.experiments.metrics import joint_errors_deg
+from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
+from cnmp_cli.predict import Observation
+
+THESIS_TABLE_7_1 = {  # (h_o, h_w): mean absolute joint errors in degrees, base .. wrist 3
+    (3, 3): (0.23, 0.271, 0.173, 0.232, 0.064, 0.254),
+    (3, 6): (0.158, 0.167, 0.145, 0.163, 0.061, 0.126),
+    (4, 7): (0.099, 0.101, 0.269, 0.280, 0.055, 0.093),
+    (7, 9): (0.719, 0.895, 3.569, 3.687, 0.156, 0.665),
+    (8, 10): (1.038, 2.325, 8.879, 8.094, 0.360, 0.830),
+    (9, 11): (1.861, 5.380, 17.978, 14.894, 0.590, 1.386),
+}
+JOINTS = ("base", "shoulder", "elbow", "wrist 1", "wrist 2", "wrist 3")
+INTERPOLATION = ((3, 3), (3, 6), (4, 7))
+
+
+@experiment(
+    "ur10-pick-place",
+    "§7.4",
+    "§7.4 Task parameters: pick and place over a wall, inside and outside the demos",
+)
+def _pick_place(ctx: Context) -> None:
+    plt = pyplot()
+    settings = list(THESIS_TABLE_7_1)
+    demos = ctx.record("ur10-pick-place")
+    truth = ctx.record(
+        "ur10-pick-place",
+        len(settings),
+        0,
+        task_args={"settings": [list(s) for s in settings]},
+        file="ground-truth",
+    )
+    predictor = ctx.train(demos, quick_steps(ctx, 1500))
+    channels = demos.sm_channels
+    train_demos = demos.split("train")
+    phases = [d.phase() for d in train_demos]
+    paths = [d.sm(channels) for d in train_demos]
+    params = np.stack([d.params for d in train_demos])
+    gmr = GMRBaseline(phases, paths, params=params, n_components=1)
+    n_joints = 6
+    grid = np.linspace(0.0, 1.0, 100)  # the ProMP's EM is cubic in dims x basis: joints only, 30 steps
+    promp = ProMPBaseline(
+        [grid] * len(paths),
+        [resample(p, y[:, :n_joints], grid) for p, y in zip(phases, paths, strict=True)],
+        n_iter=30,
+    )
+    errs = {"CNMP": {}, "GMR": {}, "ProMP": {}}
+    executed = {}
+    run_settings = settings[:1] if ctx.quick else settings
+    fig, axes = plt.subplots(3, n_joints, figsize=(18, 8))
+    for d, setting in zip(truth.demos, settings, strict=True):
+        gamma = np.array(setting, dtype=np.float32)
+        phase, sm = d.phase(), d.sm(channels)
+        start = Observation(0.0, {c.name: d.obs[c.name][0] for c in channels})
+        cnmp_joints = predictor.predict([start], phase, params=gamma).channel("joints")[0]
+        cond = [(0.0, sm[0], np.ones(sm.shape[1]))]
+        gmr_joints = gmr.predict(cond, phase, params=gamma)[:, :n_joints]
+        promp_joints = promp.predict([(0.0, sm[0, :n_joints], np.ones(n_joints))], phase)[0]
+        truth_joints = d.obs["joints"]
+        errs["CNMP"][setting] = joint_errors_deg(cnmp_joints, truth_joints)
+        errs["GMR"][setting] = joint_errors_deg(gmr_joints, truth_joints)
+        errs["ProMP"][setting] = joint_errors_deg(promp_joints, truth_joints)
+        if setting in ((3, 3), (4, 7), (9, 11)):
+            row = ((3, 3), (4, 7), (9, 11)).index(setting)
+            for j in range(n_joints):
+                ax = axes[row, j]
+                for p, y in zip(phases, train_demos, strict=True):
+                    ax.plot(p, np.degrees(y.obs["joints"][:, j]), color="0.75", lw=0.7)
+                ax.plot(phase, np.degrees(truth_joints[:, j]), "b--", lw=1.2, label="ground truth")
+                ax.plot(phase, np.degrees(cnmp_joints[:, j]), "r", lw=1.2, label="CNMP")
+                ax.plot(phase, np.degrees(gmr_joints[:, j]), color="tab:green", lw=0.8, label="GMR")
+                ax.set_title(f"{setting}: {JOINTS[j]}", fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    axes[0, 0].set_ylabel("degrees")
+    episodes = [Episode(params=np.array(s, dtype=np.float32)) for s in run_settings]
+    for setting, rollout in zip(run_settings, evaluate(predictor, "ur10-pick-place", episodes), strict=True):
+        executed[setting] = rollout.outcome
+    ctx.text(
+        "Trained on the thesis's 8 settings h_o in {2, 6} x h_w in {2, 4, 6, 8} "
+        "(`cnmp record ur10-pick-place`); "
+        "tested against the scripted expert's trajectories at the 6 test settings (recorded with "
+        "`--arg settings=...`), every model conditioned on gamma = (h_o, h_w) and the start pose. Errors are "
+        "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "
+        "trajectory), i.e. linear-Gaussian regression from gamma; ProMP cannot take gamma (start only).",
+        "## Table 7.1: average joint errors (degrees)",
+    )
+    rows = []
+    for setting in settings:
+        kind = "interpolation" if setting in INTERPOLATION else "extrapolation"
+        rows.append(
+            [f"{setting} {kind}", "CNMP"]
+            + [f"{e:.3f}" for e in errs["CNMP"][setting]]
+            + [f"{max(errs['GMR'][setting]):.2f}", f"{max(errs['ProMP'][setting]):.2f}"]
+        )
+        rows.append(["", "thesis"] + [f"{e:.3f}" for e in THESIS_TABLE_7_1[setting]] + ["", ""])
+    ctx.table(["(h_o, h_w)", "", *JOINTS, "GMR worst joint", "ProMP worst joint"], rows)
+    ctx.figure(
+        fig, "figure_7_9.png", "Figure 7.9: (3, 3), (4, 7), (9, 11); gray: the demos, blue: ground truth"
+    )
+    ctx.text("## Executed in the simulator (`cnmp execute`)")
+    ctx.table(
+        ["(h_o, h_w)", "success", "placement error", "upright", "wall touched", "halted", "failure"],
+        [
+            [
+                s,
+                o["success"],
+                f"{100 * o['placement_error_m']:.1f} cm",
+                o["upright"],
+                o["touched"],
+                f"{o['halt_time_s']:.1f} s",
+                o.get("failure", ""),
+            ]
+            for s, o in executed.items()
+        ],
+    )
+    ctx.results["joint_errors_deg"] = {m: {str(s): e for s, e in v.items()} for m, v in errs.items()}
+    ctx.results["executed"] = {str(s): o for s, o in executed.items()}
+
+    def worst(model: str) -> str:
+        """The worst joint error in interpolation / in extrapolation."""
+        inside = max(max(errs[model][s]) for s in INTERPOLATION)
+        outside = max(max(errs[model][s]) for s in settings if s not in INTERPOLATION)
+        return f"{inside:.2f}° / {outside:.1f}°"
+
+    ctx.compare(
+        "Table 7.1 worst joint error, interpolation / extrapolation",
+        worst("CNMP"),
+        "0.28° / 18.0°",
+        {m: worst(m) for m in ("GMR", "ProMP")},
+    )
+    wins = sum(o["success"] for o in executed.values())
+    ctx.compare(
+        "executed successes at the test settings",
+        f"{wins}/{len(executed)}",
+        "5/6 (all up to (7, 9))",
+    )

@@ -1,0 +1,162 @@
+"""What every experiment shares: its folder, data, training and report under construction (``Context``),
+and the registry of experiments."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cnmp_cli.config import compose_config
+from cnmp_cli.data.format import DemoSet, load_demos
+from cnmp_cli.predict import Predictor
+from cnmp_cli.record import record
+from cnmp_cli.run import Run
+from cnmp_cli.train import train
+
+
+@dataclass
+class Context:
+    """One experiment's folder, settings and report under construction."""
+
+    name: str
+    title: str
+    root: Path
+    quick: bool
+    seed: int
+    log: Callable[[str], None]
+    run: Path | None = None  # an existing run to evaluate instead of training the experiment's model
+    primary: str = "cnmp"  # the label of the model that ``run`` stands for
+    lines: list[str] = field(default_factory=list)
+    results: dict = field(default_factory=dict)
+    summary: list[dict] = field(default_factory=list)
+    own_report: bool = False  # the experiment wrote report.md and results.json itself
+
+    @property
+    def out(self) -> Path:
+        return self.root / self.name
+
+    def record(
+        self, task: str, n_demos=None, n_valid=None, task_args=None, file: str | None = None
+    ) -> DemoSet:
+        """Record (or resume, or reuse) ``task``'s demos under ``OUT/<experiment>/data``; with an existing
+        run, its own dataset (for the run's task)."""
+        if self.run is not None and file is None and Run(self.run).task == task:
+            self.log(f"  the demos of {self.run}: {Run(self.run).dataset}")
+            return load_demos(Run(self.run).dataset)
+        path = self.out / "data" / f"{file or task}{'-quick' if self.quick else ''}.h5"
+        t0 = time.perf_counter()
+        rep = record(task, path, n_demos, n_valid, seed=self.seed, task_args=task_args, commit_every_s=5.0)
+        self.log(f"  recorded {path} ({rep.recorded} new demos, {time.perf_counter() - t0:.0f} s)")
+        return load_demos(path)
+
+    def train(self, demos: DemoSet, overrides: list[str], label: str = "cnmp") -> Predictor:
+        """Train a CNMP on ``demos`` with the task's config plus ``overrides``; its best model (the given
+        run's, for the experiment's primary model, when evaluating an existing run)."""
+        if self.run is not None and label == self.primary:
+            run = Run(self.run)
+            self.log(f"  evaluating {run.path} (not trained here)")
+            self.results.setdefault("training", {})[label] = {"run": str(run.path), "given": True}
+            return run.best()
+        task = demos.task["name"]
+        run_root = self.out / "runs" / label
+        cfg, raw = compose_config(
+            [f"task={task}", f"task.dataset={demos.path}", f"run_dir={run_root}", *overrides]
+        )
+        result = train(cfg, raw, overrides)
+        self.log(
+            f"  trained {label}: val_mae {result.best_val_mae:.4f} at step {result.best_step}/"
+            f"{result.steps}, {result.wall_s:.0f} s"
+        )
+        self.results.setdefault("training", {})[label] = {
+            "run": str(result.run_dir),
+            "steps": result.steps,
+            "best_val_mae": result.best_val_mae,
+            "wall_s": result.wall_s,
+            "overrides": overrides,
+        }
+        return Predictor.load(result.run_dir)
+
+    def text(self, *paragraphs: str) -> None:
+        for paragraph in paragraphs:
+            self.lines += [paragraph, ""]
+
+    def table(self, header: list[str], rows: list[list]) -> None:
+        self.lines.append("| " + " | ".join(header) + " |")
+        self.lines.append("| " + " | ".join("---" for _ in header) + " |")
+        self.lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+        self.lines.append("")
+
+    def figure(self, fig, file: str, caption: str) -> None:
+        import matplotlib.pyplot as plt
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout()
+        fig.savefig(self.out / file, dpi=100)
+        plt.close(fig)
+        self.lines += [f"![{caption}]({file})", "", f"*{caption}*", ""]
+
+    def compare(self, metric: str, cnmp: str, thesis: str, baselines: dict[str, str] | None = None) -> None:
+        """One row of the table across experiments."""
+        self.summary.append(
+            {"experiment": self.name, "metric": metric, "cnmp": cnmp, "thesis": thesis, **(baselines or {})}
+        )
+
+    def write(self, seconds: float) -> Path:
+        self.out.mkdir(parents=True, exist_ok=True)
+        mode = "quick settings (`--quick`)" if self.quick else "full settings"
+        head = [f"# {self.title}", "", f"Run with {mode}, seed {self.seed}, in {seconds:.0f} s.", ""]
+        (self.out / "report.md").write_text("\n".join(head + self.lines))
+        results = {**self.results, "summary": self.summary, "seconds": seconds, "quick": self.quick}
+        (self.out / "results.json").write_text(json.dumps(results, indent=1, default=_plain))
+        return self.out / "report.md"
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    return str(value)
+
+
+@dataclass
+class Experiment:
+    name: str
+    section: str
+    title: str
+    run: Callable[[Context], None]
+    primary: str = "cnmp"  # the model ``cnmp reproduce EXP --run RUN`` replaces
+
+
+EXPERIMENTS: dict[str, Experiment] = {}
+
+
+def experiment(name: str, section: str, title: str, primary: str = "cnmp"):
+    """Register an experiment function under ``name``."""
+
+    def register(fn: Callable[[Context], None]) -> Callable[[Context], None]:
+        EXPERIMENTS[name] = Experiment(name, section, title, fn, primary)
+        return fn
+
+    return register
+
+
+def pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.0f} %"
+
+
+def quick_steps(ctx: Context, steps: int) -> list[str]:
+    """``trainer.steps`` for --quick runs; the task config's otherwise."""
+    return [f"trainer.steps={steps}"] if ctx.quick else []

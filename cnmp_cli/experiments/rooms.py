@@ -1,0 +1,99 @@
+"""§7.2: the convolutional CNMP avoids walls it only sees in a top-down image."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cnmp_cli.baselines import GMRBaseline, ProMPBaseline
+from cnmp_cli.errors import CnmpError
+from cnmp_cli.experiments.metrics import avoids_walls
+from cnmp_cli.experiments.report import Context, experiment, pct, pyplot, quick_steps
+from cnmp_cli.predict import Observation
+from cnmp_cli.tasks.synthetic import Rooms
+
+
+@experiment("rooms", "§7.2", "§7.2 Image rooms: the convolutional CNMP avoids walls it only sees in an image")
+def _rooms(ctx: Context) -> None:
+    plt = pyplot()
+    demos = ctx.record("rooms", *((150, 20) if ctx.quick else (None, None)))
+    predictor = ctx.train(demos, quick_steps(ctx, 1500))
+    channels = demos.sm_channels
+    train_demos = demos.split("train")
+    phases = [d.phase() for d in train_demos]
+    paths = [d.sm(channels) for d in train_demos]
+    promp, gmr = ProMPBaseline(phases, paths), GMRBaseline(phases, paths, n_components=4)
+    rng = np.random.default_rng(ctx.seed)
+    valid = demos.split("valid")
+    conditionings = ("start + end", "intermediate + end", "one intermediate")
+    clear = {(m, c): [] for m in ("CNMP", "ProMP", "GMR") for c in conditionings}
+    errors = {key: [] for key in clear}
+    fig, axes = plt.subplots(3, 4, figsize=(12, 9), sharex=True, sharey=True)
+    for v, d in enumerate(valid):
+        if "room" not in d.scene:
+            raise CnmpError(
+                f"{demos.path}: {d.name} has no stored scene (recorded by an older cnmp); delete the file"
+            )
+        room = d.scene["room"]
+        xy, phase = d.sm(channels), d.phase()
+        k = int(rng.integers(int(0.3 * len(phase)), int(0.7 * len(phase))))
+        points = {
+            "start + end": [0, len(phase) - 1],
+            "intermediate + end": [k, len(phase) - 1],
+            "one intermediate": [k],
+        }
+        for c, (cond_name, idx) in enumerate(points.items()):
+            obs = [Observation(float(phase[i]), {"x": xy[i, :1], "y": xy[i, 1:]}) for i in idx]
+            conds = [(float(phase[i]), xy[i], np.ones(2)) for i in idx]
+            means = {
+                "CNMP": predictor.predict(obs, phase, image=d.obs["image"][0]).mean,
+                "ProMP": promp.predict(conds, phase)[0],
+                "GMR": gmr.predict(conds, phase),
+            }
+            for m, mean in means.items():
+                clear[(m, cond_name)].append(avoids_walls(mean, room))
+                errors[(m, cond_name)].append(float(np.abs(mean - xy).mean()))
+            if v < 4:
+                ax = axes[c, v]
+                Rooms().draw(ax, d.scene)
+                ax.plot(xy[:, 0], xy[:, 1], "k--", lw=1, label="demo")
+                ax.plot(means["CNMP"][:, 0], means["CNMP"][:, 1], color="tab:blue", lw=1.6, label="CNMP")
+                ax.plot(means["ProMP"][:, 0], means["ProMP"][:, 1], color="tab:orange", lw=1, label="ProMP")
+                ax.plot(xy[idx, 0], xy[idx, 1], "ko")
+                ax.set_title(cond_name, fontsize=8)
+                ax.set_xlim(0, 1)
+                ax.set_ylim(0, 1)
+    axes[0, 0].legend(fontsize=7)
+    ctx.text(
+        f"{len(train_demos)} training rooms (`cnmp record rooms`: two walls of random size each, a 32 x 32 "
+        f"top-down mask), evaluated on {len(valid)} held-out rooms. "
+        "The CNMP's encoder sees the image through "
+        "its convolutional layers; ProMP and GMR (4 components) see only the trajectories, so they stand for "
+        "what a model that cannot see the room does. A path avoids the walls when every point is outside "
+        "both (the room of each demo is stored with it). Intermediate points are at a "
+        "random phase in [0.3, 0.7] of the held-out demo.",
+        "## Wall avoidance on held-out rooms (Figure 7.4)",
+    )
+    ctx.table(
+        ["conditioning", "CNMP avoids", "CNMP MAE", "ProMP avoids", "ProMP MAE", "GMR avoids", "GMR MAE"],
+        [
+            [c]
+            + sum(
+                (
+                    [pct(np.mean(clear[(m, c)])), f"{np.mean(errors[(m, c)]):.3f}"]
+                    for m in ("CNMP", "ProMP", "GMR")
+                ),
+                [],
+            )
+            for c in conditionings
+        ],
+    )
+    ctx.figure(fig, "figure_7_4.png", "Figure 7.4: held-out rooms; rows: the three conditionings")
+    ctx.results["avoid"] = {f"{m}: {c}": float(np.mean(v)) for (m, c), v in clear.items()}
+    ctx.results["mae"] = {f"{m}: {c}": float(np.mean(v)) for (m, c), v in errors.items()}
+    for c in conditionings:
+        ctx.compare(
+            f"held-out rooms avoided, {c}",
+            pct(np.mean(clear[("CNMP", c)])),
+            "all shown configurations",
+            {m: pct(np.mean(clear[(m, c)])) for m in ("ProMP", "GMR")},
+        )

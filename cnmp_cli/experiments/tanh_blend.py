@@ -1,0 +1,83 @@
+"""§7.6: blending primitives; the plain CNMP against the locally weighted CNMP."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cnmp_cli.baselines import ProMPBaseline
+from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
+from cnmp_cli.predict import Observation
+
+SIGMAS_LW = (0.02, 0.05, 0.1, 0.2, 0.5, math.inf)
+
+
+@experiment(
+    "tanh-blend",
+    "§7.6",
+    "§7.6 Blending primitives: CNMP against the locally weighted CNMP",
+    primary="lw-cnmp",
+)
+def _tanh_blend(ctx: Context) -> None:
+    plt = pyplot()
+    demos = ctx.record("tanh-blend")
+    plain = ctx.train(demos, ["model.sigma_lw=null", *quick_steps(ctx, 2000)], label="cnmp")
+    local = ctx.train(demos, quick_steps(ctx, 2000), label="lw-cnmp")
+    sigma = local.spec.config.sigma_lw
+    conds = [Observation(0.0, {"y": np.array([1.0])}), Observation(1.0, {"y": np.array([1.0])})]
+    t = np.linspace(0.0, 1.0, 200)
+    train_demos = demos.split("train")
+    promp = ProMPBaseline([d.phase() for d in train_demos], [d.sm(demos.sm_channels) for d in train_demos])
+    means = {
+        "CNMP": plain.predict(conds, t).mean[:, 0],
+        f"LW-CNMP (sigma_lw {sigma})": local.predict(conds, t).mean[:, 0],
+        "ProMP": promp.predict([(c.t, c.values["y"], np.ones(1)) for c in conds], t)[0][:, 0],
+    }
+
+    def errors(y: np.ndarray) -> tuple[float, float]:
+        return abs(float(y[0]) - 1.0), abs(float(y[-1]) - 1.0)
+
+    rows = [[m, f"{errors(y)[0]:.3f}", f"{errors(y)[1]:.3f}"] for m, y in means.items()]
+    sweep = {s: local.predict(conds, t, sigma_lw=s).mean[:, 0] for s in SIGMAS_LW}
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    for d in train_demos:
+        ax.plot(d.phase(), d.obs["y"][:, 0], color="0.7", lw=1)
+        ax2.plot(d.phase(), d.obs["y"][:, 0], color="0.7", lw=1)
+    for m, y in means.items():
+        ax.plot(t, y, label=m)
+    ax.plot([0, 1], [1, 1], "ko")
+    ax.set_title("conditioned on (t=0, y=1) and (t=1, y=1)")
+    ax.legend(fontsize=8)
+    for s, y in sweep.items():
+        ax2.plot(t, y, label=f"sigma_lw {s:g}")
+    ax2.plot([0, 1], [1, 1], "ko")
+    ax2.set_title("the LW-CNMP's sigma_lw at query time")
+    ax2.legend(fontsize=8)
+    ctx.text(
+        "Two demos, y = tanh(4(2t - 1)) and y = -tanh(4(2t - 1)) (`cnmp record tanh-blend`); no demo passes "
+        "through both (t=0, y=1) and (t=1, y=1). The plain CNMP averages the two representations; the "
+        "locally weighted CNMP weights each by a Gaussian in time around the query (width sigma_lw) and so "
+        "can switch from one primitive to the other. Errors: |predicted mean - 1| at t = 0 and t = 1.",
+        "## Error at the two conditions (Figure 7.15)",
+    )
+    ctx.table(["model", "error at t=0", "error at t=1"], rows)
+    ctx.text("## The effect of sigma_lw (the same LW-CNMP, width changed at query time)")
+    ctx.table(
+        ["sigma_lw", "error at t=0", "error at t=1", "y at t=0.5"],
+        [
+            [f"{s:g}", f"{errors(y)[0]:.3f}", f"{errors(y)[1]:.3f}", f"{y[len(t) // 2]:+.3f}"]
+            for s, y in sweep.items()
+        ],
+    )
+    ctx.figure(fig, "figure_7_15.png", "Figure 7.15: CNMP against LW-CNMP (left), sigma_lw (right)")
+    ctx.results["errors"] = {m: errors(y) for m, y in means.items()}
+    ctx.results["sigma_lw"] = {f"{s:g}": errors(y) for s, y in sweep.items()}
+    worst = {m: max(errors(y)) for m, y in means.items()}
+    lw_name = next(m for m in means if m.startswith("LW"))
+    ctx.compare(
+        "worst error at the two conditions, LW-CNMP",
+        f"{worst[lw_name]:.3f}",
+        "LW-CNMP meets both, CNMP does not (figure only)",
+        {"plain CNMP": f"{worst['CNMP']:.3f}", "ProMP": f"{worst['ProMP']:.3f}"},
+    )

@@ -1,0 +1,72 @@
+"""The lever-up world of the thesis's chapter 3: a plane and one flat prism at a time, in a headless
+PyBullet client; a point of an edge is pushed up until the prism tilts, and the corners still on the ground
+are read."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pybullet_data
+
+from cnmp_cli.sim import pybullet as p
+
+THICKNESS = 0.02  # m
+TILT = 0.1  # rad of tilt at which the supports are read
+SUPPORT_Z = 0.004  # m: a corner this close to the ground supports the lever-up
+
+
+class LeverUpWorld:
+    """A plane and one prism at a time, in a headless PyBullet client."""
+
+    def __init__(self) -> None:
+        self.p = p
+        self.client = p.connect(p.DIRECT)
+        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        p.setTimeStep(1 / 240, physicsClientId=self.client)
+        p.loadURDF(os.path.join(pybullet_data.getDataPath(), "plane.urdf"), physicsClientId=self.client)
+        self.body: int | None = None
+
+    def set_shape(self, corners: np.ndarray, centroid: np.ndarray) -> None:
+        """Replace the prism by one with these corners (K, 2), its centre of mass at ``centroid`` (2,)."""
+        p = self.p
+        if self.body is not None:
+            p.removeBody(self.body, physicsClientId=self.client)
+        local = corners - centroid
+        half = THICKNESS / 2
+        vertices = [[x, y, z] for z in (-half, half) for x, y in local]
+        shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices, physicsClientId=self.client)
+        self.body = p.createMultiBody(1.0, shape, basePosition=[0, 0, half], physicsClientId=self.client)
+        p.changeDynamics(self.body, -1, lateralFriction=1.0, physicsClientId=self.client)
+        self.local = local
+        self.offset = np.asarray(centroid)
+
+    def lever_up(self, point: np.ndarray, max_s: float = 2.0) -> np.ndarray:
+        """Lift at ``point`` (2,) (shape coordinates) until the prism tilts by TILT; supports (K,) bool."""
+        p, c = self.p, self.client
+        p.resetBasePositionAndOrientation(self.body, [0, 0, THICKNESS / 2], [0, 0, 0, 1], physicsClientId=c)
+        p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        for _ in range(10):
+            p.stepSimulation(physicsClientId=c)
+        at = np.append(point - self.offset, 0.0)  # in the body frame, at mid-thickness
+        steps = int(max_s * 240)
+        for i in range(steps):
+            pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
+            rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+            if math.acos(min(1.0, rot[2, 2])) >= TILT:
+                break
+            force = 9.81 * 2.0 * (i + 1) / steps  # ramps to twice the weight
+            world_at = np.asarray(pos) + rot @ at
+            p.applyExternalForce(
+                self.body, -1, [0, 0, force], world_at.tolist(), p.WORLD_FRAME, physicsClientId=c
+            )
+            p.stepSimulation(physicsClientId=c)
+        pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        bottom = np.column_stack([self.local, np.full(len(self.local), -THICKNESS / 2)])
+        z = (bottom @ rot.T + np.asarray(pos))[:, 2]
+        return z < SUPPORT_Z
+
+    def close(self) -> None:
+        self.p.disconnect(self.client)

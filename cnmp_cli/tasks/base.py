@@ -1,0 +1,58 @@
+"""The task interface: a task knows its channels and makes one demonstration from a seeded generator."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from cnmp_cli.data.format import Channel, Demo
+from cnmp_cli.errors import CnmpError
+
+
+class Task:
+    """A demonstration generator. Subclasses set the class attributes and implement ``make_demo``.
+
+    Every demo carries the scene it was drawn in (``Demo.scene``, a JSON-able dict stored with it), so that
+    an evaluation reads the scene back instead of replaying the generator.
+    """
+
+    name: ClassVar[str]
+    description: ClassVar[str]
+    channels: ClassVar[list[Channel]]
+    default_n_demos: ClassVar[int]
+    default_n_valid: ClassVar[int]
+    default_steps: ClassVar[int | None]  # None: the generator sets each demo's length itself
+    simulated: ClassVar[bool] = False  # a PyBullet task: execute runs it, --render draws it
+
+    def __init__(self, **kwargs) -> None:
+        unknown = set(kwargs) - set(self.arguments())
+        if unknown:
+            raise CnmpError(
+                f"task {self.name}: unknown argument {sorted(unknown)[0]!r}, "
+                f"expected one of {', '.join(self.arguments()) or 'none'}"
+            )
+        self.kwargs = kwargs  # as given (the recording's settings store them)
+        self.attempts = 0  # expert runs, retries included
+        self.successes = 0  # expert runs that achieved the task
+
+    @classmethod
+    def arguments(cls) -> dict:
+        """The generator's keyword arguments and their defaults."""
+        return {}
+
+    def arg(self, key: str):
+        """Generator argument ``key``, as given or its default."""
+        return self.kwargs.get(key, self.arguments()[key])
+
+    def make_demo(
+        self, index: int, split: str, rng: np.random.Generator, *, n_train: int, steps: int | None, seed: int
+    ) -> Demo:
+        """Demo number ``index`` of the recording with ``seed`` (training demos first, then validation)."""
+        raise NotImplementedError
+
+    def draw(self, ax, scene: dict | None = None) -> None:
+        """Draw the task's scene (obstacles, room) on an x-y axis; nothing by default."""
+
+    def close(self) -> None:
+        """Release whatever the generator holds (a simulator); nothing by default."""

@@ -1,0 +1,64 @@
+"""The package works once installed as a wheel: the default configs ship inside it."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.slow
+def test_a_wheel_installed_into_a_fresh_venv_records_trains_and_predicts_from_an_empty_folder(tmp_path):
+    source = tmp_path / "source"  # a copy, so that the build leaves nothing in the repository
+    shutil.copytree(REPO / "cnmp_cli", source / "cnmp_cli", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "pyproject.toml", source)
+    dist = tmp_path / "dist"
+    build = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist)]
+    subprocess.run([*build, str(source)], check=True, capture_output=True)
+    (wheel,) = dist.glob("cnmp-*.whl")
+    assert "cnmp_cli/conf/config.yaml" in zipfile.ZipFile(wheel).namelist()
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    python = venv / "bin" / "python"
+    install = [str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)]
+    subprocess.run(install, check=True, capture_output=True)
+    # the dependencies come from this environment's site-packages (a path line, not its .pth files, so
+    # that the editable install of the repository is not seen)
+    site = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    Path(site, "_cnmp_test_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    work = tmp_path / "empty"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    cnmp = [str(venv / "bin" / "cnmp")]
+
+    def run(*args: str) -> str:
+        proc = subprocess.run([*cnmp, *args], cwd=work, env=env, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        return proc.stdout
+
+    where = subprocess.run(
+        [str(python), "-c", "import cnmp_cli; print(cnmp_cli.__file__)"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+    ).stdout
+    assert str(venv) in where, where  # the wheel's copy, not the repository
+    run("record", "obstacle2d")
+    out = run("train", "trainer.steps=200", "trainer.val_every=100", "model.hidden=32", "model.latent=32")
+    assert "best val_mae" in out
+    out = run("predict", "runs/obstacle2d", "--cond", "t=0,x=0,y=0.2", "--out", "pred.csv")
+    assert (work / "pred.csv").exists() and "x mean" in out
