@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -20,6 +21,7 @@ app = typer.Typer(
     help="Conditional Neural Movement Primitives: record -> train -> predict.",
 )
 console = Console()
+MAX_STEPS = 1_000_000  # query points of one prediction
 err_console = Console(stderr=True)
 
 
@@ -42,7 +44,12 @@ def _task_args(items: list[str]) -> dict:
         if "=" not in item:
             raise CnmpError(f"--arg {item}: expected KEY=VALUE")
         key, value = item.split("=", 1)
-        args[key] = yaml.safe_load(value)
+        if key in args:
+            raise CnmpError(f"--arg {item}: {key} is given twice")
+        try:
+            args[key] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise CnmpError(f"--arg {item}: not a value ({str(exc).splitlines()[0]})") from None
     return args
 
 
@@ -60,6 +67,7 @@ def record(
     commit_every: float = typer.Option(1.0, "--commit-every", min=0, help="seconds between commits to disk"),
     render: Path | None = typer.Option(None, "--render", help="write a GIF of the first demo (ur10-* tasks)"),
     n_shapes: int = typer.Option(100, "--n-shapes", min=1, help="lever-up only: random shapes to simulate"),
+    force: bool = typer.Option(False, "--force", help="replace an --out file that is not a demo file"),
 ) -> None:
     """Record demonstrations of a task into an HDF5 file (an interrupted run resumes when repeated).
 
@@ -86,6 +94,7 @@ def record(
                 commit_every,
                 render,
                 n_shapes,
+                force,
             )
         except KeyboardInterrupt:
             err_console.print(f"interrupted; {out} holds the complete demos; run the same command to resume")
@@ -114,8 +123,9 @@ def inspect(file: Path = typer.Argument(..., help="HDF5 demonstration file")) ->
         if not demos.demos:
             head.add_row(c.name, c.role, str(c.shape or c.dim), "", "")
             continue
-        if c.role == "param":
-            values = np.stack([d.params for d in demos.demos])
+        if c.role == "param":  # this channel's slice of gamma
+            start = sum(p.dim for p in demos.by_role("param")[: demos.by_role("param").index(c)])
+            values = np.stack([d.params[start : start + c.dim] for d in demos.demos])
         else:
             values = np.concatenate([d.obs[c.name].reshape(d.num_samples, -1) for d in demos.demos])
         head.add_row(c.name, c.role, str(c.shape or c.dim), f"{values.min():.4g}", f"{values.max():.4g}")
@@ -190,10 +200,10 @@ def train(
             progress.update(bar, completed=step, total=steps, info=f"loss {loss:.3f}  val_mae {val:.4f}")
 
         try:
-            result = train_model(cfg, raw, overrides, on_progress)
+            result = train_model(cfg, raw, overrides, on_progress, log=console.print)
         except TrainingInterrupted as exc:
             err_console.print(str(exc))
-            raise typer.Exit(130) from None
+            raise typer.Exit(exc.exit_code) from None
     console.print(
         f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at step {result.best_step}, "
         f"{result.wall_s:.1f} s; run: [bold]{result.run_dir}[/bold]"
@@ -208,14 +218,24 @@ def predict(
     params: str | None = typer.Option(None, "--params", help="task parameters, e.g. h_o=3,h_w=3"),
     demo: str | None = typer.Option(None, "--demo", help="take image/params from this demo (and plot it)"),
     data: Path | None = typer.Option(None, "--data", help="demonstration file (default: the run's dataset)"),
-    steps: int = typer.Option(200, "--steps", min=2, help="query points over t in [0, 1]"),
+    steps: int = typer.Option(200, "--steps", min=2, max=MAX_STEPS, help="query points over t in [0, 1]"),
     sigma_lw: float | None = typer.Option(
-        None, "--sigma-lw", help="LW aggregation width; 'inf' = plain mean"
+        None, "--sigma-lw", help="LW aggregation width (> 0); 'inf' = plain mean"
     ),
     out: Path | None = typer.Option(None, "--out", help="write the prediction: .h5, .csv or .npz"),
     plot: Path | None = typer.Option(None, "--plot", help="write a PNG like the thesis's Figure 7.2"),
+    force: bool = typer.Option(False, "--force", help="replace an --out file of another kind"),
 ) -> None:
     """Condition a trained CNMP on any subset of channels and predict the whole trajectory."""
+    from cnmp_cli.outputs import PREDICTION, check_output, claim
+
+    if out:
+        check_output(out, (".h5", ".hdf5", ".csv", ".npz"), "--out")
+        claim(out, PREDICTION, force)
+    if plot:
+        check_output(plot, (".png",), "--plot")
+    if sigma_lw is not None and not sigma_lw > 0:
+        raise CnmpError(f"--sigma-lw {sigma_lw:g}: expected a width > 0 (inf: the plain mean)")
     import numpy as np
 
     from cnmp_cli.data.format import load_demos
@@ -253,7 +273,7 @@ def predict(
         table.add_row(f"{prediction.t[i]:.2f}", *cells)
     console.print(table)
     if out:
-        console.print(f"wrote [bold]{prediction.save(out)}[/bold]")
+        console.print(f"wrote [bold]{prediction.save(out, force)}[/bold]")
     if plot:
         from cnmp_cli.plot import plot_predictions
 
@@ -291,6 +311,8 @@ def execute(
         [], "--halt-threshold", help="motor=X, sensor=X or CHANNEL=X (normalized units)"
     ),
     max_halt: float = typer.Option(4.0, "--max-halt", min=0, help="seconds of halt before giving up"),
+    timeout: float = typer.Option(600.0, "--timeout", help="wall-clock seconds one run may take (> 0)"),
+    force: bool = typer.Option(False, "--force", help="replace an --out file of another kind"),
     condition_on: str = typer.Option("sensors", "--condition-on", help="sensors | all: what is measured now"),
     out: Path | None = typer.Option(None, "--out", help="write the rollout (HDF5)"),
     plot: Path | None = typer.Option(
@@ -308,7 +330,16 @@ def execute(
     spec = predictor.spec
     goals = [parse_condition(c, spec.sm_channels) for c in cond]
     gamma = parse_params(params, spec.param_channels) if params else None
-    halt = LoopPolicy.with_thresholds(halt_threshold, max_halt_s=max_halt)
+    from cnmp_cli.outputs import ROLLOUT, check_output, claim
+
+    if out:
+        check_output(out, (".h5", ".hdf5"), "--out")
+        claim(out, ROLLOUT, force)
+    if plot:
+        check_output(plot, (".png",), "--plot")
+    if render:
+        check_output(render, (".gif",), "--render")
+    halt = LoopPolicy.with_thresholds(halt_threshold, max_halt_s=max_halt, timeout_s=timeout)
     try:
         rollout = run_execution(
             run,
@@ -325,7 +356,7 @@ def execute(
         )
     except CnmpError as exc:
         if out and getattr(exc, "rollout", None) is not None:
-            exc.rollout.save(out)
+            exc.rollout.save(out, force)
         raise
     o = rollout.outcome
     table = Table(title=f"execute {rollout.task} with {predictor.run_dir}")
@@ -345,13 +376,72 @@ def execute(
         table.add_row(*row)
     console.print(table)
     if out:
-        console.print(f"wrote [bold]{rollout.save(out)}[/bold]")
+        console.print(f"wrote [bold]{rollout.save(out, force)}[/bold]")
     if plot:
         from cnmp_cli.plot import plot_rollout
 
         console.print(f"wrote [bold]{plot_rollout(plot, rollout)}[/bold]")
     if render:
         console.print(f"wrote [bold]{render}[/bold]")
+    if not o["success"]:
+        raise typer.Exit(EXIT_NOT_ACHIEVED)  # the outcome is printed and the rollout saved
+
+
+@app.command("import")
+def import_data(
+    kind: str = typer.Argument(..., help="lerobot | rosbag | csv | robomimic"),
+    source: Path = typer.Argument(
+        ..., help="a LeRobot v3 folder, a ROS 2 bag folder / ROS 1 .bag, a folder of CSVs"
+    ),
+    out: Path = typer.Option(..., "--out", help="the demonstration file to write, e.g. datasets/NAME.h5"),
+    mapping: list[str] = typer.Option(
+        [], "--map", help="TOPIC_OR_COLUMN=CHANNEL[:ROLE] (motor, sensor, param, image); repeatable"
+    ),
+    params: list[str] = typer.Option([], "--params", help="a column or episode key whose value is gamma"),
+    rate: float = typer.Option(30.0, "--rate", help="rosbag: the common clock (Hz) streams are resampled to"),
+    split_gap: float | None = typer.Option(None, "--split-gap", help="rosbag: a gap (s) that starts a demo"),
+    image_size: int = typer.Option(32, "--image-size", min=8, help="side of image channels (pixels)"),
+    valid_fraction: float = typer.Option(0.2, "--valid-fraction", min=0, max=0.9, help="demos masked valid"),
+    seed: int = typer.Option(0, "--seed", min=0, help="the valid split"),
+) -> None:
+    """Import your own demonstrations (LeRobot, ROS bags / MCAP, CSV, robomimic) into a demo file."""
+    from cnmp_cli.data.importers import import_demos, parse_mapping
+
+    report = import_demos(
+        kind,
+        source,
+        out,
+        mapping=parse_mapping(mapping) if mapping else None,
+        params=params or None,
+        rate_hz=rate,
+        split_gap_s=split_gap,
+        image_size=image_size,
+        valid_fraction=valid_fraction,
+        seed=seed,
+    )
+    table = Table(title=f"{source} -> {report.path}")
+    for col in ("source", "channel", "role", "dim"):
+        table.add_column(col)
+    for name, channel, role, dim in report.rows:
+        table.add_row(name, channel, role, str(dim))
+    console.print(table)
+    for line in report.skipped:
+        console.print(f"skipped: {line}")
+    console.print(f"wrote [bold]{report.path}[/bold]: {report.num_demos} demos ({report.num_valid} valid)")
+    inspect(report.path)
+
+
+@app.command("export-data")
+def export_data(
+    file: Path = typer.Argument(..., help="a demonstration file"),
+    to: str = typer.Option("lerobot", "--to", help="lerobot"),
+    out: Path = typer.Argument(..., help="the folder to write"),
+    fps: float | None = typer.Option(None, "--fps", help="frames per second (default: the demos' rate)"),
+) -> None:
+    """Write a demonstration file in another ecosystem's format (a LeRobot v3 dataset folder)."""
+    from cnmp_cli.data.exporters import export_demos
+
+    console.print(f"wrote [bold]{export_demos(to, file, out, fps=fps)}[/bold]")
 
 
 @app.command("lever-up")
@@ -373,11 +463,14 @@ def export(
     out: Path = typer.Option(
         ..., "--out", help="the file to write: .pt2 (torch.export) or .onnx; a .json beside it"
     ),
+    force: bool = typer.Option(False, "--force", help="replace a .json beside it of another kind"),
 ) -> None:
     """Export a trained model to torch.export or ONNX (network units; the .json holds the normalization)."""
     from cnmp_cli.model.export import export_program
+    from cnmp_cli.outputs import EXPORT, claim
     from cnmp_cli.run import Run
 
+    claim(out.with_suffix(".json"), EXPORT, force)
     predictor = Run(run).best()
     path = export_program(predictor.model, predictor.spec, out)
     console.print(f"wrote [bold]{path}[/bold] and {out.with_suffix('.json')}")
@@ -428,21 +521,82 @@ def reproduce(
     run: Path | None = typer.Option(
         None, "--run", help="evaluate this run folder instead of training (one experiment)"
     ),
+    force: bool = typer.Option(False, "--force", help="write into an --out folder that holds other files"),
 ) -> None:
     """The thesis's experiments against ProMP, DMP and GMR: data, training, evaluation, one report each."""
     from cnmp_cli.experiments import reproduce as reproduce_all
+    from cnmp_cli.outputs import REPORTS, claim
+
+    if seed < 0:
+        raise CnmpError(f"--seed {seed}: expected a seed >= 0")
+    if not force:
+        claim(out, REPORTS)
 
     path = reproduce_all(list(experiments or ["all"]), out, quick, seed, log=console.print, run=run)
     console.print(f"wrote [bold]{path}[/bold]")
 
 
+EXIT_OK, EXIT_NOT_ACHIEVED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 70
+
+
 def main() -> None:
-    """Entry point: user errors print one line and exit 2; everything else is a bug with a traceback."""
+    """Entry point. Exit codes: 0 success, 1 task not achieved (execute), 2 bad input (one line naming it),
+    130 / 143 interrupted by SIGINT / SIGTERM, 70 an internal error (one line pointing to a log file that
+    holds the traceback)."""
+    import signal
+
+    from typer._click.exceptions import NoArgsIsHelpError, UsageError  # typer's own copy of click's
+
+    signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        app()
+        sys.exit(app(standalone_mode=False) or 0)
+    except NoArgsIsHelpError as exc:
+        err_console.print(exc.format_message(), markup=False, highlight=False)
+        sys.exit(EXIT_BAD_INPUT)
+    except UsageError as exc:  # a bad option or argument: one line, as for every bad input
+        err_console.print(f"error: {exc.format_message()}", markup=False, highlight=False, soft_wrap=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except typer.Abort:
+        err_console.print("interrupted", markup=False, highlight=False)
+        sys.exit(130)
     except CnmpError as exc:
         err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-        sys.exit(2)
+        sys.exit(EXIT_BAD_INPUT)
+    except KeyboardInterrupt:
+        err_console.print("interrupted", markup=False, highlight=False)
+        sys.exit(130)
+    except Terminated:
+        err_console.print("terminated", markup=False, highlight=False)
+        sys.exit(143)
+    except Exception as exc:  # a bug: the traceback goes to a file, one line to the user
+        log = _write_traceback()
+        err_console.print(
+            f"internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''} "
+            f"(traceback in {log}; please report it)",
+            markup=False,
+            highlight=False,
+            soft_wrap=True,
+        )
+        sys.exit(EXIT_INTERNAL)
+
+
+class Terminated(Exception):
+    """SIGTERM, raised where the process is (training turns it into a stop at a step boundary)."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated()
+
+
+def _write_traceback() -> Path:
+    """The current exception's traceback, in a log file under the system's temporary folder."""
+    import tempfile
+    import time
+    import traceback
+
+    path = Path(tempfile.gettempdir()) / f"cnmp-error-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
+    path.write_text(f"cnmp {' '.join(sys.argv[1:])}\n\n{traceback.format_exc()}")
+    return path
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Literal
 
 from omegaconf import OmegaConf, open_dict
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.cnmp import ModelConfig
@@ -41,28 +41,45 @@ class TaskConfig(_Strict):
 
 
 class TrainerConfig(_Strict):
-    steps: int = Field(20000, ge=1)
-    batch_size: int = Field(32, ge=1)
+    steps: int = Field(strict=True, default=20000, ge=1)
+    batch_size: int = Field(strict=True, default=32, ge=1)
     lr: float = Field(1e-3, gt=0)
     lr_schedule: Literal["constant", "cosine"] = "cosine"
     lr_min: float = Field(1e-5, ge=0)
     beta_nll: float = Field(0.0, ge=0, le=1, description="beta-NLL weight sigma^(2 beta); 0: the plain NLL")
     grad_clip: float | None = Field(None, gt=0, description="max gradient norm; null: no clipping")
     n_min: int = Field(
-        1, ge=0, description="fewest observations per sample (0: some predict from gamma alone)"
+        strict=True,
+        default=1,
+        ge=0,
+        description="fewest observations per sample (0: some predict from gamma alone)",
     )
     n_max: int = Field(
-        5, ge=1, description="most observations per sample; each sample draws n in [n_min, n_max]"
+        strict=True,
+        default=5,
+        ge=1,
+        description="most observations per sample; each sample draws n in [n_min, n_max]",
     )
-    n_targets: int = Field(16, ge=1, description="query points per sample")
+    n_targets: int = Field(strict=True, default=16, ge=1, description="query points per sample")
     channel_subset_prob: float = Field(
         0.3, ge=0, le=1, description="chance that an observation shows a random subset of SM channels"
     )
-    val_every: int = Field(500, ge=1)
-    seed: int = 0
+    val_every: int = Field(strict=True, default=500, ge=1)
+    seed: int = Field(strict=True, default=0, ge=0)
     device: Literal["cpu", "cuda", "auto"] = "cpu"
     resume: str | None = Field(None, description="a run folder to continue")
-    checkpoint_every: int = Field(1000, ge=1)
+    loggers: list[str] = Field(
+        default_factory=lambda: ["csv"], description="csv (metrics.csv), tensorboard, mlflow"
+    )
+    checkpoint_every: int = Field(strict=True, default=1000, ge=1)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrainerConfig:
+        if self.n_min > self.n_max:
+            raise ValueError(f"trainer.n_min={self.n_min} is above trainer.n_max={self.n_max}")
+        if self.lr_min > self.lr:
+            raise ValueError(f"trainer.lr_min={self.lr_min} is above trainer.lr={self.lr}")
+        return self
 
 
 class Config(_Strict):
@@ -83,6 +100,8 @@ def validate(raw: dict, where: str) -> Config:
             section = ".".join(str(p) for p in err["loc"][:-1])
             allowed = _allowed_keys(section)
             raise CnmpError(f"{where}: unknown key {key!r}, expected one of {', '.join(allowed)}") from exc
+        if err["type"] == "value_error":  # a check across keys: its message names them
+            raise CnmpError(f"{where}: {err['msg'].removeprefix('Value error, ')}") from exc
         raise CnmpError(f"{where}: {key}={value!r}: {err['msg']}") from exc
 
 
@@ -104,10 +123,45 @@ def user_config_dir(config_dir: Path | None = None) -> Path | None:
     return local.resolve() if local.is_dir() else None
 
 
+def expand_data(overrides: list[str]) -> list[str]:
+    """``data=FILE`` trains on any demo file without a task config: it stands for ``task.dataset=FILE`` and
+    ``task.name=`` the task the file was recorded or imported as (its stem when it names none)."""
+    out = []
+    for item in overrides:
+        if not item.startswith("data="):
+            out.append(item)
+            continue
+        path = Path(item.removeprefix("data="))
+        out += [f"task.dataset={path}", f"task.name={recorded_task(path)}"]
+    return out
+
+
+def recorded_task(path: Path) -> str:
+    """The task name a demo file records in ``/data``'s ``task`` attribute (its stem when none)."""
+    import json
+
+    import h5py
+
+    if not path.exists():
+        raise CnmpError(f"data={path}: no such file, expected an HDF5 demonstration file")
+    try:
+        with h5py.File(path, "r") as f:
+            raw = f["data"].attrs.get("task") if "data" in f else None
+    except OSError as exc:
+        raise CnmpError(f"data={path}: not a readable HDF5 file ({exc})") from None
+    try:
+        name = json.loads(raw).get("name") if raw is not None else None
+    except (json.JSONDecodeError, AttributeError):
+        name = None
+    return str(name or path.stem)
+
+
 def compose_config(overrides: list[str], config_dir: Path | None = None) -> tuple[Config, dict]:
     """Compose ``config.yaml`` with Hydra ``overrides`` and validate it: (Config, the plain dict).
 
-    The packaged configs, with ``config_dir`` (or ``./conf``) layered over them."""
+    The packaged configs, with ``config_dir`` (or ``./conf``) layered over them; ``data=FILE`` is
+    ``expand_data``'s."""
+    overrides = expand_data(list(overrides))
     from hydra._internal.hydra import Hydra
     from hydra._internal.utils import create_config_search_path
     from hydra.core.global_hydra import GlobalHydra

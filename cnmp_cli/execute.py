@@ -21,6 +21,7 @@ import numpy as np
 
 from cnmp_cli.data.format import offsets
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.outputs import ROLLOUT, check_output, claim
 from cnmp_cli.predict import Observation, Predictor
 from cnmp_cli.sim.env import Perturbation
 from cnmp_cli.sim.expert import CONTROL_HZ
@@ -77,6 +78,7 @@ class LoopPolicy:
     sensor: float = math.inf
     per_channel: dict[str, float] = field(default_factory=dict)
     max_halt_s: float = 4.0
+    timeout_s: float = 600.0  # wall-clock bound on one run, whatever the halts
     sensor_smoothing_s: float = 0.1  # time constant of the low-pass on sensor channels used for conditioning
     sensor_median_ticks: int = 5  # a median over this many ticks before the low-pass drops contact spikes
     sensor_memory: int = 3
@@ -117,10 +119,13 @@ class Rollout:
     channels: list = field(default_factory=list)
     scene: dict = field(default_factory=dict)  # the scene the episode ran in
 
-    def save(self, path: str | Path) -> Path:
+    def save(self, path: str | Path, force: bool = False) -> Path:
         path = Path(path)
+        check_output(path, (".h5", ".hdf5"), "--out")
+        claim(path, ROLLOUT, force)
         path.parent.mkdir(parents=True, exist_ok=True)
         with h5py.File(path, "w") as f:
+            f.attrs["format"] = ROLLOUT
             g = f.create_group("rollout")
             for name in ("phase", "measured", "predicted", "predicted_std", "predicted_final", "halted"):
                 g[name] = getattr(self, name)
@@ -175,6 +180,30 @@ def _check_policy(predictor: Predictor, halt: LoopPolicy, condition_on: str) -> 
         )
     if condition_on not in ("sensors", "all"):
         raise CnmpError(f"--condition-on {condition_on}: expected sensors or all")
+    if not 0 < halt.timeout_s < math.inf:
+        raise CnmpError(f"--timeout {halt.timeout_s:g}: expected a number of seconds > 0")
+    if not 0 <= halt.max_halt_s <= halt.timeout_s:
+        raise CnmpError(
+            f"--max-halt {halt.max_halt_s:g}: expected seconds in [0, --timeout {halt.timeout_s:g}]"
+        )
+
+
+JOINT_KNOCK_MAX = math.pi / 2  # rad: a joint perturbation beyond this is not a knock
+
+
+def _check_perturbations(task, env, perturbations: list[Perturbation]) -> None:
+    """What the built scene cannot take: a mass change that leaves the object with no mass, a knock
+    beyond JOINT_KNOCK_MAX, an obstacle move where nothing can be moved."""
+    for pert in perturbations:
+        if pert.kind == "mass" and env.layout.obj.mass + pert.value[0] <= 0:
+            raise CnmpError(
+                f"--perturb {pert}: the object weighs {env.layout.obj.mass:g} kg, expected a change above "
+                f"{-env.layout.obj.mass:g}"
+            )
+        if pert.kind == "joint" and max(abs(v) for v in pert.value) > JOINT_KNOCK_MAX:
+            raise CnmpError(f"--perturb {pert}: expected joint offsets within ±{JOINT_KNOCK_MAX:.2f} rad")
+        if pert.kind == "obstacle" and not env.layout.movable:
+            raise CnmpError(f"--perturb {pert}: task {task.name} has no obstacle to move")
 
 
 def execute(
@@ -249,6 +278,7 @@ def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, 
     env = task.env
     scene = task.episode_scene(np.random.default_rng(episode.seed), episode.params, episode.scene)
     start_map = env.reset(scene, settle=True)
+    _check_perturbations(task, env, episode.perturbations)
     params = episode.params if episode.params is not None else env.layout.params
     current = [c.name for c in spec.sm_channels if condition_on == "all" or c.role == "sensor"]
     goals = list(episode.goals) + [
@@ -279,6 +309,9 @@ def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, 
         return {c.name: vector[offsets[k] : offsets[k + 1]] for k, c in enumerate(spec.sm_channels)}
 
     while phase < 1.0 and tick < max_ticks:
+        if time.perf_counter() - start > halt.timeout_s:
+            failure = f"ran past the wall-clock limit of {halt.timeout_s:g} s at phase {phase:.3f}"
+            break
         for pert in perturbations:
             if pert.applied_at_tick is None and phase >= pert.at:
                 pert.applied_at_tick = tick

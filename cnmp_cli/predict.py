@@ -20,6 +20,7 @@ from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint
 from cnmp_cli.model.cnmp import CNMP
 from cnmp_cli.model.frozen import Conditioning, FrozenCNMP
+from cnmp_cli.outputs import PREDICTION, claim
 
 COND_GRAMMAR = "t=PHASE,CHANNEL=VALUE[,CHANNEL=[V1,V2,...]]..., e.g. t=0.2,x=0.2,y=-0.37"
 
@@ -61,13 +62,18 @@ class Prediction:
         names = [c.name if c.dim == 1 else f"{c.name}_{i}" for c in self.channels for i in range(c.dim)]
         return ["t"] + [f"{n}_mean" for n in names] + [f"{n}_std" for n in names]
 
-    def save(self, path: str | Path) -> Path:
-        """Write HDF5 (.h5/.hdf5), CSV (.csv) or NumPy (.npz), by the suffix."""
+    def save(self, path: str | Path, force: bool = False) -> Path:
+        """Write HDF5 (.h5/.hdf5), CSV (.csv) or NumPy (.npz), by the suffix; a file of another kind is
+        replaced only with ``force``."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         suffix = path.suffix.lower()
+        if suffix not in (".h5", ".hdf5", ".csv", ".npz"):
+            raise CnmpError(f"--out {path}: unknown suffix {path.suffix!r}, expected .h5, .csv or .npz")
+        claim(path, PREDICTION, force)
+        path.parent.mkdir(parents=True, exist_ok=True)
         if suffix in (".h5", ".hdf5"):
             with h5py.File(path, "w") as f:
+                f.attrs["format"] = PREDICTION
                 f.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
                 f["t"], f["mean"], f["std"] = self.t, self.mean, self.std
         elif suffix == ".csv":
@@ -83,8 +89,6 @@ class Prediction:
                 std=self.std,
                 channels=json.dumps([c.to_json() for c in self.channels]),
             )
-        else:
-            raise CnmpError(f"--out {path}: unknown suffix {path.suffix!r}, expected .h5, .csv or .npz")
         return path
 
 
@@ -123,6 +127,8 @@ def _assign(text: str, channels: list[Channel], what: str) -> dict[str, np.ndarr
         if "=" not in part:
             raise CnmpError(f"{what}: {part!r} is not NAME=VALUE; expected {COND_GRAMMAR}")
         name, raw = (s.strip() for s in part.split("=", 1))
+        if name in values:
+            raise CnmpError(f"{what}: {name} is given twice")
         if name not in by_name:
             raise CnmpError(f"{what}: unknown channel {name!r}, expected one of {', '.join(by_name)}")
         vals = _parse_values(raw, f"{what}: {name}")
@@ -163,8 +169,11 @@ def read_conditions(path: str | Path, channels: list[Channel]) -> list[Observati
     path = Path(path)
     if not path.exists():
         raise CnmpError(f"--cond-file {path}: no such file")
-    with path.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise CnmpError(f"--cond-file {path}: not a CSV text file ({exc})") from None
     out = []
     for i, row in enumerate(rows, start=2):
         pairs = [f"t={row.get('t', '')}"]

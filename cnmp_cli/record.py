@@ -12,6 +12,8 @@ import numpy as np
 
 from cnmp_cli.data.format import DemoWriter
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.outputs import DEMOS, claim
+from cnmp_cli.outputs import LEVER_UP as LEVER_UP_FILE
 from cnmp_cli.tasks import LEVER_UP, get_task
 
 
@@ -40,6 +42,7 @@ def record(
     commit_every_s: float = 1.0,
     render: str | os.PathLike | None = None,
     n_shapes: int = 100,
+    force: bool = False,
 ) -> RecordReport:
     """Record ``n_demos`` training and ``n_valid`` validation demos of ``task_name`` into ``out``.
 
@@ -47,8 +50,12 @@ def record(
     where it stopped (same arguments, same file) and gives the file an uninterrupted run would.
     ``on_demo(done, total)`` is called after each demo; complete demos reach the disk at least every
     ``commit_every_s`` seconds (0: after every demo). ``render`` writes a GIF of the first demo recorded
-    now (simulated tasks). ``lever-up`` (thesis ch. 3) simulates ``n_shapes`` random prisms instead.
+    now (simulated tasks). ``lever-up`` (thesis ch. 3) simulates ``n_shapes`` random prisms instead. An
+    existing ``out`` of another kind (not a demo file) is an error unless ``force``.
     """
+    if seed < 0:
+        raise CnmpError(f"--seed {seed}: expected a seed >= 0")
+    claim(Path(out), LEVER_UP_FILE if task_name == LEVER_UP else DEMOS, force)
     if task_name == LEVER_UP:
         from cnmp_cli.leverup import record_lever_up
 

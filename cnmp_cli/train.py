@@ -8,8 +8,10 @@ A run folder ``runs/<task>/<stamp>/`` holds ``config.yaml`` (resolved), ``overri
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
+import shutil
 import signal
 import threading
 import time
@@ -27,6 +29,7 @@ from cnmp_cli.batching import DemoTensors
 from cnmp_cli.config import Config, TrainerConfig, merge_overrides
 from cnmp_cli.data.format import DemoSet, load_demos, offsets
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.loggers import RunLoggers, check_kinds
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
 from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig, gaussian_nll
 from cnmp_cli.model.normalizer import Normalizer
@@ -43,13 +46,14 @@ class TrainResult:
     wall_s: float
 
 
-def build_spec(demos: DemoSet, cfg: Config) -> ModelSpec:
-    """Architecture and normalization for ``demos`` (statistics over the training split)."""
+def build_spec(demos: DemoSet, cfg: Config, train_demos: list | None = None) -> ModelSpec:
+    """Architecture and normalization for ``demos`` (statistics over ``train_demos``, by default the
+    training split)."""
     images = demos.by_role("image")
     if len(images) > 1:
         raise CnmpError(f"{demos.path}: {len(images)} image channels, the model takes at most one")
     params = demos.by_role("param")
-    train_demos = demos.split("train") or demos.demos
+    train_demos = train_demos or demos.split("train") or demos.demos
     sm_channels = demos.sm_channels
     config = CNMPConfig(
         **cfg.model.model_dump(),
@@ -107,11 +111,12 @@ def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec) -> float:
 
 
 class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C or SIGTERM stopped training at a step boundary; ``last`` holds that step."""
+    """Ctrl-C or SIGTERM stopped training at a step boundary; ``last`` holds that step. ``exit_code`` is
+    128 + the signal's number (130 for SIGINT, 143 for SIGTERM)."""
 
-    def __init__(self, run_dir: Path, step: int) -> None:
+    def __init__(self, run_dir: Path, step: int, signum: int = signal.SIGINT) -> None:
         super().__init__(f"interrupted at step {step}; continue with: cnmp train trainer.resume={run_dir}")
-        self.run_dir, self.step = run_dir, step
+        self.run_dir, self.step, self.exit_code = run_dir, step, 128 + int(signum)
 
 
 class _MetricsLog:
@@ -147,6 +152,7 @@ class _StopRequest:
     """Turns SIGINT/SIGTERM into a flag the loop checks between steps, so no step is cut in half."""
 
     requested = False
+    signum = signal.SIGINT
 
     def __enter__(self) -> _StopRequest:
         self._previous = {}
@@ -156,7 +162,7 @@ class _StopRequest:
         return self
 
     def _request(self, signum, frame) -> None:
-        self.requested = True
+        self.requested, self.signum = True, signum
 
     def __exit__(self, *exc) -> None:
         for sig, handler in self._previous.items():
@@ -231,7 +237,10 @@ def _device(name: str) -> torch.device:
 def _new_run_dir(cfg: Config) -> Path:
     stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     parent = Path(cfg.run_dir) / cfg.task.name
-    parent.mkdir(parents=True, exist_ok=True)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CnmpError(f"run_dir={cfg.run_dir}: cannot create {parent} ({exc.strerror})") from None
     for suffix in range(10_000):  # parallel sweep jobs may start in the same second: first mkdir wins
         run_dir = parent / (stamp if suffix == 0 else f"{stamp}_{suffix}")
         try:
@@ -242,15 +251,94 @@ def _new_run_dir(cfg: Config) -> Path:
     raise CnmpError(f"{parent}: could not create a new run folder")
 
 
-def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path]:
+RESUMABLE = (
+    "trainer.steps",
+    "trainer.val_every",
+    "trainer.checkpoint_every",
+    "trainer.device",
+    "trainer.loggers",
+)
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path, list[str]]:
+    """The saved config with the resume's overrides: only ``RESUMABLE`` keys may change (the steps only
+    upwards); anything else would train another model than the run holds, and is one clear error."""
     run_dir = Path(run)
     saved = run_dir / run_folder.CONFIG
-    if not saved.exists():
-        raise CnmpError(f"trainer.resume={run}: no {saved}, expected a run folder made by cnmp train")
+    if not saved.exists() or not (run_dir / f"{run_folder.LAST}.json").exists():
+        raise CnmpError(
+            f"trainer.resume={run}: no {saved} and last checkpoint, expected a run folder made by cnmp train"
+        )
     raw = yaml.safe_load(saved.read_text())
     rest = [o for o in overrides if not o.lstrip("+").startswith("trainer.resume=")]
-    cfg, raw = merge_overrides(raw, rest, f"{saved} with overrides")
-    return cfg, raw, run_dir
+    cfg, merged = merge_overrides(raw, rest, f"{saved} with overrides")
+    before, after = _flat(raw), _flat(merged)
+    for key in sorted(set(before) | set(after)):
+        old, new = before.get(key), after.get(key)
+        if old == new or key in ("trainer.resume", "run_dir"):  # the run's folder is the resumed one
+            continue
+        if key not in RESUMABLE:
+            raise CnmpError(
+                f"trainer.resume={run}: {key} was {old!r}, cannot become {new!r} on resume "
+                f"(a resume may change {', '.join(RESUMABLE)}); start a new run instead"
+            )
+        if key == "trainer.steps" and new < old:
+            raise CnmpError(
+                f"trainer.resume={run}: trainer.steps={new} is below the run's {old}, expected >= {old}"
+            )
+    return cfg, raw, run_dir, rest
+
+
+def _record_overrides(run_dir: Path, step: int, overrides: list[str]) -> None:
+    """``overrides.yaml``: the history of each start, [{step, overrides}] (an older run's plain list is
+    kept as its first entry)."""
+    path = run_dir / run_folder.OVERRIDES
+    history = yaml.safe_load(path.read_text()) if path.exists() else []
+    if history and not isinstance(history[0], dict):
+        history = [{"step": 0, "overrides": history}]
+    history.append({"step": step, "overrides": list(overrides)})
+    path.write_text(yaml.safe_dump(history, sort_keys=False))
+
+
+VALID_SPLIT = "valid_split.json"  # the demos held out for validation when the file names none
+
+
+def _splits(demos: DemoSet, seed: int, run_dir: Path | None, log) -> tuple[list, list]:
+    """Training and validation demos: the file's masks; with no ``/mask/valid`` at all, a seeded tenth of
+    the demos (at least one) held out and its names kept in the run folder (reused on resume); with an
+    empty one (recorded with --n-valid 0), the training demos, as the notice says."""
+    if "valid" in demos.masks:
+        train_demos = demos.split("train") or demos.demos
+        valid = demos.split("valid")
+        if not valid:
+            log(f"note: {demos.path} has no validation demos; the training demos pick the best checkpoint")
+        return train_demos, valid or train_demos
+    file = run_dir / VALID_SPLIT if run_dir is not None else None
+    if file is not None and file.exists():
+        names = set(json.loads(file.read_text()))
+    else:
+        pool = demos.split("train")
+        if len(pool) < 2:
+            log(f"note: {demos.path} has one demo and no /mask/valid; it is trained and validated on")
+            return pool, pool
+        count = max(1, len(pool) // 10)
+        names = {pool[i].name for i in np.random.default_rng(seed).choice(len(pool), count, replace=False)}
+        if file is not None:
+            file.write_text(json.dumps(sorted(names)))
+        log(f"note: {demos.path} has no /mask/valid; {len(names)} demos held out for validation ({file})")
+    return [d for d in demos.split("train") if d.name not in names], [
+        d for d in demos.demos if d.name in names
+    ]
 
 
 def _truncate_metrics(path: Path, step: int) -> None:
@@ -270,6 +358,7 @@ def train(
     raw: dict,
     overrides: list[str] | None = None,
     on_progress: Callable[[int, int, float, float], None] | None = None,
+    log: Callable[[str], None] = print,
 ) -> TrainResult:
     """Train a CNMP as ``cfg`` says and write a run folder; returns where and how well.
 
@@ -280,8 +369,9 @@ def train(
     overrides = list(overrides or [])
     resume_dir = None
     if cfg.trainer.resume:
-        cfg, raw, resume_dir = _resume_config(cfg.trainer.resume, overrides)
+        cfg, raw, resume_dir, overrides = _resume_config(cfg.trainer.resume, overrides)
     tr = cfg.trainer
+    kinds = check_kinds(tr.loggers)  # an unknown or missing logger fails before any folder exists
     device = _device(tr.device)
     if device.type == "cuda" and "LOCAL_RANK" in os.environ:  # torchrun: one GPU per local rank
         device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))
@@ -301,12 +391,20 @@ def train(
     gen = torch.Generator(device=device).manual_seed(tr.seed)
 
     if resume_dir is None:
-        spec = build_spec(demos, cfg)
-        model = CNMP(spec.config).to(device)
         run_dir = _new_run_dir(cfg) if dist.main else None
+        try:  # a failure before the first checkpoint leaves no folder behind
+            train_demos, valid_demos = _splits(demos, tr.seed, run_dir, log if dist.main else lambda m: None)
+            spec = build_spec(demos, cfg, train_demos)
+            model = CNMP(spec.config).to(device)
+            train_data = DemoTensors(train_demos, spec, device)
+            valid_data = DemoTensors(valid_demos, spec, device)
+        except BaseException:
+            if run_dir is not None:
+                shutil.rmtree(run_dir, ignore_errors=True)
+            raise
         if dist.main:
             (run_dir / run_folder.CONFIG).write_text(yaml.safe_dump(raw, sort_keys=False))
-            (run_dir / run_folder.OVERRIDES).write_text(yaml.safe_dump(overrides))
+            _record_overrides(run_dir, 0, overrides)
         start, best, best_step, elapsed0 = 0, float("inf"), 0, 0.0
         optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
     else:
@@ -322,12 +420,12 @@ def train(
             info["best_step"],
             info["elapsed_s"],
         )
-        if dist.main:
-            (run_dir / run_folder.CONFIG).write_text(yaml.safe_dump(raw, sort_keys=False))
+        train_demos, valid_demos = _splits(demos, tr.seed, run_dir, lambda m: None)
+        train_data = DemoTensors(train_demos, spec, device)
+        valid_data = DemoTensors(valid_demos, spec, device)
+        if dist.main:  # config.yaml stays as the run was started; overrides.yaml records the resume
+            _record_overrides(run_dir, start, overrides)
             _truncate_metrics(run_dir / run_folder.METRICS, start)
-
-    train_data = DemoTensors(demos.split("train") or demos.demos, spec, device)
-    valid_data = DemoTensors(demos.split("valid") or demos.split("train") or demos.demos, spec, device)
     net = model
     if dist.world > 1:  # every rank draws the same global batch and trains on its slice of it
         net = torch.nn.parallel.DistributedDataParallel(model)
@@ -355,7 +453,14 @@ def train(
     metrics = _MetricsLog(run_dir / run_folder.METRICS if dist.main else None)
     running, count, val = 0.0, 0, float("nan")
     try:
-        with metrics, _StopRequest() as stop:
+        loggers = RunLoggers(
+            run_dir if dist.main else None,
+            kinds,
+            raw,
+            run_name=f"{cfg.task.name}/{run_dir.name}" if dist.main else "",
+            resume_step=start if resume_dir is not None else None,
+        )
+        with metrics, loggers, _StopRequest() as stop:
             for step in range(start + 1, tr.steps + 1):
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(tr, step)
@@ -379,7 +484,17 @@ def train(
                             f"training diverged at step {step} (loss {running / count}); "
                             "lower trainer.lr or raise model.sigma_min"
                         )
-                    metrics.write(step, running / count, val, elapsed0 + time.perf_counter() - t0)
+                    elapsed = elapsed0 + time.perf_counter() - t0
+                    metrics.write(step, running / count, val, elapsed)
+                    loggers.metrics(
+                        step,
+                        {
+                            "loss": running / count,
+                            "val_mae": val,
+                            "lr": learning_rate(tr, step),
+                            "elapsed_s": elapsed,
+                        },
+                    )
                     if val < best:
                         best, best_step = val, step
                         if dist.main:
@@ -396,7 +511,10 @@ def train(
                     on_progress(step, tr.steps, loss.item(), val)
                 if dist.any(stop.requested):
                     save_last(step)
-                    raise TrainingInterrupted(run_dir, step)
+                    raise TrainingInterrupted(run_dir, step, stop.signum)
+            if dist.main:
+                loggers.artifact(run_dir / run_folder.BEST)
+                loggers.artifact(run_dir / run_folder.LAST)
     finally:
         dist.close()
     return TrainResult(run_dir, best, best_step, tr.steps, elapsed0 + time.perf_counter() - t0)
@@ -421,7 +539,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2)
     except TrainingInterrupted as exc:
         print(str(exc), file=sys.stderr)
-        sys.exit(130)
+        sys.exit(exc.exit_code)
     if os.environ.get("RANK", "0") == "0":
         print(
             f"best val_mae {result.best_val_mae:.4f} at step {result.best_step}, {result.wall_s:.1f} s; "

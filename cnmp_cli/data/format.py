@@ -293,10 +293,13 @@ def load_demos(path: str | os.PathLike) -> DemoSet:
 class DemoWriter:
     """Appends demos to a file so that an interruption never leaves a half-written demo.
 
-    Demos are buffered and committed at most every ``commit_every_s`` seconds: the committed file is copied,
-    the new demos appended to the copy, and the copy atomically renamed over the file. A killed process
-    leaves the last committed file, complete demos only. Opening an existing file with the same channels
-    and task resumes it (``count`` tells how many demos it already holds).
+    One writer per file: an exclusive lock on ``<file>.lock`` is held from opening to ``close``, and a
+    second writer gets one clear error naming the holder. Demos are buffered and committed at most every
+    ``commit_every_s`` seconds: the committed file is copied, the new demos appended to the copy, and the
+    copy atomically renamed over the file; the masks are resizable datasets appended to once per commit (no
+    space is leaked). A killed process leaves the last committed file, complete demos only. Opening an
+    existing file with the same channels and task resumes it (``count`` tells how many demos it holds).
+    The file is first written with its first demo, so a recording that fails before one leaves nothing.
     """
 
     def __init__(
@@ -315,19 +318,21 @@ class DemoWriter:
         self._pending: list[tuple[Demo, str]] = []
         self._last_commit = time.monotonic()
         self.count = 0
-        if self.path.exists():
-            existing = load_demos(self.path)
-            if [c.to_json() for c in existing.channels] != [c.to_json() for c in channels] or (
-                existing.task != task
-            ):
-                raise CnmpError(
-                    f"{self.path}: exists with other channels or task settings; "
-                    "choose another --out or delete it to record afresh"
-                )
-            self.count = len(existing.demos)
-        else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._commit()
+        self._lock = _lock(self.path)
+        try:
+            if self.path.exists():
+                existing = load_demos(self.path)
+                if [c.to_json() for c in existing.channels] != [c.to_json() for c in channels] or (
+                    existing.task != task
+                ):
+                    raise CnmpError(
+                        f"{self.path}: exists with other channels or task settings; "
+                        "choose another --out or delete it to record afresh"
+                    )
+                self.count = len(existing.demos)
+        except BaseException:
+            self._unlock()
+            raise
 
     def append(self, demo: Demo, split: str = "train") -> None:
         """Queue one demo (named ``demo_<count>``) for the filter key ``split``."""
@@ -337,8 +342,16 @@ class DemoWriter:
             self._commit()
 
     def close(self) -> None:
-        if self._pending:
-            self._commit()
+        try:
+            if self._pending:
+                self._commit()
+        finally:
+            self._unlock()
+
+    def abort(self) -> None:
+        """Stop without committing what is pending (the file keeps its committed demos)."""
+        self._pending.clear()
+        self._unlock()
 
     def __enter__(self) -> DemoWriter:
         return self
@@ -346,11 +359,19 @@ class DemoWriter:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def _unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.close()  # closing the descriptor releases the lock
+            Path(self._lock.name).unlink(missing_ok=True)
+            self._lock = None
+
     def _commit(self) -> None:
         tmp = self.path.with_name(self.path.name + ".tmp")
         if self.path.exists():
             shutil.copyfile(self.path, tmp)
-        with h5py.File(tmp, "a") as f:
+        else:
+            tmp.unlink(missing_ok=True)
+        with h5py.File(tmp, "a", libver=LIBVER) as f:
             data = f.require_group("data")
             if "format" not in data.attrs:
                 data.attrs["format"] = FORMAT_NAME
@@ -358,18 +379,17 @@ class DemoWriter:
                 data.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
                 data.attrs["task"] = json.dumps(self.task)
                 data.attrs["env_args"] = json.dumps(self.env_args)
-            masks = f.require_group("mask")
+            added: dict[str, list[bytes]] = {"train": [], "valid": []}
             for demo, split in self._pending:
                 self._write_demo(data, demo)
-                names = [n for n in masks[split][()]] if split in masks else []
-                if split in masks:
-                    del masks[split]
-                masks.create_dataset(split, data=np.array(names + [demo.name.encode()], dtype="S"))
-            for split in ("train", "valid"):
-                if split not in masks:
-                    masks.create_dataset(split, data=np.array([], dtype="S16"))
+                added.setdefault(split, []).append(demo.name.encode())
+            masks = f.require_group("mask")
+            for split, names in added.items():
+                _append_mask(masks, split, names)
             self.count += len(self._pending)
-            data.attrs["total"] = sum(int(data[k].attrs["num_samples"]) for k in data)
+            data.attrs["total"] = int(data.attrs.get("total", 0)) + sum(
+                d.num_samples for d, _ in self._pending
+            )
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, self.path)
@@ -402,3 +422,49 @@ class DemoWriter:
             group.create_dataset("params", data=np.asarray(demo.params, dtype=np.float32))
         if demo.actions is not None:
             group.create_dataset("actions", data=np.asarray(demo.actions, dtype=np.float32))
+
+
+MASK_NAME = np.dtype("S32")
+LIBVER = ("v110", "latest")  # compact object headers (a small demo's overhead drops by a third); HDF5 >= 1.10
+
+
+def _append_mask(masks: h5py.Group, split: str, names: list[bytes]) -> None:
+    """Append demo ``names`` to mask ``split``, a resizable dataset (an older fixed-size one is made
+    resizable once)."""
+    if split in masks and masks[split].maxshape[0] is not None:  # fixed size (older files, robomimic)
+        kept = list(masks[split][()])
+        del masks[split]
+        names = kept + names
+    if split not in masks:
+        masks.create_dataset(split, shape=(0,), maxshape=(None,), dtype=MASK_NAME, chunks=(1024,))
+    ds = masks[split]
+    ds.resize((ds.shape[0] + len(names),))
+    if names:
+        ds[-len(names) :] = np.array(names, dtype=MASK_NAME)
+
+
+def _lock(path: Path):
+    """An exclusive lock on ``<path>.lock`` (held until the returned file is closed); one clear error
+    naming the holder when another process has it."""
+    import fcntl
+
+    lock_path = path.with_name(path.name + ".lock")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(lock_path, "a+")  # noqa: SIM115 (held open for the whole recording)
+    except OSError as exc:
+        raise CnmpError(f"{path}: cannot write here ({exc.strerror})") from exc
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise CnmpError(
+            f"{path}: {holder} is writing it; wait for it to finish or choose another --out"
+        ) from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"cnmp record (pid {os.getpid()})")
+    handle.flush()
+    return handle

@@ -23,10 +23,10 @@ class ModelConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    hidden: int = Field(128, ge=1, description="width of every hidden layer")
-    encoder_layers: int = Field(2, ge=1, description="hidden layers of the encoder E")
-    query_layers: int = Field(2, ge=1, description="hidden layers of the query network Q")
-    latent: int = Field(128, ge=1, description="size of the representation r")
+    hidden: int = Field(128, strict=True, ge=1, description="width of every hidden layer")
+    encoder_layers: int = Field(2, strict=True, ge=1, description="hidden layers of the encoder E")
+    query_layers: int = Field(2, strict=True, ge=1, description="hidden layers of the query network Q")
+    latent: int = Field(128, strict=True, ge=1, description="size of the representation r")
     sigma_min: float = Field(1e-3, gt=0, description="floor on the predicted sigma")
     sigma_lw: float | None = Field(
         None, gt=0, description="locally weighted aggregation width (§7.6); null: the plain mean"
@@ -34,7 +34,7 @@ class ModelConfig(BaseModel):
     conv_channels: list[int] = Field(
         default_factory=lambda: [8, 16, 32, 64], min_length=1, description="conv layers for images (§7.2)"
     )
-    image_features: int = Field(32, ge=1, description="image features after the conv layers")
+    image_features: int = Field(32, strict=True, ge=1, description="image features after the conv layers")
 
 
 class CNMPConfig(ModelConfig):

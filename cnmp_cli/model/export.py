@@ -90,6 +90,7 @@ def export_program(model: CNMP, spec: ModelSpec, out: str | Path) -> Path:
         else:
             save(export(_Forward(model), inputs, dynamic_shapes=tuple(shapes)), str(out))
     meta = {
+        "format": "cnmp-export",
         "inputs": [name for name, x in zip(input_names(model), inputs, strict=True) if x is not None],
         "sm_channels": [c.to_json() for c in spec.sm_channels],
         **spec.norm.to_json(),

@@ -10,6 +10,29 @@ from cnmp_cli.data.format import Channel, Demo
 from cnmp_cli.errors import CnmpError
 
 
+def _check_argument(task: str, key: str, value, default) -> None:
+    """A generator argument of the same type as its default: a finite number, a bool, a list of pairs."""
+    where = f"--arg {key}={value!r}"
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise CnmpError(f"{where}: task {task} expects true or false")
+    elif isinstance(default, int | float):
+        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+            raise CnmpError(f"{where}: task {task} expects a finite number")
+        if isinstance(default, int) and (value != int(value) or value < 1):
+            raise CnmpError(f"{where}: task {task} expects a whole number >= 1")
+    elif isinstance(default, list):
+        pairs = (
+            isinstance(value, list)
+            and value
+            and all(isinstance(v, list) and len(v) == len(default[0]) for v in value)
+        )
+        numbers = pairs and all(isinstance(x, int | float) and np.isfinite(x) for v in value for x in v)
+        if not numbers:
+            shape = ", ".join(["number"] * len(default[0]))
+            raise CnmpError(f"{where}: task {task} expects a non-empty list of [{shape}]")
+
+
 class Task:
     """A demonstration generator. Subclasses set the class attributes and implement ``make_demo``.
 
@@ -26,12 +49,15 @@ class Task:
     simulated: ClassVar[bool] = False  # a PyBullet task: execute runs it, --render draws it
 
     def __init__(self, **kwargs) -> None:
-        unknown = set(kwargs) - set(self.arguments())
+        defaults = self.arguments()
+        unknown = set(kwargs) - set(defaults)
         if unknown:
             raise CnmpError(
                 f"task {self.name}: unknown argument {sorted(unknown)[0]!r}, "
-                f"expected one of {', '.join(self.arguments()) or 'none'}"
+                f"expected one of {', '.join(defaults) or 'none'}"
             )
+        for key, value in kwargs.items():
+            _check_argument(self.name, key, value, defaults[key])
         self.kwargs = kwargs  # as given (the recording's settings store them)
         self.attempts = 0  # expert runs, retries included
         self.successes = 0  # expert runs that achieved the task

@@ -14,3 +14,4 @@ checkpoint_every: 1000
 seed: 0
 device: cpu           # cpu | cuda | auto
 resume: null          # a run folder to continue, e.g. runs/obstacle2d/2026-01-01_12-00-00
+loggers: [csv]       # and/or tensorboard (event files in the run folder), mlflow (MLFLOW_TRACKING_URI or ./mlruns.db)

@@ -1,0 +1,89 @@
+"""Files the commands write, told apart by the marker each writes, so that no command replaces a file of
+another kind (a demo file, a prediction, a rollout, an export, a report folder) unless ``--force`` says so.
+
+Markers: HDF5 files carry a ``format`` attribute (``/data`` for demo files, the root for the others); a
+prediction CSV starts with ``t,`` and has ``_mean`` columns; an export's JSON has ``"format"``; a report
+folder holds ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+from cnmp_cli.errors import CnmpError
+
+DEMOS = "cnmp-demos"
+LEVER_UP = "cnmp-lever-up"
+PREDICTION = "cnmp-prediction"
+ROLLOUT = "cnmp-rollout"
+EXPORT = "cnmp-export"
+REPORTS = "cnmp-reports"
+
+
+def kind_of(path: Path) -> str | None:
+    """The kind of an existing file or folder (None: not one of this tool's, or unreadable)."""
+    path = Path(path)
+    if path.is_dir():
+        return REPORTS if (path / "summary.json").exists() else None
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".h5", ".hdf5"):
+            import h5py
+
+            with h5py.File(path, "r") as f:
+                for where in (f, f.get("data")):
+                    if where is not None and "format" in where.attrs:
+                        value = where.attrs["format"]
+                        return value.decode() if isinstance(value, bytes) else str(value)
+                return DEMOS if "data" in f else None
+        if suffix == ".csv":
+            header = path.open(encoding="utf-8", errors="replace").readline()
+            return PREDICTION if header.startswith("t,") and "_mean" in header else None
+        if suffix == ".npz":
+            import numpy as np
+
+            with np.load(path) as data:
+                return PREDICTION if {"t", "mean", "std"} <= set(data.files) else None
+        if suffix == ".json":
+            return json.loads(path.read_text()).get("format")
+    except (OSError, ValueError, UnicodeDecodeError, AttributeError):
+        return None
+    return None
+
+
+def claim(path: Path, kind: str, force: bool = False) -> None:
+    """Make sure writing ``path`` as ``kind`` replaces nothing else: an existing file of another kind is an
+    error unless ``force`` (then it is removed now)."""
+    path = Path(path)
+    if not path.exists() or (path.is_dir() and not any(path.iterdir())):
+        return
+    found = kind_of(path)
+    if found == kind:
+        return
+    if not force:
+        what = f"a {found} file" if found else "not a file this command writes"
+        raise CnmpError(f"{path}: exists and is {what}; choose another path or pass --force to replace it")
+    if path.is_dir():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+
+
+def check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
+    """An output path the command can write: one of ``suffixes``, not a folder, in a folder it can create.
+    Checked before any work, so that nothing is computed only to be lost."""
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise CnmpError(f"{option} {path}: unknown suffix {path.suffix!r}, expected {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise CnmpError(
+            f"{option} {path}: is a folder, expected a file name ending in {' or '.join(suffixes)}"
+        )
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK):
+        raise CnmpError(f"{option} {path}: cannot write in {parent}")

@@ -1,0 +1,136 @@
+"""Every subcommand, deliberately misused: one line naming what is wrong, exit code 2, no traceback, and
+nothing written or changed. Also two recorders on one file, and a demo file that grows linearly."""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import pytest
+
+from cnmp_cli import cli, load_demos, record
+
+
+@pytest.fixture
+def workspace(tmp_path, obstacle_file, trained_run, monkeypatch):
+    """A working folder with a demo file, a binary file, a folder named like a file, and a run."""
+    shutil.copy(obstacle_file, tmp_path / "demos.h5")
+    (tmp_path / "binary.csv").write_bytes(bytes(range(256)) * 4)
+    (tmp_path / "taken.h5").mkdir()
+    (tmp_path / "other.json").write_text('{"not": "an export"}')
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "todo.txt").write_text("mine")
+    run = tmp_path / "run"
+    shutil.copytree(trained_run.run_dir, run)
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+CASES = [
+    (
+        ["record", "tanh-blend", "--arg", "k=abc", "--out", "a.h5"],
+        "k='abc': task tanh-blend expects a finite",
+    ),
+    (["record", "tanh-blend", "--arg", "k=nan", "--out", "a.h5"], "expects a finite number"),
+    (["record", "ur10-pick-place", "--arg", "settings=[[3,3],[4", "--out", "a.h5"], "not a value"),
+    (["record", "ur10-pick-place", "--arg", "settings=[3,3]", "--out", "a.h5"], "expects a non-empty list"),
+    (["record", "obstacle2d", "--seed", "-1", "--out", "a.h5"], "--seed -1: expected a seed >= 0"),
+    (["record", "obstacle2d", "--out", "/proc/x.h5"], "/proc/x.h5: cannot write here"),
+    (["record", "obstacle2d", "--n-demos", "0", "--out", "a.h5"], "--n-demos"),
+    (["record", "obstacle2d", "--arg", "noequals", "--out", "a.h5"], "expected KEY=VALUE"),
+    (["record", "obstacle2d", "--arg", "k=1", "--out", "a.h5"], "unknown argument 'k'"),
+    (["record", "obstacle2d", "--render", "x.gif", "--out", "a.h5"], "not simulated"),
+    (["record", "lever-up", "--out", "demos.h5"], "demos.h5: exists and is a cnmp-demos file"),
+    (["record", "nosuch"], "unknown task 'nosuch'"),
+    (["train", "trainer.n_min=10", "trainer.n_max=2"], "trainer.n_min=10 is above trainer.n_max=2"),
+    (["train", "run_dir=/proc/forbidden", "task.dataset=demos.h5"], "run_dir=/proc/forbidden: cannot create"),
+    (["train", "trainer.steps=true", "task.dataset=demos.h5"], "trainer.steps=True: Input should be a valid"),
+    (["train", "trainer.lr_min=1", "task.dataset=demos.h5"], "trainer.lr_min=1.0 is above trainer.lr"),
+    (["train", "model.hiden=3"], "unknown key 'model.hiden'"),
+    (["train", "--nproc", "0"], "--nproc"),
+    (["train", "trainer.resume=run", "model.hidden=64"], "model.hidden was 128, cannot become 64 on resume"),
+    (["train", "trainer.resume=run", "trainer.steps=10"], "trainer.steps=10 is below the run's 10000"),
+    (["train", "trainer.resume=notes"], "expected a run folder made by cnmp train"),
+    (["predict", "run", "--steps", "100000000"], "--steps"),
+    (["predict", "run", "--cond", "t=0,x=0", "--plot", "p.jpg2"], "--plot p.jpg2: unknown suffix"),
+    (["predict", "run", "--cond-file", "binary.csv"], "binary.csv: not a CSV text file"),
+    (["predict", "run", "--cond", "t=0,x=1,x=2"], "x is given twice"),
+    (["predict", "run", "--cond", "t=0,x=0", "--sigma-lw", "-1"], "--sigma-lw -1: expected a width > 0"),
+    (["predict", "run", "--cond", "t=0,x=0", "--out", "demos.h5"], "demos.h5: exists and is a cnmp-demos"),
+    (["predict", "run", "--cond", "t=0,x=0", "--out", "taken.h5"], "taken.h5: is a folder"),
+    (["predict", "run", "--demo", "demo_99"], "no demo 'demo_99'"),
+    (["predict", "notes", "--cond", "t=0,x=0"], "no trained model here"),
+    (["execute", "run", "--max-halt", "1e9"], "--max-halt 1e+09: expected seconds in [0, --timeout 600]"),
+    (["execute", "run", "--timeout", "0"], "--timeout 0: expected a number of seconds > 0"),
+    (["execute", "run", "--out", "taken.h5"], "taken.h5: is a folder"),
+    (["execute", "run", "--render", "r.xyz"], "--render r.xyz: unknown suffix"),
+    (["execute", "run", "--perturb", "mass:heavy@0.5"], "mass:+KG@PHASE"),
+    (["execute", "run", "--halt-threshold", "motor=-1"], "expected a threshold >= 0"),
+    (["execute", "run", "--out", "demos.h5"], "demos.h5: exists and is a cnmp-demos file"),
+    (["execute", "run"], "not a simulated task"),
+    (["export", "run", "--out", "m.tflite"], "m.tflite: expected a .pt2 (torch.export) or .onnx file"),
+    (["export", "run", "--out", "other.onnx"], "other.json: exists and is not a file this command writes"),
+    (["reproduce", "obstacle2d", "--quick", "--seed", "-1"], "--seed -1: expected a seed >= 0"),
+    (["reproduce", "obstacle3d"], "unknown experiment 'obstacle3d'"),
+    (["reproduce", "obstacle2d", "--out", "notes"], "notes: exists and is not a file this command writes"),
+    (["reproduce", "obstacle2d", "rooms", "--run", "run", "--out", "r"], "expected one experiment name"),
+    (["inspect", "nothere.h5"], "nothere.h5: no such file"),
+    (["inspect", "binary.csv"], "binary.csv: not a readable HDF5 file"),
+    (["bench", "gpu"], "unknown suite"),
+    (["lever-up", "nothere.h5"], "nothere.h5: cannot read as HDF5"),
+]
+
+
+@pytest.mark.parametrize("args, fragment", CASES, ids=[" ".join(a) for a, _ in CASES])
+def test_misuse_is_one_line_exit_2_and_leaves_everything_as_it_was(
+    workspace, capsys, monkeypatch, args, fragment
+):
+    before = _snapshot(workspace)
+    monkeypatch.setattr(sys, "argv", ["cnmp", *args])
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(SystemExit) as stopped:
+            cli.main()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert stopped.value.code == 2, err
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert fragment in lines[0], lines[0]
+    assert _snapshot(workspace) == before  # nothing written, nothing changed
+
+
+def test_a_second_recorder_on_the_same_file_is_refused_and_the_first_one_finishes(tmp_path):
+    out = tmp_path / "o.h5"
+    args = [sys.executable, "-m", "cnmp_cli.cli", "record", "rooms", "--n-demos", "400", "--steps", "20"]
+    first = subprocess.Popen([*args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    lock = tmp_path / "o.h5.lock"
+    for _ in range(400):  # until the first holds the lock
+        if lock.exists() and lock.read_text():
+            break
+        subprocess.run(["sleep", "0.05"])
+    second = subprocess.run([*args, "--out", str(out)], capture_output=True, text=True)
+    assert second.returncode == 2 and "is writing it" in second.stderr and "pid" in second.stderr
+    assert first.wait(timeout=300) == 0, first.stderr.read()
+    assert len(load_demos(out).demos) == 400 + 50
+
+
+def test_the_demo_file_grows_linearly_and_stays_near_the_size_of_its_arrays(tmp_path):
+    sizes = {}
+    for n in (500, 2000):
+        path = record("obstacle2d", tmp_path / f"o{n}.h5", n_demos=n, n_valid=0, commit_every_s=0.05).path
+        arrays = sum(d.t.nbytes + sum(a.nbytes for a in d.obs.values()) for d in load_demos(path).demos)
+        sizes[n] = path.stat().st_size
+        assert sizes[n] < 1.3 * arrays + 200_000, (n, sizes[n], arrays)
+        with h5py.File(path) as f:
+            assert len(f["mask/train"]) == n
+    assert sizes[2000] / sizes[500] < 4.5  # linear, not quadratic
