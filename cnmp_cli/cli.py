@@ -97,7 +97,12 @@ def record(
                 force,
             )
         except KeyboardInterrupt:
-            err_console.print(f"interrupted; {out} holds the complete demos; run the same command to resume")
+            err_console.print(
+                f"interrupted; {out} holds the complete demos; run the same command to resume",
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
+            )
             raise typer.Exit(130) from None
     rate = report.recorded / report.seconds if report.seconds > 0 else 0.0
     console.print(
@@ -202,7 +207,7 @@ def train(
         try:
             result = train_model(cfg, raw, overrides, on_progress, log=console.print)
         except TrainingInterrupted as exc:
-            err_console.print(str(exc))
+            err_console.print(str(exc), markup=False, highlight=False, soft_wrap=True)
             raise typer.Exit(exc.exit_code) from None
     console.print(
         f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at step {result.best_step}, "

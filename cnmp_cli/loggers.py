@@ -297,6 +297,11 @@ class RunLoggers:
             raise
 
     @property
+    def draws(self) -> bool:
+        """Whether a backend takes figures (TensorBoard or MLflow)."""
+        return bool(self._backends)
+
+    @property
     def mlflow_run_id(self) -> str | None:
         return next((b.run_id for b in self._backends if isinstance(b, _MLflow)), None)
 

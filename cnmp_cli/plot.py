@@ -107,6 +107,22 @@ def plot_predictions(
     return _save(fig, path)
 
 
+def validation_figure(t: np.ndarray, truth: np.ndarray, mean: np.ndarray, std: np.ndarray, labels: list[str]):
+    """A validation demo against its prediction (from its first point): t (L,), truth, mean, std (L, D);
+    the first 6 dims. Returns the figure (the caller logs and closes it)."""
+    n = min(len(labels), 6)
+    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 2.6), squeeze=False)
+    for k, ax in enumerate(axes[0]):
+        ax.plot(t, truth[:, k], **TRUTH_STYLE, label="validation demo")
+        ax.fill_between(t, mean[:, k] - 2 * std[:, k], mean[:, k] + 2 * std[:, k], color="black", alpha=0.15)
+        ax.plot(t, mean[:, k], color="black", lw=1.2, label="predicted")
+        ax.set_title(labels[k], fontsize=9)
+        ax.set_xlabel("t (phase)")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def plot_rollout(path: str | Path, rollout) -> Path:
     """Executed (measured) vs predicted SM per dim over the ticks, sigma bands, halts shaded, perturbations
     marked; with a panel of the predicted final (x, y) over time where the SM has a ``tcp`` channel."""

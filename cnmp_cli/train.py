@@ -110,6 +110,38 @@ def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec) -> float:
     return float(err)
 
 
+@torch.no_grad()
+def _log_validation_figure(loggers, step: int, model: CNMP, data: DemoTensors, spec: ModelSpec) -> None:
+    """The first validation demo and its prediction from its first point, in the user's units."""
+    import matplotlib.pyplot as plt
+
+    from cnmp_cli.plot import validation_figure
+
+    was_training = model.training
+    model.eval()
+    n = int(data.lengths[0])
+    t = data.t[:1, :n]
+    first = torch.zeros(1, dtype=torch.long, device=data.device)
+    mu, sigma = model(
+        Batch(
+            t[:, :1].unsqueeze(-1),
+            data.sm[:1, :1],
+            torch.ones_like(data.sm[:1, :1]),
+            torch.ones(1, 1, device=data.device),
+            t.unsqueeze(-1),
+            data.params[:1] if data.params is not None else None,
+            data.image_at(first, first),
+        )
+    )
+    model.train(was_training)
+    mean, std = spec.norm.sm_back(mu[0].cpu().numpy(), sigma[0].cpu().numpy())
+    truth, _ = spec.norm.sm_back(data.sm[0, :n].cpu().numpy(), np.zeros(1, dtype=np.float32))
+    labels = [c.name if c.dim == 1 else f"{c.name}[{i}]" for c in spec.sm_channels for i in range(c.dim)]
+    fig = validation_figure(t[0].cpu().numpy(), truth, mean, std, labels)
+    loggers.figure(step, "validation", fig)
+    plt.close(fig)
+
+
 class TrainingInterrupted(KeyboardInterrupt):
     """Ctrl-C or SIGTERM stopped training at a step boundary; ``last`` holds that step. ``exit_code`` is
     128 + the signal's number (130 for SIGINT, 143 for SIGTERM)."""
@@ -495,6 +527,8 @@ def train(
                             "elapsed_s": elapsed,
                         },
                     )
+                    if loggers.draws:
+                        _log_validation_figure(loggers, step, model, valid_data, spec)
                     if val < best:
                         best, best_step = val, step
                         if dist.main:

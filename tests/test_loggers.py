@@ -225,3 +225,25 @@ def test_parallel_jobs_share_a_new_store(run_dir, tmp_path):
     runs = client.search_runs([client.get_experiment_by_name("obstacle2d").experiment_id])
     assert sorted(r.info.run_name for r in runs) == ["job0", "job1"]
     assert {r.info.status for r in runs} == {"FINISHED"}
+
+
+def test_a_training_logs_its_metrics_and_a_validation_figure_to_tensorboard(obstacle_file, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from cnmp_cli import compose_config, train
+
+    overrides = [
+        f"task.dataset={obstacle_file}",
+        f"run_dir={tmp_path}",
+        "trainer.steps=40",
+        "trainer.val_every=20",
+        "model.hidden=16",
+        "model.latent=16",
+        "trainer.loggers=[csv,tensorboard]",
+    ]
+    result = train(*compose_config(overrides), overrides)
+    events = EventAccumulator(str(result.run_dir))
+    events.Reload()
+    rows = [r["val_mae"] for r in __import__("cnmp_cli.run", fromlist=["Run"]).Run(result.run_dir).metrics()]
+    assert [round(e.value, 5) for e in events.Scalars("val_mae")] == [round(v, 5) for v in rows]
+    assert len(events.Images("validation")) == 2

@@ -134,3 +134,73 @@ def test_the_demo_file_grows_linearly_and_stays_near_the_size_of_its_arrays(tmp_
         with h5py.File(path) as f:
             assert len(f["mask/train"]) == n
     assert sizes[2000] / sizes[500] < 4.5  # linear, not quadratic
+
+
+def test_a_record_killed_at_any_moment_after_a_second_keeps_every_committed_demo(tmp_path):
+    out = tmp_path / "o.h5"
+    args = [
+        sys.executable,
+        "-m",
+        "cnmp_cli.cli",
+        "record",
+        "obstacle2d",
+        "--n-demos",
+        "200000",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    for _ in range(600):  # a second after the first commit, kill without warning
+        if out.exists():
+            break
+        subprocess.run(["sleep", "0.02"])
+    subprocess.run(["sleep", "1.3"])
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    kept = load_demos(out)
+    assert len(kept.demos) > 100 and kept.masks["train"] == [d.name for d in kept.demos]
+
+
+def test_sigterm_stops_training_at_a_step_boundary_with_exit_143_and_a_resumable_run(obstacle_file, tmp_path):
+    args = [
+        sys.executable,
+        "-m",
+        "cnmp_cli.cli",
+        "train",
+        f"task.dataset={obstacle_file}",
+        f"run_dir={tmp_path}",
+    ]
+    proc = subprocess.Popen(
+        [*args, "trainer.steps=100000", "trainer.val_every=50"], stderr=subprocess.PIPE, text=True
+    )
+    for _ in range(1200):
+        if list(tmp_path.glob("obstacle2d/*/metrics.csv")):
+            break
+        subprocess.run(["sleep", "0.05"])
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=120) == 143
+    (run,) = tmp_path.glob("obstacle2d/*")
+    assert f"trainer.resume={run}" in proc.stderr.read()
+    assert (run / "last.json").exists()
+
+
+def test_an_internal_error_is_one_line_exit_70_and_its_traceback_in_a_log_file(
+    obstacle_file, capsys, monkeypatch
+):
+    import cnmp_cli.data.format
+
+    def broken(path):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(cnmp_cli.data.format, "load_demos", broken)
+    monkeypatch.setattr(sys, "argv", ["cnmp", "inspect", str(obstacle_file)])
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(SystemExit) as stopped:
+            cli.main()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    (line,) = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+    assert stopped.value.code == 70 and "internal error: RuntimeError: a bug" in line
+    log = Path(line.split("traceback in ")[1].split(";")[0])
+    assert "Traceback" in log.read_text() and "a bug" in log.read_text()

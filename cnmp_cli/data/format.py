@@ -317,6 +317,7 @@ class DemoWriter:
         self.commit_every_s = commit_every_s
         self._pending: list[tuple[Demo, str]] = []
         self._last_commit = time.monotonic()
+        self._batch = FIRST_COMMIT_DEMOS  # demos per commit at most, adapted to the write speed
         self.count = 0
         self._lock = _lock(self.path)
         try:
@@ -335,10 +336,12 @@ class DemoWriter:
             raise
 
     def append(self, demo: Demo, split: str = "train") -> None:
-        """Queue one demo (named ``demo_<count>``) for the filter key ``split``."""
+        """Queue one demo (named ``demo_<count>``) for the filter key ``split``. A commit comes every
+        ``commit_every_s`` seconds, or sooner once the queue holds what takes about ``COMMIT_WRITE_S`` to
+        write (measured at each commit), so that a fast generator's commits stay short and frequent."""
         demo.name = f"demo_{self.count + len(self._pending)}"
         self._pending.append((demo, split))
-        if time.monotonic() - self._last_commit >= self.commit_every_s:
+        if len(self._pending) >= self._batch or time.monotonic() - self._last_commit >= self.commit_every_s:
             self._commit()
 
     def close(self) -> None:
@@ -366,6 +369,7 @@ class DemoWriter:
             self._lock = None
 
     def _commit(self) -> None:
+        started = time.monotonic()
         tmp = self.path.with_name(self.path.name + ".tmp")
         if self.path.exists():
             shutil.copyfile(self.path, tmp)
@@ -393,6 +397,8 @@ class DemoWriter:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, self.path)
+        per_demo = (time.monotonic() - started) / max(1, len(self._pending))
+        self._batch = max(1, int(COMMIT_WRITE_S / max(per_demo, 1e-6)))
         self._pending.clear()
         self._last_commit = time.monotonic()
 
@@ -424,6 +430,8 @@ class DemoWriter:
             group.create_dataset("actions", data=np.asarray(demo.actions, dtype=np.float32))
 
 
+FIRST_COMMIT_DEMOS = 64
+COMMIT_WRITE_S = 0.25  # a commit writes about this long at most
 MASK_NAME = np.dtype("S32")
 LIBVER = ("v110", "latest")  # compact object headers (a small demo's overhead drops by a third); HDF5 >= 1.10
 

@@ -91,7 +91,10 @@ def test_export_then_import_gives_back_the_arrays_params_and_masks(tmp_path):
         assert b.obs["cam"].dtype == np.uint8
         np.testing.assert_array_equal(b.params, a.params)
         np.testing.assert_array_equal(b.actions, a.actions)
-    # the importer draws its own split; the file's masks are in info.json as episode indices
+    assert back.masks == original.masks  # the importer reads the split back from info.json
+    again = load_demos(import_demos("lerobot", folder, tmp_path / "plain.h5").path)  # with no options
+    assert [c.to_json() for c in again.channels] == [c.to_json() for c in original.channels]
+    assert again.masks == original.masks
     masks = info["cnmp"]["masks"]
     assert masks == {"train": [0, 2], "valid": [1]}
     names = [d.name for d in original.demos]

@@ -148,6 +148,10 @@ def read_episode_demos(
     video_template = info.get("video_path") or VIDEO_PATH
     columns = ["episode_index", "frame_index", "timestamp", *numeric, *images]
     loaded: dict[Path, pa.Table] = {}  # the last data file read: episodes come in file order
+    exported = info.get("cnmp", {}).get("masks", {})  # a folder cnmp exported keeps its train/valid split
+    split_of = {
+        int(i): key for key, indices in exported.items() if key in ("train", "valid") for i in indices
+    }
     for episode in episodes:
         index = int(episode["episode_index"])
         data_file = path / data_template.format(
@@ -181,6 +185,7 @@ def read_episode_demos(
             streams=streams,
             constants=episode_constants(episode),
             scene={"episode_index": index, "tasks": episode.get("tasks") or []},
+            split=split_of.get(index),
         )
 
 
