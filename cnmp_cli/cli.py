@@ -36,6 +36,18 @@ def _progress() -> Progress:
     )
 
 
+def _warn_outside_training(spec, gamma) -> None:
+    """One warning line when --params lie outside what the model was trained on (it extrapolates)."""
+    outside = spec.outside_training(gamma) if gamma is not None else []
+    if outside:
+        err_console.print(
+            f"warning: --params {', '.join(outside)}: outside the training range, the model extrapolates",
+            markup=False,
+            highlight=False,
+            soft_wrap=True,
+        )
+
+
 def _task_args(items: list[str]) -> dict:
     import yaml
 
@@ -255,6 +267,7 @@ def predict(
     if cond_file:
         conditions += read_conditions(cond_file, spec.sm_channels)
     gamma = parse_params(params, spec.param_channels) if params else None
+    _warn_outside_training(spec, gamma)
     dataset_path = data or the_run.dataset
     demos = load_demos(dataset_path) if (demo or plot or data) and dataset_path.exists() else None
     truth = None
@@ -335,6 +348,7 @@ def execute(
     spec = predictor.spec
     goals = [parse_condition(c, spec.sm_channels) for c in cond]
     gamma = parse_params(params, spec.param_channels) if params else None
+    _warn_outside_training(spec, gamma)
     from cnmp_cli.outputs import ROLLOUT, check_output, claim
 
     if out:

@@ -80,6 +80,11 @@ def build_spec(demos: DemoSet, cfg: Config, train_demos: list | None = None) -> 
                 np.max([d.sm(sm_channels).max(0) for d in train_demos], axis=0),
             ]
         ).astype(np.float32),
+        param_range=np.stack(
+            [np.min([d.params for d in train_demos], axis=0), np.max([d.params for d in train_demos], axis=0)]
+        ).astype(np.float32)
+        if params
+        else None,
     )
 
 
@@ -419,6 +424,11 @@ def train(
     recorded = demos.task.get("name")
     if recorded and recorded != cfg.task.name:
         raise CnmpError(f"{demos.path}: recorded for task {recorded!r}, but task.name is {cfg.task.name!r}")
+    if not recorded and dist.main:
+        log(
+            f"note: {demos.path} records no task name; the run is filed under task.name={cfg.task.name} "
+            f"(data={demos.path} names it after the file)"
+        )
     torch.manual_seed(tr.seed)
     gen = torch.Generator(device=device).manual_seed(tr.seed)
 

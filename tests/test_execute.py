@@ -211,3 +211,13 @@ def test_sensor_readings_are_clipped_to_the_training_range_and_low_passed():
     for _ in range(4):
         single_spike({"tcp": np.array([0.0]), "wrench": np.array([1.0, 0.0])})
     assert single_spike({"tcp": np.array([0.0]), "wrench": np.array([9.0, 0.0])})["wrench"][0] == 1.0
+
+
+def test_task_parameters_beyond_the_training_range_are_named_for_a_warning(tiny_pick_place_run):
+    from cnmp_cli import Predictor
+
+    spec = Predictor.load(tiny_pick_place_run).spec  # trained on (2, 2) and (2, 4)
+    assert spec.outside_training(np.array([2.0, 3.0])) == []
+    assert spec.outside_training(np.array([2.0, 4.1])) == []  # within 10 % of the span
+    (far,) = spec.outside_training(np.array([2.0, 9.0]))
+    assert far.startswith("h_w=9 (trained on [2, 4])")

@@ -245,5 +245,5 @@ def test_a_training_logs_its_metrics_and_a_validation_figure_to_tensorboard(obst
     events = EventAccumulator(str(result.run_dir))
     events.Reload()
     rows = [r["val_mae"] for r in __import__("cnmp_cli.run", fromlist=["Run"]).Run(result.run_dir).metrics()]
-    assert [round(e.value, 5) for e in events.Scalars("val_mae")] == [round(v, 5) for v in rows]
+    assert [e.value for e in events.Scalars("val_mae")] == pytest.approx(rows, rel=1e-4)  # csv: 6 digits
     assert len(events.Images("validation")) == 2

@@ -41,6 +41,23 @@ class ModelSpec:
     task: str = ""
     duration_s: float = 1.0  # mean length of the training demos, to run a movement at its taught speed
     sm_range: np.ndarray | None = None  # (2, D) smallest and largest SM value seen in training
+    param_range: np.ndarray | None = None  # (2, P) smallest and largest gamma seen in training
+
+    def outside_training(self, gamma: np.ndarray, margin: float = 0.1) -> list[str]:
+        """The task parameters of ``gamma`` (P,) beyond the training range widened by ``margin`` of its
+        span: "name=value (trained on [lo, hi])" each."""
+        if self.param_range is None:
+            return []
+        low, high = self.param_range
+        span = np.maximum(high - low, 1e-9)
+        names = [
+            c.name if c.dim == 1 else f"{c.name}[{i}]" for c in self.param_channels for i in range(c.dim)
+        ]
+        return [
+            f"{n}={g:g} (trained on [{lo:g}, {hi:g}])"
+            for n, g, lo, hi, w in zip(names, np.asarray(gamma, dtype=float), low, high, span, strict=True)
+            if not lo - margin * w <= g <= hi + margin * w
+        ]
 
     @property
     def offsets(self) -> np.ndarray:
@@ -57,6 +74,7 @@ class ModelSpec:
             "task": self.task,
             "duration_s": self.duration_s,
             "sm_range": self.sm_range.tolist() if self.sm_range is not None else None,
+            "param_range": self.param_range.tolist() if self.param_range is not None else None,
         }
 
     @staticmethod
@@ -73,6 +91,9 @@ class ModelSpec:
                 task=data.get("task", ""),
                 duration_s=float(data.get("duration_s", 1.0)),
                 sm_range=np.asarray(data["sm_range"], dtype=np.float32) if data.get("sm_range") else None,
+                param_range=np.asarray(data["param_range"], dtype=np.float32)
+                if data.get("param_range")
+                else None,
             )
         except (KeyError, TypeError) as exc:
             raise CnmpError(f"{where}: not a cnmp model description (missing {exc})") from exc
