@@ -30,6 +30,18 @@ def workspace(tmp_path, obstacle_file, trained_run, monkeypatch):
     return tmp_path
 
 
+def _main(monkeypatch, args: list[str]) -> int:
+    """``cnmp ARGS`` in this process (the SIGTERM handler it installs is put back): its exit code."""
+    monkeypatch.setattr(sys, "argv", ["cnmp", *args])
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(SystemExit) as stopped:
+            cli.main()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return stopped.value.code
+
+
 def _snapshot(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
@@ -94,16 +106,10 @@ def test_misuse_is_one_line_exit_2_and_leaves_everything_as_it_was(
     workspace, capsys, monkeypatch, args, fragment
 ):
     before = _snapshot(workspace)
-    monkeypatch.setattr(sys, "argv", ["cnmp", *args])
-    previous = signal.getsignal(signal.SIGTERM)
-    try:
-        with pytest.raises(SystemExit) as stopped:
-            cli.main()
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    code = _main(monkeypatch, args)
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.strip()]
-    assert stopped.value.code == 2, err
+    assert code == 2, err
     assert len(lines) == 1 and "Traceback" not in err, err
     assert fragment in lines[0], lines[0]
     assert _snapshot(workspace) == before  # nothing written, nothing changed
@@ -193,14 +199,8 @@ def test_an_internal_error_is_one_line_exit_70_and_its_traceback_in_a_log_file(
         raise RuntimeError("a bug")
 
     monkeypatch.setattr(cnmp_cli.data.format, "load_demos", broken)
-    monkeypatch.setattr(sys, "argv", ["cnmp", "inspect", str(obstacle_file)])
-    previous = signal.getsignal(signal.SIGTERM)
-    try:
-        with pytest.raises(SystemExit) as stopped:
-            cli.main()
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    code = _main(monkeypatch, ["inspect", str(obstacle_file)])
     (line,) = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
-    assert stopped.value.code == 70 and "internal error: RuntimeError: a bug" in line
+    assert code == 70 and "internal error: RuntimeError: a bug" in line
     log = Path(line.split("traceback in ")[1].split(";")[0])
     assert "Traceback" in log.read_text() and "a bug" in log.read_text()
