@@ -8,7 +8,9 @@ median and min-max of several repeats, and written as a rich table, JSON and PNG
 - training: batched, masked training against the original scheme (one demo, one target per step, Adam
   1e-4), to the validation error the original reaches after its steps; and the time to a fixed validation
   error against the number of demos.
-- sim: physics steps/s and demos recorded/s of the robot tasks.
+- sim: physics steps/s; demos recorded/s of the robot tasks at 1 worker (with the share of the time spent
+  in ``stepSimulation``) and at N workers against 1; an experiment's test episodes with ``--jobs`` against
+  serial.
 - cli: the start-up of ``cnmp --help`` and ``cnmp record --help`` in fresh processes, against importing what
   the package loaded eagerly before its names became lazy.
 
@@ -228,8 +230,17 @@ def _recorded(root: Path, n_demos: int | None = None, task: str = "obstacle2d"):
 
 def _batched_training(dataset: Path, task: str, root: Path, steps: int, extra: list[str] = ()):
     """The default trainer on ``dataset``; returns [(step, elapsed_s, val_mae)] from its metrics."""
-    from cnmp_cli.config import compose_config
     from cnmp_cli.run import Run
+
+    return [
+        (int(r["step"]), r["elapsed_s"], r["val_mae"])
+        for r in Run(_train_run(dataset, task, root, steps, extra)).metrics()
+    ]
+
+
+def _train_run(dataset: Path, task: str, root: Path, steps: int, extra: list[str] = ()) -> Path:
+    """The default trainer on ``dataset`` for ``steps``, validating every 100: its run folder."""
+    from cnmp_cli.config import compose_config
     from cnmp_cli.train import train
 
     overrides = [
@@ -242,8 +253,7 @@ def _batched_training(dataset: Path, task: str, root: Path, steps: int, extra: l
         *extra,
     ]
     cfg, raw = compose_config(overrides)
-    result = train(cfg, raw, overrides)
-    return [(int(r["step"]), r["elapsed_s"], r["val_mae"]) for r in Run(result.run_dir).metrics()]
+    return train(cfg, raw, overrides).run_dir
 
 
 def _time_to(curve, target: float) -> float | None:
@@ -323,8 +333,43 @@ def steps_per_second(controlled: bool, n: int = 4800) -> float:
         w.close()
 
 
+def physics_share(task: str, n_demos: int, seed: int = 0) -> float:
+    """Percent of the time of ``n_demos`` demos of ``task`` (made in this process, after one that builds
+    the simulated world) spent in ``stepSimulation``."""
+    from cnmp_cli.record import DemoJob, make_demo
+    from cnmp_cli.sim.world import physics_clock
+    from cnmp_cli.tasks import close_open_tasks
+
+    def job(i: int) -> DemoJob:
+        return DemoJob(task, (), i, "train", n_demos + 1, None, seed)
+
+    try:
+        make_demo(job(0))
+        with physics_clock() as physics:
+            t0 = time.perf_counter()
+            for i in range(1, n_demos + 1):
+                make_demo(job(i))
+            seconds = time.perf_counter() - t0
+    finally:
+        close_open_tasks()
+    return 100 * physics[0] / seconds
+
+
+def _stop_workers() -> None:
+    """Shut the local worker processes down, so that the next parallel run starts them as a command does."""
+    from joblib.externals.loky import get_reusable_executor
+
+    get_reusable_executor().shutdown(wait=True)
+
+
+SIM_TASKS = ("ur10-pick-place", "ur10-containers", "ur10-visual")
+
+
 def bench_sim(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict]:
-    """Physics steps/s and demos/s with the expert's success before retries."""
+    """Physics steps/s; per robot task demos/s at 1 worker (with the share of its time in
+    ``stepSimulation``) and at as many workers as cores (against 1 worker); the wall time of evaluating an
+    experiment's test episodes with ``--jobs`` against serial."""
+    from cnmp_cli.parallel import cores
     from cnmp_cli.record import record
 
     n = 480 if quick else 4800
@@ -342,24 +387,75 @@ def bench_sim(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict
             higher_is_better=True,
         ),
     ]
-    for task in ("ur10-pick-place", "ur10-containers", "ur10-visual"):
-        rates, attempts, successes = [], 0, 0
+    workers, n_demos = max(2, cores()), 2 if quick else 24
+    for task in SIM_TASKS:
+        serial, parallel, share, attempts, successes = [], [], [], 0, 0
         for r in range(repeats):
             with tempfile.TemporaryDirectory() as tmp:
-                report = record(task, Path(tmp) / "d.h5", n_demos=1 if quick else 4, n_valid=0, seed=r)
-            rates.append(report.recorded / report.seconds)
-            attempts += report.attempts
-            successes += report.successes
-        figures.append(
+                report = record(task, Path(tmp) / "d.h5", n_demos=n_demos, n_valid=0, seed=r)
+                serial.append(report.recorded / report.seconds)
+                attempts += report.attempts
+                successes += report.successes
+                report = record(task, Path(tmp) / "p.h5", n_demos=n_demos, n_valid=0, seed=r, workers=workers)
+                parallel.append(report.recorded / report.seconds)
+            _stop_workers()
+            share.append(physics_share(task, max(1, n_demos // 2), seed=r))
+        figures += [
             Figure(
-                f"{task} demos/s",
+                f"{task} demos/s, 1 worker",
                 "demos/s",
-                rates,
+                serial,
                 higher_is_better=True,
-                note=f"expert success before retries {successes}/{attempts}",
-            )
-        )
+                note=f"{n_demos} demos, the command's wall time; expert success before retries "
+                f"{successes}/{attempts}",
+            ),
+            Figure(
+                f"{task} demos/s, {workers} workers",
+                "demos/s",
+                parallel,
+                baseline="1 worker",
+                baseline_values=serial,
+                higher_is_better=True,
+                note="the command's wall time, worker start-up included",
+            ),
+            Figure(
+                f"{task} share of a demo's time in stepSimulation",
+                "%",
+                share,
+                higher_is_better=True,
+                note=f"{max(1, n_demos // 2)} demos after one that builds the world",
+            ),
+        ]
+    figures.append(_bench_episodes(repeats, quick, workers))
     return figures, {}
+
+
+def _bench_episodes(repeats: int, quick: bool, jobs: int) -> Figure:
+    """Wall time of ``cnmp reproduce ur10-containers --run RUN`` (its test episodes, with a model trained
+    here on a small recording) with ``--jobs`` against serial."""
+    from cnmp_cli.experiments import reproduce
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        data = _recorded(root, 8 if quick else 24, "ur10-containers").path
+        run = _train_run(data, "ur10-containers", root / "run", 200 if quick else 1500)
+        times = {1: [], jobs: []}
+        for r in range(repeats):
+            for j in (1, jobs):
+                t0 = time.perf_counter()
+                reproduce(
+                    ["ur10-containers"], root / f"rep{r}-{j}", quick, log=lambda *_: None, run=run, jobs=j
+                )
+                times[j].append(time.perf_counter() - t0)
+                _stop_workers()
+    return Figure(
+        f"reproduce ur10-containers --run, --jobs {jobs}",
+        "s",
+        times[jobs],
+        baseline="serial",
+        baseline_values=times[1],
+        note=f"{4 if quick else 40} test episodes, worker start-up included",
+    )
 
 
 # --- start-up --------------------------------------------------------------------------------------------

@@ -80,6 +80,10 @@ def record(
     render: Path | None = typer.Option(None, "--render", help="write a GIF of the first demo (ur10-* tasks)"),
     n_shapes: int = typer.Option(100, "--n-shapes", min=1, help="lever-up only: random shapes to simulate"),
     force: bool = typer.Option(False, "--force", help="replace an --out file that is not a demo file"),
+    workers: str = typer.Option(
+        "1", "--workers", help="worker processes making demos (N >= 1, or 'auto' for the cores)"
+    ),
+    backend: str = typer.Option("loky", "--backend", help="where workers run: loky (local) or ray"),
 ) -> None:
     """Record demonstrations of a task into an HDF5 file (an interrupted run resumes when repeated).
 
@@ -107,6 +111,8 @@ def record(
                 render,
                 n_shapes,
                 force,
+                workers,
+                backend,
             )
         except KeyboardInterrupt:
             err_console.print(
@@ -541,17 +547,40 @@ def reproduce(
         None, "--run", help="evaluate this run folder instead of training (one experiment)"
     ),
     force: bool = typer.Option(False, "--force", help="write into an --out folder that holds other files"),
+    jobs: str = typer.Option(
+        "1", "--jobs", help="recordings' demos and test episodes side by side (N >= 1, or 'auto')"
+    ),
+    backend: str = typer.Option("loky", "--backend", help="where those jobs run: loky (local) or ray"),
+    launcher: str = typer.Option(
+        "local", "--launcher", help="where trainings run: local, slurm or submitit-local (submitit)"
+    ),
 ) -> None:
     """The thesis's experiments against ProMP, DMP and GMR: data, training, evaluation, one report each."""
     from cnmp_cli.experiments import reproduce as reproduce_all
     from cnmp_cli.outputs import REPORTS, claim
+    from cnmp_cli.parallel import check_backend, check_launcher, resolve_workers
 
     if seed < 0:
         raise CnmpError(f"--seed {seed}: expected a seed >= 0")
+    jobs, backend, launcher = (
+        resolve_workers(jobs, "--jobs"),
+        check_backend(backend),
+        check_launcher(launcher),
+    )
     if not force:
         claim(out, REPORTS)
 
-    path = reproduce_all(list(experiments or ["all"]), out, quick, seed, log=console.print, run=run)
+    path = reproduce_all(
+        list(experiments or ["all"]),
+        out,
+        quick,
+        seed,
+        log=console.print,
+        run=run,
+        jobs=jobs,
+        backend=backend,
+        launcher=launcher,
+    )
     console.print(f"wrote [bold]{path}[/bold]")
 
 
@@ -561,7 +590,7 @@ EXIT_OK, EXIT_NOT_ACHIEVED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 70
 def main() -> None:
     """Entry point. Exit codes: 0 success, 1 task not achieved (execute), 2 bad input (one line naming it),
     130 / 143 interrupted by SIGINT / SIGTERM, 70 an internal error (one line pointing to a log file that
-    holds the traceback)."""
+    holds the traceback), 75 a worker process died (what was complete is kept; rerun to resume)."""
     import signal
 
     from typer._click.exceptions import NoArgsIsHelpError, UsageError  # typer's own copy of click's
@@ -580,7 +609,7 @@ def main() -> None:
         sys.exit(130)
     except CnmpError as exc:
         err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-        sys.exit(EXIT_BAD_INPUT)
+        sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         err_console.print("interrupted", markup=False, highlight=False)
         sys.exit(130)

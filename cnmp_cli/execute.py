@@ -22,10 +22,11 @@ import numpy as np
 from cnmp_cli.data.format import offsets
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.outputs import ROLLOUT, check_output, claim
+from cnmp_cli.parallel import ordered
 from cnmp_cli.predict import Observation, Predictor
 from cnmp_cli.sim.env import Perturbation
 from cnmp_cli.sim.expert import CONTROL_HZ
-from cnmp_cli.tasks import get_task, task_names
+from cnmp_cli.tasks import close_open_tasks, get_task, open_task, task_names
 
 PERTURB_GRAMMAR = (
     "mass:+KG@PHASE | push:[FX,FY,FZ]@PHASE:SECONDS | obstacle:[DX,DY]@PHASE | joint:[D1,...,D6]@PHASE "
@@ -251,25 +252,45 @@ def evaluate(
     episodes: list[Episode],
     halt: LoopPolicy | None = None,
     condition_on: str = "sensors",
+    jobs: int = 1,
+    backend: str = "loky",
 ) -> list[Rollout]:
-    """Run every episode with one policy in one simulated world: a rollout each. A run the model stopped
-    (NaN, sigma blow-up) counts as a failure with its rollout so far (``outcome["failure"]``)."""
+    """Run every episode with one policy: a rollout each, in the order of ``episodes``. ``jobs`` > 1 runs
+    them in worker processes (``cnmp_cli.parallel``), each worker with its own simulated world. A run the
+    model stopped (NaN, sigma blow-up) counts as a failure with its rollout so far
+    (``outcome["failure"]``)."""
     halt = halt or LoopPolicy()
     _check_policy(predictor, halt, condition_on)
-    task = robot_task(task_name, predictor)
-    rollouts = []
+    task_name = robot_task(task_name, predictor).name
+    runs = [EpisodeJob(predictor, task_name, episode, halt, condition_on) for episode in episodes]
     try:
-        for episode in episodes:
-            try:
-                rollouts.append(run_episode(task, predictor, episode, halt, condition_on))
-            except CnmpError as exc:
-                if getattr(exc, "rollout", None) is None:  # refused before the arm moved: the user's error
-                    raise
-                exc.rollout.outcome["failure"] = str(exc)
-                rollouts.append(exc.rollout)
+        return list(ordered(run_episode_job, runs, jobs, backend))
     finally:
-        task.close()
-    return rollouts
+        close_open_tasks()
+
+
+@dataclass
+class EpisodeJob:
+    """One episode to run with a policy (what ``evaluate`` hands a worker)."""
+
+    predictor: Predictor
+    task: str
+    episode: Episode
+    halt: LoopPolicy
+    condition_on: str
+
+
+def run_episode_job(job: EpisodeJob) -> Rollout:
+    """``run_episode`` in this process's world of the task; a run the model stopped is its rollout so far,
+    marked with the failure."""
+    task = open_task(job.task)
+    try:
+        return run_episode(task, job.predictor, job.episode, job.halt, job.condition_on)
+    except CnmpError as exc:
+        if getattr(exc, "rollout", None) is None:  # refused before the arm moved: the user's error
+            raise
+        exc.rollout.outcome["failure"] = str(exc)
+        return exc.rollout
 
 
 def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, condition_on: str) -> Rollout:

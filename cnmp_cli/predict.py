@@ -216,6 +216,13 @@ class Predictor:
         self._offsets = spec.offsets
         self.frozen = FrozenCNMP(self.model)
 
+    def __getstate__(self) -> dict:
+        """For a worker process: the model and spec; the frozen path is rebuilt there from the model."""
+        return {"model": self.model, "spec": self.spec, "run_dir": self.run_dir}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["model"], state["spec"], state["run_dir"])
+
     @classmethod
     def load(cls, run: str | Path, device: str = "cpu") -> Predictor:
         """The best model of a run folder (or of the newest run under ``run``)."""

@@ -10,11 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cnmp_cli.data.format import DemoWriter
-from cnmp_cli.errors import CnmpError
+from cnmp_cli.data.format import Demo, DemoWriter
+from cnmp_cli.errors import CnmpError, WorkerLost
 from cnmp_cli.outputs import DEMOS, claim
 from cnmp_cli.outputs import LEVER_UP as LEVER_UP_FILE
-from cnmp_cli.tasks import LEVER_UP, get_task
+from cnmp_cli.parallel import check_backend, ordered, resolve_workers
+from cnmp_cli.tasks import LEVER_UP, close_open_tasks, get_task, open_task
 
 
 @dataclass
@@ -30,6 +31,43 @@ class RecordReport:
     unit: str = "demos"  # what was recorded (lever-up: shapes)
 
 
+@dataclass(frozen=True)
+class DemoJob:
+    """One demo to make: the task (name and arguments), the demo's index and split, and the recording's
+    settings; ``capture``: also return the frames of a GIF of it (simulated tasks)."""
+
+    task: str
+    task_args: tuple  # sorted (key, value) pairs
+    index: int
+    split: str
+    n_train: int
+    steps: int | None
+    seed: int
+    capture: bool = False
+
+
+@dataclass
+class DemoResult:
+    demo: Demo
+    attempts: int  # expert runs for this demo, retries included
+    frames: list | None = None
+
+
+def make_demo(job: DemoJob) -> DemoResult:
+    """Make one demo in this process (a worker or the recorder itself). It depends on ``(seed, index)``
+    only, not on which demos this process made before, so any split of the jobs gives the same demos."""
+    task = open_task(job.task, **dict(job.task_args))
+    if job.capture:
+        task.env.start_capture()
+    before = task.attempts
+    rng = np.random.default_rng([job.seed, job.index])
+    demo = task.make_demo(job.index, job.split, rng, n_train=job.n_train, steps=job.steps, seed=job.seed)
+    frames = None
+    if job.capture:
+        frames, task.env.frames = task.env.frames, None
+    return DemoResult(demo, max(1, task.attempts - before), frames)
+
+
 def record(
     task_name: str,
     out: str | os.PathLike,
@@ -43,20 +81,28 @@ def record(
     render: str | os.PathLike | None = None,
     n_shapes: int = 100,
     force: bool = False,
+    workers: int | str = 1,
+    backend: str = "loky",
 ) -> RecordReport:
     """Record ``n_demos`` training and ``n_valid`` validation demos of ``task_name`` into ``out``.
 
     Demo ``i`` is drawn from a generator seeded by ``(seed, i)``, so an interrupted recording resumes
     where it stopped (same arguments, same file) and gives the file an uninterrupted run would.
-    ``on_demo(done, total)`` is called after each demo; complete demos reach the disk at least every
-    ``commit_every_s`` seconds (0: after every demo). ``render`` writes a GIF of the first demo recorded
-    now (simulated tasks). ``lever-up`` (thesis ch. 3) simulates ``n_shapes`` random prisms instead. An
-    existing ``out`` of another kind (not a demo file) is an error unless ``force``.
+    ``workers`` > 1 (or ``"auto"``: the cores) makes the demos in worker processes (``backend``: ``loky``
+    local processes, ``ray`` a Ray cluster) while this process writes them in order: the file's arrays are
+    those of a serial run. ``on_demo(done, total)`` is called after each demo; complete demos reach the disk
+    at least every ``commit_every_s`` seconds (0: after every demo). ``render`` writes a GIF of the first
+    demo recorded now (simulated tasks). ``lever-up`` (thesis ch. 3) simulates ``n_shapes`` random prisms
+    instead. An existing ``out`` of another kind (not a demo file) is an error unless ``force``.
     """
     if seed < 0:
         raise CnmpError(f"--seed {seed}: expected a seed >= 0")
+    workers = resolve_workers(workers)
+    check_backend(backend)
     claim(Path(out), LEVER_UP_FILE if task_name == LEVER_UP else DEMOS, force)
     if task_name == LEVER_UP:
+        if workers > 1 or backend != "loky":
+            raise CnmpError(f"--workers {workers}: lever-up records its shapes in one process")
         from cnmp_cli.leverup import record_lever_up
 
         path, seconds = record_lever_up(out, n_shapes, seed, on_demo)
@@ -82,26 +128,39 @@ def record(
         "steps": steps,
         "seed": seed,
     }
+    task_key = tuple(sorted(task.kwargs.items()))
     start = time.perf_counter()
     rendered = None
+    attempts = 0
     try:
         with DemoWriter(out, task.channels, settings, commit_every_s=commit_every_s) as writer:
             first = writer.count
-            if render is not None and first < total:
-                task.env.start_capture()
-            for index in range(first, total):
-                split = "train" if index < n_demos else "valid"
-                rng = np.random.default_rng([seed, index])
-                demo = task.make_demo(index, split, rng, n_train=n_demos, steps=steps, seed=seed)
-                writer.append(demo, split)
-                if render is not None and index == first:
-                    task.env.save_capture(render)
+            jobs = (
+                DemoJob(
+                    task.name,
+                    task_key,
+                    index,
+                    "train" if index < n_demos else "valid",
+                    n_demos,
+                    steps,
+                    seed,
+                    capture=render is not None and index == first,
+                )
+                for index in range(first, total)
+            )
+            for index, result in enumerate(ordered(make_demo, jobs, workers, backend), start=first):
+                writer.append(result.demo, "train" if index < n_demos else "valid")
+                attempts += result.attempts
+                if result.frames is not None:
+                    from cnmp_cli.sim.env import save_gif
+
+                    save_gif(result.frames, render)
                     rendered = Path(render)
                 if on_demo:
                     on_demo(index + 1, total)
+    except WorkerLost as exc:
+        raise WorkerLost(f"{exc}; {out} holds the complete demos; run the same command to resume") from None
     finally:
-        task.close()
+        close_open_tasks()  # those this process made demos with (one worker: this process)
     recorded = total - first
-    attempts = task.attempts or recorded  # a synthetic generator never fails
-    successes = task.successes or recorded
-    return RecordReport(Path(out), recorded, attempts, successes, time.perf_counter() - start, rendered)
+    return RecordReport(Path(out), recorded, attempts, recorded, time.perf_counter() - start, rendered)

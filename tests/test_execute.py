@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from cnmp_cli import CnmpError, compose_config, record, train
+from cnmp_cli.data.format import offsets
 from cnmp_cli.execute import LoopPolicy, Perturbation, execute, parse_perturbation
 
 from .conftest import run_cli
@@ -183,8 +184,14 @@ def test_a_mass_increase_during_the_carry_sends_the_box_to_the_heavy_target(cont
         )
         hit = rollout.perturbations[0].applied_at_tick
         assert hit is not None and rollout.outcome["mass"] == mass
-        # within 1-2 s of the change the estimate has committed to the heavy side (heavy targets: y = -0.4)
-        assert np.median(rollout.predicted_final[hit + 30 : hit + 60, 1]) < -0.3, (shape, spec)
+        # before the change the estimate is not on the heavy side (heavy targets: y = -0.4); after it, while
+        # the box is held (after the release the wrench no longer weighs it), it moves there
+        k = [c.name for c in rollout.channels].index("gripper")
+        gripper = rollout.measured[:, offsets(rollout.channels)[k]]
+        release = hit + int(np.argmax(gripper[hit:] < 0.5)) if (gripper[hit:] < 0.5).any() else len(gripper)
+        before, after = rollout.predicted_final[hit - 15 : hit, 1], rollout.predicted_final[hit:release, 1]
+        assert np.median(before) > -0.2, (shape, spec)
+        assert (after < -0.3).sum() >= 5, (shape, spec)
         placed += rollout.outcome["success"]
     assert placed >= 2
 

@@ -25,6 +25,7 @@ from cnmp_cli.experiments import (  # noqa: F401  (each module registers its exp
     visual,
 )
 from cnmp_cli.experiments.report import EXPERIMENTS, Context
+from cnmp_cli.parallel import check_backend, check_launcher, resolve_workers
 
 ORDER = ["obstacle2d", "rooms", "ur10-visual", "ur10-pick-place", "ur10-containers", "tanh-blend", "lever-up"]
 EXPERIMENTS.update({name: EXPERIMENTS.pop(name) for name in ORDER})  # the thesis's order
@@ -37,9 +38,18 @@ def reproduce(
     seed: int = 0,
     log=print,
     run: str | Path | None = None,
+    jobs: int | str = 1,
+    backend: str = "loky",
+    launcher: str = "local",
 ) -> Path:
     """Run the experiments ``names`` (``["all"]``: every one) and write their reports and the summary;
-    ``run``: evaluate that run folder instead of training (one experiment, of the run's task)."""
+    ``run``: evaluate that run folder instead of training (one experiment, of the run's task). ``jobs``
+    runs the independent units side by side (a recording's demos, the test episodes; ``backend``: local
+    processes or Ray), ``launcher`` where the trainings run (here, or through submitit); the results are
+    those of a serial run."""
+    jobs = resolve_workers(jobs, "--jobs")
+    check_backend(backend)
+    check_launcher(launcher)
     names = list(EXPERIMENTS) if names in (["all"], []) else names
     unknown = [n for n in names if n not in EXPERIMENTS]
     if unknown:
@@ -57,6 +67,7 @@ def reproduce(
     for name in names:
         exp = EXPERIMENTS[name]
         ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
+        ctx.jobs, ctx.backend, ctx.launcher = jobs, backend, launcher
         log(f"{exp.section} {name}: {exp.title}")
         t0 = time.perf_counter()
         exp.run(ctx)
@@ -72,7 +83,7 @@ def reproduce(
 
 def write_summary(experiments: dict, out: Path) -> Path:
     """``OUT/README.md``: one table across every experiment reproduced so far in ``out``."""
-    columns = ["ProMP", "DMP", "GMR", "plain CNMP", "SVM"]
+    columns = ["ProMP", "contextual ProMP", "linear fit", "DMP", "GMR", "plain CNMP", "SVM"]
     lines = [
         "# cnmp reproduce: the thesis's experiments",
         "",

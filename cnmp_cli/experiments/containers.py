@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from cnmp_cli.data.format import offsets as channel_offsets
-from cnmp_cli.execute import Episode, Perturbation, evaluate
+from cnmp_cli.execute import Episode, Perturbation
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
 from cnmp_cli.tasks.robot import Containers
 
@@ -46,7 +46,7 @@ def _containers(ctx: Context) -> None:
     ]
     episodes = [Episode(scene, seed, perturbations=perts) for _, seed, scene, perts in plan]
     for (mass_change, seed, scene, perts), rollout in zip(
-        plan, evaluate(predictor, "ur10-containers", episodes), strict=True
+        plan, ctx.evaluate(predictor, "ur10-containers", episodes), strict=True
     ):
         o = rollout.outcome
         wins[mass_change] += bool(o["success"])

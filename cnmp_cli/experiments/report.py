@@ -13,6 +13,7 @@ import numpy as np
 
 from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
+from cnmp_cli.parallel import submitted
 from cnmp_cli.predict import Predictor
 from cnmp_cli.record import record
 from cnmp_cli.run import Run
@@ -35,6 +36,9 @@ class Context:
     results: dict = field(default_factory=dict)
     summary: list[dict] = field(default_factory=list)
     own_report: bool = False  # the experiment wrote report.md and results.json itself
+    jobs: int = 1  # recordings' workers and test episodes side by side (cnmp_cli.parallel)
+    backend: str = "loky"  # where those jobs run: local processes or a Ray cluster
+    launcher: str = "local"  # where trainings run: this process, or submitit (slurm, submitit-local)
 
     @property
     def out(self) -> Path:
@@ -50,7 +54,17 @@ class Context:
             return load_demos(Run(self.run).dataset)
         path = self.out / "data" / f"{file or task}{'-quick' if self.quick else ''}.h5"
         t0 = time.perf_counter()
-        rep = record(task, path, n_demos, n_valid, seed=self.seed, task_args=task_args, commit_every_s=5.0)
+        rep = record(
+            task,
+            path,
+            n_demos,
+            n_valid,
+            seed=self.seed,
+            task_args=task_args,
+            commit_every_s=5.0,
+            workers=self.jobs,
+            backend=self.backend,
+        )
         self.log(f"  recorded {path} ({rep.recorded} new demos, {time.perf_counter() - t0:.0f} s)")
         return load_demos(path)
 
@@ -67,7 +81,10 @@ class Context:
         cfg, raw = compose_config(
             [f"task={task}", f"task.dataset={demos.path}", f"run_dir={run_root}", *overrides]
         )
-        result = train(cfg, raw, overrides)
+        if self.launcher == "local":
+            result = train(cfg, raw, overrides)
+        else:
+            result = submitted(train, (cfg, raw, overrides), self.launcher, self.out / "submitit" / label)
         self.log(
             f"  trained {label}: val_mae {result.best_val_mae:.4f} at step {result.best_step}/"
             f"{result.steps}, {result.wall_s:.0f} s"
@@ -80,6 +97,12 @@ class Context:
             "overrides": overrides,
         }
         return Predictor.load(result.run_dir)
+
+    def evaluate(self, predictor: Predictor, task: str, episodes: list) -> list:
+        """``execute.evaluate`` of ``episodes`` with this reproduction's jobs side by side."""
+        from cnmp_cli.execute import evaluate
+
+        return evaluate(predictor, task, episodes, jobs=self.jobs, backend=self.backend)
 
     def text(self, *paragraphs: str) -> None:
         for paragraph in paragraphs:

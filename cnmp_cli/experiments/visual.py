@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cnmp_cli.execute import Episode, Perturbation, evaluate
+from cnmp_cli.execute import Episode, Perturbation
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
 from cnmp_cli.predict import Observation
 from cnmp_cli.tasks import geometry
@@ -44,7 +44,7 @@ def _visual(ctx: Context) -> None:
             perts = [Perturbation("obstacle", list(MOVE), MOVE_AT)] if case == "moved" else []
             episodes.append(Episode(scene, 1000 + seed, [goal], None, perts))
             cases.append((seed, case))
-    for (seed, case), rollout in zip(cases, evaluate(predictor, "ur10-visual", episodes), strict=True):
+    for (seed, case), rollout in zip(cases, ctx.evaluate(predictor, "ur10-visual", episodes), strict=True):
         o = rollout.outcome
         wins[case] += bool(o["success"])
         far_side = bool(rollout.measured[-1, 1] < Visual.REGION_Y[1] + 0.05)

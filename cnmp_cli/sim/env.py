@@ -181,18 +181,24 @@ class RobotEnv:
             self.frames.append(self.render())
 
     def save_capture(self, path) -> None:
-        """Write the captured frames as a GIF (every second control tick, played at the control rate)."""
-        from pathlib import Path
-
-        from PIL import Image
-
-        path = Path(path)
-        if not self.frames:
-            raise CnmpError(f"--render {path}: no frames were captured")
-        images = [Image.fromarray(f) for f in self.frames]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        images[0].save(path, save_all=True, append_images=images[1:], duration=int(2000 / CONTROL_HZ), loop=0)
-        self.frames = None
+        """Write the captured frames as a GIF and stop capturing."""
+        frames, self.frames = self.frames, None
+        save_gif(frames, path)
 
     def close(self) -> None:
         self.world.close()
+
+
+def save_gif(frames: list[np.ndarray] | None, path) -> None:
+    """Write ``frames`` (each (H, W, 3) uint8, every second control tick) as a GIF played at the control
+    rate."""
+    from pathlib import Path
+
+    from PIL import Image
+
+    path = Path(path)
+    if not frames:
+        raise CnmpError(f"--render {path}: no frames were captured")
+    images = [Image.fromarray(f) for f in frames]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(2000 / CONTROL_HZ), loop=0)

@@ -64,15 +64,22 @@ def move(
     f_from = world.finger_command
     duration = segment_duration(q_from, q_to) if duration is None else duration
     ticks = max(1, int(round(duration * CONTROL_HZ)))
-    for tick in range(1, ticks + 1):
-        for sub in range(1, SUBSTEPS + 1):
-            s = min_jerk(np.array((tick - 1 + sub / SUBSTEPS) / ticks))
-            finger = None if fingers is None else float(f_from + (fingers - f_from) * s)
-            world.command(q_from + (q_to - q_from) * s, finger)
+    s = _substep_phases(ticks)  # (ticks, SUBSTEPS)
+    setpoints = q_from + (q_to - q_from) * s[..., None]  # (ticks, SUBSTEPS, 6)
+    finger_path = None if fingers is None else (f_from + (fingers - f_from) * s).tolist()
+    for tick in range(ticks):
+        for sub in range(SUBSTEPS):
+            world.command(setpoints[tick, sub], None if finger_path is None else finger_path[tick][sub])
             world.step()
             if hold_for is not None and world.held is None:
                 world.grasp(hold_for)
         recording.sample(world)
+
+
+def _substep_phases(ticks: int) -> np.ndarray:
+    """The minimum-jerk phase (ticks, SUBSTEPS) at every physics step of a ``ticks``-tick motion."""
+    fraction = (np.arange(ticks)[:, None] + np.arange(1, SUBSTEPS + 1)[None, :] / SUBSTEPS) / ticks
+    return min_jerk(fraction)
 
 
 def move_through(
@@ -90,10 +97,11 @@ def move_through(
     arrive = np.concatenate([[0.0], np.cumsum(lengths)]) / max(lengths.sum(), 1e-9)  # (K+1,) in [0, 1]
     duration = max(0.4, float(lengths.sum()) * 1.875) if duration is None else duration
     ticks = max(1, int(round(duration * CONTROL_HZ)))
-    for tick in range(1, ticks + 1):
-        for sub in range(1, SUBSTEPS + 1):
-            s = float(min_jerk(np.array((tick - 1 + sub / SUBSTEPS) / ticks)))
-            world.command(np.array([np.interp(s, arrive, path[:, j]) for j in range(path.shape[1])]))
+    s = _substep_phases(ticks)
+    setpoints = np.stack([np.interp(s, arrive, path[:, j]) for j in range(path.shape[1])], axis=-1)
+    for tick in range(ticks):
+        for sub in range(SUBSTEPS):
+            world.command(setpoints[tick, sub])
             world.step()
         recording.sample(world)
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import importlib.metadata
 import math
 import tempfile
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -32,6 +34,7 @@ ARM_JOINTS = [
 FINGER_JOINTS = ["finger_left_joint", "finger_right_joint"]
 # UR10 (CB3) speed limits: 120 deg/s for base and shoulder, 180 deg/s for the others
 ARM_SPEED_LIMITS = np.radians([120, 120, 180, 180, 180, 180])
+ARM_MAX_VELOCITY = ARM_SPEED_LIMITS.tolist()
 ARM_EFFORTS = [330.0, 330.0, 150.0, 54.0, 54.0, 54.0]  # N m, from the URDF
 # joint angles with the tool pointing down over the table, in front of the robot
 HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
@@ -103,27 +106,59 @@ def robot_urdf() -> Path:
 
 
 def _rotation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """A small-angle rotation vector (3,) taking ``current`` (3, 3) to ``target`` (3, 3)."""
-    return 0.5 * sum(np.cross(current[:, i], target[:, i]) for i in range(3))
+    """A small-angle rotation vector (3,) taking ``current`` (3, 3) to ``target`` (3, 3): half the sum of
+    the cross products of their columns, the axial vector of ``target current^T - current target^T``."""
+    s = target @ current.T - current @ target.T
+    return 0.5 * np.array([s[2, 1], s[0, 2], s[1, 0]])
+
+
+DH_D = (0.1273, 0.0, 0.0, 0.163941, 0.1157, 0.0922)
+DH_A = (0.0, -0.612, -0.5723, 0.0, 0.0, 0.0)
+DH_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
+
+
+def dh_frames(q: np.ndarray) -> list[np.ndarray]:
+    """The frames (4, 4) of UR's base and of links 1..6 (the flange last) in UR's base frame, from
+    Universal Robots' UR10 (CB3) DH table; joint ``i`` turns about the z axis of frame ``i - 1``."""
+    frames = [np.eye(4)]
+    for i in range(6):
+        ct, st = math.cos(q[i]), math.sin(q[i])
+        ca, sa = math.cos(DH_ALPHA[i]), math.sin(DH_ALPHA[i])
+        link = np.array(
+            [
+                [ct, -st * ca, st * sa, DH_A[i] * ct],
+                [st, ct * ca, -ct * sa, DH_A[i] * st],
+                [0.0, sa, ca, DH_D[i]],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        frames.append(frames[-1] @ link)
+    return frames
 
 
 def dh_forward_kinematics(q: np.ndarray) -> np.ndarray:
-    """The flange pose (4, 4) in UR's base frame from Universal Robots' UR10 (CB3) DH table."""
-    d = [0.1273, 0, 0, 0.163941, 0.1157, 0.0922]
-    a = [0, -0.612, -0.5723, 0, 0, 0]
-    alpha = [math.pi / 2, 0, 0, math.pi / 2, -math.pi / 2, 0]
-    T = np.eye(4)
-    for i in range(6):
-        ct, st, ca, sa = math.cos(q[i]), math.sin(q[i]), math.cos(alpha[i]), math.sin(alpha[i])
-        T = T @ np.array(
-            [
-                [ct, -st * ca, st * sa, a[i] * ct],
-                [st, ct * ca, -ct * sa, a[i] * st],
-                [0, sa, ca, d[i]],
-                [0, 0, 0, 1],
-            ]
-        )
-    return T
+    """The flange pose (4, 4) in UR's base frame from the UR10 (CB3) DH table."""
+    return dh_frames(q)[-1]
+
+
+@contextmanager
+def physics_clock():
+    """Time spent in ``pybullet.stepSimulation`` in this process while inside: yields a list whose one
+    element is the running total in seconds."""
+    total, step = [0.0], p.stepSimulation
+
+    def timed(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return step(*args, **kwargs)
+        finally:
+            total[0] += time.perf_counter() - t0
+
+    p.stepSimulation = timed
+    try:
+        yield total
+    finally:
+        p.stepSimulation = step
 
 
 @dataclass
@@ -274,6 +309,7 @@ class World:
             p.resetJointState(self.robot, j, fingers, 0.0, physicsClientId=self.client)
         self.q_command = np.array(q, dtype=float)
         self.finger_command = fingers
+        self._sent: list[float | None] = [None] * 7  # the motor targets last sent: 6 arm joints, fingers
         self._apply_commands()
 
     def knock_joints(self, offsets) -> None:
@@ -342,37 +378,43 @@ class World:
     ) -> None:
         """Move the joint-space PD setpoint toward ``q_target`` (6,), clamped to the joint limits and to the
         UR10's speed limits over ``dt`` seconds; optionally set the finger target (m from the centre)."""
-        q_target = np.clip(q_target, self.arm_limits[:, 0], self.arm_limits[:, 1])
-        step = np.clip(q_target - self.q_command, -ARM_SPEED_LIMITS * dt, ARM_SPEED_LIMITS * dt)
-        self.q_command = self.q_command + step
+        q_target = np.minimum(np.maximum(q_target, self.arm_limits[:, 0]), self.arm_limits[:, 1])
+        limit = ARM_SPEED_LIMITS * dt
+        self.q_command = self.q_command + np.minimum(np.maximum(q_target - self.q_command, -limit), limit)
         if fingers is not None:
-            self.finger_command = float(np.clip(fingers, 0.0, FINGER_OPEN))
+            self.finger_command = min(max(float(fingers), 0.0), FINGER_OPEN)
         self._apply_commands()
 
     def _apply_commands(self) -> None:
-        for j, target, force, v_max in zip(
-            self.arm, self.q_command, ARM_EFFORTS, ARM_SPEED_LIMITS, strict=True
-        ):
-            p.setJointMotorControl2(
-                self.robot,
-                j,
+        """Send the setpoints to the joint motors; a motor whose target has not changed since it was last
+        sent keeps it (PyBullet holds motor settings between steps), so it is not sent again."""
+        pc, robot, sent = self.client, self.robot, self._sent
+        targets = self.q_command.tolist()
+        for i, (j, target) in enumerate(zip(self.arm, targets, strict=True)):
+            if sent[i] != target:
+                p.setJointMotorControl2(
+                    robot,
+                    j,
+                    p.POSITION_CONTROL,
+                    targetPosition=target,
+                    positionGain=0.3,
+                    velocityGain=1.0,
+                    force=ARM_EFFORTS[i],
+                    maxVelocity=ARM_MAX_VELOCITY[i],
+                    physicsClientId=pc,
+                )
+                sent[i] = target
+        if sent[6] != self.finger_command:
+            p.setJointMotorControlArray(
+                robot,
+                self.fingers,
                 p.POSITION_CONTROL,
-                targetPosition=float(target),
-                positionGain=0.3,
-                velocityGain=1.0,
-                force=force,
-                maxVelocity=float(v_max),
-                physicsClientId=self.client,
+                targetPositions=[self.finger_command] * 2,
+                positionGains=[0.05] * 2,
+                forces=[20, 20],
+                physicsClientId=pc,
             )
-        p.setJointMotorControlArray(
-            self.robot,
-            self.fingers,
-            p.POSITION_CONTROL,
-            targetPositions=[self.finger_command] * 2,
-            positionGains=[0.05] * 2,
-            forces=[20, 20],
-            physicsClientId=self.client,
-        )
+            sent[6] = self.finger_command
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):
@@ -382,28 +424,36 @@ class World:
         """The TCP pose (4, 4) in the world at joint angles ``q`` (6,), from the DH table (no simulation)."""
         return self._world_T_base @ dh_forward_kinematics(q) @ self._flange_T_tcp
 
+    def tcp_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The TCP pose (4, 4) in the world at ``q`` (6,) and its geometric Jacobian (6, 6): rows 0-2 the
+        TCP's linear, rows 3-5 its angular velocity per unit joint speed, from the DH frames."""
+        frames = [self._world_T_base @ f for f in dh_frames(q)]
+        T = frames[-1] @ self._flange_T_tcp
+        axes = np.array([f[:3, 2] for f in frames[:6]])  # (6, 3) joint axes
+        origins = np.array([f[:3, 3] for f in frames[:6]])  # (6, 3)
+        arm = T[:3, 3] - origins  # (6, 3) from each joint's origin to the TCP
+        J = np.empty((6, 6))
+        for r, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):  # axis x arm, component r
+            J[r] = axes[:, a] * arm[:, b] - axes[:, b] * arm[:, a]
+        J[3:] = axes.T
+        return T, J
+
     def ik(self, position, rest: np.ndarray | None = None, tol: float = 1e-5) -> np.ndarray:
         """Joint angles (6,) placing the TCP at ``position`` (3,) with the tool pointing down as at HOME.
 
-        Damped least squares on the DH kinematics, started from ``rest`` (default: the current setpoint);
-        it never touches the simulation state, so it can run inside the control loop.
+        Damped least squares on the DH kinematics and its geometric Jacobian, started from ``rest``
+        (default: the current setpoint); it never touches the simulation state, so it can run inside the
+        control loop.
         """
         target = np.asarray(position, dtype=float)
         q = np.array(self.q_command if rest is None else rest, dtype=float)
         for _ in range(100):
-            T = self.tcp_forward(q)
+            T, J = self.tcp_jacobian(q)
             err = np.concatenate([target - T[:3, 3], _rotation_error(T[:3, :3], self._tool_down)])
             if np.linalg.norm(err[:3]) < tol and np.linalg.norm(err[3:]) < 1e-4:
                 break
-            J = np.empty((6, 6))
-            for j in range(6):
-                dq = np.zeros(6)
-                dq[j] = 1e-6
-                Tj = self.tcp_forward(q + dq)
-                J[:3, j] = (Tj[:3, 3] - T[:3, 3]) / 1e-6
-                J[3:, j] = _rotation_error(T[:3, :3], Tj[:3, :3]) / 1e-6
             q = q + J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), err)
-            q = np.clip(q, self.arm_limits[:, 0], self.arm_limits[:, 1])
+            q = np.minimum(np.maximum(q, self.arm_limits[:, 0]), self.arm_limits[:, 1])
         return q
 
     # --- grasping ----------------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ that a synthetic task never imports pybullet. Help texts and benchmark lists are
 from __future__ import annotations
 
 import importlib
+import json
 from typing import TYPE_CHECKING
 
 from cnmp_cli.errors import CnmpError
@@ -52,4 +53,31 @@ def get_task(name: str, **kwargs) -> Task:
     return task_class(name)(**kwargs)
 
 
-__all__ = ["LEVER_UP", "REGISTRY", "Task", "get_task", "task_class", "task_names"]
+_OPEN: dict = {}  # this process's tasks kept open between jobs, by (name, arguments as JSON)
+
+
+def open_task(name: str, **kwargs) -> Task:
+    """``get_task``, kept open in this process (a worker's simulator is built once for all its jobs) until
+    ``close_open_tasks``."""
+    key = (name, json.dumps(kwargs, sort_keys=True, default=str))
+    if key not in _OPEN:
+        _OPEN[key] = get_task(name, **kwargs)
+    return _OPEN[key]
+
+
+def close_open_tasks() -> None:
+    """Close the tasks ``open_task`` kept in this process (and their simulators)."""
+    while _OPEN:
+        _OPEN.popitem()[1].close()
+
+
+__all__ = [
+    "LEVER_UP",
+    "REGISTRY",
+    "Task",
+    "close_open_tasks",
+    "get_task",
+    "open_task",
+    "task_class",
+    "task_names",
+]

@@ -1,0 +1,130 @@
+"""Parallel recording (``record --workers``): the same arrays as a serial run, a dead worker is one clear
+error that keeps the complete demos, and the Ray backend runs the same jobs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from cnmp_cli import load_demos, record
+from cnmp_cli.record import DemoJob, make_demo
+from cnmp_cli.tasks import close_open_tasks
+
+
+def _arrays(path: Path) -> dict[str, np.ndarray]:
+    """Every dataset of an HDF5 file by its path."""
+    out = {}
+
+    def keep(name, obj):
+        if isinstance(obj, h5py.Dataset):
+            out[name] = obj[()]
+
+    with h5py.File(path) as f:
+        f.visititems(keep)
+    return out
+
+
+def _assert_same_arrays(a: Path, b: Path) -> None:
+    left, right = _arrays(a), _arrays(b)
+    assert sorted(left) == sorted(right)
+    for name in left:
+        assert np.array_equal(left[name], right[name]), name
+
+
+@pytest.mark.parametrize("task, n_demos", [("obstacle2d", 40), ("ur10-pick-place", 5)])
+def test_two_workers_write_the_arrays_of_a_serial_run(tmp_path, task, n_demos):
+    serial = record(task, tmp_path / "serial.h5", n_demos=n_demos, n_valid=1, seed=3)
+    parallel = record(task, tmp_path / "parallel.h5", n_demos=n_demos, n_valid=1, seed=3, workers=2)
+    assert parallel.recorded == serial.recorded == n_demos + 1
+    _assert_same_arrays(serial.path, parallel.path)
+
+
+def _loky_workers(pid: int) -> list[int]:
+    """The loky worker processes under ``pid``."""
+    children = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        children += [int(c) for c in (task / "children").read_text().split()]
+    return [c for c in children if b"popen_loky_posix" in Path(f"/proc/{c}/cmdline").read_bytes()]
+
+
+def test_a_worker_that_dies_is_one_line_exit_75_and_the_file_keeps_complete_demos(tmp_path):
+    out = tmp_path / "o.h5"
+    args = [sys.executable, "-m", "cnmp_cli.cli", "record", "ur10-pick-place", "--n-demos", "40"]
+    args += ["--n-valid", "0", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not out.exists() and time.monotonic() < deadline:  # the first commit
+        time.sleep(0.05)
+    workers = _loky_workers(proc.pid)
+    assert workers, "no worker processes found"
+    subprocess.run(["kill", "-9", str(workers[0])])
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 75, err
+    lines = [line for line in err.splitlines() if line.strip() and "record ur10-pick-place" not in line]
+    assert len(lines) == 1 and "a worker process died" in lines[0], err
+    assert "run the same command to resume" in lines[0]
+    kept = load_demos(out)
+    assert 1 <= len(kept.demos) < 40 and kept.masks["train"] == [d.name for d in kept.demos]
+    assert not out.with_name("o.h5.lock").exists()
+    # complete demos only: each kept demo is the one a fresh process makes
+    last = len(kept.demos) - 1
+    fresh = make_demo(DemoJob("ur10-pick-place", (), last, "train", 40, None, 0))
+    close_open_tasks()
+    assert np.array_equal(kept.demos[last].obs["joints"], fresh.demo.obs["joints"])
+    resumed = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert len(load_demos(out).demos) == 40
+
+
+def test_the_ray_backend_runs_the_same_jobs_on_a_local_ray_instance(tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    import ray
+
+    try:
+        on_ray = record("tanh-blend", tmp_path / "ray.h5", n_demos=12, workers=2, backend="ray")
+    finally:
+        ray.shutdown()
+    serial = record("tanh-blend", tmp_path / "serial.h5", n_demos=12)
+    assert on_ray.recorded == serial.recorded
+    _assert_same_arrays(serial.path, on_ray.path)
+
+
+TIMINGS = {"seconds", "wall_s", "run", "control_rate_hz"}  # wall times and paths differ between runs
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k not in TIMINGS}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+@pytest.mark.slow
+def test_reproduce_with_jobs_and_a_submitit_training_gives_the_results_of_a_serial_run(tmp_path):
+    pytest.importorskip("submitit")
+    from cnmp_cli.experiments import reproduce
+
+    reproduce(["ur10-containers"], tmp_path / "serial", quick=True, log=lambda *_: None)
+    reproduce(
+        ["ur10-containers"],
+        tmp_path / "jobs",
+        quick=True,
+        log=lambda *_: None,
+        jobs=2,
+        launcher="submitit-local",
+    )
+    serial, jobs = (
+        json.loads((tmp_path / d / "ur10-containers" / "results.json").read_text())
+        for d in ("serial", "jobs")
+    )
+    assert _without_timings(jobs) == _without_timings(serial)
+    assert list((tmp_path / "jobs" / "ur10-containers" / "submitit" / "cnmp").glob("*_result.pkl"))
