@@ -1,14 +1,18 @@
-"""The movement-primitive baselines that ``cnmp reproduce`` puts next to the CNMP: ProMP, DMP and GMR.
+"""The baselines that ``cnmp reproduce`` puts next to the CNMP: ProMP, DMP, GMR, contextual ProMP and a
+linear fit.
 
-All three work on phase t in [0, 1] and trajectories (N, D) in the data's units, and are conditioned on
+All work on phase t in [0, 1] and trajectories (N, D) in the data's units, and are conditioned on
 the same observations as the CNMP: ``(t, values (D,), mask (D,))``, mask 1 where a value is observed.
 
 - **ProMP** (``movement_primitives.promp.ProMP``, ``imitate`` and ``condition_position``) as the thesis's
   baseline: 31 Gaussian basis functions of width sigma = 0.05 on t in [0, 1]. The package sets the width
   through an overlap: h = sigma^2 = -1 / (8 n^2 ln overlap), so sigma = 0.05 with n = 31 is
   overlap = exp(-1 / (8 n^2 sigma^2)) = 0.9493 (its default 0.7 would be sigma = 0.019).
-- **DMP** (``movement_primitives.dmp.DMP``): imitates the mean demonstration and is conditioned on a start
-  and a goal only (the point-attractor form admits nothing else).
+- **DMP** (``movement_primitives.dmp.DMP``): conditioned on a start and a goal only (the point-attractor
+  form admits nothing else), it imitates the demo nearest them (the conditioned mode), not their mean.
+- **Contextual ProMP**: a Gaussian over [gamma, ProMP weights] of the demos, conditioned on gamma and
+  then on observed points, for tasks with parameters gamma.
+- **Linear fit**: the simplest model that uses gamma, a per-phase least-squares fit on [1, gamma].
 - **GMR** (``gmr.GMM``): a Gaussian mixture over whole demonstrations, each sampled at ``grid`` phases
   (and, with task parameters, their values in front), fitted by EM (scikit-learn); conditioning on
   observed points (at the nearest grid phase) and parameters is Gaussian mixture regression, which keeps
@@ -82,37 +86,130 @@ class ProMPBaseline:
 
     def predict(self, conditions: list[Condition], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Condition on each point in turn; mean and std (m, D) at phases ``t`` (m,)."""
-        promp = self.promp
-        for tc, values, mask in conditions:
-            var = np.where(np.asarray(mask) > 0, OBSERVED_VAR, UNOBSERVED_VAR)
-            promp = promp.condition_position(np.where(mask > 0, values, 0.0), np.diag(var), t=float(tc))
-        t = np.asarray(t, dtype=float)
-        return promp.mean_trajectory(t.copy()), np.sqrt(np.maximum(promp.var_trajectory(t.copy()), 0.0))
+        return _conditioned(self.promp, conditions, t)
+
+
+def _conditioned(promp, conditions: list[Condition], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``promp`` conditioned on each point in turn: mean and std (m, D) at phases ``t`` (m,)."""
+    for tc, values, mask in conditions:
+        var = np.where(np.asarray(mask) > 0, OBSERVED_VAR, UNOBSERVED_VAR)
+        promp = promp.condition_position(np.where(mask > 0, values, 0.0), np.diag(var), t=float(tc))
+    t = np.asarray(t, dtype=float)
+    return promp.mean_trajectory(t.copy()), np.sqrt(np.maximum(promp.var_trajectory(t.copy()), 0.0))
+
+
+class ContextualProMPBaseline:
+    """A ProMP whose weights depend on the task parameters gamma: a Gaussian over [gamma, weights] of the
+    demos (each demo's weights by least squares onto the basis), conditioned on gamma, then on observed
+    points as ``ProMPBaseline``. ``phases`` / ``trajectories`` as for ``ProMPBaseline``, ``params`` (n, P)."""
+
+    name = "contextual ProMP"
+
+    def __init__(
+        self,
+        phases: list[np.ndarray],
+        trajectories: list[np.ndarray],
+        params: np.ndarray,
+        n_basis: int = PROMP_BASIS,
+        jitter: float = 1e-8,
+    ):
+        self.dims, self.n_basis = trajectories[0].shape[1], n_basis
+        basis = _promp_class()(self.dims, n_basis)
+        grid = np.asarray(phases[0], dtype=float)
+        weights = np.stack(
+            [basis.weights(grid, resample(p, y, grid)) for p, y in zip(phases, trajectories, strict=True)]
+        )  # (n, D * n_basis)
+        params = np.asarray(params, dtype=float).reshape(len(weights), -1)
+        joint = np.hstack([params, weights])
+        self.n_params = params.shape[1]
+        self.mean = joint.mean(axis=0)
+        self.cov = np.cov(joint, rowvar=False) + jitter * np.eye(joint.shape[1])
+
+    def predict(
+        self, conditions: list[Condition], t: np.ndarray, params: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std (m, D) at phases ``t`` (m,) given gamma ``params`` (P,) and then ``conditions``."""
+        P = self.n_params
+        gain = self.cov[P:, :P] @ np.linalg.pinv(self.cov[:P, :P])  # (W, P)
+        mean = self.mean[P:] + gain @ (np.asarray(params, dtype=float) - self.mean[:P])
+        cov = self.cov[P:, P:] - gain @ self.cov[:P, P:]
+        promp = _promp_class()(self.dims, self.n_basis)
+        promp.from_weight_distribution(mean, 0.5 * (cov + cov.T))
+        return _conditioned(promp, conditions, t)
+
+
+class LinearFitBaseline:
+    """The simplest model that uses gamma: at each phase of ``grid``, a least-squares fit of the demos'
+    values on [1, gamma]. ``phases`` (N_i,), ``trajectories`` (N_i, D), ``params`` (n, P)."""
+
+    name = "linear fit"
+
+    def __init__(
+        self,
+        phases: list[np.ndarray],
+        trajectories: list[np.ndarray],
+        params: np.ndarray,
+        grid: np.ndarray | None = None,
+    ):
+        self.grid = np.linspace(0.0, 1.0, 100) if grid is None else np.asarray(grid, dtype=float)
+        ys = np.stack([resample(p, y, self.grid) for p, y in zip(phases, trajectories, strict=True)])
+        design = np.hstack([np.ones((len(ys), 1)), np.asarray(params, dtype=float).reshape(len(ys), -1)])
+        self.shape = ys.shape[1:]
+        self.coef = np.linalg.lstsq(design, ys.reshape(len(ys), -1), rcond=None)[0]  # (1 + P, G * D)
+
+    def predict(self, params: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The fitted trajectory (m, D) at phases ``t`` (m,) for gamma ``params`` (P,)."""
+        y = (np.concatenate([[1.0], np.asarray(params, dtype=float)]) @ self.coef).reshape(self.shape)
+        return resample(self.grid, y, np.asarray(t, dtype=float))
 
 
 class DMPBaseline:
-    """A DMP imitating the mean of the demos; conditioned by its start and goal."""
+    """DMPs of the demos, conditioned by a start and a goal. ``imitate="nearest"``: one DMP per demo, and
+    a condition runs the one whose demo starts (ends) nearest the given start (goal), i.e. the demo of the
+    conditioned mode; ``"mean"``: one DMP of the mean demo (which averages the modes)."""
 
     name = "DMP"
 
     def __init__(
-        self, phases: list[np.ndarray], trajectories: list[np.ndarray], n_weights: int = PROMP_BASIS
+        self,
+        phases: list[np.ndarray],
+        trajectories: list[np.ndarray],
+        n_weights: int = PROMP_BASIS,
+        imitate: str = "nearest",
     ):
         from movement_primitives.dmp import DMP
 
         grid = np.asarray(phases[0], dtype=float)
-        mean = np.mean([resample(p, y, grid) for p, y in zip(phases, trajectories, strict=True)], axis=0)
-        dt = float(grid[1] - grid[0])
-        self.dmp = DMP(mean.shape[1], execution_time=1.0, dt=dt, n_weights_per_dim=n_weights)
-        self.dmp.imitate(grid, mean)
-        self.mean_start, self.mean_goal = mean[0], mean[-1]
+        demos = [resample(p, y, grid) for p, y in zip(phases, trajectories, strict=True)]
+        if imitate == "mean":
+            demos = [np.mean(demos, axis=0)]
+        elif imitate != "nearest":
+            raise ValueError(f"imitate={imitate!r}: expected 'nearest' or 'mean'")
+        self.demos = demos
+        self.dmps = []
+        for demo in demos:
+            dmp = DMP(
+                demo.shape[1], execution_time=1.0, dt=float(grid[1] - grid[0]), n_weights_per_dim=n_weights
+            )
+            dmp.imitate(grid, demo)
+            self.dmps.append(dmp)
+
+    def nearest(self, start: np.ndarray | None, goal: np.ndarray | None) -> int:
+        """The demo starting nearest ``start`` and ending nearest ``goal`` (either may be None): its index."""
+        cost = np.zeros(len(self.demos))
+        for k, value in ((0, start), (-1, goal)):
+            if value is not None:
+                cost += [float(np.sum((d[k] - value) ** 2)) for d in self.demos]
+        return int(np.argmin(cost))
 
     def predict(self, start: np.ndarray | None, goal: np.ndarray | None, t: np.ndarray) -> np.ndarray:
-        """The rollout (m, D) at phases ``t`` from ``start`` to ``goal`` (None: the mean demo's)."""
-        start = self.mean_start if start is None else np.asarray(start, dtype=float)
-        goal = self.mean_goal if goal is None else np.asarray(goal, dtype=float)
-        self.dmp.configure(start_y=start, goal_y=goal)
-        times, y = self.dmp.open_loop(step_function="euler")
+        """The rollout (m, D) at phases ``t`` from ``start`` to ``goal`` (None: the imitated demo's)."""
+        i = self.nearest(start, goal)
+        demo, dmp = self.demos[i], self.dmps[i]
+        start = demo[0] if start is None else np.asarray(start, dtype=float)
+        goal = demo[-1] if goal is None else np.asarray(goal, dtype=float)
+        dmp.configure(start_y=start, goal_y=goal)
+        times, y = dmp.open_loop(step_function="euler")
         return resample(times / times[-1], y, np.asarray(t, dtype=float))
 
 

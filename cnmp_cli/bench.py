@@ -388,23 +388,35 @@ def bench_sim(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict
         ),
     ]
     workers, n_demos = max(2, cores()), 2 if quick else 24
-    for task in SIM_TASKS:
-        serial, parallel, share, attempts, successes = [], [], [], 0, 0
+    for task in SIM_TASKS[:1] if quick else SIM_TASKS:  # --quick: a smoke run of one task
+        rates = {"serial": [], "parallel": [], "serial steady": [], "parallel steady": []}
+        share, attempts, successes = [], 0, 0
         for r in range(repeats):
             with tempfile.TemporaryDirectory() as tmp:
-                report = record(task, Path(tmp) / "d.h5", n_demos=n_demos, n_valid=0, seed=r)
-                serial.append(report.recorded / report.seconds)
-                attempts += report.attempts
-                successes += report.successes
-                report = record(task, Path(tmp) / "p.h5", n_demos=n_demos, n_valid=0, seed=r, workers=workers)
-                parallel.append(report.recorded / report.seconds)
+                for kind, n_workers in (("serial", 1), ("parallel", workers)):
+                    arrivals: list[float] = []
+                    report = record(
+                        task,
+                        Path(tmp) / f"{kind}.h5",
+                        n_demos=n_demos,
+                        n_valid=0,
+                        seed=r,
+                        workers=n_workers,
+                        on_demo=lambda done, total, arrivals=arrivals: arrivals.append(time.perf_counter()),
+                    )
+                    rates[kind].append(report.recorded / report.seconds)
+                    if len(arrivals) > 1:  # after the first demo: without start-up
+                        rates[f"{kind} steady"].append((len(arrivals) - 1) / (arrivals[-1] - arrivals[0]))
+                    if kind == "serial":
+                        attempts += report.attempts
+                        successes += report.successes
             _stop_workers()
             share.append(physics_share(task, max(1, n_demos // 2), seed=r))
         figures += [
             Figure(
                 f"{task} demos/s, 1 worker",
                 "demos/s",
-                serial,
+                rates["serial"],
                 higher_is_better=True,
                 note=f"{n_demos} demos, the command's wall time; expert success before retries "
                 f"{successes}/{attempts}",
@@ -412,20 +424,34 @@ def bench_sim(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict
             Figure(
                 f"{task} demos/s, {workers} workers",
                 "demos/s",
-                parallel,
+                rates["parallel"],
                 baseline="1 worker",
-                baseline_values=serial,
+                baseline_values=rates["serial"],
                 higher_is_better=True,
                 note="the command's wall time, worker start-up included",
             ),
+        ]
+        if rates["parallel steady"]:
+            figures.append(
+                Figure(
+                    f"{task} demos/s, {workers} workers, after the first demo",
+                    "demos/s",
+                    rates["parallel steady"],
+                    baseline="1 worker, after the first demo",
+                    baseline_values=rates["serial steady"],
+                    higher_is_better=True,
+                    note="from the first demo written to the last: without start-up",
+                )
+            )
+        figures.append(
             Figure(
                 f"{task} share of a demo's time in stepSimulation",
                 "%",
                 share,
                 higher_is_better=True,
                 note=f"{max(1, n_demos // 2)} demos after one that builds the world",
-            ),
-        ]
+            )
+        )
     figures.append(_bench_episodes(repeats, quick, workers))
     return figures, {}
 
@@ -507,20 +533,28 @@ def report(figures: list[Figure], title: str):
     from rich.table import Table
 
     table = Table(title=title)
-    for col in ("figure", "median", "min-max", "baseline", "baseline median", "ratio", "note"):
+    for col in COLUMNS:
         table.add_column(col)
     for f in figures:
-        base = f.baseline_values
-        table.add_row(
-            f.name,
-            _format(f.median, f.unit),
-            f"{_format(min(f.values), f.unit)} - {_format(max(f.values), f.unit)}",
-            f.baseline,
-            _format(float(np.median(base)), f.unit) if base else "",
-            f"{f.ratio:.1f}x" if f.ratio is not None and np.isfinite(f.ratio) else "",
-            f.note,
-        )
+        table.add_row(*_cells(f.to_json()))
     return table
+
+
+COLUMNS = ("figure", "median", "min-max", "baseline", "baseline median", "ratio", "note")
+
+
+def _cells(f: dict) -> list[str]:
+    """One figure (as in bench.json) as the cells of ``COLUMNS``."""
+    base, ratio, unit = f.get("baseline_values"), f.get("ratio"), f["unit"]
+    return [
+        f["name"],
+        _format(f["median"], unit),
+        f"{_format(min(f['values']), unit)} - {_format(max(f['values']), unit)}",
+        f.get("baseline", ""),
+        _format(float(np.median(base)), unit) if base else "",
+        f"{ratio:.1f}x" if ratio is not None and np.isfinite(ratio) else "",
+        f.get("note", ""),
+    ]
 
 
 def plot_inference(curves: dict, path: Path) -> Path:
@@ -615,4 +649,31 @@ def run(suites: list[str], repeats: int, quick: bool, out: Path, console) -> dic
             console.print(f"wrote {plot_training(curves, out / 'training.png')}")
     path.write_text(json.dumps(results, indent=1, default=float))
     console.print(f"wrote {path}")
+    console.print(f"wrote {write_markdown(results, out / 'bench.md')}")
     return results
+
+
+def write_markdown(results: dict, path: Path) -> Path:
+    """``bench.md``: every suite's figures from ``bench.json`` as markdown tables (what the README links)."""
+    lines = [
+        "# cnmp bench",
+        "",
+        f"torch threads: {results.get('torch_threads')}; written by `cnmp bench`.",
+        "",
+    ]
+    for name in SUITES:
+        if name not in results:
+            continue
+        suite = results[name]
+        lines += [
+            f"## {name} (`cnmp bench {name}"
+            + (f" --repeats {suite['repeats']}`" if "repeats" in suite else "`")
+            + (f", {suite['when']})" if "when" in suite else ")"),
+            "",
+            "| " + " | ".join(COLUMNS) + " |",
+            "| " + " | ".join("---" for _ in COLUMNS) + " |",
+        ]
+        lines += ["| " + " | ".join(_cells(f)) + " |" for f in suite["figures"]]
+        lines.append("")
+    path.write_text("\n".join(lines))
+    return path

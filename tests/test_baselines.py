@@ -8,7 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from cnmp_cli.baselines import DMPBaseline, GMRBaseline, ProMPBaseline, promp_overlap
+from cnmp_cli.baselines import (
+    ContextualProMPBaseline,
+    DMPBaseline,
+    GMRBaseline,
+    LinearFitBaseline,
+    ProMPBaseline,
+    promp_overlap,
+)
 
 T = np.linspace(0.0, 1.0, 301)  # holds t = 0.5
 
@@ -48,3 +55,43 @@ def test_the_dmp_goes_from_its_start_to_its_goal():
     y = dmp.predict(np.array([0.2]), np.array([-0.3]), T)
     assert y[0, 0] == pytest.approx(0.2, abs=1e-6)
     assert y[-1, 0] == pytest.approx(-0.3, abs=0.02)
+
+
+def _contextual_demos() -> tuple[list[np.ndarray], np.ndarray]:
+    """Demos y = start + gamma sin(pi t), gamma in 1..4, starts that differ."""
+    gammas = np.array([[1.0], [2.0], [3.0], [4.0], [1.5], [3.5]])
+    starts = [0.0, 0.2, -0.1, 0.1, 0.05, -0.05]
+    return [(s + g[0] * np.sin(np.pi * T))[:, None] for s, g in zip(starts, gammas, strict=True)], gammas
+
+
+def test_the_contextual_promp_passes_through_its_start_and_moves_with_gamma():
+    demos, gammas = _contextual_demos()
+    model = ContextualProMPBaseline([T] * len(demos), demos, gammas)
+    start = [(0.0, np.array([0.15]), np.ones(1))]
+    low, _ = model.predict(start, T, np.array([1.2]))
+    high, _ = model.predict(start, T, np.array([3.2]))
+    assert abs(low[0, 0] - 0.15) < 0.01 and abs(high[0, 0] - 0.15) < 0.01  # through the start
+    mid = len(T) // 2
+    assert high[mid, 0] - low[mid, 0] == pytest.approx(2.0, abs=0.15)  # gamma's effect at t = 0.5
+    plain, _ = ProMPBaseline([T] * len(demos), demos).predict(start, T)  # no gamma: one answer
+    assert abs(plain[mid, 0] - low[mid, 0]) > 0.5 or abs(plain[mid, 0] - high[mid, 0]) > 0.5
+
+
+def test_the_linear_fit_recovers_a_trajectory_linear_in_gamma():
+    demos, gammas = _contextual_demos()
+    demos = [d - d[0] for d in demos]  # starts at 0: exactly gamma sin(pi t)
+    model = LinearFitBaseline([T] * len(demos), demos, gammas, grid=T)
+    assert np.allclose(model.predict(np.array([2.7]), T)[:, 0], 2.7 * np.sin(np.pi * T), atol=1e-9)
+
+
+def test_the_dmp_of_the_conditioned_mode_avoids_where_the_dmp_of_the_mean_collides(obstacle_file):
+    from cnmp_cli import load_demos
+    from cnmp_cli.experiments.metrics import avoids_obstacle
+
+    demos = load_demos(obstacle_file).split("train")
+    phases, paths = [d.phase() for d in demos], [d.sm(load_demos(obstacle_file).sm_channels) for d in demos]
+    goal = np.array([1.0, 0.13])  # Figure 7.2's end condition
+    nearest = DMPBaseline(phases, paths).predict(None, goal, T)
+    mean = DMPBaseline(phases, paths, imitate="mean").predict(None, goal, T)
+    assert np.allclose(nearest[-1], goal, atol=0.02) and np.allclose(mean[-1], goal, atol=0.02)
+    assert avoids_obstacle(nearest) and not avoids_obstacle(mean)

@@ -20,6 +20,17 @@ def test_every_benchmark_runs_once_and_writes_its_table_json_and_plots(tmp_path)
     assert (tmp_path / "inference.png").stat().st_size > 10_000
     assert (tmp_path / "training.png").stat().st_size > 10_000
     assert "control tick" in proc.stdout
+    sim = {f["name"]: f for f in results["sim"]["figures"]}
+    share = sim["ur10-pick-place share of a demo's time in stepSimulation"]
+    assert 0 < share["median"] < 100
+    parallel = [
+        f
+        for name, f in sim.items()
+        if name.startswith("ur10-pick-place demos/s, ") and "1 worker" not in name
+    ]
+    assert parallel and all(f["baseline_values"] for f in parallel)  # against 1 worker, in the same run
+    table = (tmp_path / "bench.md").read_text()
+    assert "## sim" in table and "share of a demo's time in stepSimulation" in table
 
 
 def test_an_unknown_benchmark_suite_is_one_clear_error():

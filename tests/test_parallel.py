@@ -108,23 +108,43 @@ def _without_timings(value):
     return value
 
 
-@pytest.mark.slow
-def test_reproduce_with_jobs_and_a_submitit_training_gives_the_results_of_a_serial_run(tmp_path):
-    pytest.importorskip("submitit")
+def test_reproduce_with_jobs_gives_the_results_of_a_serial_run(tmp_path):
+    from cnmp_cli.config import compose_config
     from cnmp_cli.experiments import reproduce
+    from cnmp_cli.train import train
 
-    reproduce(["ur10-containers"], tmp_path / "serial", quick=True, log=lambda *_: None)
-    reproduce(
-        ["ur10-containers"],
-        tmp_path / "jobs",
-        quick=True,
-        log=lambda *_: None,
-        jobs=2,
-        launcher="submitit-local",
-    )
+    data = record("ur10-containers", tmp_path / "c.h5", n_demos=6, n_valid=1).path
+    overrides = ["task=ur10-containers", f"task.dataset={data}", f"run_dir={tmp_path / 'runs'}"]
+    overrides += ["trainer.steps=100", "trainer.val_every=50"]
+    cfg, raw = compose_config(overrides)
+    run = train(cfg, raw, overrides).run_dir
+    for out, jobs in (("serial", 1), ("jobs", 2)):  # its test episodes, side by side or not
+        reproduce(["ur10-containers"], tmp_path / out, quick=True, log=lambda *_: None, run=run, jobs=jobs)
     serial, jobs = (
         json.loads((tmp_path / d / "ur10-containers" / "results.json").read_text())
         for d in ("serial", "jobs")
     )
     assert _without_timings(jobs) == _without_timings(serial)
-    assert list((tmp_path / "jobs" / "ur10-containers" / "submitit" / "cnmp").glob("*_result.pkl"))
+
+
+def test_a_training_through_submitit_gives_the_run_of_one_trained_here(tmp_path, obstacle_file):
+    pytest.importorskip("submitit")
+    from cnmp_cli.config import compose_config
+    from cnmp_cli.parallel import submitted
+    from cnmp_cli.run import Run
+    from cnmp_cli.train import train
+
+    runs = {}
+    for where in ("here", "submitit-local"):
+        overrides = ["task=obstacle2d", f"task.dataset={obstacle_file}", f"run_dir={tmp_path / where}"]
+        overrides += ["trainer.steps=60", "trainer.val_every=20"]
+        cfg, raw = compose_config(overrides)
+        if where == "here":
+            runs[where] = train(cfg, raw, overrides).run_dir
+        else:
+            runs[where] = submitted(train, (cfg, raw, overrides), where, tmp_path / "submitit").run_dir
+    here, there = (
+        [{k: v for k, v in row.items() if k != "elapsed_s"} for row in Run(runs[w]).metrics()] for w in runs
+    )
+    assert here == there and len(here) == 3
+    assert list((tmp_path / "submitit").glob("*_result.pkl"))

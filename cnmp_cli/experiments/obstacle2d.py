@@ -79,7 +79,8 @@ def _obstacle2d(ctx: Context) -> None:
     ctx.text(
         "Six demonstrations (three above, three below the obstacle, `cnmp record obstacle2d`) train the CNMP "
         "(encoder and query networks 2 x 128), a ProMP (31 basis functions, sigma 0.05), a GMR (2-component "
-        "mixture over whole demos) and a DMP (on the mean demo; start/goal conditioning only).",
+        "mixture over whole demos) and DMPs (start/goal conditioning only: the DMP of the demo that "
+        "starts, or ends, nearest the condition runs from it, so that it follows the conditioned mode).",
     )
     ctx.text("## The thesis's conditions (Figure 7.2)")
     ctx.table(["model", *named, "thesis (same order)"], rows)

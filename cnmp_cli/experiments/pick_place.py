@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from cnmp_cli.baselines import GMRBaseline, ProMPBaseline, resample
-from cnmp_cli.execute import Episode, evaluate
+from cnmp_cli.baselines import (
+    ContextualProMPBaseline,
+    GMRBaseline,
+    LinearFitBaseline,
+    ProMPBaseline,
+    resample,
+)
+from cnmp_cli.execute import Episode
 from cnmp_cli.experiments.metrics import joint_errors_deg
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
 from cnmp_cli.predict import Observation
@@ -20,6 +26,9 @@ THESIS_TABLE_7_1 = {  # (h_o, h_w): mean absolute joint errors in degrees, base 
 }
 JOINTS = ("base", "shoulder", "elbow", "wrist 1", "wrist 2", "wrist 3")
 INTERPOLATION = ((3, 3), (3, 6), (4, 7))
+
+
+BASELINES = ("GMR", "contextual ProMP", "linear fit", "ProMP")  # the Table 7.1 columns beside the CNMP
 
 
 @experiment(
@@ -52,7 +61,10 @@ def _pick_place(ctx: Context) -> None:
         [resample(p, y[:, :n_joints], grid) for p, y in zip(phases, paths, strict=True)],
         n_iter=30,
     )
-    errs = {"CNMP": {}, "GMR": {}, "ProMP": {}}
+    joint_paths = [resample(p, y[:, :n_joints], grid) for p, y in zip(phases, paths, strict=True)]
+    contextual = ContextualProMPBaseline([grid] * len(paths), joint_paths, params)
+    linear = LinearFitBaseline(phases, [y[:, :n_joints] for y in paths], params)
+    errs = {"CNMP": {}, "GMR": {}, "contextual ProMP": {}, "linear fit": {}, "ProMP": {}}
     executed = {}
     run_settings = settings[:1] if ctx.quick else settings
     fig, axes = plt.subplots(3, n_joints, figsize=(18, 8))
@@ -63,10 +75,15 @@ def _pick_place(ctx: Context) -> None:
         cnmp_joints = predictor.predict([start], phase, params=gamma).channel("joints")[0]
         cond = [(0.0, sm[0], np.ones(sm.shape[1]))]
         gmr_joints = gmr.predict(cond, phase, params=gamma)[:, :n_joints]
-        promp_joints = promp.predict([(0.0, sm[0, :n_joints], np.ones(n_joints))], phase)[0]
+        start_joints = [(0.0, sm[0, :n_joints], np.ones(n_joints))]
+        promp_joints = promp.predict(start_joints, phase)[0]
         truth_joints = d.obs["joints"]
         errs["CNMP"][setting] = joint_errors_deg(cnmp_joints, truth_joints)
         errs["GMR"][setting] = joint_errors_deg(gmr_joints, truth_joints)
+        errs["contextual ProMP"][setting] = joint_errors_deg(
+            contextual.predict(start_joints, phase, gamma)[0], truth_joints
+        )
+        errs["linear fit"][setting] = joint_errors_deg(linear.predict(gamma, phase), truth_joints)
         errs["ProMP"][setting] = joint_errors_deg(promp_joints, truth_joints)
         if setting in ((3, 3), (4, 7), (9, 11)):
             row = ((3, 3), (4, 7), (9, 11)).index(setting)
@@ -81,7 +98,9 @@ def _pick_place(ctx: Context) -> None:
     axes[0, 0].legend(fontsize=7)
     axes[0, 0].set_ylabel("degrees")
     episodes = [Episode(params=np.array(s, dtype=np.float32)) for s in run_settings]
-    for setting, rollout in zip(run_settings, evaluate(predictor, "ur10-pick-place", episodes), strict=True):
+    for setting, rollout in zip(
+        run_settings, ctx.evaluate(predictor, "ur10-pick-place", episodes), strict=True
+    ):
         executed[setting] = rollout.outcome
     ctx.text(
         "Trained on the thesis's 8 settings h_o in {2, 6} x h_w in {2, 4, 6, 8} "
@@ -89,7 +108,11 @@ def _pick_place(ctx: Context) -> None:
         "tested against the scripted expert's trajectories at the 6 test settings (recorded with "
         "`--arg settings=...`), every model conditioned on gamma = (h_o, h_w) and the start pose. Errors are "
         "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "
-        "trajectory), i.e. linear-Gaussian regression from gamma; ProMP cannot take gamma (start only).",
+        "trajectory), i.e. linear-Gaussian regression from gamma, conditioned on gamma and the start. "
+        "Contextual ProMP: a Gaussian over (gamma, ProMP weights of the joints), conditioned on gamma, then "
+        "on the start. Linear fit: the joint angles at each of 100 phases fitted by least squares on "
+        "[1, h_o, h_w] (gamma only), the simplest model that uses gamma. ProMP: the thesis's ProMP, whose "
+        "weights do not depend on gamma (conditioned on the start only).",
         "## Table 7.1: average joint errors (degrees)",
     )
     rows = []
@@ -98,10 +121,10 @@ def _pick_place(ctx: Context) -> None:
         rows.append(
             [f"{setting} {kind}", "CNMP"]
             + [f"{e:.3f}" for e in errs["CNMP"][setting]]
-            + [f"{max(errs['GMR'][setting]):.2f}", f"{max(errs['ProMP'][setting]):.2f}"]
+            + [f"{max(errs[m][setting]):.2f}" for m in BASELINES]
         )
-        rows.append(["", "thesis"] + [f"{e:.3f}" for e in THESIS_TABLE_7_1[setting]] + ["", ""])
-    ctx.table(["(h_o, h_w)", "", *JOINTS, "GMR worst joint", "ProMP worst joint"], rows)
+        rows.append(["", "thesis"] + [f"{e:.3f}" for e in THESIS_TABLE_7_1[setting]] + [""] * len(BASELINES))
+    ctx.table(["(h_o, h_w)", "", *JOINTS, *(f"{m} worst joint" for m in BASELINES)], rows)
     ctx.figure(
         fig, "figure_7_9.png", "Figure 7.9: (3, 3), (4, 7), (9, 11); gray: the demos, blue: ground truth"
     )
@@ -134,11 +157,11 @@ def _pick_place(ctx: Context) -> None:
         "Table 7.1 worst joint error, interpolation / extrapolation",
         worst("CNMP"),
         "0.28° / 18.0°",
-        {m: worst(m) for m in ("GMR", "ProMP")},
+        {m: worst(m) for m in BASELINES},
     )
     wins = sum(o["success"] for o in executed.values())
     ctx.compare(
         "executed successes at the test settings",
         f"{wins}/{len(executed)}",
-        "5/6 (all up to (7, 9))",
+        "4/6 (every setting up to (7, 9))",
     )
