@@ -30,9 +30,10 @@ from cnmp_cli.tasks import close_open_tasks, get_task, open_task, task_names
 
 PERTURB_GRAMMAR = (
     "mass:+KG@PHASE | push:[FX,FY,FZ]@PHASE:SECONDS | obstacle:[DX,DY]@PHASE | joint:[D1,...,D6]@PHASE "
-    "(e.g. mass:+1.5@0.45, push:[0,40,0]@0.3:0.1; phases in [0, 1], metres, newtons, radians)"
+    "(e.g. mass:+1.5@0.45, push:[0,40,0]@0.3:0.1; phases in [0, 1], metres, newtons, radians; "
+    "PHASE may be lift or lift+DPHASE: after the object leaves the table, e.g. mass:+1.5@lift+0.05)"
 )
-_SPEC = re.compile(r"^(mass|push|obstacle|joint):(.+?)@([-+0-9.eE]+)(?::([0-9.eE]+))?$")
+_SPEC = re.compile(r"^(mass|push|obstacle|joint):(.+?)@(lift(?:\+[0-9.eE]+)?|[-+0-9.eE]+)(?::([0-9.eE]+))?$")
 _DIMS = {"mass": 1, "push": 3, "obstacle": 2, "joint": 6}
 
 
@@ -45,9 +46,10 @@ def parse_perturbation(text: str) -> Perturbation:
     body = raw.strip()
     if body.startswith("[") != body.endswith("]"):
         raise CnmpError(f"--perturb {text}: unbalanced brackets; expected {PERTURB_GRAMMAR}")
+    after_lift = at.startswith("lift")
     try:
         value = [float(v) for v in body.strip("[]").split(",") if v.strip()]
-        phase = float(at)
+        phase = float(at[len("lift+") :] or 0.0) if after_lift else float(at)
         seconds = float(duration) if duration else 0.0
     except ValueError as exc:
         raise CnmpError(f"--perturb {text}: {exc}; expected {PERTURB_GRAMMAR}") from exc
@@ -61,7 +63,7 @@ def parse_perturbation(text: str) -> Perturbation:
         raise CnmpError(f"--perturb {text}: a push needs a duration, e.g. push:[0,40,0]@0.3:0.1")
     if kind != "push" and duration:
         raise CnmpError(f"--perturb {text}: only push takes a duration")
-    return Perturbation(kind, value, phase, seconds)
+    return Perturbation(kind, value, phase, seconds, after_lift=after_lift)
 
 
 @dataclass
@@ -325,6 +327,7 @@ def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, 
     memory: list[tuple[Observation, int]] = []  # (reading, handle in the conditioning)
     memory_dt = halt.sensor_memory_s / spec.duration_s
     live, live_image = None, None
+    lift_phase = None  # the phase at which the object left the table, once it has
 
     def split(vector: np.ndarray) -> dict[str, np.ndarray]:
         return {c.name: vector[offsets[k] : offsets[k + 1]] for k, c in enumerate(spec.sm_channels)}
@@ -333,9 +336,12 @@ def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, 
         if time.perf_counter() - start > halt.timeout_s:
             failure = f"ran past the wall-clock limit of {halt.timeout_s:g} s at phase {phase:.3f}"
             break
+        if lift_phase is None and env.lifted():
+            lift_phase = phase
         for pert in perturbations:
-            if pert.applied_at_tick is None and phase >= pert.at:
-                pert.applied_at_tick = tick
+            origin = lift_phase if pert.after_lift else 0.0  # None until the object has left the table
+            if pert.applied_at_tick is None and origin is not None and phase >= origin + pert.at:
+                pert.applied_at_tick, pert.applied_at_phase = tick, phase
                 env.perturb(pert)
         measured_map = env.observe()
         measured = np.concatenate([np.asarray(measured_map[c.name], dtype=float) for c in spec.sm_channels])
@@ -402,6 +408,7 @@ def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, 
             else float("nan"),
             "control_rate_hz": tick / wall if wall > 0 else 0.0,
             "final_phase": phase,
+            "lift_phase": lift_phase,
             **{k: v for k, v in scene.items() if not isinstance(v, list)},
         }
     )

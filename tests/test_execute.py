@@ -196,6 +196,20 @@ def test_a_mass_increase_during_the_carry_sends_the_box_to_the_heavy_target(cont
     assert placed >= 2
 
 
+def test_a_mass_change_after_lift_off_comes_after_the_episode_s_own_lift_event(containers_run):
+    pert = parse_perturbation("mass:+1.4@lift+0.05")
+    assert pert.after_lift and pert.at == 0.05 and str(pert) == "mass:+1.4@lift+0.05"
+    rollout = execute(
+        containers_run, "ur10-containers", perturbations=[pert], scene={"shape": "cube", "mass": 0.5}
+    )
+    lift, applied = rollout.outcome["lift_phase"], rollout.perturbations[0].applied_at_phase
+    assert lift is not None and 0.2 < lift < 0.8  # the object left the table mid-run, in the hand
+    assert lift + 0.05 <= applied <= lift + 0.05 + 0.02  # at the first tick past lift-off + 0.05
+    k = [c.name for c in rollout.channels].index("gripper")
+    hit = rollout.perturbations[0].applied_at_tick
+    assert rollout.measured[hit, offsets(rollout.channels)[k]] > 0.5  # still held when the mass came
+
+
 def test_sensor_readings_are_clipped_to_the_training_range_and_low_passed():
     from types import SimpleNamespace
 

@@ -90,6 +90,7 @@ CASES = [
     (["execute", "run", "--out", "taken.h5"], "taken.h5: is a folder"),
     (["execute", "run", "--render", "r.xyz"], "--render r.xyz: unknown suffix"),
     (["execute", "run", "--perturb", "mass:heavy@0.5"], "mass:+KG@PHASE"),
+    (["execute", "run", "--perturb", "mass:+1@liftoff"], "PHASE may be lift or lift+DPHASE"),
     (["execute", "run", "--halt-threshold", "motor=-1"], "expected a threshold >= 0"),
     (["execute", "run", "--out", "demos.h5"], "demos.h5: exists and is a cnmp-demos file"),
     (["execute", "run"], "not a simulated task"),

@@ -14,8 +14,9 @@ def containers_scene(seed: int, mass_change: bool) -> tuple[dict, list]:
     """§7.5 test episode ``seed``: scene arguments and perturbations.
 
     Without a mass change: a cube or cylinder, light or heavy, a mass within the category's range. With one:
-    a light container that, at a random phase in [0.3, 0.7], gets the mass that makes it heavy (the
-    thesis's marbles); it must then be placed at the heavy target."""
+    a light container that gets the mass that makes it heavy (the thesis's marbles) a random phase of
+    ``CHANGE_AFTER_LIFT`` after the episode's own lift-off (the object off the table in the hand); it must
+    then be placed at the heavy target."""
     rng = np.random.default_rng(10_000 + seed)
     shape = ("cube", "cylinder")[int(rng.integers(2))]
     light, heavy = Containers.WEIGHTS["light"], Containers.WEIGHTS["heavy"]
@@ -24,8 +25,24 @@ def containers_scene(seed: int, mass_change: bool) -> tuple[dict, list]:
         return {"shape": shape, "mass": float(rng.uniform(min(weights), max(weights)))}, []
     mass = float(rng.uniform(min(light), max(light)))
     added = float(rng.uniform(min(heavy), max(heavy))) - mass
-    at = round(float(rng.uniform(0.3, 0.7)), 3)
-    return {"shape": shape, "mass": mass}, [Perturbation("mass", [round(added, 2)], at)]
+    at = round(float(rng.uniform(*CHANGE_AFTER_LIFT)), 3)
+    return {"shape": shape, "mass": mass}, [Perturbation("mass", [round(added, 2)], at, after_lift=True)]
+
+
+CHANGE_AFTER_LIFT = (0.02, 0.2)  # phases after lift-off at which the mass is added (uniform)
+CLASSIFIED_WITHIN_M = 0.05  # a predicted final position this close to the right target classifies it
+
+
+def classified_before_change(rollout, scene: dict) -> bool | None:
+    """Whether, at the last tick before the mass change, the predicted final position lay within
+    ``CLASSIFIED_WITHIN_M`` of the target of the container as it was (None: the change never came)."""
+    hit = rollout.perturbations[0].applied_at_tick
+    if hit is None or hit == 0:
+        return None
+    k = [c.name for c in rollout.channels].index("tcp")
+    final = rollout.predicted_final[hit - 1, channel_offsets(rollout.channels)[k] :][:2]
+    target = Containers.TARGETS[(scene["shape"], Containers.category(scene["mass"]))]
+    return bool(np.linalg.norm(final - np.array(target)) < CLASSIFIED_WITHIN_M)
 
 
 @experiment(
@@ -38,7 +55,7 @@ def _containers(ctx: Context) -> None:
     demos = ctx.record("ur10-containers")
     predictor = ctx.train(demos, quick_steps(ctx, 1500))
     n = 2 if ctx.quick else 20
-    wins, rows, examples = {False: 0, True: 0}, [], []
+    wins, rows, examples, classified, changes = {False: 0, True: 0}, [], [], [], []
     plan = [
         (mass_change, seed, *containers_scene(seed, mass_change))
         for mass_change in (False, True)
@@ -48,22 +65,29 @@ def _containers(ctx: Context) -> None:
     for (mass_change, seed, scene, perts), rollout in zip(
         plan, ctx.evaluate(predictor, "ur10-containers", episodes), strict=True
     ):
-        o = rollout.outcome
+        o, perts = rollout.outcome, rollout.perturbations  # as applied in the episode
         wins[mass_change] += bool(o["success"])
+        right = classified_before_change(rollout, scene) if mass_change else None
+        applied = perts[0].applied_at_phase if perts else None
         if mass_change:
             examples.append((scene, perts, rollout))
+            classified.append(bool(right))
+            changes.append({"seed": seed, "lift_phase": o.get("lift_phase"), "applied_at_phase": applied})
         rows.append(
             [
                 seed,
                 f"{scene['shape']} {scene['mass']:.2f} kg",
                 ", ".join(map(str, perts)) or "-",
+                "-" if o.get("lift_phase") is None else f"{o['lift_phase']:.3f}",
+                "-" if applied is None else f"{applied:.3f}",
+                "-" if right is None else right,
                 o["success"],
                 f"{100 * o['placement_error_m']:.1f} cm",
                 o.get("failure", ""),
             ]
         )
-    # Figure 7.13: the latest mass change that was handled (the light target first, then the heavy one)
-    scene, perts, rollout = max(examples, key=lambda e: (e[2].outcome["success"], e[1][0].at))
+    # Figure 7.13: the mass-change episode of the lowest seed (chosen by rule, whatever its outcome)
+    scene, perts, rollout = examples[0]
     offsets = channel_offsets(rollout.channels)
     k = [c.name for c in rollout.channels].index("tcp")
     final = rollout.predicted_final[:, offsets[k] : offsets[k] + 2]
@@ -90,20 +114,48 @@ def _containers(ctx: Context) -> None:
         "each sorted to its own target); the model is told neither, it senses them "
         "through the finger aperture "
         f"and the wrist F/T sensor. {n} test episodes without and {n} with a mass change: a light container "
-        "gets the mass that makes it heavy at a random phase in [0.3, 0.7] "
-        "and must then go to the heavy target.",
+        "gets the mass that makes it heavy at a random phase between "
+        f"{CHANGE_AFTER_LIFT[0]:g} and {CHANGE_AFTER_LIFT[1]:g} after its own lift-off (the object held "
+        "1 cm above where it rested; `@lift+D` in `--perturb`), and must then go to the heavy target. "
+        "Classified before the change: at the last tick before it, the predicted final position lies within "
+        f"{100 * CLASSIFIED_WITHIN_M:g} cm of the target of the container as it was (the light one).",
         "## Closed-loop success",
     )
-    ctx.table(["seed", "container", "perturbation", "success", "placement error", "failure"], rows)
+    ctx.table(
+        [
+            "seed",
+            "container",
+            "perturbation",
+            "lift-off phase",
+            "applied at phase",
+            "classified before the change",
+            "success",
+            "placement error",
+            "failure",
+        ],
+        rows,
+    )
     ctx.figure(
         fig,
         "figure_7_13.png",
         "Figure 7.13: the predicted final position over the run (mass added mid-carry)",
     )
     ctx.results["success"] = {"without": wins[False] / n, "with_mass_change": wins[True] / n}
+    ctx.results["classified_before_change"] = sum(classified)
+    ctx.results["mass_changes"] = changes
+    ctx.results["protocol"] = {
+        "episodes_each": n,
+        "change_after_lift": CHANGE_AFTER_LIFT,
+        "classified_within_m": CLASSIFIED_WITHIN_M,
+    }
     ctx.compare(
         "success without / with mid-carry mass change",
         f"{wins[False]}/{n} / {wins[True]}/{n}",
         "placed at the heavy target in the shown run",
         {"ProMP": "n/a (no sensor conditioning in the loop)"},
+    )
+    ctx.compare(
+        "mass-change runs predicting the right target before the change",
+        f"{sum(classified)}/{n}",
+        "the predicted position is the light target before, the heavy after (Figure 7.13)",
     )

@@ -88,14 +88,8 @@ def _obstacle2d(ctx: Context) -> None:
         fig, "figure_7_2.png", "Figure 7.2: the predicted mean (black: avoids, red: collides) and ±1 sd"
     )
 
-    # 100 random conditions near the demonstrations
-    rng = np.random.default_rng(ctx.seed)
-    n = 20 if ctx.quick else 100
-    conditions = []
-    for _ in range(n):
-        d = demo_paths[int(rng.integers(len(demo_paths)))]
-        k = int(rng.integers(len(t)))
-        conditions.append((float(t[k]), d[k] + np.array([0.0, rng.normal(0.0, 0.03)])))
+    conditions, drawn = random_conditions(demo_paths, t, 20 if ctx.quick else 100, ctx.seed)
+    n = len(conditions)
     random_rows, stats = [], {}
     for model in ("CNMP", "ProMP", "GMR"):
         means = [predict(model, tc, xy)[0] for tc, xy in conditions]
@@ -108,14 +102,21 @@ def _obstacle2d(ctx: Context) -> None:
         }
         random_rows.append([model, pct(avoid), f"{np.median(dist):.3f}", f"{max(dist):.3f}"])
     ctx.text(
-        f"## {n} random conditions near the demonstrations",
-        "Each is a point of a random training demo at a random phase, its y moved by N(0, 0.03^2). "
-        "The DMP is "
-        "left out (it cannot be conditioned on a via-point). Distance: mean pointwise distance of the "
-        "predicted mean to the nearest demonstration.",
+        f"## {n} random conditions between the demonstrations",
+        "Each is drawn uniformly in t in [0, 1] and, at that t, uniformly in y between the lowest and the "
+        "highest training demo (x as the demos have it at t); a draw inside the obstacle, which no path "
+        f"through it can avoid, is drawn again ({drawn} draws for {n} conditions). The DMP is left out (it "
+        "cannot be conditioned on a via-point). Distance: mean pointwise distance of the predicted mean to "
+        "the nearest demonstration.",
     )
     ctx.table(["model", "avoid the obstacle", "distance to nearest demo (median)", "(max)"], random_rows)
-    ctx.results.update({"named": {f"{m}: {c}": v for (m, c), v in outcome.items()}, "random": stats})
+    ctx.results.update(
+        {
+            "named": {f"{m}: {c}": v for (m, c), v in outcome.items()},
+            "random": stats,
+            "random_conditions": {"n": n, "drawn": drawn, "seed": ctx.seed},
+        }
+    )
     end, mid = list(named)[2], list(named)[1]
 
     def verdict(model, label):
@@ -129,8 +130,27 @@ def _obstacle2d(ctx: Context) -> None:
         {m: f"{verdict(m, mid)} / {verdict(m, end)}" for m in ("ProMP", "GMR", "DMP")},
     )
     ctx.compare(
-        f"avoiding fraction, {n} random conditions",
+        f"avoiding fraction, {n} random conditions between the demos",
         pct(stats["CNMP"]["avoid_fraction"]),
         "not reported",
         {m: pct(stats[m]["avoid_fraction"]) for m in ("ProMP", "GMR")} | {"DMP": "n/a"},
     )
+
+
+def random_conditions(
+    demo_paths: list[np.ndarray], t: np.ndarray, n: int, seed: int
+) -> tuple[list[tuple[float, np.ndarray]], int]:
+    """``n`` conditions (t, (x, y)): t uniform in [0, 1], y uniform between the lowest and highest of
+    ``demo_paths`` (each (len(t), 2)) at t, x the demos' mean x there; those inside the obstacle are drawn
+    again. Returns the conditions and the number of draws."""
+    rng = np.random.default_rng([seed, 71])
+    stacked = np.stack(demo_paths)  # (n_demos, T, 2)
+    low, high, x = stacked[:, :, 1].min(0), stacked[:, :, 1].max(0), stacked[:, :, 0].mean(0)
+    conditions, drawn = [], 0
+    while len(conditions) < n:
+        drawn += 1
+        tc = float(rng.uniform(0.0, 1.0))
+        point = np.array([np.interp(tc, t, x), rng.uniform(np.interp(tc, t, low), np.interp(tc, t, high))])
+        if Obstacle2D.clearance(point[None]) > 0:
+            conditions.append((tc, point))
+    return conditions, drawn

@@ -19,6 +19,8 @@ from cnmp_cli.record import record
 from cnmp_cli.run import Run
 from cnmp_cli.train import train
 
+TEST_SEED = 1_000_003  # test recordings draw from (TEST_SEED + seed, i), apart from (seed, i)
+
 
 @dataclass
 class Context:
@@ -45,10 +47,17 @@ class Context:
         return self.root / self.name
 
     def record(
-        self, task: str, n_demos=None, n_valid=None, task_args=None, file: str | None = None
+        self,
+        task: str,
+        n_demos=None,
+        n_valid=None,
+        task_args=None,
+        file: str | None = None,
+        seed: int | None = None,
     ) -> DemoSet:
-        """Record (or resume, or reuse) ``task``'s demos under ``OUT/<experiment>/data``; with an existing
-        run, its own dataset (for the run's task)."""
+        """Record (or resume, or reuse) ``task``'s demos under ``OUT/<experiment>/data`` (``seed``: the
+        recording's, default the experiment's); with an existing run, its own dataset (for the run's
+        task)."""
         if self.run is not None and file is None and Run(self.run).task == task:
             self.log(f"  the demos of {self.run}: {Run(self.run).dataset}")
             return load_demos(Run(self.run).dataset)
@@ -59,7 +68,7 @@ class Context:
             path,
             n_demos,
             n_valid,
-            seed=self.seed,
+            seed=self.seed if seed is None else seed,
             task_args=task_args,
             commit_every_s=5.0,
             workers=self.jobs,
@@ -67,6 +76,12 @@ class Context:
         )
         self.log(f"  recorded {path} ({rep.recorded} new demos, {time.perf_counter() - t0:.0f} s)")
         return load_demos(path)
+
+    def record_test(self, task: str, n_demos: int, task_args=None) -> DemoSet:
+        """``n_demos`` test demos of ``task`` in ``data/test.h5``, drawn from the seed ``TEST_SEED`` +
+        the experiment's: a stream apart from the training and validation demos (demo i of a recording
+        draws from (seed, i)), used for the report only, never to pick a checkpoint or a setting."""
+        return self.record(task, n_demos, 0, task_args, file="test", seed=TEST_SEED + self.seed)
 
     def train(self, demos: DemoSet, overrides: list[str], label: str = "cnmp") -> Predictor:
         """Train a CNMP on ``demos`` with the task's config plus ``overrides``; its best model (the given

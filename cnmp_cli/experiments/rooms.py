@@ -7,7 +7,7 @@ import numpy as np
 from cnmp_cli.baselines import GMRBaseline, ProMPBaseline
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments.metrics import avoids_walls
-from cnmp_cli.experiments.report import Context, experiment, pct, pyplot, quick_steps
+from cnmp_cli.experiments.report import TEST_SEED, Context, experiment, pct, pyplot, quick_steps
 from cnmp_cli.predict import Observation
 from cnmp_cli.tasks.synthetic import Rooms
 
@@ -23,12 +23,12 @@ def _rooms(ctx: Context) -> None:
     paths = [d.sm(channels) for d in train_demos]
     promp, gmr = ProMPBaseline(phases, paths), GMRBaseline(phases, paths, n_components=4)
     rng = np.random.default_rng(ctx.seed)
-    valid = demos.split("valid")
+    test = ctx.record_test("rooms", 20 if ctx.quick else 50).demos  # the report's rooms, never validated on
     conditionings = ("start + end", "intermediate + end", "one intermediate")
     clear = {(m, c): [] for m in ("CNMP", "ProMP", "GMR") for c in conditionings}
     errors = {key: [] for key in clear}
     fig, axes = plt.subplots(3, 4, figsize=(12, 9), sharex=True, sharey=True)
-    for v, d in enumerate(valid):
+    for v, d in enumerate(test):
         if "room" not in d.scene:
             raise CnmpError(
                 f"{demos.path}: {d.name} has no stored scene (recorded by an older cnmp); delete the file"
@@ -65,13 +65,15 @@ def _rooms(ctx: Context) -> None:
     axes[0, 0].legend(fontsize=7)
     ctx.text(
         f"{len(train_demos)} training rooms (`cnmp record rooms`: two walls of random size each, a 32 x 32 "
-        f"top-down mask), evaluated on {len(valid)} held-out rooms. "
+        f"top-down mask; {len(demos.split('valid'))} validation rooms pick the checkpoint), evaluated on "
+        f"{len(test)} test rooms recorded apart (`data/test.h5`, seed {TEST_SEED + ctx.seed}: a draw "
+        "disjoint from the training and validation rooms, used for nothing else). "
         "The CNMP's encoder sees the image through "
         "its convolutional layers; ProMP and GMR (4 components) see only the trajectories, so they stand for "
         "what a model that cannot see the room does. A path avoids the walls when every point is outside "
         "both (the room of each demo is stored with it). Intermediate points are at a "
-        "random phase in [0.3, 0.7] of the held-out demo.",
-        "## Wall avoidance on held-out rooms (Figure 7.4)",
+        "random phase in [0.3, 0.7] of the test demo.",
+        "## Wall avoidance on the test rooms (Figure 7.4)",
     )
     ctx.table(
         ["conditioning", "CNMP avoids", "CNMP MAE", "ProMP avoids", "ProMP MAE", "GMR avoids", "GMR MAE"],
@@ -87,12 +89,12 @@ def _rooms(ctx: Context) -> None:
             for c in conditionings
         ],
     )
-    ctx.figure(fig, "figure_7_4.png", "Figure 7.4: held-out rooms; rows: the three conditionings")
+    ctx.figure(fig, "figure_7_4.png", "Figure 7.4: test rooms; rows: the three conditionings")
     ctx.results["avoid"] = {f"{m}: {c}": float(np.mean(v)) for (m, c), v in clear.items()}
     ctx.results["mae"] = {f"{m}: {c}": float(np.mean(v)) for (m, c), v in errors.items()}
     for c in conditionings:
         ctx.compare(
-            f"held-out rooms avoided, {c}",
+            f"test rooms avoided, {c}",
             pct(np.mean(clear[("CNMP", c)])),
             "all shown configurations",
             {m: pct(np.mean(clear[(m, c)])) for m in ("ProMP", "GMR")},

@@ -7,6 +7,12 @@ import math
 import numpy as np
 
 from cnmp_cli.baselines import ProMPBaseline
+from cnmp_cli.experiments.metrics import (
+    CONDITION_TOLERANCE,
+    SWITCH_TOLERANCE,
+    SWITCH_WINDOW,
+    switches_primitives,
+)
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
 from cnmp_cli.predict import Observation
 
@@ -38,7 +44,19 @@ def _tanh_blend(ctx: Context) -> None:
     def errors(y: np.ndarray) -> tuple[float, float]:
         return abs(float(y[0]) - 1.0), abs(float(y[-1]) - 1.0)
 
-    rows = [[m, f"{errors(y)[0]:.3f}", f"{errors(y)[1]:.3f}"] for m, y in means.items()]
+    primitives = [np.interp(t, d.phase(), d.obs["y"][:, 0]) for d in train_demos]
+    verdicts = {m: switches_primitives(y, t, primitives, [(0.0, 1.0), (1.0, 1.0)]) for m, y in means.items()}
+    rows = [
+        [
+            m,
+            f"{errors(y)[0]:.3f}",
+            f"{errors(y)[1]:.3f}",
+            f"demo {verdicts[m]['start_primitive']}, {verdicts[m]['start_deviation']:.3f}",
+            f"demo {verdicts[m]['end_primitive']}, {verdicts[m]['end_deviation']:.3f}",
+            "yes" if verdicts[m]["switches"] else "**no**",
+        ]
+        for m, y in means.items()
+    ]
     sweep = {s: local.predict(conds, t, sigma_lw=s).mean[:, 0] for s in SIGMAS_LW}
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
     for d in train_demos:
@@ -58,10 +76,24 @@ def _tanh_blend(ctx: Context) -> None:
         "Two demos, y = tanh(4(2t - 1)) and y = -tanh(4(2t - 1)) (`cnmp record tanh-blend`); no demo passes "
         "through both (t=0, y=1) and (t=1, y=1). The plain CNMP averages the two representations; the "
         "locally weighted CNMP weights each by a Gaussian in time around the query (width sigma_lw) and so "
-        "can switch from one primitive to the other. Errors: |predicted mean - 1| at t = 0 and t = 1.",
-        "## Error at the two conditions (Figure 7.15)",
+        "can switch from one primitive to the other. Errors: |predicted mean - 1| at t = 0 and t = 1. "
+        "Switching (the thesis's claim, §7.6): the mean meets both conditions within "
+        f"{CONDITION_TOLERANCE:g}, follows one demo for t <= {SWITCH_WINDOW:g} and the other for "
+        f"t >= {1 - SWITCH_WINDOW:g}, each within {SWITCH_TOLERANCE:g} (largest deviation in the window); "
+        "every model is scored by this rule.",
+        "## Error at the two conditions and switching (Figure 7.15)",
     )
-    ctx.table(["model", "error at t=0", "error at t=1"], rows)
+    ctx.table(
+        [
+            "model",
+            "error at t=0",
+            "error at t=1",
+            f"followed for t <= {SWITCH_WINDOW:g} (largest deviation)",
+            f"followed for t >= {1 - SWITCH_WINDOW:g}",
+            "switches",
+        ],
+        rows,
+    )
     ctx.text("## The effect of sigma_lw (the same LW-CNMP, width changed at query time)")
     ctx.table(
         ["sigma_lw", "error at t=0", "error at t=1", "y at t=0.5"],
@@ -72,9 +104,22 @@ def _tanh_blend(ctx: Context) -> None:
     )
     ctx.figure(fig, "figure_7_15.png", "Figure 7.15: CNMP against LW-CNMP (left), sigma_lw (right)")
     ctx.results["errors"] = {m: errors(y) for m, y in means.items()}
+    ctx.results["switching"] = verdicts
+    ctx.results["protocol"] = {
+        "switch_window": SWITCH_WINDOW,
+        "switch_tolerance": SWITCH_TOLERANCE,
+        "condition_tolerance": CONDITION_TOLERANCE,
+    }
     ctx.results["sigma_lw"] = {f"{s:g}": errors(y) for s, y in sweep.items()}
     worst = {m: max(errors(y)) for m, y in means.items()}
     lw_name = next(m for m in means if m.startswith("LW"))
+    ctx.compare(
+        "switches from one primitive to the other while meeting both conditions (§7.6 rule)",
+        "yes" if verdicts[lw_name]["switches"] else "no",
+        "LW-CNMP switches, CNMP does not (Figure 7.15)",
+        {m: "yes" if verdicts[m]["switches"] else "no" for m in ("ProMP",)}
+        | {"plain CNMP": "yes" if verdicts["CNMP"]["switches"] else "no"},
+    )
     ctx.compare(
         "worst error at the two conditions, LW-CNMP",
         f"{worst[lw_name]:.3f}",

@@ -33,6 +33,9 @@ READERS: dict[str, Callable[[World], np.ndarray]] = {  # channel name -> what th
 }
 
 
+LIFT_M = 0.01  # an object held this far above its resting height has left the table
+
+
 @dataclass
 class Layout:
     """What ``build`` put in the world for one scene: the object to move, where it must end (x, y), the
@@ -49,13 +52,17 @@ class Layout:
 
 @dataclass
 class Perturbation:
-    """An event at phase ``at``: ``kind`` with ``value`` (kg; N; m; rad) lasting ``duration_s`` (push)."""
+    """An event at phase ``at``: ``kind`` with ``value`` (kg; N; m; rad) lasting ``duration_s`` (push).
+    ``after_lift``: ``at`` counts from the phase at which the episode's object left the table (the
+    event, not a fixed phase); it is not applied in an episode where the object never leaves it."""
 
     kind: str
     value: list[float]
     at: float
     duration_s: float = 0.0
     applied_at_tick: int | None = None
+    after_lift: bool = False
+    applied_at_phase: float | None = None
 
     def __str__(self) -> str:
         value = (
@@ -64,7 +71,8 @@ class Perturbation:
             else "[" + ",".join(f"{v:g}" for v in self.value) + "]"
         )
         tail = f":{self.duration_s:g}" if self.kind == "push" else ""
-        return f"{self.kind}:{value}@{self.at:g}{tail}"
+        at = (f"lift+{self.at:g}" if self.at else "lift") if self.after_lift else f"{self.at:g}"
+        return f"{self.kind}:{value}@{at}{tail}"
 
 
 class RobotEnv:
@@ -89,6 +97,7 @@ class RobotEnv:
         if settle:
             self.world.step(self.task.start_settle_steps)
         self.image = self.task.camera(self.world) if self.task.image_channel else None
+        self._rest_z = float(self.world.pose(self.layout.obj)[0][2])
         self.touched = False
         self.ticks = 0
         self._push_ticks, self._push_force = 0, np.zeros(3)
@@ -120,6 +129,11 @@ class RobotEnv:
         self.touched = self.touched or any(w.hand_touches(b.id) for b in self.layout.watch)
         self.capture(self.ticks)
         self.ticks += 1
+
+    def lifted(self) -> bool:
+        """Whether the hand holds the object clear of the table: held, and LIFT_M above where it rested."""
+        obj = self.layout.obj
+        return self.world.held is obj and float(self.world.pose(obj)[0][2]) > self._rest_z + LIFT_M
 
     def perturb(self, pert: Perturbation) -> None:
         """Inject ``pert`` now; one clear error where the task has nothing it could act on."""

@@ -39,3 +39,20 @@ def test_joint_error_of_a_known_offset_in_degrees():
     offset[4] = -math.radians(0.25)
     errors = joint_errors_deg(truth + offset, truth)
     np.testing.assert_allclose(errors, [0, 0, 1.5, 0, 0.25, 0], atol=1e-9)
+
+
+def test_the_switching_rule_accepts_a_switch_and_rejects_staying_constant_or_averaging():
+    from cnmp_cli.experiments.metrics import switches_primitives
+
+    t = np.linspace(0.0, 1.0, 201)
+    up, down = np.tanh(4 * (2 * t - 1)), -np.tanh(4 * (2 * t - 1))  # the §7.6 demos
+    conditions = [(0.0, 1.0), (1.0, 1.0)]
+    w = 1 / (1 + np.exp(-(t - 0.5) / 0.03))  # from "down" to "up" around t = 0.5
+    switch = switches_primitives((1 - w) * down + w * up, t, [up, down], conditions)
+    assert switch["switches"] and switch["start_primitive"] == 1 and switch["end_primitive"] == 0
+    constant = switches_primitives(np.ones_like(t), t, [up, down], conditions)
+    assert constant["meets_conditions"] and not constant["switches"]  # meets both, follows neither
+    average = switches_primitives(0.5 * (up + down), t, [up, down], conditions)
+    assert not average["meets_conditions"] and not average["switches"]
+    one = switches_primitives(down, t, [up, down], conditions)
+    assert not one["switches"]  # follows one primitive throughout: misses (t=1, y=1)

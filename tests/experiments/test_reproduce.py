@@ -35,6 +35,22 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
         assert json.loads((tmp_path / name / "results.json").read_text())["summary"], name
     rows = [line for line in summary.splitlines() if line.startswith("| [")]
     assert len(rows) >= len(EXPERIMENTS)
+    # claims pinned at quick settings: §7.6 switching by the thesis's rule, LW-CNMP yes, plain CNMP no
+    switching = json.loads((tmp_path / "tanh-blend" / "results.json").read_text())["switching"]
+    lw = next(m for m in switching if m.startswith("LW"))
+    assert switching[lw]["switches"] and not switching["CNMP"]["switches"]
+    # §7.5: every mass change came after its episode's lift-off
+    changes = json.loads((tmp_path / "ur10-containers" / "results.json").read_text())["mass_changes"]
+    applied = [c for c in changes if c["applied_at_phase"] is not None]
+    assert applied and all(c["applied_at_phase"] > c["lift_phase"] for c in applied)
+    # §7.2: the test rooms are not the validation rooms
+    rooms = tmp_path / "rooms" / "data"
+    from cnmp_cli import load_demos
+
+    valid = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "rooms-quick.h5").split("valid")}
+    train = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "rooms-quick.h5").split("train")}
+    test = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "test-quick.h5").demos}
+    assert test and not test & (valid | train)
 
 
 def test_a_corrupt_summary_is_one_clear_error_before_any_work(tmp_path):
