@@ -9,6 +9,7 @@ caller that writes the results (``record``) writes what a serial run would. Each
 from __future__ import annotations
 
 import itertools
+import logging
 import os
 import re
 from collections.abc import Callable, Iterable, Iterator
@@ -118,6 +119,8 @@ def _start_ray() -> None:
             address=address, include_dashboard=False, log_to_driver=False, logging_level="warning", **local
         )
     register_ray()
+    # joblib passes a process context that Ray's pool ignores, and Ray warns about it on every round
+    logging.getLogger("ray.util.multiprocessing.pool").setLevel(logging.ERROR)
 
 
 def _first_line(exc: BaseException) -> str:
