@@ -554,10 +554,21 @@ def reproduce(
     launcher: str = typer.Option(
         "local", "--launcher", help="where trainings run: local, slurm or submitit-local (submitit)"
     ),
+    summary: bool = typer.Option(
+        False, "--summary", help="only rewrite --out's README.md table from its summary.json and print it"
+    ),
 ) -> None:
     """The thesis's experiments against ProMP, DMP and GMR: data, training, evaluation, one report each."""
     from cnmp_cli.experiments import reproduce as reproduce_all
+    from cnmp_cli.experiments import rewrite_summary
     from cnmp_cli.outputs import REPORTS, claim
+
+    if summary:
+        if experiments:
+            raise CnmpError(f"--summary: rewrites the whole table of {out}, expected no experiment names")
+        path = rewrite_summary(out)
+        console.print(path.read_text(), markup=False, highlight=False, soft_wrap=True)
+        return
     from cnmp_cli.parallel import check_backend, check_launcher, resolve_workers
 
     if seed < 0:

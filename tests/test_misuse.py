@@ -98,6 +98,8 @@ CASES = [
     (["export", "run", "--out", "other.onnx"], "other.json: exists and is not a file this command writes"),
     (["reproduce", "obstacle2d", "--quick", "--seed", "-1"], "--seed -1: expected a seed >= 0"),
     (["reproduce", "obstacle3d"], "unknown experiment 'obstacle3d'"),
+    (["reproduce", "--summary", "--out", "notes"], "summary.json: no such summary"),
+    (["reproduce", "rooms", "--summary"], "--summary: rewrites the whole table"),
     (["reproduce", "obstacle2d", "--out", "notes"], "notes: exists and is not a file this command writes"),
     (["reproduce", "obstacle2d", "rooms", "--run", "run", "--out", "r"], "expected one experiment name"),
     (["inspect", "nothere.h5"], "nothere.h5: no such file"),

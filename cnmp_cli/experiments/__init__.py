@@ -58,12 +58,7 @@ def reproduce(
         raise CnmpError(f"--run {run}: evaluates one experiment's model, expected one experiment name")
     out = Path(out)
     summary_path = out / "summary.json"
-    try:  # the experiments reproduced into ``out`` before, kept in the summary
-        done = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    except json.JSONDecodeError as exc:
-        raise CnmpError(
-            f"{summary_path}: not a summary written by cnmp reproduce ({exc}); delete it"
-        ) from exc
+    done = read_summary(out)  # the experiments reproduced into ``out`` before
     for name in names:
         exp = EXPERIMENTS[name]
         ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
@@ -79,6 +74,25 @@ def reproduce(
         write_summary(done, out)
         log(f"  wrote {ctx.out / 'report.md'} ({seconds:.0f} s)")
     return out / "README.md"
+
+
+def read_summary(out: str | Path) -> dict:
+    """``OUT/summary.json``: the rows of every experiment reproduced into ``out`` ({} when none)."""
+    path = Path(out) / "summary.json"
+    try:
+        return json.loads(path.read_text()) if path.exists() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CnmpError(f"{path}: not a summary written by cnmp reproduce ({exc}); delete it") from exc
+
+
+def rewrite_summary(out: str | Path) -> Path:
+    """``OUT/README.md`` written again from ``OUT/summary.json`` (``cnmp reproduce --summary``)."""
+    done = read_summary(out)
+    if not done:
+        raise CnmpError(
+            f"{Path(out) / 'summary.json'}: no such summary; run cnmp reproduce --out {out} first"
+        )
+    return write_summary(done, Path(out))
 
 
 def write_summary(experiments: dict, out: Path) -> Path:

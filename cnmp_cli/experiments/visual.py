@@ -80,10 +80,8 @@ def _visual(ctx: Context) -> None:
     ctx.text(
         f"{n_train} demos (`cnmp record ur10-visual --n-demos {n_train} --arg "
         f"paths_per_scene={VISUAL_PATHS_PER_SCENE}`: two red obstacles per scene, a fixed top-down camera, "
-        f"{VISUAL_PATHS_PER_SCENE} paths with other start and end points per scene). The thesis recorded "
-        "500 demos, one per scene; with those the CNMP learned each training image's end point by heart and "
-        "missed the end points of held-out demos by 8.8 cm on average even when given them; with 1500, one "
-        "per scene, by 4.4 cm; with 1500 in scenes of 3, by 2.5 cm. The CNMP drives the simulated UR10 with "
+        f"{VISUAL_PATHS_PER_SCENE} paths with other start and end points per scene; the thesis recorded "
+        "500 demos, one per scene). The CNMP drives the simulated UR10 with "
         "`cnmp execute`. In each test scene "
         f"(seeds {', '.join(str(1000 + s) for s in seeds)}) it runs once with the obstacles still "
         "and once with the floor-side obstacle "
@@ -92,8 +90,9 @@ def _visual(ctx: Context) -> None:
         "place target at t = 1 (its x is drawn per scene, independently of the obstacles, so no image "
         "tells it). "
         "Success: the object placed within 3 cm of the target, upright, no obstacle touched. Crossed clear "
-        "(the thesis's criterion): the gripper ends on the far side of the table, within 5 cm of the "
-        "target's y, and no obstacle was touched.",
+        "(a weaker check of this tool's, not a criterion of the thesis, whose §7.3 states none): the "
+        "gripper ends on the far side of the table, within 5 cm of the target's y, and no obstacle was "
+        "touched.",
         "## Closed-loop success (Figure 7.6)",
     )
     ctx.table(

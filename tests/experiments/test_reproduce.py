@@ -62,3 +62,15 @@ def test_a_corrupt_summary_is_one_clear_error_before_any_work(tmp_path):
         and "Traceback" not in proc.stderr
     )
     assert not (tmp_path / "tanh-blend").exists()
+
+
+def test_the_committed_results_table_is_the_one_its_summary_json_gives(tmp_path):
+    """docs/reproduce/README.md is written by `cnmp reproduce --summary` from docs/reproduce/summary.json."""
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[2] / "docs" / "reproduce"
+    (tmp_path / "summary.json").write_bytes((docs / "summary.json").read_bytes())
+    proc = run_cli("reproduce", "--summary", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "README.md").read_text() == (docs / "README.md").read_text()
+    assert "| [§7.4 ur10-pick-place]" in proc.stdout
