@@ -248,12 +248,15 @@ def _train_run(dataset: Path, task: str, root: Path, steps: int, extra: list[str
         f"task.dataset={dataset}",
         f"run_dir={root / 'runs'}",
         f"trainer.steps={steps}",
-        "trainer.val_every=100",
+        f"trainer.val_every={VAL_EVERY}",
         "trainer.checkpoint_every=100000",
         *extra,
     ]
     cfg, raw = compose_config(overrides)
     return train(cfg, raw, overrides).run_dir
+
+
+VAL_EVERY = 100  # both training schemes validate every this many steps
 
 
 def _time_to(curve, target: float) -> float | None:
@@ -277,27 +280,30 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
         spec = build_spec(demos, cfg)
         train_data = DemoTensors(demos.split("train"), spec)
         valid_data = DemoTensors(demos.split("valid"), spec)
-        _, naive_s, naive_curve = naive_training(
-            train_data, valid_data, spec, naive_steps, val_every=max(1, naive_steps // 30)
-        )
-        target = naive_curve[-1][2]
-        reached = []
-        for r in range(repeats):
-            curve = _batched_training(
-                demos.path, "obstacle2d", root / f"b{r}", batched_steps, [f"trainer.seed={r}"]
-            )
-            reached.append(_time_to(curve, target))
-        times = [t for t in reached if t is not None]
+        naive_curves = [  # validated every VAL_EVERY steps, as the batched runs
+            naive_training(train_data, valid_data, spec, naive_steps, seed=r, val_every=VAL_EVERY)[2]
+            for r in range(repeats)
+        ]
+        target = float(np.median([c[-1][2] for c in naive_curves]))  # the original's median final val_mae
+        batched_curves = [
+            _batched_training(demos.path, "obstacle2d", root / f"b{r}", batched_steps, [f"trainer.seed={r}"])
+            for r in range(repeats)
+        ]
+        naive_times = [t for t in (_time_to(c, target) for c in naive_curves) if t is not None]
+        times = [t for t in (_time_to(c, target) for c in batched_curves) if t is not None]
         figures.append(
             Figure(
-                f"train to the original's val_mae after {naive_steps:,} steps ({target:.4f})",
+                f"train to the original scheme's median val_mae after {naive_steps:,} steps ({target:.4f}), "
+                "time to first reach it",
                 "s",
                 times or [float("nan")],
-                f"original scheme, {naive_steps:,} steps",
-                [naive_s],
-                note=f"reached in {len(times)}/{repeats} runs of {batched_steps:,} steps",
+                f"original scheme (one demo, one target per step, Adam 1e-4), {naive_steps:,} steps",
+                naive_times or [float("nan")],
+                note=f"reached in {len(times)}/{repeats} batched and {len(naive_times)}/{repeats} original "
+                f"runs; both validated every {VAL_EVERY} steps, validation time included",
             )
         )
+        naive_curve, curve = naive_curves[0], batched_curves[0]
         curves["naive"] = naive_curve
         curves["batched"] = curve
         # time to a fixed validation error against the number of demos

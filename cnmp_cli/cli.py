@@ -542,7 +542,12 @@ def reproduce(
     out: Path = typer.Option(
         Path("reports"), "--out", help="folder for <experiment>/report.md and README.md"
     ),
-    seed: int = typer.Option(0, "--seed", help="recordings, trainings and test draws"),
+    seed: int = typer.Option(0, "--seed", help="recordings and test draws, and the first training seed"),
+    seeds: int | None = typer.Option(
+        None,
+        "--seeds",
+        help="models trained per experiment, from seeds --seed.. (default 3; --quick, --run: 1)",
+    ),
     run: Path | None = typer.Option(
         None, "--run", help="evaluate this run folder instead of training (one experiment)"
     ),
@@ -560,7 +565,7 @@ def reproduce(
 ) -> None:
     """The thesis's experiments against ProMP, DMP and GMR: data, training, evaluation, one report each."""
     from cnmp_cli.experiments import reproduce as reproduce_all
-    from cnmp_cli.experiments import rewrite_summary
+    from cnmp_cli.experiments import resolve_seeds, rewrite_summary
     from cnmp_cli.outputs import REPORTS, claim
 
     if summary:
@@ -573,6 +578,7 @@ def reproduce(
 
     if seed < 0:
         raise CnmpError(f"--seed {seed}: expected a seed >= 0")
+    seeds = resolve_seeds(seeds, quick, run)
     jobs, backend, launcher = (
         resolve_workers(jobs, "--jobs"),
         check_backend(backend),
@@ -591,6 +597,7 @@ def reproduce(
         jobs=jobs,
         backend=backend,
         launcher=launcher,
+        seeds=seeds,
     )
     console.print(f"wrote [bold]{path}[/bold]")
 

@@ -279,9 +279,12 @@ THESIS = {
 }
 
 
-def learning_curve(shapes: list[Shape], fractions, seed: int = 0) -> list[dict]:
-    """Shape-level and corner-level accuracy on held-out shapes, training on each fraction of shapes."""
-    rng = np.random.default_rng(seed)
+def learning_curve(
+    shapes: list[Shape], fractions, seed: int = 0, split_seed: int | None = None
+) -> list[dict]:
+    """Shape-level and corner-level accuracy on held-out shapes, training on each fraction of shapes
+    (the split drawn from ``split_seed``, default ``seed``; the learners from ``seed``)."""
+    rng = np.random.default_rng(seed if split_seed is None else split_seed)
     order = rng.permutation(len(shapes))
     rows = []
     for frac in fractions:
@@ -303,21 +306,44 @@ def learning_curve(shapes: list[Shape], fractions, seed: int = 0) -> list[dict]:
     return rows
 
 
-def type_matrix(shapes: list[Shape], learner: str = "MLP", seed: int = 0) -> dict:
-    """Train on the shapes of one corner count, test on each corner count: {features: (types, (T, T))}."""
-    types = sorted({len(s.corners) for s in shapes})
+def type_halves(shapes: list[Shape], seed: int = 0) -> dict[int, tuple[list[Shape], list[Shape]]]:
+    """{corners: (training shapes, held-out shapes)}: each polygon type's shapes split in two at random
+    (``seed``), the held-out half at least one shape where the type has two."""
+    rng = np.random.default_rng([seed, 31])
+    halves = {}
+    for k in sorted({len(s.corners) for s in shapes}):
+        group = [shapes[i] for i in rng.permutation([i for i, s in enumerate(shapes) if len(s.corners) == k])]
+        n_train = max(1, len(group) // 2) if len(group) > 1 else 1
+        halves[k] = (group[:n_train], group[n_train:])
+    return halves
+
+
+def type_matrix(
+    shapes: list[Shape], learner: str = "MLP", seed: int = 0, split_seed: int | None = None
+) -> dict:
+    """Train on the training half of one polygon type, test on the remaining polygons of each type (the
+    held-out half of the same type, every shape of another): {features: (types, (T, T))} shape-level
+    accuracies (NaN where a type has no held-out shape)."""
+    halves = type_halves(shapes, seed if split_seed is None else split_seed)
+    types = list(halves)
     out = {}
     for feats, with_sc in (("ForcePose", False), ("ShapeCon", True)):
         matrix = np.full((len(types), len(types)), np.nan)
         for i, k_train in enumerate(types):
-            train = [s for s in shapes if len(s.corners) == k_train]
+            train = halves[k_train][0]
             x_tr, y_tr, _ = features(train, with_sc)
             model = classifiers(seed)[learner]
             constant = len(np.unique(y_tr)) < 2
             if not constant:
                 _fit(learner, model, x_tr, y_tr, seed)
             for j, k_test in enumerate(types):
-                test = [s for s in shapes if len(s.corners) == k_test]
+                test = (
+                    halves[k_test][1]
+                    if k_test == k_train
+                    else [s for s in shapes if len(s.corners) == k_test]
+                )
+                if not test:
+                    continue
                 x_te, y_te, g_te = features(test, with_sc)
                 pred = np.full_like(y_te, y_tr[0]) if constant else model.predict(x_te)
                 matrix[i, j] = shape_accuracy(pred, y_te, g_te)
@@ -325,8 +351,11 @@ def type_matrix(shapes: list[Shape], learner: str = "MLP", seed: int = 0) -> dic
     return out
 
 
-def write_report(data: str | Path, out: str | Path, quick: bool = False, seed: int = 0) -> Path:
-    """The chapter-3 report: learning curves, the train-on-one-type matrices, the learning-space scatter."""
+def write_report(
+    data: str | Path, out: str | Path, quick: bool = False, seed: int = 0, split_seed: int | None = None
+) -> Path:
+    """The chapter-3 report: learning curves, the train-on-one-type matrices, the learning-space scatter;
+    the learners drawn from ``seed``, the training and test shapes from ``split_seed`` (default ``seed``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -343,8 +372,8 @@ def write_report(data: str | Path, out: str | Path, quick: bool = False, seed: i
 
     with warnings.catch_warnings():  # the MLP runs its fixed 200 epochs; that it could go on is expected
         warnings.simplefilter("ignore", ConvergenceWarning)
-        curve = learning_curve(shapes, fractions, seed)
-        matrices = type_matrix(shapes, "MLP", seed)
+        curve = learning_curve(shapes, fractions, seed, split_seed)
+        matrices = type_matrix(shapes, "MLP", seed, split_seed)
     # learning curves (Figures 3.10, 3.11)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for ax, learner in zip(axes, ("MLP", "SVM"), strict=True):
@@ -431,6 +460,10 @@ def write_report(data: str | Path, out: str | Path, quick: bool = False, seed: i
         "",
         "## Train on one polygon type, test on each (Figures 3.12, 3.13), MLP, shape-level accuracy",
         "",
+        "Each type's shapes are split in two at random (seeded); the MLP trains on one half of a type and is "
+        "tested on the remaining polygons: the other half of the same type (the diagonal) and every shape "
+        "of each other type.",
+        "",
     ]
     for feats in ("ForcePose", "ShapeCon"):
         types, matrix = matrices[feats]
@@ -441,7 +474,9 @@ def write_report(data: str | Path, out: str | Path, quick: bool = False, seed: i
             "| --- |" + " --- |" * len(types),
         ]
         for i, k in enumerate(types):
-            lines.append(f"| {k} | " + " | ".join(f"{v:.2f}" for v in matrix[i]) + " |")
+            lines.append(
+                f"| {k} | " + " | ".join("n/a" if np.isnan(v) else f"{v:.2f}" for v in matrix[i]) + " |"
+            )
         lines.append("")
     lines += [
         "![type matrix](type_matrix.png)",
@@ -457,7 +492,12 @@ def write_report(data: str | Path, out: str | Path, quick: bool = False, seed: i
         json.dumps(
             {
                 "learning_curve": curve,
-                "type_matrix": {k: {"types": v[0], "matrix": v[1].tolist()} for k, v in matrices.items()},
+                "type_matrix": {
+                    k: {"types": v[0], "matrix": [[None if np.isnan(x) else x for x in row] for row in v[1]]}
+                    for k, v in matrices.items()
+                },
+                "seed": seed,
+                "split_seed": seed if split_seed is None else split_seed,
             },
             indent=1,
         )

@@ -17,6 +17,7 @@ from cnmp_cli.leverup import (
     record_lever_up,
     shape_accuracy,
     shape_context,
+    type_halves,
 )
 from cnmp_cli.sim.leverup import LeverUpWorld
 
@@ -74,19 +75,16 @@ def test_shape_level_accuracy_needs_every_corner_of_a_case_right():
     assert shape_accuracy(pred, truth, groups) == 0.5
 
 
-def test_the_report_learns_with_shape_context_and_writes_its_figures(tmp_path):
-    path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=40, seed=0)
-    proc = run_cli("lever-up", str(path), "--out", str(tmp_path / "report"), "--quick", timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    report = (tmp_path / "report" / "report.md").read_text()
-    assert "| fraction |" in report and "Thesis: ForcePose 76 %" in report
-    for png in ("learning_curve.png", "type_matrix.png", "learning_space.png"):
-        assert (tmp_path / "report" / png).stat().st_size > 10_000
-    import json
-
-    curve = json.loads((tmp_path / "report" / "results.json").read_text())["learning_curve"]
-    best = {(r["learner"], r["features"]): r["shape_acc"] for r in curve if r["fraction"] == 0.9}
-    assert best[("MLP", "ShapeCon")] > 0.5  # far above chance for a whole-shape label
+def test_the_type_matrix_tests_on_the_remaining_polygons_never_on_its_training_shapes(tmp_path):
+    path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=12, seed=3)
+    shapes = load_lever_up(path)
+    halves = type_halves(shapes, seed=5)
+    assert sorted(halves) == sorted({len(s.corners) for s in shapes})
+    for k, (train, held_out) in halves.items():
+        assert train and all(len(s.corners) == k for s in train + held_out)
+        assert not {id(s) for s in train} & {id(s) for s in held_out}  # the diagonal's test shapes
+        assert len(train) + len(held_out) == sum(len(s.corners) == k for s in shapes)
+    assert [len(h[0]) for h in halves.values()] == [len(h[0]) for h in type_halves(shapes, seed=5).values()]
 
 
 def test_record_lever_up_on_the_cli_writes_the_file_and_a_missing_file_is_one_error(tmp_path):

@@ -98,6 +98,11 @@ CASES = [
     (["export", "run", "--out", "other.onnx"], "other.json: exists and is not a file this command writes"),
     (["reproduce", "obstacle2d", "--quick", "--seed", "-1"], "--seed -1: expected a seed >= 0"),
     (["reproduce", "obstacle3d"], "unknown experiment 'obstacle3d'"),
+    (
+        ["reproduce", "tanh-blend", "--seeds", "0", "--out", "r"],
+        "--seeds 0: expected a number of training seeds",
+    ),
+    (["reproduce", "tanh-blend", "--run", "run", "--seeds", "2", "--out", "r"], "expected --seeds 1"),
     (["reproduce", "--summary", "--out", "notes"], "summary.json: no such summary"),
     (["reproduce", "rooms", "--summary"], "--summary: rewrites the whole table"),
     (["reproduce", "obstacle2d", "--out", "notes"], "notes: exists and is not a file this command writes"),

@@ -120,11 +120,11 @@ def test_reproduce_with_jobs_gives_the_results_of_a_serial_run(tmp_path):
     run = train(cfg, raw, overrides).run_dir
     for out, jobs in (("serial", 1), ("jobs", 2)):  # its test episodes, side by side or not
         reproduce(["ur10-containers"], tmp_path / out, quick=True, log=lambda *_: None, run=run, jobs=jobs)
-    serial, jobs = (
-        json.loads((tmp_path / d / "ur10-containers" / "results.json").read_text())
-        for d in ("serial", "jobs")
-    )
-    assert _without_timings(jobs) == _without_timings(serial)
+    for results in ("results.json", "seed-0/results.json"):  # across seeds, and the seed's own
+        serial, jobs = (
+            json.loads((tmp_path / d / "ur10-containers" / results).read_text()) for d in ("serial", "jobs")
+        )
+        assert _without_timings(jobs) == _without_timings(serial)
 
 
 def test_a_training_through_submitit_gives_the_run_of_one_trained_here(tmp_path, obstacle_file):

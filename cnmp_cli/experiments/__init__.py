@@ -1,11 +1,13 @@
 """``cnmp reproduce``: the thesis's experiments (§7.1-§7.6 and chapter 3), each against its baselines, one
 file each.
 
-Every experiment records its data, trains, evaluates and writes ``OUT/<experiment>/report.md`` with its
-PNG figures and ``results.json``; ``OUT/README.md`` holds the table across experiments (this tool's
-number, the thesis's, the baselines'). ``quick`` runs each with small settings (a few minutes in all);
-the default settings are the thesis's (and the task configs'), and each report states its run time.
-``run`` evaluates an existing run folder instead of training the experiment's model.
+Every experiment records its data under ``OUT/<experiment>/data``, then, for each training seed, trains,
+evaluates and writes ``OUT/<experiment>/seed-<s>/report.md`` with its PNG figures and ``results.json``;
+``OUT/<experiment>/report.md`` gives each figure across the seeds with its interval, and ``OUT/README.md``
+the table across experiments (this tool's number, the thesis's, the baselines'). ``quick`` runs each with
+small settings (a few minutes in all); the default settings are the thesis's (and the task configs'), and
+each report states its run time. ``run`` evaluates an existing run folder instead of training the
+experiment's model.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from cnmp_cli.experiments import (  # noqa: F401  (each module registers its exp
     tanh_blend,
     visual,
 )
-from cnmp_cli.experiments.report import EXPERIMENTS, Context
+from cnmp_cli.experiments.report import EXPERIMENTS, Context, write_across_seeds
+from cnmp_cli.experiments.stats import INTERVALS
 from cnmp_cli.parallel import check_backend, check_launcher, resolve_workers
 
 ORDER = ["obstacle2d", "rooms", "ur10-visual", "ur10-pick-place", "ur10-containers", "tanh-blend", "lever-up"]
@@ -41,8 +44,11 @@ def reproduce(
     jobs: int | str = 1,
     backend: str = "loky",
     launcher: str = "local",
+    seeds: int | None = None,
 ) -> Path:
     """Run the experiments ``names`` (``["all"]``: every one) and write their reports and the summary;
+    ``seeds`` models per experiment, trained from the seeds ``seed`` .. ``seed + seeds - 1`` on the same
+    recordings and evaluated on the same test episodes (default 3; 1 with ``quick`` or ``run``);
     ``run``: evaluate that run folder instead of training (one experiment, of the run's task). ``jobs``
     runs the independent units side by side (a recording's demos, the test episodes; ``backend``: local
     processes or Ray), ``launcher`` where the trainings run (here, or through submitit); the results are
@@ -56,24 +62,47 @@ def reproduce(
         raise CnmpError(f"unknown experiment {unknown[0]!r}, expected all or one of {', '.join(EXPERIMENTS)}")
     if run is not None and len(names) != 1:
         raise CnmpError(f"--run {run}: evaluates one experiment's model, expected one experiment name")
+    seeds = resolve_seeds(seeds, quick, run)
     out = Path(out)
     summary_path = out / "summary.json"
     done = read_summary(out)  # the experiments reproduced into ``out`` before
     for name in names:
         exp = EXPERIMENTS[name]
-        ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
-        ctx.jobs, ctx.backend, ctx.launcher = jobs, backend, launcher
         log(f"{exp.section} {name}: {exp.title}")
-        t0 = time.perf_counter()
-        exp.run(ctx)
+        t0, runs = time.perf_counter(), []
+        for train_seed in range(seed, seed + seeds):
+            ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
+            ctx.jobs, ctx.backend, ctx.launcher, ctx.train_seed = jobs, backend, launcher, train_seed
+            if seeds > 1:
+                log(f"  training seed {train_seed}")
+            t_seed = time.perf_counter()
+            exp.run(ctx)
+            if not ctx.own_report:
+                ctx.write(time.perf_counter() - t_seed)
+            runs.append(ctx)
         seconds = time.perf_counter() - t0
-        if not ctx.own_report:
-            ctx.write(seconds)
-        done[name] = {"section": exp.section, "rows": ctx.summary, "seconds": seconds, "quick": quick}
+        rows = write_across_seeds(runs, seconds)
+        done[name] = {
+            "section": exp.section,
+            "rows": rows,
+            "seconds": seconds,
+            "quick": quick,
+            "seeds": seeds,
+        }
         summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
         write_summary(done, out)
-        log(f"  wrote {ctx.out / 'report.md'} ({seconds:.0f} s)")
+        log(f"  wrote {runs[0].folder / 'report.md'} ({seconds:.0f} s)")
     return out / "README.md"
+
+
+def resolve_seeds(seeds: int | None, quick: bool, run) -> int:
+    """The number of training seeds: ``seeds``, by default 3 (1 with ``quick`` or a given ``run``)."""
+    seeds = (1 if quick or run is not None else 3) if seeds is None else seeds
+    if seeds < 1:
+        raise CnmpError(f"--seeds {seeds}: expected a number of training seeds >= 1")
+    if run is not None and seeds != 1:
+        raise CnmpError(f"--run {run} --seeds {seeds}: a given run is one model, expected --seeds 1")
+    return seeds
 
 
 def read_summary(out: str | Path) -> dict:
@@ -104,10 +133,18 @@ def write_summary(experiments: dict, out: Path) -> Path:
         "| experiment | metric | this tool | thesis | " + " | ".join(columns) + " | run time |",
         "| --- | --- | --- | --- | " + " | ".join("---" for _ in columns) + " | --- |",
     ]
+    footer = [
+        "",
+        INTERVALS,
+        "Each experiment's report gives every seed's value; its test set is named there.",
+    ]
     order = [n for n in EXPERIMENTS if n in experiments]
     for name in order:
         exp = experiments[name]
-        when = f"{exp['seconds']:.0f} s" + (" (quick)" if exp["quick"] else "")
+        n = exp.get("seeds", 1)
+        when = f"{exp['seconds']:.0f} s, {n} seed{'s' if n > 1 else ''}" + (
+            " (quick)" if exp["quick"] else ""
+        )
         for row in exp["rows"]:
             cells = [row.get(c, "") for c in columns]
             lines.append(
@@ -115,5 +152,5 @@ def write_summary(experiments: dict, out: Path) -> Path:
                 f"{row['thesis']} | " + " | ".join(cells) + f" | {when} |"
             )
     path = out / "README.md"
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines + footer) + "\n")
     return path

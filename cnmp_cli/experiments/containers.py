@@ -7,6 +7,7 @@ import numpy as np
 from cnmp_cli.data.format import offsets as channel_offsets
 from cnmp_cli.execute import Episode, Perturbation
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.stats import Count
 from cnmp_cli.tasks.robot import Containers
 
 
@@ -150,12 +151,12 @@ def _containers(ctx: Context) -> None:
     }
     ctx.compare(
         "success without / with mid-carry mass change",
-        f"{wins[False]}/{n} / {wins[True]}/{n}",
+        (Count(wins[False], n), Count(wins[True], n)),
         "placed at the heavy target in the shown run",
         {"ProMP": "n/a (no sensor conditioning in the loop)"},
     )
     ctx.compare(
         "mass-change runs predicting the right target before the change",
-        f"{sum(classified)}/{n}",
+        Count(sum(classified), n),
         "the predicted position is the light target before, the heavy after (Figure 7.13)",
     )

@@ -7,6 +7,7 @@ import numpy as np
 from cnmp_cli.baselines import DMPBaseline, GMRBaseline, ProMPBaseline
 from cnmp_cli.experiments.metrics import avoids_obstacle, distance_to_nearest_demo
 from cnmp_cli.experiments.report import Context, experiment, pct, pyplot, quick_steps
+from cnmp_cli.experiments.stats import Count
 from cnmp_cli.predict import Observation
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
@@ -15,7 +16,7 @@ from cnmp_cli.tasks.synthetic import Obstacle2D
 def _obstacle2d(ctx: Context) -> None:
     plt = pyplot()
     demos = ctx.record("obstacle2d")
-    predictor = ctx.train(demos, quick_steps(ctx, 3000))
+    predictor = ctx.train(demos, quick_steps(ctx, 1500))
     channels = demos.sm_channels
     train_demos = demos.split("train")
     phases = [d.phase() for d in train_demos]
@@ -93,9 +94,11 @@ def _obstacle2d(ctx: Context) -> None:
     random_rows, stats = [], {}
     for model in ("CNMP", "ProMP", "GMR"):
         means = [predict(model, tc, xy)[0] for tc, xy in conditions]
-        avoid = float(np.mean([avoids_obstacle(m) for m in means]))
+        avoided = int(sum(avoids_obstacle(m) for m in means))
+        avoid = avoided / n
         dist = [distance_to_nearest_demo(m, demo_paths) for m in means]
         stats[model] = {
+            "avoided": avoided,
             "avoid_fraction": avoid,
             "distance_median": float(np.median(dist)),
             "distance_max": max(dist),
@@ -125,15 +128,15 @@ def _obstacle2d(ctx: Context) -> None:
 
     ctx.compare(
         "Fig. 7.2 intermediate / end condition",
-        f"{verdict('CNMP', mid)} / {verdict('CNMP', end)}",
+        (verdict("CNMP", mid), verdict("CNMP", end)),
         "CNMP avoids / avoids; ProMP fails / fails",
-        {m: f"{verdict(m, mid)} / {verdict(m, end)}" for m in ("ProMP", "GMR", "DMP")},
+        {m: (verdict(m, mid), verdict(m, end)) for m in ("ProMP", "GMR", "DMP")},
     )
     ctx.compare(
         f"avoiding fraction, {n} random conditions between the demos",
-        pct(stats["CNMP"]["avoid_fraction"]),
+        Count(stats["CNMP"]["avoided"], n),
         "not reported",
-        {m: pct(stats[m]["avoid_fraction"]) for m in ("ProMP", "GMR")} | {"DMP": "n/a"},
+        {m: Count(stats[m]["avoided"], n) for m in ("ProMP", "GMR")} | {"DMP": "n/a"},
     )
 
 

@@ -14,6 +14,7 @@ from cnmp_cli.baselines import (
 from cnmp_cli.execute import Episode
 from cnmp_cli.experiments.metrics import joint_errors_deg
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.stats import Count, Mean
 from cnmp_cli.predict import Observation
 
 THESIS_TABLE_7_1 = {  # (h_o, h_w): mean absolute joint errors in degrees, base .. wrist 3
@@ -147,11 +148,11 @@ def _pick_place(ctx: Context) -> None:
     ctx.results["joint_errors_deg"] = {m: {str(s): e for s, e in v.items()} for m, v in errs.items()}
     ctx.results["executed"] = {str(s): o for s, o in executed.items()}
 
-    def worst(model: str) -> str:
+    def worst(model: str) -> tuple[Mean, Mean]:
         """The worst joint error in interpolation / in extrapolation."""
         inside = max(max(errs[model][s]) for s in INTERPOLATION)
         outside = max(max(errs[model][s]) for s in settings if s not in INTERPOLATION)
-        return f"{inside:.2f}° / {outside:.1f}°"
+        return Mean(inside, 2, "°"), Mean(outside, 1, "°")
 
     ctx.compare(
         "Table 7.1 worst joint error, interpolation / extrapolation",
@@ -162,6 +163,6 @@ def _pick_place(ctx: Context) -> None:
     wins = sum(o["success"] for o in executed.values())
     ctx.compare(
         "executed successes at the test settings",
-        f"{wins}/{len(executed)}",
+        Count(wins, len(executed)),
         "4/6 (every setting up to (7, 9))",
     )

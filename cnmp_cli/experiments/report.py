@@ -13,6 +13,7 @@ import numpy as np
 
 from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
+from cnmp_cli.experiments.stats import INTERVALS, combine_rows, per_seed_text, to_json
 from cnmp_cli.parallel import submitted
 from cnmp_cli.predict import Predictor
 from cnmp_cli.record import record
@@ -24,7 +25,10 @@ TEST_SEED = 1_000_003  # test recordings draw from (TEST_SEED + seed, i), apart 
 
 @dataclass
 class Context:
-    """One experiment's folder, settings and report under construction."""
+    """One experiment's run for one training seed: its folder, settings and report under construction.
+
+    ``seed`` draws the recordings and the test episodes (the same for every training seed), ``train_seed``
+    the model's initialisation and batches."""
 
     name: str
     title: str
@@ -41,10 +45,18 @@ class Context:
     jobs: int = 1  # recordings' workers and test episodes side by side (cnmp_cli.parallel)
     backend: str = "loky"  # where those jobs run: local processes or a Ray cluster
     launcher: str = "local"  # where trainings run: this process, or submitit (slurm, submitit-local)
+    train_seed: int = 0
+    figures: list[tuple[str, str]] = field(default_factory=list)  # (file, caption) in ``out``
+
+    @property
+    def folder(self) -> Path:
+        """``OUT/<experiment>``: the recordings and the report across training seeds."""
+        return self.root / self.name
 
     @property
     def out(self) -> Path:
-        return self.root / self.name
+        """``OUT/<experiment>/seed-<train_seed>``: this seed's report, figures and runs."""
+        return self.folder / f"seed-{self.train_seed}"
 
     def record(
         self,
@@ -61,7 +73,7 @@ class Context:
         if self.run is not None and file is None and Run(self.run).task == task:
             self.log(f"  the demos of {self.run}: {Run(self.run).dataset}")
             return load_demos(Run(self.run).dataset)
-        path = self.out / "data" / f"{file or task}{'-quick' if self.quick else ''}.h5"
+        path = self.folder / "data" / f"{file or task}{'-quick' if self.quick else ''}.h5"
         t0 = time.perf_counter()
         rep = record(
             task,
@@ -94,7 +106,13 @@ class Context:
         task = demos.task["name"]
         run_root = self.out / "runs" / label
         cfg, raw = compose_config(
-            [f"task={task}", f"task.dataset={demos.path}", f"run_dir={run_root}", *overrides]
+            [
+                f"task={task}",
+                f"task.dataset={demos.path}",
+                f"run_dir={run_root}",
+                f"trainer.seed={self.train_seed}",
+                *overrides,
+            ]
         )
         if self.launcher == "local":
             result = train(cfg, raw, overrides)
@@ -137,21 +155,88 @@ class Context:
         fig.savefig(self.out / file, dpi=100)
         plt.close(fig)
         self.lines += [f"![{caption}]({file})", "", f"*{caption}*", ""]
+        self.figures.append((file, caption))
 
-    def compare(self, metric: str, cnmp: str, thesis: str, baselines: dict[str, str] | None = None) -> None:
-        """One row of the table across experiments."""
+    def compare(self, metric: str, cnmp, thesis: str, baselines: dict | None = None) -> None:
+        """One row of the table across experiments: this seed's figure of the CNMP and of each baseline,
+        each a ``stats`` part (a ``Count``, a ``Mean``, a verdict) or a tuple of parts."""
+        cells = {"cnmp": cnmp, **(baselines or {})}
         self.summary.append(
-            {"experiment": self.name, "metric": metric, "cnmp": cnmp, "thesis": thesis, **(baselines or {})}
+            {"metric": metric, "thesis": thesis, "cells": {k: to_json(v) for k, v in cells.items()}}
         )
+
+    @property
+    def mode(self) -> str:
+        return "quick settings (`--quick`)" if self.quick else "full settings"
 
     def write(self, seconds: float) -> Path:
         self.out.mkdir(parents=True, exist_ok=True)
-        mode = "quick settings (`--quick`)" if self.quick else "full settings"
-        head = [f"# {self.title}", "", f"Run with {mode}, seed {self.seed}, in {seconds:.0f} s.", ""]
+        head = [
+            f"# {self.title}",
+            "",
+            f"Run with {self.mode}, recording and test seed {self.seed}, training seed {self.train_seed}, "
+            f"in {seconds:.0f} s.",
+            "",
+        ]
         (self.out / "report.md").write_text("\n".join(head + self.lines))
-        results = {**self.results, "summary": self.summary, "seconds": seconds, "quick": self.quick}
+        results = {
+            **self.results,
+            "summary": self.summary,
+            "seconds": seconds,
+            "quick": self.quick,
+            "seed": self.seed,
+            "train_seed": self.train_seed,
+        }
         (self.out / "results.json").write_text(json.dumps(results, indent=1, default=_plain))
         return self.out / "report.md"
+
+
+def write_across_seeds(runs: list[Context], seconds: float) -> list[dict]:
+    """``OUT/<experiment>/report.md`` and ``results.json`` across the training seeds of ``runs`` (one
+    Context per seed, each written): every summary figure with its interval and each seed's value, links
+    to the seeds' reports and the first seed's figures. Returns the combined summary rows."""
+    first = runs[0]
+    seeds = [r.train_seed for r in runs]
+    rows = combine_rows(seeds, [r.summary for r in runs])
+    lines = [
+        f"# {first.title}",
+        "",
+        f"Run with {first.mode}, recording and test seed {first.seed}, {len(seeds)} training "
+        f"seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}), in {seconds:.0f} s. Every "
+        "seed's model is trained on the same recordings and evaluated on the same test episodes; each seed's "
+        "report: " + ", ".join(f"[seed {s}](seed-{s}/report.md)" for s in seeds) + ".",
+        "",
+        "## Across training seeds",
+        "",
+        INTERVALS,
+        "",
+        "| figure | model | " + " | ".join(f"seed {s}" for s in seeds) + " | across seeds | thesis |",
+        "| --- | --- | " + " | ".join("---" for _ in seeds) + " | --- | --- |",
+    ]
+    for row in rows:
+        for label, per_seed in row["per_seed"].items():
+            values = [per_seed_text(per_seed[str(s)]) for s in seeds]
+            thesis = row["thesis"] if label == "cnmp" else ""
+            lines.append(
+                f"| {row['metric']} | {label} | " + " | ".join(values) + f" | {row[label]} | {thesis} |"
+            )
+    lines.append("")
+    if first.figures:
+        lines += [f"## The figures of training seed {seeds[0]}", ""]
+        for file, caption in first.figures:
+            lines += [f"![{caption}](seed-{seeds[0]}/{file})", "", f"*{caption}*", ""]
+    first.folder.mkdir(parents=True, exist_ok=True)
+    (first.folder / "report.md").write_text("\n".join(lines))
+    results = {
+        "summary": rows,
+        "seeds": seeds,
+        "seed": first.seed,
+        "seconds": seconds,
+        "quick": first.quick,
+        "reports": [f"seed-{s}/results.json" for s in seeds],
+    }
+    (first.folder / "results.json").write_text(json.dumps(results, indent=1))
+    return rows
 
 
 def _plain(value):

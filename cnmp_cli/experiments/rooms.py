@@ -8,6 +8,7 @@ from cnmp_cli.baselines import GMRBaseline, ProMPBaseline
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments.metrics import avoids_walls
 from cnmp_cli.experiments.report import TEST_SEED, Context, experiment, pct, pyplot, quick_steps
+from cnmp_cli.experiments.stats import Count
 from cnmp_cli.predict import Observation
 from cnmp_cli.tasks.synthetic import Rooms
 
@@ -15,8 +16,8 @@ from cnmp_cli.tasks.synthetic import Rooms
 @experiment("rooms", "§7.2", "§7.2 Image rooms: the convolutional CNMP avoids walls it only sees in an image")
 def _rooms(ctx: Context) -> None:
     plt = pyplot()
-    demos = ctx.record("rooms", *((150, 20) if ctx.quick else (None, None)))
-    predictor = ctx.train(demos, quick_steps(ctx, 1500))
+    demos = ctx.record("rooms", *((80, 10) if ctx.quick else (None, None)))
+    predictor = ctx.train(demos, quick_steps(ctx, 800))
     channels = demos.sm_channels
     train_demos = demos.split("train")
     phases = [d.phase() for d in train_demos]
@@ -95,7 +96,7 @@ def _rooms(ctx: Context) -> None:
     for c in conditionings:
         ctx.compare(
             f"test rooms avoided, {c}",
-            pct(np.mean(clear[("CNMP", c)])),
+            Count(sum(clear[("CNMP", c)]), len(test)),
             "all shown configurations",
-            {m: pct(np.mean(clear[(m, c)])) for m in ("ProMP", "GMR")},
+            {m: Count(sum(clear[(m, c)]), len(test)) for m in ("ProMP", "GMR")},
         )

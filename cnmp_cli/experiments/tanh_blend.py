@@ -14,6 +14,7 @@ from cnmp_cli.experiments.metrics import (
     switches_primitives,
 )
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.stats import Mean
 from cnmp_cli.predict import Observation
 
 SIGMAS_LW = (0.02, 0.05, 0.1, 0.2, 0.5, math.inf)
@@ -122,7 +123,7 @@ def _tanh_blend(ctx: Context) -> None:
     )
     ctx.compare(
         "worst error at the two conditions, LW-CNMP",
-        f"{worst[lw_name]:.3f}",
+        Mean(worst[lw_name]),
         "LW-CNMP meets both, CNMP does not (figure only)",
-        {"plain CNMP": f"{worst['CNMP']:.3f}", "ProMP": f"{worst['ProMP']:.3f}"},
+        {"plain CNMP": Mean(worst["CNMP"]), "ProMP": Mean(worst["ProMP"])},
     )

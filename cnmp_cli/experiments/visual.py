@@ -1,19 +1,64 @@
-"""§7.3: dynamic visual conditioning; the UR10 avoids obstacles seen by a camera, moved mid-run."""
+"""§7.3: dynamic visual conditioning; the UR10 avoids obstacles seen by a camera, moved mid-run.
+
+A move counts only where it demands re-planning: test scenes and moves are drawn from a fixed sequence,
+and a scene is kept when the model's blind run (the obstacle moved, the camera image not re-rendered)
+touches the moved obstacle; in the kept scenes the adapted run (the image re-rendered) is reported beside
+the blind one."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from cnmp_cli.execute import Episode, Perturbation
-from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.report import TEST_SEED, Context, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.stats import Count
 from cnmp_cli.predict import Observation
+from cnmp_cli.sim.expert import CONTROL_HZ
 from cnmp_cli.tasks import geometry
 from cnmp_cli.tasks.robot import Visual
 
-MOVE = [0.06, 0.0]  # the floor-side obstacle moves 6 cm into the room (across the path) ...
+MOVE_M = (0.08, 0.2)  # the floor-side obstacle moves this far along the path, either way (uniform) ...
 MOVE_AT = 0.3  # ... at this phase
+ONTO_ARM_S = 0.1  # a touch this soon after the move is the obstacle put onto the arm: not a blind path's
 VISUAL_DEMOS = 1500  # in scenes of 3 paths: see the report's text for why not the thesis's 500
 VISUAL_PATHS_PER_SCENE = 3
+MOVED = 0  # the index of the moved obstacle in the scene's watched bodies (the floor-side wall)
+
+
+def moved_room(room, shift_y: float) -> list[float]:
+    """``room`` (6,) with its floor-side wall moved ``shift_y`` m along the table's y (the path's axis)."""
+    span = Visual.REGION_Y[1] - Visual.REGION_Y[0]  # table y per room u
+    moved = list(room)
+    moved[0] += shift_y / span
+    return moved
+
+
+def draw_case(seed: int, i: int) -> tuple[dict, list[float]]:
+    """Test case ``i``: a scene (from the test stream ``[TEST_SEED + seed, i]``, apart from the training
+    rooms) and an obstacle move [dx, dy] (m) along the path that leaves a room the demos could have had:
+    both walls inside the table region, a gap between them, and a heuristic path from the scene's start
+    and end that clears both."""
+    rng = np.random.default_rng([TEST_SEED + seed, i])
+    phase = np.linspace(0, 1, Visual.PATH_POINTS)
+    while True:
+        scene = Visual.draw_room(rng)
+        for _ in range(20):
+            shift = float(rng.choice([-1.0, 1.0]) * rng.uniform(*MOVE_M))
+            room = np.array(moved_room(scene["room"], shift))
+            (a0, a1, _, _), _ = geometry.room_walls(room)
+            inside = a0 >= 0.0 and a1 <= 1.0
+            apart = abs(room[0] - room[3]) >= (room[1] + room[4]) / 2 + 0.2
+            path = geometry.room_path(room, scene["y_start"], scene["y_end"], phase)
+            if inside and apart and geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE:
+                return scene, [0.0, shift]
+
+
+def touched_moved(rollout) -> bool:
+    """Whether the run touched the moved obstacle after the move (a touch within ``ONTO_ARM_S`` of it,
+    the obstacle put onto the arm, does not count)."""
+    tick = rollout.outcome.get("touched_watch", {}).get(str(MOVED))
+    moved_at = rollout.perturbations[0].applied_at_tick if rollout.perturbations else None
+    return tick is not None and moved_at is not None and tick > moved_at + ONTO_ARM_S * CONTROL_HZ
 
 
 @experiment(
@@ -29,88 +74,134 @@ def _visual(ctx: Context) -> None:
     predictor = ctx.train(demos, quick_steps(ctx, 300))
     n_train = len(demos.split("train"))
     place_z = float(np.mean([d.obs["tcp"][-1, 2] for d in demos.split("train")]))
-    seeds = range(1) if ctx.quick else range(10)
-    rows, wins = [], {"still": 0, "moved": 0}
-    crossed = {"still": 0, "moved": 0}
-    shown, rooms = {}, {}
-    episodes, cases = [], []
-    for seed in seeds:
+    wanted, most = (1, 4) if ctx.quick else (10, 60)
+    batch = 2 if ctx.quick else 10
+
+    def episode(scene: dict, i: int, move: list[float] | None, seen: bool = True) -> Episode:
         # the scene's place target (its x is drawn per scene, independently of the obstacles): as in
         # §7.2's start + end conditioning, the CNMP is given it at t = 1, besides the measured start
-        scene = Visual.draw_room(np.random.default_rng(1000 + seed))
-        rooms[seed], target = scene["room"], Visual.path(scene)[-1]
-        goal = Observation(1.0, {"tcp": np.array([*target, place_z])})
-        for case in ("still", "moved"):
-            perts = [Perturbation("obstacle", list(MOVE), MOVE_AT)] if case == "moved" else []
-            episodes.append(Episode(scene, 1000 + seed, [goal], None, perts))
-            cases.append((seed, case))
-    for (seed, case), rollout in zip(cases, ctx.evaluate(predictor, "ur10-visual", episodes), strict=True):
-        o = rollout.outcome
-        wins[case] += bool(o["success"])
-        far_side = bool(rollout.measured[-1, 1] < Visual.REGION_Y[1] + 0.05)
-        crossed[case] += far_side and not o["touched"]
+        goal = Observation(1.0, {"tcp": np.array([*Visual.path(scene)[-1], place_z])})
+        perts = [] if move is None else [Perturbation("obstacle", list(move), MOVE_AT, seen=seen)]
+        return Episode(scene, TEST_SEED + ctx.seed + i, [goal], None, perts)
+
+    cases, kept = [], []  # every drawn case; the kept ones' indices
+    while len(kept) < wanted and len(cases) < most:
+        draws = [(len(cases) + j, *draw_case(ctx.seed, len(cases) + j)) for j in range(batch)]
+        draws = draws[: most - len(cases)]
+        episodes = []
+        for i, scene, move in draws:  # still, then blind
+            episodes += [episode(scene, i, None), episode(scene, i, move, seen=False)]
+        rollouts = ctx.evaluate(predictor, "ur10-visual", episodes)
+        for k, (i, scene, move) in enumerate(draws):
+            still, blind = rollouts[2 * k], rollouts[2 * k + 1]
+            cases.append({"case": i, "scene": scene, "move": move, "still": still, "blind": blind})
+            if touched_moved(blind) and len(kept) < wanted:
+                kept.append(i)
+    adapted = ctx.evaluate(
+        predictor, "ur10-visual", [episode(cases[i]["scene"], i, cases[i]["move"]) for i in kept]
+    )
+    for i, rollout in zip(kept, adapted, strict=True):
+        cases[i]["adapted"] = rollout
+    rows = []
+    for i in kept:
+        case = cases[i]
         rows.append(
-            [
-                1000 + seed,
-                case,
-                o["success"],
-                f"{100 * o['placement_error_m']:.1f} cm",
-                o["touched"],
-                far_side,
-                o.get("failure", ""),
-            ]
+            [i, f"{case['move'][1]:+.3f}"]
+            + sum(
+                (
+                    [case[run].outcome["success"], f"{100 * case[run].outcome['placement_error_m']:.1f} cm"]
+                    for run in ("still", "blind", "adapted")
+                ),
+                [],
+            )
+            + [touched_moved(case["adapted"]), case["adapted"].outcome.get("failure", "")]
         )
-        if seed == seeds[0]:
-            shown[case] = rollout
+    wins = {
+        run: sum(bool(cases[i][run].outcome["success"]) for i in kept)
+        for run in ("still", "blind", "adapted")
+    }
+    shown = cases[kept[0]] if kept else cases[0]
     fig, ax = plt.subplots(figsize=(6, 6))
-    for k, (u0, u1, v0, v1) in enumerate(geometry.room_walls(rooms[seeds[0]])):
+    for k, (u0, u1, v0, v1) in enumerate(geometry.room_walls(shown["scene"]["room"])):
         corners = Visual.to_table(np.array([[u0, v0], [u1, v1]]))
         for moved, style in ((False, "-"), (True, ":")):
-            shift = np.array(MOVE) if moved and k == 0 else np.zeros(2)
+            shift = np.array(shown["move"]) if moved and k == MOVED else np.zeros(2)
             (x0, y0), (x1, y1) = corners + shift
             ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "r" + style)
-    for case, color in (("still", "tab:blue"), ("moved", "tab:green")):
-        r = shown[case]
-        ax.plot(r.measured[:, 0], r.measured[:, 1], color=color, label=f"executed, obstacle {case}")
+    for run, color in (("still", "tab:blue"), ("blind", "tab:red"), ("adapted", "tab:green")):
+        if run in shown:
+            r = shown[run]
+            ax.plot(r.measured[:, 0], r.measured[:, 1], color=color, label=f"executed, {run}")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
-    n = len(seeds)
+    n = len(kept)
     ctx.text(
         f"{n_train} demos (`cnmp record ur10-visual --n-demos {n_train} --arg "
         f"paths_per_scene={VISUAL_PATHS_PER_SCENE}`: two red obstacles per scene, a fixed top-down camera, "
         f"{VISUAL_PATHS_PER_SCENE} paths with other start and end points per scene; the thesis recorded "
-        "500 demos, one per scene). The CNMP drives the simulated UR10 with "
-        "`cnmp execute`. In each test scene "
-        f"(seeds {', '.join(str(1000 + s) for s in seeds)}) it runs once with the obstacles still "
-        "and once with the floor-side obstacle "
-        f"moved by {MOVE} m at phase {MOVE_AT}: the camera image is re-rendered "
-        "and the conditioning rebuilt. Each run is conditioned on the measured start and on the scene's "
-        "place target at t = 1 (its x is drawn per scene, independently of the obstacles, so no image "
-        "tells it). "
-        "Success: the object placed within 3 cm of the target, upright, no obstacle touched. Crossed clear "
-        "(a weaker check of this tool's, not a criterion of the thesis, whose §7.3 states none): the "
-        "gripper ends on the far side of the table, within 5 cm of the target's y, and no obstacle was "
-        "touched.",
-        "## Closed-loop success (Figure 7.6)",
+        "500 demos, one per scene). The CNMP drives the simulated UR10 with `cnmp execute`, conditioned on "
+        "the measured start and on the scene's place target at t = 1 (its x is drawn per scene, "
+        "independently of the obstacles, so no image tells it).",
+        "Test cases are drawn in order from a stream apart from the training scenes (scene and seed "
+        f"{TEST_SEED + ctx.seed}, case i): a scene and a move of the floor-side obstacle along the path by "
+        f"{MOVE_M[0]:g} to {MOVE_M[1]:g} m either way at phase {MOVE_AT:g}, such that the moved scene is "
+        "a room the demos could have had (a gap between the walls, a path that clears them). Each case runs "
+        "*still* (no move) and *blind* (the obstacle moved, the camera image not re-rendered: the path the "
+        "model takes without seeing the move). A case is kept when the blind run touches the moved obstacle "
+        f"(a touch within {ONTO_ARM_S:g} s of the move, the obstacle put onto the arm, does not count), so "
+        f"that the move demands re-planning; the first {wanted} kept cases (of at most {most} drawn) are run "
+        "*adapted*: the image re-rendered after the move and the conditioning rebuilt. Each training seed's "
+        "model keeps its own cases (a blind path is the model's). Success: the object placed within 3 cm of "
+        "the target, upright, no obstacle touched.",
+        f"## Closed-loop success in the kept cases (Figure 7.6): {n} kept of {len(cases)} drawn",
     )
     ctx.table(
-        ["seed", "obstacles", "success", "placement error", "touched", "crossed to the far side", "failure"],
+        [
+            "case",
+            "move y (m)",
+            "still: success",
+            "still: placement error",
+            "blind: success",
+            "blind: placement error",
+            "adapted: success",
+            "adapted: placement error",
+            "adapted touched the moved obstacle",
+            "adapted: failure",
+        ],
         rows,
     )
-    ctx.figure(fig, "figure_7_6.png", "Figure 7.6: executed gripper paths; dotted: the moved obstacle")
-    ctx.results["success"] = {case: wins[case] / n for case in wins}
-    ctx.results["crossed_clear"] = {case: crossed[case] / n for case in crossed}
+    ctx.figure(
+        fig,
+        "figure_7_6.png",
+        "Figure 7.6: executed gripper paths in the first kept case; dotted: the moved obstacle",
+    )
+    ctx.results["cases"] = [
+        {
+            "case": c["case"],
+            "move": c["move"],
+            "kept": c["case"] in kept,
+            **{run: c[run].outcome for run in ("still", "blind", "adapted") if run in c},
+        }
+        for c in cases
+    ]
+    ctx.results["success"] = {run: wins[run] for run in wins} | {"kept": n, "drawn": len(cases)}
+    ctx.results["protocol"] = {
+        "move_m": MOVE_M,
+        "move_at": MOVE_AT,
+        "onto_arm_s": ONTO_ARM_S,
+        "cases_wanted": wanted,
+        "cases_at_most": most,
+        "test_seed": TEST_SEED + ctx.seed,
+    }
     ctx.compare(
-        "success (placed within 3 cm), obstacles still / moved mid-run",
-        f"{wins['still']}/{n} / {wins['moved']}/{n}",
-        "not reported",
+        "success (placed within 3 cm, nothing touched) in the cases whose blind run touches the moved "
+        "obstacle: still / blind / adapted",
+        (Count(wins["still"], n), Count(wins["blind"], n), Count(wins["adapted"], n)),
+        "adapts in the shown runs (no rate reported)",
         {"ProMP": "n/a (no image input)"},
     )
     ctx.compare(
-        "crossed clear, obstacles still / moved mid-run",
-        f"{crossed['still']}/{n} / {crossed['moved']}/{n}",
-        "adapts in the shown runs",
-        {"ProMP": "n/a (no image input)"},
+        "cases kept (blind run touches the moved obstacle) / drawn", (Count(n, len(cases)),), "not reported"
     )

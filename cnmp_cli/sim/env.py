@@ -54,7 +54,9 @@ class Layout:
 class Perturbation:
     """An event at phase ``at``: ``kind`` with ``value`` (kg; N; m; rad) lasting ``duration_s`` (push).
     ``after_lift``: ``at`` counts from the phase at which the episode's object left the table (the
-    event, not a fixed phase); it is not applied in an episode where the object never leaves it."""
+    event, not a fixed phase); it is not applied in an episode where the object never leaves it.
+    ``seen`` (an obstacle move): the camera image is re-rendered; False moves the obstacle unseen (the
+    counterfactual run of a model that does not see the move)."""
 
     kind: str
     value: list[float]
@@ -63,6 +65,7 @@ class Perturbation:
     applied_at_tick: int | None = None
     after_lift: bool = False
     applied_at_phase: float | None = None
+    seen: bool = True
 
     def __str__(self) -> str:
         value = (
@@ -72,7 +75,7 @@ class Perturbation:
         )
         tail = f":{self.duration_s:g}" if self.kind == "push" else ""
         at = (f"lift+{self.at:g}" if self.at else "lift") if self.after_lift else f"{self.at:g}"
-        return f"{self.kind}:{value}@{at}{tail}"
+        return f"{self.kind}:{value}@{at}{tail}" + ("" if self.seen else " (unseen)")
 
 
 class RobotEnv:
@@ -84,6 +87,7 @@ class RobotEnv:
         self.layout: Layout | None = None
         self.image: np.ndarray | None = None  # the camera's current view, for tasks with an image channel
         self.touched = False
+        self.touched_watch: dict[int, int] = {}  # index in layout.watch -> the first tick it was touched
         self.frames: list[np.ndarray] | None = None  # rendered frames while capturing a GIF
         self.ticks = 0
         self._push_ticks, self._push_force = 0, np.zeros(3)
@@ -99,6 +103,7 @@ class RobotEnv:
         self.image = self.task.camera(self.world) if self.task.image_channel else None
         self._rest_z = float(self.world.pose(self.layout.obj)[0][2])
         self.touched = False
+        self.touched_watch = {}
         self.ticks = 0
         self._push_ticks, self._push_force = 0, np.zeros(3)
         return self.observe()
@@ -126,7 +131,10 @@ class RobotEnv:
             elif w.held is not None and closure < GRASPING:
                 w.release()
         self._push_ticks = max(0, self._push_ticks - 1)
-        self.touched = self.touched or any(w.hand_touches(b.id) for b in self.layout.watch)
+        for k, body in enumerate(self.layout.watch):
+            if k not in self.touched_watch and w.hand_touches(body.id):
+                self.touched_watch[k] = self.ticks
+        self.touched = self.touched or bool(self.touched_watch)
         self.capture(self.ticks)
         self.ticks += 1
 
@@ -150,7 +158,7 @@ class RobotEnv:
             if not layout.movable:
                 raise CnmpError(f"--perturb {pert}: task {self.task.name} has no obstacle to move")
             w.move_body(layout.movable[0], pert.value)
-            if self.image is not None:
+            if self.image is not None and pert.seen:
                 self.image = self.task.camera(w)
         else:
             raise CnmpError(f"--perturb {pert}: unknown kind {pert.kind!r}")
@@ -170,6 +178,7 @@ class RobotEnv:
             "placement_error_m": error,
             "upright": upright,
             "touched": touched,
+            "touched_watch": {str(k): tick for k, tick in sorted(self.touched_watch.items())},
         }
 
     def render(self) -> np.ndarray:

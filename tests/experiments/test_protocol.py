@@ -41,3 +41,47 @@ def test_the_obstacle2d_cnmp_avoids_the_obstacle_at_both_figure_7_2_conditions(t
         mean = predictor.predict([Observation(tc, {"x": np.array([x]), "y": np.array([y])})], t).mean
         assert avoids_obstacle(mean), (tc, x, y)
         assert abs(np.interp(tc, t, mean[:, 1]) - y) < 0.03  # through its condition
+
+
+def test_visual_test_cases_move_an_obstacle_along_the_path_into_a_room_the_demos_could_have_had():
+    from cnmp_cli.experiments.visual import MOVE_M, draw_case, moved_room
+    from cnmp_cli.tasks import geometry
+    from cnmp_cli.tasks.robot import Visual
+
+    phase = np.linspace(0, 1, Visual.PATH_POINTS)
+    for i in range(30):
+        scene, (dx, dy) = draw_case(0, i)
+        assert dx == 0.0 and MOVE_M[0] <= abs(dy) <= MOVE_M[1]
+        room = moved_room(scene["room"], dy)
+        path = geometry.room_path(room, scene["y_start"], scene["y_end"], phase)
+        assert geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE  # a path around it exists
+    assert draw_case(0, 3) == draw_case(0, 3) and draw_case(0, 3) != draw_case(1, 3)  # a fixed sequence
+
+
+def test_an_unseen_obstacle_move_keeps_the_camera_image_and_a_seen_one_renders_it_again():
+    """The §7.3 counterfactual: the obstacle moves in the world either way; only a seen move re-renders."""
+    from cnmp_cli.experiments.visual import MOVED, draw_case
+    from cnmp_cli.sim.env import Perturbation
+    from cnmp_cli.tasks import get_task
+
+    task = get_task("ur10-visual")
+    try:
+        env = task.env
+        scene, move = draw_case(0, 0)
+        env.reset(scene, settle=True)
+        body = env.layout.movable[MOVED]
+        image, before = env.image, env.world.pose(body)[0]
+        env.perturb(Perturbation("obstacle", move, 0.3, seen=False))
+        assert env.image is image and np.allclose(env.world.pose(body)[0][:2] - before[:2], move)
+        env.perturb(Perturbation("obstacle", [-v for v in move], 0.3))
+        assert np.allclose(env.world.pose(body)[0], before)
+        assert np.abs(env.image.astype(int) - image.astype(int)).max() == 0  # back where it was: same view
+        env.perturb(Perturbation("obstacle", move, 0.3))
+        assert np.abs(env.image.astype(int) - image.astype(int)).sum() > 0  # re-rendered with the move
+        # the touch of a watched body is recorded per body, with its first tick
+        hand = env.world.tcp_pose()[0]
+        env.world.move_body(body, hand[:2] - env.world.pose(body)[0][:2])
+        env.act({"tcp": hand, "gripper": np.array([0.0])})
+        assert env.touched and str(MOVED) in env.outcome()["touched_watch"]
+    finally:
+        task.close()

@@ -8,6 +8,8 @@ import pytest
 
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments import EXPERIMENTS, reproduce
+from cnmp_cli.experiments.stats import combine_rows
+from cnmp_cli.experiments.visual import MOVED
 from tests.conftest import run_cli
 
 
@@ -25,24 +27,38 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = (tmp_path / "README.md").read_text()
     for name in EXPERIMENTS:
-        report = (tmp_path / name / "report.md").read_text()
-        assert "| --- |" in report, name
-        pngs = list((tmp_path / name).glob("*.png"))
+        report, seed_report = ((tmp_path / name / d / "report.md").read_text() for d in ("", "seed-0"))
+        assert "| --- |" in report and "| --- |" in seed_report, name
+        pngs = list((tmp_path / name / "seed-0").glob("*.png"))
         assert pngs and all(p.stat().st_size > 10_000 for p in pngs), name
-        for png in pngs:
-            assert f"({png.name})" in report, (name, png.name)
+        for png in pngs:  # the seed's report shows its figures, the report across seeds the first seed's
+            assert f"({png.name})" in seed_report and f"(seed-0/{png.name})" in report, (name, png.name)
         assert f"]({name}/report.md)" in summary, name
-        assert json.loads((tmp_path / name / "results.json").read_text())["summary"], name
+        across = json.loads((tmp_path / name / "results.json").read_text())
+        assert across["seeds"] == [0] and across["summary"], name
+        assert across["summary"] == combine_rows([0], [read_results(tmp_path, name)["summary"]]), name
     rows = [line for line in summary.splitlines() if line.startswith("| [")]
     assert len(rows) >= len(EXPERIMENTS)
     # claims pinned at quick settings: §7.6 switching by the thesis's rule, LW-CNMP yes, plain CNMP no
-    switching = json.loads((tmp_path / "tanh-blend" / "results.json").read_text())["switching"]
+    switching = read_results(tmp_path, "tanh-blend")["switching"]
     lw = next(m for m in switching if m.startswith("LW"))
     assert switching[lw]["switches"] and not switching["CNMP"]["switches"]
     # §7.5: every mass change came after its episode's lift-off
-    changes = json.loads((tmp_path / "ur10-containers" / "results.json").read_text())["mass_changes"]
+    changes = read_results(tmp_path, "ur10-containers")["mass_changes"]
     applied = [c for c in changes if c["applied_at_phase"] is not None]
     assert applied and all(c["applied_at_phase"] > c["lift_phase"] for c in applied)
+    # §7.3: a kept case's blind run touched the moved obstacle after the move, and its adapted run was run
+    cases = read_results(tmp_path, "ur10-visual")["cases"]
+    kept = [c for c in cases if c["kept"]]
+    assert kept and all(str(MOVED) in c["blind"]["touched_watch"] and "adapted" in c for c in kept)
+    assert all("adapted" not in c for c in cases if not c["kept"])
+    # ch. 3: shape contexts learn (far above chance for a whole-shape label), the report quotes the thesis
+    lever = read_results(tmp_path, "lever-up")
+    best = {
+        (r["learner"], r["features"]): r["shape_acc"] for r in lever["learning_curve"] if r["fraction"] == 0.9
+    }
+    assert best[("MLP", "ShapeCon")] > 0.5
+    assert "Thesis: ForcePose 76 %" in (tmp_path / "lever-up" / "seed-0" / "report.md").read_text()
     # §7.2: the test rooms are not the validation rooms
     rooms = tmp_path / "rooms" / "data"
     from cnmp_cli import load_demos
@@ -51,6 +67,33 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
     train = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "rooms-quick.h5").split("train")}
     test = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "test-quick.h5").demos}
     assert test and not test & (valid | train)
+
+
+def read_results(out, name: str, seed: int = 0) -> dict:
+    """The results.json of ``name``'s training seed ``seed`` in the reproduction ``out``."""
+    return json.loads((out / name / f"seed-{seed}" / "results.json").read_text())
+
+
+def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_across_them(tmp_path):
+    proc = run_cli(
+        "reproduce", "tanh-blend", "--quick", "--seeds", "2", "--seed", "4", "--out", str(tmp_path)
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    seeds = [read_results(tmp_path, "tanh-blend", s) for s in (4, 5)]
+    assert [r["train_seed"] for r in seeds] == [4, 5] and all(r["seed"] == 4 for r in seeds)
+    runs = [r["training"]["lw-cnmp"]["run"] for r in seeds]
+    assert runs[0] != runs[1] and seeds[0]["training"]["lw-cnmp"]["best_val_mae"] != pytest.approx(
+        seeds[1]["training"]["lw-cnmp"]["best_val_mae"], rel=1e-6
+    )  # two trainings, from two seeds
+    across = json.loads((tmp_path / "tanh-blend" / "results.json").read_text())
+    assert across["seeds"] == [4, 5]
+    assert across["summary"] == combine_rows([4, 5], [r["summary"] for r in seeds])
+    worst = next(row for row in across["summary"] if row["metric"].startswith("worst error"))
+    values = [worst["per_seed"]["cnmp"][s][0]["mean"] for s in ("4", "5")]
+    assert worst["cnmp"].startswith(f"{sum(values) / 2:.3f} ± ")  # the mean and its interval
+    report = (tmp_path / "tanh-blend" / "report.md").read_text()
+    assert "[seed 5](seed-5/report.md)" in report and worst["cnmp"] in report
+    assert "2 seeds" in (tmp_path / "README.md").read_text()
 
 
 def test_a_corrupt_summary_is_one_clear_error_before_any_work(tmp_path):

@@ -1,0 +1,38 @@
+"""Figures across training seeds: Wilson and Student-t intervals, verdicts counted over seeds."""
+
+from __future__ import annotations
+
+import pytest
+
+from cnmp_cli.experiments.stats import Count, Mean, combine, combine_rows, t_interval, to_json, wilson
+
+
+def test_the_wilson_interval_matches_its_textbook_values():
+    assert wilson(18, 20) == pytest.approx((0.6990, 0.9721), abs=1e-4)
+    lo, hi = wilson(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    assert wilson(10, 10)[1] == pytest.approx(1.0) and wilson(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
+    assert wilson(50, 100)[1] - wilson(50, 100)[0] < wilson(5, 10)[1] - wilson(5, 10)[0]  # narrows with n
+
+
+def test_the_student_t_interval_over_seeds():
+    mean, half = t_interval([1.0, 2.0, 3.0])
+    assert mean == 2.0 and half == pytest.approx(4.3027 / 3**0.5, rel=1e-4)  # t(0.975, 2) sd / sqrt(n)
+    assert t_interval([0.7]) == (0.7, None)
+
+
+def test_cells_across_seeds_pool_counts_average_values_and_count_verdicts():
+    seeds = [
+        to_json((Count(9, 10), Mean(1.0, 2, "°"), "avoids")),
+        to_json((Count(7, 10), Mean(3.0, 2, "°"), "avoids")),
+    ]
+    text = combine(seeds)
+    lo, hi = wilson(16, 20)
+    assert text == f"16/20 ({100 * lo:.0f}–{100 * hi:.0f} %) / 2.00° ± {12.7062:.2f} / avoids (2/2 seeds)"
+    assert combine([to_json("avoids"), to_json("collides"), to_json("avoids")]) == "avoids 2/3, collides 1/3"
+    assert combine([to_json(Mean(0.25))]) == "0.250"  # one seed: the value, no interval
+    rows = combine_rows(
+        [3, 4],
+        [[{"metric": "m", "thesis": "t", "cells": {"cnmp": s}}] for s in seeds],
+    )
+    assert rows[0]["cnmp"] == text and rows[0]["per_seed"]["cnmp"]["4"] == seeds[1]
