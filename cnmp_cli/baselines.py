@@ -241,7 +241,7 @@ class GMRBaseline:
         self.scale = rows.std(axis=0) + 1e-6
         self.offset = rows.mean(axis=0)
         z = (rows - self.offset) / self.scale
-        k = min(n_components, len(rows))
+        k = self.n_components = min(n_components, len(rows))
         mix = GaussianMixture(k, covariance_type="full", reg_covar=1e-3, random_state=seed, n_init=3).fit(z)
         self.gmm = GMM(k, mix.weights_, mix.means_, mix.covariances_, random_state=seed)
 

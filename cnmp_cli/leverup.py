@@ -231,6 +231,10 @@ def shape_accuracy(pred: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> f
     return float(1.0 - wrong[present].mean())
 
 
+MLP_EPOCHS = 200
+SVM_C = 10.0
+
+
 def classifiers(seed: int = 0) -> dict:
     """The thesis's two learners: an MLP of 50 sigmoid units (cross-entropy) and an RBF SVM."""
     from sklearn.neural_network import MLPClassifier
@@ -241,9 +245,9 @@ def classifiers(seed: int = 0) -> dict:
     return {
         "MLP": make_pipeline(
             StandardScaler(),
-            MLPClassifier((50,), activation="logistic", max_iter=200, random_state=seed),
+            MLPClassifier((50,), activation="logistic", max_iter=MLP_EPOCHS, random_state=seed),
         ),
-        "SVM": make_pipeline(StandardScaler(), SVC(C=10.0, gamma="scale")),
+        "SVM": make_pipeline(StandardScaler(), SVC(C=SVM_C, gamma="scale")),
     }
 
 
@@ -422,15 +426,17 @@ def write_report(
     plt.close(fig)
 
     n_cases = sum(len(s.force_points) for s in shapes)
+    seconds = time.perf_counter() - t0
     lines = [
         "# Lever-up support prediction with shape contexts (thesis chapter 3)",
         "",
         f"Data: `{data}`, {len(shapes)} shapes, {n_cases} lever-ups, "
         f"{sum(s.labels.size for s in shapes)} corner labels; support rate "
         f"{np.mean(np.concatenate([s.labels.ravel() for s in shapes])):.2f}. "
-        f"Run time {time.perf_counter() - t0:.0f} s"
+        f"Run time {seconds:.0f} s"
         + (" (--quick)." if quick else ".")
-        + f" The MLP trains 200 epochs (Adam); the SVM (RBF, C = 10) on at most {SVM_MAX_ROWS} corner rows"
+        + f" The MLP trains {MLP_EPOCHS} epochs (Adam); the SVM (RBF, C = {SVM_C:g}) on at most "
+        f"{SVM_MAX_ROWS} corner rows"
         " (a seeded subsample). Shapes are split into training and test shapes at random (seeded).",
         "",
         "## Learning curve (Figures 3.10, 3.11): shape-level accuracy on held-out shapes",
@@ -498,6 +504,20 @@ def write_report(
                 },
                 "seed": seed,
                 "split_seed": seed if split_seed is None else split_seed,
+                "data": {
+                    "shapes": len(shapes),
+                    "lever_ups": n_cases,
+                    "corner_labels": int(sum(s.labels.size for s in shapes)),
+                    "support_rate": float(np.mean(np.concatenate([s.labels.ravel() for s in shapes]))),
+                    "seconds": seconds,
+                },
+                "protocol": {
+                    "fractions": fractions,
+                    "mlp_epochs": MLP_EPOCHS,
+                    "svm_c": SVM_C,
+                    "svm_max_rows": SVM_MAX_ROWS,
+                },
+                "thesis": THESIS,
             },
             indent=1,
         )

@@ -8,6 +8,7 @@ from cnmp_cli.data.format import offsets as channel_offsets
 from cnmp_cli.execute import Episode, Perturbation
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count
+from cnmp_cli.sim.env import LIFT_M
 from cnmp_cli.tasks.robot import Containers
 
 
@@ -57,6 +58,7 @@ def _containers(ctx: Context) -> None:
     predictor = ctx.train(demos, quick_steps(ctx, 1500))
     n = 2 if ctx.quick else 20
     wins, rows, examples, classified, changes = {False: 0, True: 0}, [], [], [], []
+    episodes_out = []  # what the table shows, per episode
     plan = [
         (mass_change, seed, *containers_scene(seed, mass_change))
         for mass_change in (False, True)
@@ -74,6 +76,16 @@ def _containers(ctx: Context) -> None:
             examples.append((scene, perts, rollout))
             classified.append(bool(right))
             changes.append({"seed": seed, "lift_phase": o.get("lift_phase"), "applied_at_phase": applied})
+        episodes_out.append(
+            {
+                "seed": seed,
+                "scene": scene,
+                "perturbations": [str(p) for p in perts],
+                "applied_at_phase": applied,
+                "classified_before_change": right,
+                "outcome": o,
+            }
+        )
         rows.append(
             [
                 seed,
@@ -117,7 +129,8 @@ def _containers(ctx: Context) -> None:
         f"and the wrist F/T sensor. {n} test episodes without and {n} with a mass change: a light container "
         "gets the mass that makes it heavy at a random phase between "
         f"{CHANGE_AFTER_LIFT[0]:g} and {CHANGE_AFTER_LIFT[1]:g} after its own lift-off (the object held "
-        "1 cm above where it rested; `@lift+D` in `--perturb`), and must then go to the heavy target. "
+        f"{100 * LIFT_M:g} cm above where it rested; `@lift+D` in `--perturb`), and must then go to the "
+        "heavy target. "
         "Classified before the change: at the last tick before it, the predicted final position lies within "
         f"{100 * CLASSIFIED_WITHIN_M:g} cm of the target of the container as it was (the light one).",
         "## Closed-loop success",
@@ -144,8 +157,11 @@ def _containers(ctx: Context) -> None:
     ctx.results["success"] = {"without": wins[False] / n, "with_mass_change": wins[True] / n}
     ctx.results["classified_before_change"] = sum(classified)
     ctx.results["mass_changes"] = changes
+    ctx.results["episodes"] = episodes_out
     ctx.results["protocol"] = {
         "episodes_each": n,
+        "train_demos": len(demos.split("train")),
+        "lift_m": LIFT_M,
         "change_after_lift": CHANGE_AFTER_LIFT,
         "classified_within_m": CLASSIFIED_WITHIN_M,
     }

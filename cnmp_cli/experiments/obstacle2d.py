@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cnmp_cli.baselines import DMPBaseline, GMRBaseline, ProMPBaseline
+from cnmp_cli.baselines import PROMP_BASIS, PROMP_SIGMA, DMPBaseline, GMRBaseline, ProMPBaseline
 from cnmp_cli.experiments.metrics import avoids_obstacle, distance_to_nearest_demo
 from cnmp_cli.experiments.report import Context, experiment, pct, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count
@@ -77,9 +77,22 @@ def _obstacle2d(ctx: Context) -> None:
             + ["n/a" if v is None else ("avoids" if v else "**collides**") for v in verdicts]
             + [" / ".join(thesis.get(model, ("-",) * 3))]
         )
+    config = predictor.spec.config
+    ctx.results["protocol"] = {
+        "train_demos": len(train_demos),
+        "encoder_layers": config.encoder_layers,
+        "query_layers": config.query_layers,
+        "hidden": config.hidden,
+        "promp_basis": PROMP_BASIS,
+        "promp_sigma": PROMP_SIGMA,
+        "gmr_components": gmr.n_components,
+    }
     ctx.text(
-        "Six demonstrations (three above, three below the obstacle, `cnmp record obstacle2d`) train the CNMP "
-        "(encoder and query networks 2 x 128), a ProMP (31 basis functions, sigma 0.05), a GMR (2-component "
+        f"{len(train_demos)} training demonstrations (above and below the obstacle, "
+        f"`cnmp record obstacle2d`) train the CNMP (encoder {config.encoder_layers} x {config.hidden}, "
+        "query network "
+        f"{config.query_layers} x {config.hidden}), a ProMP ({PROMP_BASIS} basis functions, sigma "
+        f"{PROMP_SIGMA:g}), a GMR ({gmr.n_components}-component "
         "mixture over whole demos) and DMPs (start/goal conditioning only: the DMP of the demo that "
         "starts, or ends, nearest the condition runs from it, so that it follows the conditioned mode).",
     )

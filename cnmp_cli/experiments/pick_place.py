@@ -104,14 +104,17 @@ def _pick_place(ctx: Context) -> None:
     ):
         executed[setting] = rollout.outcome
     ctx.text(
-        "Trained on the thesis's 8 settings h_o in {2, 6} x h_w in {2, 4, 6, 8} "
-        "(`cnmp record ur10-pick-place`); "
-        "tested against the scripted expert's trajectories at the 6 test settings (recorded with "
+        f"Trained on the thesis's {len(train_demos)} settings h_o x h_w = "
+        + ", ".join(f"({o:g}, {w:g})" for o, w in params)
+        + " (`cnmp record ur10-pick-place`); "
+        f"tested against the scripted expert's trajectories at the {len(settings)} test settings "
+        "(recorded with "
         "`--arg settings=...`), every model conditioned on gamma = (h_o, h_w) and the start pose. Errors are "
         "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "
         "trajectory), i.e. linear-Gaussian regression from gamma, conditioned on gamma and the start. "
         "Contextual ProMP: a Gaussian over (gamma, ProMP weights of the joints), conditioned on gamma, then "
-        "on the start. Linear fit: the joint angles at each of 100 phases fitted by least squares on "
+        f"on the start. Linear fit: the joint angles at each of {len(linear.grid)} phases fitted by least "
+        "squares on "
         "[1, h_o, h_w] (gamma only), the simplest model that uses gamma. ProMP: the thesis's ProMP, whose "
         "weights do not depend on gamma (conditioned on the start only).",
         "## Table 7.1: average joint errors (degrees)",
@@ -145,6 +148,13 @@ def _pick_place(ctx: Context) -> None:
             for s, o in executed.items()
         ],
     )
+    ctx.results["thesis"] = {"table_7_1_deg": {str(s): v for s, v in THESIS_TABLE_7_1.items()}}
+    ctx.results["protocol"] = {
+        "train_settings": [d.params.tolist() for d in train_demos],
+        "test_settings": [list(s) for s in settings],
+        "linear_fit_phases": len(linear.grid),
+        "promp_grid": len(grid),
+    }
     ctx.results["joint_errors_deg"] = {m: {str(s): e for s, e in v.items()} for m, v in errs.items()}
     ctx.results["executed"] = {str(s): o for s, o in executed.items()}
 

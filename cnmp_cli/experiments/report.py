@@ -13,7 +13,7 @@ import numpy as np
 
 from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
-from cnmp_cli.experiments.stats import INTERVALS, combine_rows, per_seed_text, to_json
+from cnmp_cli.experiments.stats import CONFIDENCE, INTERVALS, combine_rows, per_seed_text, to_json
 from cnmp_cli.parallel import submitted
 from cnmp_cli.predict import Predictor
 from cnmp_cli.record import record
@@ -203,8 +203,9 @@ def write_across_seeds(runs: list[Context], seconds: float) -> list[dict]:
         "",
         f"Run with {first.mode}, recording and test seed {first.seed}, {len(seeds)} training "
         f"seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}), in {seconds:.0f} s. Every "
-        "seed's model is trained on the same recordings and evaluated on the same test episodes; each seed's "
-        "report: " + ", ".join(f"[seed {s}](seed-{s}/report.md)" for s in seeds) + ".",
+        "seed's model is trained on the same recordings and evaluated on the same test episodes (where an "
+        "experiment keeps test cases by the model's own runs, as §7.3 does, on cases drawn from the same "
+        "sequence); each seed's report: " + ", ".join(f"[seed {s}](seed-{s}/report.md)" for s in seeds) + ".",
         "",
         "## Across training seeds",
         "",
@@ -234,6 +235,7 @@ def write_across_seeds(runs: list[Context], seconds: float) -> list[dict]:
         "seconds": seconds,
         "quick": first.quick,
         "reports": [f"seed-{s}/results.json" for s in seeds],
+        "confidence": CONFIDENCE,
     }
     (first.folder / "results.json").write_text(json.dumps(results, indent=1))
     return rows

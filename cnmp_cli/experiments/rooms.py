@@ -12,6 +12,8 @@ from cnmp_cli.experiments.stats import Count
 from cnmp_cli.predict import Observation
 from cnmp_cli.tasks.synthetic import Rooms
 
+INTERMEDIATE = (0.3, 0.7)  # the phases between which a test demo's intermediate point is drawn
+
 
 @experiment("rooms", "§7.2", "§7.2 Image rooms: the convolutional CNMP avoids walls it only sees in an image")
 def _rooms(ctx: Context) -> None:
@@ -36,7 +38,7 @@ def _rooms(ctx: Context) -> None:
             )
         room = d.scene["room"]
         xy, phase = d.sm(channels), d.phase()
-        k = int(rng.integers(int(0.3 * len(phase)), int(0.7 * len(phase))))
+        k = int(rng.integers(int(INTERMEDIATE[0] * len(phase)), int(INTERMEDIATE[1] * len(phase))))
         points = {
             "start + end": [0, len(phase) - 1],
             "intermediate + end": [k, len(phase) - 1],
@@ -64,16 +66,28 @@ def _rooms(ctx: Context) -> None:
                 ax.set_xlim(0, 1)
                 ax.set_ylim(0, 1)
     axes[0, 0].legend(fontsize=7)
+    size = next(c for c in demos.channels if c.name == "image").shape[0]
+    ctx.results["protocol"] = {
+        "train_rooms": len(train_demos),
+        "valid_rooms": len(demos.split("valid")),
+        "test_rooms": len(test),
+        "test_seed": TEST_SEED + ctx.seed,
+        "image_size": size,
+        "gmr_components": gmr.n_components,
+        "intermediate_phase": INTERMEDIATE,
+    }
     ctx.text(
-        f"{len(train_demos)} training rooms (`cnmp record rooms`: two walls of random size each, a 32 x 32 "
-        f"top-down mask; {len(demos.split('valid'))} validation rooms pick the checkpoint), evaluated on "
+        f"{len(train_demos)} training rooms (`cnmp record rooms`: two walls of random size each, a {size} "
+        f"x {size} top-down mask; {len(demos.split('valid'))} validation rooms pick the checkpoint), "
+        "evaluated on "
         f"{len(test)} test rooms recorded apart (`data/test.h5`, seed {TEST_SEED + ctx.seed}: a draw "
         "disjoint from the training and validation rooms, used for nothing else). "
         "The CNMP's encoder sees the image through "
-        "its convolutional layers; ProMP and GMR (4 components) see only the trajectories, so they stand for "
+        f"its convolutional layers; ProMP and GMR ({gmr.n_components} components) see only the "
+        "trajectories, so they stand for "
         "what a model that cannot see the room does. A path avoids the walls when every point is outside "
         "both (the room of each demo is stored with it). Intermediate points are at a "
-        "random phase in [0.3, 0.7] of the test demo.",
+        f"random phase in [{INTERMEDIATE[0]:g}, {INTERMEDIATE[1]:g}] of the test demo.",
         "## Wall avoidance on the test rooms (Figure 7.4)",
     )
     ctx.table(

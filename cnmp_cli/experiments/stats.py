@@ -10,11 +10,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+CONFIDENCE = 0.95  # of every interval
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 INTERVALS = (
-    "Counts are pooled over the training seeds, with their 95 % Wilson score interval; a measured value is "
-    "the mean over the seeds ± the half-width of its 95 % Student-t interval (n - 1 degrees of freedom); a "
-    "verdict is counted over the seeds. One seed: the value itself, a count with its Wilson interval."
+    "One training seed: a count k/n with its 95 % Wilson score interval over its n test episodes. Several "
+    "seeds, each evaluated on the same test episodes: a rate is the mean over the seeds ± the half-width of "
+    "its 95 % Student-t interval (as many degrees of freedom as seeds less one), followed by every seed's "
+    "count; a measured value is the mean ± the same interval; a verdict shown alone holds for every seed; a "
+    "figure that no seed changes (a baseline that does not depend on the training seed) is shown once."
 )
 
 
@@ -86,24 +89,38 @@ def _format_one(part) -> str:
 
 
 def combine(per_seed: list[list]) -> str:
-    """The text of one cell from its JSON parts in every seed (each a list as ``to_json`` writes)."""
+    """The text of one cell from its JSON parts in every seed (each a list as ``to_json`` writes).
+
+    One seed: a count with its Wilson interval over its trials, a value as measured, a verdict. Several
+    seeds (evaluated on the same test episodes, so their counts are not pooled): a count's rate as the mean
+    over the seeds ± its Student-t half-width with every seed's count, a value likewise, a verdict alone
+    when every seed gives it (else how many seeds give each); a figure that no seed changes, once."""
     texts = []
     for parts in zip(*per_seed, strict=True):
-        first = parts[0]
+        first, seeds = parts[0], len(parts)
+        same = all(p == first for p in parts)
         if isinstance(first, str):
-            if len(parts) == 1 or all(p == first for p in parts):
-                texts.append(first if len(parts) == 1 else f"{first} ({len(parts)}/{len(parts)} seeds)")
+            if same:
+                texts.append(first)
             else:
                 kinds = sorted(set(parts), key=parts.index)
-                texts.append(", ".join(f"{v} {parts.count(v)}/{len(parts)}" for v in kinds))
+                texts.append(", ".join(f"{v} in {parts.count(v)} of {seeds} seeds" for v in kinds))
         elif "count" in first:
-            k, n = sum(p["count"][0] for p in parts), sum(p["count"][1] for p in parts)
-            lo, hi = wilson(k, n)
-            texts.append(f"{k}/{n} ({100 * lo:.0f}–{100 * hi:.0f} %)")
+            k, n = first["count"]
+            if seeds == 1:
+                lo, hi = wilson(k, n)
+                texts.append(f"{k}/{n} ({100 * lo:.0f}–{100 * hi:.0f} %)")
+            elif same:
+                texts.append(f"{k}/{n} in every seed")
+            else:
+                mean, half = t_interval([100 * p["count"][0] / p["count"][1] for p in parts])
+                counts = ", ".join(f"{p['count'][0]}/{p['count'][1]}" for p in parts)
+                texts.append(f"{mean:.0f} ± {half:.0f} % ({counts})")
         else:
             mean, half = t_interval([p["mean"] for p in parts])
             digits, unit = first["digits"], first["unit"]
-            texts.append(f"{mean:.{digits}f}{unit}" + ("" if half is None else f" ± {half:.{digits}f}"))
+            shown = f"{mean:.{digits}f}{unit}"
+            texts.append(shown if seeds == 1 or same else f"{shown} ± {half:.{digits}f}")
     return " / ".join(texts)
 
 

@@ -108,10 +108,13 @@ def _tanh_blend(ctx: Context) -> None:
     ctx.results["switching"] = verdicts
     ctx.results["protocol"] = {
         "switch_window": SWITCH_WINDOW,
+        "switch_window_end": 1 - SWITCH_WINDOW,
         "switch_tolerance": SWITCH_TOLERANCE,
         "condition_tolerance": CONDITION_TOLERANCE,
     }
-    ctx.results["sigma_lw"] = {f"{s:g}": errors(y) for s, y in sweep.items()}
+    ctx.results["sigma_lw"] = {
+        f"{s:g}": {"errors": errors(y), "y_mid": float(y[len(t) // 2])} for s, y in sweep.items()
+    }
     worst = {m: max(errors(y)) for m, y in means.items()}
     lw_name = next(m for m in means if m.startswith("LW"))
     ctx.compare(

@@ -21,6 +21,7 @@ MOVE_M = (0.08, 0.2)  # the floor-side obstacle moves this far along the path, e
 MOVE_AT = 0.3  # ... at this phase
 ONTO_ARM_S = 0.1  # a touch this soon after the move is the obstacle put onto the arm: not a blind path's
 VISUAL_DEMOS = 1500  # in scenes of 3 paths: see the report's text for why not the thesis's 500
+THESIS_DEMOS = 500  # one per scene (§7.3)
 VISUAL_PATHS_PER_SCENE = 3
 MOVED = 0  # the index of the moved obstacle in the scene's watched bodies (the floor-side wall)
 
@@ -95,8 +96,10 @@ def _visual(ctx: Context) -> None:
         for k, (i, scene, move) in enumerate(draws):
             still, blind = rollouts[2 * k], rollouts[2 * k + 1]
             cases.append({"case": i, "scene": scene, "move": move, "still": still, "blind": blind})
-            if touched_moved(blind) and len(kept) < wanted:
+            if touched_moved(blind):
                 kept.append(i)
+            if len(kept) == wanted:  # the cases drawn are those up to the last one kept
+                break
     adapted = ctx.evaluate(
         predictor, "ur10-visual", [episode(cases[i]["scene"], i, cases[i]["move"]) for i in kept]
     )
@@ -141,7 +144,8 @@ def _visual(ctx: Context) -> None:
         f"{n_train} demos (`cnmp record ur10-visual --n-demos {n_train} --arg "
         f"paths_per_scene={VISUAL_PATHS_PER_SCENE}`: two red obstacles per scene, a fixed top-down camera, "
         f"{VISUAL_PATHS_PER_SCENE} paths with other start and end points per scene; the thesis recorded "
-        "500 demos, one per scene). The CNMP drives the simulated UR10 with `cnmp execute`, conditioned on "
+        f"{THESIS_DEMOS} demos, one per scene). The CNMP drives the simulated UR10 with `cnmp execute`, "
+        "conditioned on "
         "the measured start and on the scene's place target at t = 1 (its x is drawn per scene, "
         "independently of the obstacles, so no image tells it).",
         "Test cases are drawn in order from a stream apart from the training scenes (scene and seed "
@@ -187,7 +191,10 @@ def _visual(ctx: Context) -> None:
         for c in cases
     ]
     ctx.results["success"] = {run: wins[run] for run in wins} | {"kept": n, "drawn": len(cases)}
+    ctx.results["thesis"] = {"demos": THESIS_DEMOS}
     ctx.results["protocol"] = {
+        "train_demos": n_train,
+        "paths_per_scene": VISUAL_PATHS_PER_SCENE,
         "move_m": MOVE_M,
         "move_at": MOVE_AT,
         "onto_arm_s": ONTO_ARM_S,
@@ -197,8 +204,8 @@ def _visual(ctx: Context) -> None:
     }
     ctx.compare(
         "success (placed within 3 cm, nothing touched) in the cases whose blind run touches the moved "
-        "obstacle: still / blind / adapted",
-        (Count(wins["still"], n), Count(wins["blind"], n), Count(wins["adapted"], n)),
+        "obstacle (so fails): still / adapted",
+        (Count(wins["still"], n), Count(wins["adapted"], n)),
         "adapts in the shown runs (no rate reported)",
         {"ProMP": "n/a (no image input)"},
     )

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import math
+import re
 
+import numpy as np
 import pytest
 
 from cnmp_cli.errors import CnmpError
@@ -37,6 +40,9 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
         across = json.loads((tmp_path / name / "results.json").read_text())
         assert across["seeds"] == [0] and across["summary"], name
         assert across["summary"] == combine_rows([0], [read_results(tmp_path, name)["summary"]]), name
+        # every number of a report comes from its results.json
+        assert unsourced_numbers(seed_report, read_results(tmp_path, name)) == [], name
+        assert unsourced_numbers(report, across) == [], name
     rows = [line for line in summary.splitlines() if line.startswith("| [")]
     assert len(rows) >= len(EXPERIMENTS)
     # claims pinned at quick settings: §7.6 switching by the thesis's rule, LW-CNMP yes, plain CNMP no
@@ -67,6 +73,55 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
     train = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "rooms-quick.h5").split("train")}
     test = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "test-quick.h5").demos}
     assert test and not test & (valid | train)
+
+
+NUMBER = re.compile(r"(?<![\w.§])-?\d+(?:\.\d+)?(?!\w)")
+LABELS = re.compile(
+    r"(§|Figures?|Fig\.|Tables?|[Cc]hapter|ch\.)\s*\d+(\.\d+)?(\s*(,|-|–|and)\s*\d+(\.\d+)?)*"
+)
+SCALES = (1.0, 100.0, 180.0 / math.pi)  # as stored, in percent or centimetres, in degrees
+
+
+def stored_numbers(value, out: list[float]) -> list[float]:
+    """Every number in a results.json value: its numbers, and the numbers inside its strings and keys."""
+    if isinstance(value, bool) or value is None:
+        return out
+    if isinstance(value, int | float):
+        out.append(float(value))
+    elif isinstance(value, str):
+        out += [float(m) for m in re.findall(r"-?\d+(?:\.\d+)?", value)]
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            stored_numbers(k, out)
+            stored_numbers(v, out)
+    elif isinstance(value, list):
+        for v in value:
+            stored_numbers(v, out)
+    return out
+
+
+def unsourced_numbers(report: str, results: dict) -> list[str]:
+    """The numbers of ``report`` that no number of ``results`` gives at the precision shown (as stored,
+    times 100 for percent and centimetres, or in degrees); section and figure labels and link targets
+    aside."""
+    text = LABELS.sub("", re.sub(r"\]\([^)]*\)", "]", report))
+    stored = np.array(stored_numbers(results, []))
+    missing = []
+    for match in NUMBER.finditer(text):
+        shown = match.group(0)
+        digits = len(shown.split(".")[1]) if "." in shown else 0
+        x = abs(float(shown))
+        half = 0.5 * 10.0**-digits + 1e-9  # what rounding to the shown digits can hide
+        if not any(np.any(np.abs(np.abs(stored) * f - x) <= half) for f in SCALES):
+            missing.append(shown)
+    return missing
+
+
+def test_a_number_that_no_result_gives_is_found_and_one_that_a_result_gives_is_not():
+    results = {"error_m": 0.0123, "rate": 0.84, "note": "halted at phase 0.376"}
+    report = "error 1.2 cm, 84 % avoided, halted at 0.376, see §7.5 and Figure 7.13 ([a](seed-0/f_7.png))"
+    assert unsourced_numbers(report, results) == []
+    assert unsourced_numbers(report + ", and 0.91 typed in", results) == ["0.91"]
 
 
 def read_results(out, name: str, seed: int = 0) -> dict:
@@ -117,3 +172,14 @@ def test_the_committed_results_table_is_the_one_its_summary_json_gives(tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "README.md").read_text() == (docs / "README.md").read_text()
     assert "| [§7.4 ur10-pick-place]" in proc.stdout
+
+
+def test_every_number_of_the_committed_reports_comes_from_their_results_json():
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[2] / "docs" / "reproduce"
+    reports = sorted(docs.glob("*/report.md")) + sorted(docs.glob("*/seed-*/report.md"))
+    assert len(reports) >= 2 * len(EXPERIMENTS)
+    for report in reports:
+        results = json.loads((report.parent / "results.json").read_text())
+        assert unsourced_numbers(report.read_text(), results) == [], report

@@ -21,16 +21,20 @@ def test_the_student_t_interval_over_seeds():
     assert t_interval([0.7]) == (0.7, None)
 
 
-def test_cells_across_seeds_pool_counts_average_values_and_count_verdicts():
+def test_cells_across_seeds_average_rates_and_values_and_count_verdicts():
     seeds = [
         to_json((Count(9, 10), Mean(1.0, 2, "°"), "avoids")),
         to_json((Count(7, 10), Mean(3.0, 2, "°"), "avoids")),
     ]
     text = combine(seeds)
-    lo, hi = wilson(16, 20)
-    assert text == f"16/20 ({100 * lo:.0f}–{100 * hi:.0f} %) / 2.00° ± {12.7062:.2f} / avoids (2/2 seeds)"
-    assert combine([to_json("avoids"), to_json("collides"), to_json("avoids")]) == "avoids 2/3, collides 1/3"
-    assert combine([to_json(Mean(0.25))]) == "0.250"  # one seed: the value, no interval
+    _, half = t_interval([90.0, 70.0])  # the same test episodes in each seed: rates averaged, not pooled
+    assert text == f"80 ± {half:.0f} % (9/10, 7/10) / 2.00° ± {12.7062:.2f} / avoids"
+    lo, hi = wilson(9, 10)
+    assert combine(seeds[:1]) == f"9/10 ({100 * lo:.0f}–{100 * hi:.0f} %) / 1.00° / avoids"  # one seed
+    assert combine([to_json(Count(5, 8))] * 3) == "5/8 in every seed"  # a baseline the seed does not change
+    assert combine([to_json(Mean(0.25))] * 3) == "0.250"
+    verdicts = combine([to_json("avoids"), to_json("collides"), to_json("avoids")])
+    assert verdicts == "avoids in 2 of 3 seeds, collides in 1 of 3 seeds"
     rows = combine_rows(
         [3, 4],
         [[{"metric": "m", "thesis": "t", "cells": {"cnmp": s}}] for s in seeds],
