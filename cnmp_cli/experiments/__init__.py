@@ -26,7 +26,7 @@ from cnmp_cli.experiments import (  # noqa: F401  (each module registers its exp
     tanh_blend,
     visual,
 )
-from cnmp_cli.experiments.report import EXPERIMENTS, Context, write_across_seeds
+from cnmp_cli.experiments.report import EXPERIMENTS, Context, rewrite_across_seeds, write_across_seeds
 from cnmp_cli.experiments.stats import INTERVALS
 from cnmp_cli.parallel import check_backend, check_launcher, resolve_workers
 
@@ -69,7 +69,7 @@ def reproduce(
     for name in names:
         exp = EXPERIMENTS[name]
         log(f"{exp.section} {name}: {exp.title}")
-        t0, runs = time.perf_counter(), []
+        t0 = time.perf_counter()
         for train_seed in range(seed, seed + seeds):
             ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
             ctx.jobs, ctx.backend, ctx.launcher, ctx.train_seed = jobs, backend, launcher, train_seed
@@ -79,9 +79,10 @@ def reproduce(
             exp.run(ctx)
             if not ctx.own_report:
                 ctx.write(time.perf_counter() - t_seed)
-            runs.append(ctx)
         seconds = time.perf_counter() - t0
-        rows = write_across_seeds(runs, seconds)
+        rows = write_across_seeds(
+            ctx.folder, exp.title, quick, seed, list(range(seed, seed + seeds)), seconds
+        )
         done[name] = {
             "section": exp.section,
             "rows": rows,
@@ -91,7 +92,7 @@ def reproduce(
         }
         summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
         write_summary(done, out)
-        log(f"  wrote {runs[0].folder / 'report.md'} ({seconds:.0f} s)")
+        log(f"  wrote {ctx.folder / 'report.md'} ({seconds:.0f} s)")
     return out / "README.md"
 
 
@@ -115,13 +116,17 @@ def read_summary(out: str | Path) -> dict:
 
 
 def rewrite_summary(out: str | Path) -> Path:
-    """``OUT/README.md`` written again from ``OUT/summary.json`` (``cnmp reproduce --summary``)."""
+    """``OUT/README.md`` written again from ``OUT/summary.json`` (``cnmp reproduce --summary``), and each
+    experiment's report across seeds from its seeds' results.json where its folder is there."""
+    out = Path(out)
     done = read_summary(out)
     if not done:
-        raise CnmpError(
-            f"{Path(out) / 'summary.json'}: no such summary; run cnmp reproduce --out {out} first"
-        )
-    return write_summary(done, Path(out))
+        raise CnmpError(f"{out / 'summary.json'}: no such summary; run cnmp reproduce --out {out} first")
+    for name, exp in done.items():
+        if (out / name / "results.json").exists() and "seeds" in exp:
+            exp["rows"] = rewrite_across_seeds(out / name)
+    (out / "summary.json").write_text(json.dumps(done, indent=1))
+    return write_summary(done, out)
 
 
 def write_summary(experiments: dict, out: Path) -> Path:

@@ -4,6 +4,7 @@ and the registry of experiments."""
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -165,17 +166,13 @@ class Context:
             {"metric": metric, "thesis": thesis, "cells": {k: to_json(v) for k, v in cells.items()}}
         )
 
-    @property
-    def mode(self) -> str:
-        return "quick settings (`--quick`)" if self.quick else "full settings"
-
     def write(self, seconds: float) -> Path:
         self.out.mkdir(parents=True, exist_ok=True)
         head = [
             f"# {self.title}",
             "",
-            f"Run with {self.mode}, recording and test seed {self.seed}, training seed {self.train_seed}, "
-            f"in {seconds:.0f} s.",
+            f"Run with {mode_text(self.quick)}, recording and test seed {self.seed}, training seed "
+            f"{self.train_seed}, in {seconds:.0f} s.",
             "",
         ]
         (self.out / "report.md").write_text("\n".join(head + self.lines))
@@ -186,22 +183,34 @@ class Context:
             "quick": self.quick,
             "seed": self.seed,
             "train_seed": self.train_seed,
+            "figures": self.figures,
         }
         (self.out / "results.json").write_text(json.dumps(results, indent=1, default=_plain))
         return self.out / "report.md"
 
 
-def write_across_seeds(runs: list[Context], seconds: float) -> list[dict]:
-    """``OUT/<experiment>/report.md`` and ``results.json`` across the training seeds of ``runs`` (one
-    Context per seed, each written): every summary figure with its interval and each seed's value, links
+def seed_results(out: Path) -> dict:
+    """A training seed's ``results.json`` in ``out``, with the figures its ``report.md`` shows where the
+    file does not list them: [(file, caption)]."""
+    results = json.loads((out / "results.json").read_text())
+    if "figures" not in results:
+        shown = re.findall(r"^!\[([^\]]*)\]\(([^)]+)\)$", (out / "report.md").read_text(), re.M)
+        results["figures"] = [(file, caption) for caption, file in shown]
+    return results
+
+
+def write_across_seeds(
+    folder: Path, title: str, quick: bool, seed: int, seeds: list[int], seconds: float
+) -> list[dict]:
+    """``folder/report.md`` and ``results.json`` across the training seeds ``seeds``, from each seed's
+    ``folder/seed-<s>/results.json``: every summary figure with its interval and each seed's value, links
     to the seeds' reports and the first seed's figures. Returns the combined summary rows."""
-    first = runs[0]
-    seeds = [r.train_seed for r in runs]
-    rows = combine_rows(seeds, [r.summary for r in runs])
+    runs = [seed_results(folder / f"seed-{s}") for s in seeds]
+    rows = combine_rows(seeds, [r["summary"] for r in runs])
     lines = [
-        f"# {first.title}",
+        f"# {title}",
         "",
-        f"Run with {first.mode}, recording and test seed {first.seed}, {len(seeds)} training "
+        f"Run with {mode_text(quick)}, recording and test seed {seed}, {len(seeds)} training "
         f"seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}), in {seconds:.0f} s. Every "
         "seed's model is trained on the same recordings and evaluated on the same test episodes (where an "
         "experiment keeps test cases by the model's own runs, as §7.3 does, on cases drawn from the same "
@@ -222,23 +231,37 @@ def write_across_seeds(runs: list[Context], seconds: float) -> list[dict]:
                 f"| {row['metric']} | {label} | " + " | ".join(values) + f" | {row[label]} | {thesis} |"
             )
     lines.append("")
-    if first.figures:
+    if runs[0]["figures"]:
         lines += [f"## The figures of training seed {seeds[0]}", ""]
-        for file, caption in first.figures:
+        for file, caption in runs[0]["figures"]:
             lines += [f"![{caption}](seed-{seeds[0]}/{file})", "", f"*{caption}*", ""]
-    first.folder.mkdir(parents=True, exist_ok=True)
-    (first.folder / "report.md").write_text("\n".join(lines))
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "report.md").write_text("\n".join(lines))
     results = {
         "summary": rows,
         "seeds": seeds,
-        "seed": first.seed,
+        "seed": seed,
         "seconds": seconds,
-        "quick": first.quick,
+        "quick": quick,
         "reports": [f"seed-{s}/results.json" for s in seeds],
         "confidence": CONFIDENCE,
     }
-    (first.folder / "results.json").write_text(json.dumps(results, indent=1))
+    (folder / "results.json").write_text(json.dumps(results, indent=1))
     return rows
+
+
+def rewrite_across_seeds(folder: Path) -> list[dict]:
+    """``write_across_seeds`` again for the experiment folder ``folder``, from its seeds' results.json
+    (the seeds, recording seed and run time as its ``results.json`` records them)."""
+    across = json.loads((folder / "results.json").read_text())
+    title = (folder / "report.md").read_text().splitlines()[0].removeprefix("# ")
+    return write_across_seeds(
+        folder, title, across["quick"], across["seed"], across["seeds"], across["seconds"]
+    )
+
+
+def mode_text(quick: bool) -> str:
+    return "quick settings (`--quick`)" if quick else "full settings"
 
 
 def _plain(value):

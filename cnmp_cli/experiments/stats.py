@@ -17,7 +17,8 @@ INTERVALS = (
     "seeds, each evaluated on the same test episodes: a rate is the mean over the seeds ± the half-width of "
     "its 95 % Student-t interval (as many degrees of freedom as seeds less one), followed by every seed's "
     "count; a measured value is the mean ± the same interval; a verdict shown alone holds for every seed; a "
-    "figure that no seed changes (a baseline that does not depend on the training seed) is shown once."
+    "figure that no seed changes (a baseline that does not depend on the training seed) is shown once, a "
+    "count with its Wilson interval."
 )
 
 
@@ -107,11 +108,11 @@ def combine(per_seed: list[list]) -> str:
                 texts.append(", ".join(f"{v} in {parts.count(v)} of {seeds} seeds" for v in kinds))
         elif "count" in first:
             k, n = first["count"]
-            if seeds == 1:
-                lo, hi = wilson(k, n)
-                texts.append(f"{k}/{n} ({100 * lo:.0f}–{100 * hi:.0f} %)")
-            elif same:
-                texts.append(f"{k}/{n} in every seed")
+            lo, hi = wilson(k, n)
+            if seeds == 1 or same:
+                texts.append(
+                    f"{k}/{n} ({100 * lo:.0f}–{100 * hi:.0f} %)" + (" in every seed" if seeds > 1 else "")
+                )
             else:
                 mean, half = t_interval([100 * p["count"][0] / p["count"][1] for p in parts])
                 counts = ", ".join(f"{p['count'][0]}/{p['count'][1]}" for p in parts)

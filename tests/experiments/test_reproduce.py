@@ -149,6 +149,18 @@ def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_acr
     report = (tmp_path / "tanh-blend" / "report.md").read_text()
     assert "[seed 5](seed-5/report.md)" in report and worst["cnmp"] in report
     assert "2 seeds" in (tmp_path / "README.md").read_text()
+    # --summary writes the reports across seeds again from the seeds' results.json alone
+    seed_file = tmp_path / "tanh-blend" / "seed-5" / "results.json"
+    edited = json.loads(seed_file.read_text())
+    cell = next(r for r in edited["summary"] if r["metric"].startswith("worst error"))["cells"]["cnmp"]
+    cell[0]["mean"] = 0.5
+    seed_file.write_text(json.dumps(edited))
+    assert run_cli("reproduce", "--summary", "--out", str(tmp_path)).returncode == 0
+    rewritten = json.loads((tmp_path / "tanh-blend" / "results.json").read_text())
+    worst = next(row for row in rewritten["summary"] if row["metric"].startswith("worst error"))
+    assert worst["cnmp"].startswith(f"{(values[0] + 0.5) / 2:.3f} ± ")
+    assert worst["cnmp"] in (tmp_path / "tanh-blend" / "report.md").read_text()
+    assert worst["cnmp"] in (tmp_path / "README.md").read_text()
 
 
 def test_a_corrupt_summary_is_one_clear_error_before_any_work(tmp_path):

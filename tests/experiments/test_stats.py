@@ -31,7 +31,8 @@ def test_cells_across_seeds_average_rates_and_values_and_count_verdicts():
     assert text == f"80 ± {half:.0f} % (9/10, 7/10) / 2.00° ± {12.7062:.2f} / avoids"
     lo, hi = wilson(9, 10)
     assert combine(seeds[:1]) == f"9/10 ({100 * lo:.0f}–{100 * hi:.0f} %) / 1.00° / avoids"  # one seed
-    assert combine([to_json(Count(5, 8))] * 3) == "5/8 in every seed"  # a baseline the seed does not change
+    lo, hi = wilson(5, 8)  # a baseline that the training seed does not change
+    assert combine([to_json(Count(5, 8))] * 3) == f"5/8 ({100 * lo:.0f}–{100 * hi:.0f} %) in every seed"
     assert combine([to_json(Mean(0.25))] * 3) == "0.250"
     verdicts = combine([to_json("avoids"), to_json("collides"), to_json("avoids")])
     assert verdicts == "avoids in 2 of 3 seeds, collides in 1 of 3 seeds"
