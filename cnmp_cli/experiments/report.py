@@ -240,6 +240,7 @@ def write_across_seeds(
     results = {
         "summary": rows,
         "seeds": seeds,
+        "n_seeds": len(seeds),
         "seed": seed,
         "seconds": seconds,
         "quick": quick,
