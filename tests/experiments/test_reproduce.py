@@ -102,9 +102,10 @@ def stored_numbers(value, out: list[float]) -> list[float]:
 
 def unsourced_numbers(report: str, results: dict) -> list[str]:
     """The numbers of ``report`` that no number of ``results`` gives at the precision shown (as stored,
-    times 100 for percent and centimetres, or in degrees); section and figure labels and link targets
-    aside."""
-    text = LABELS.sub("", re.sub(r"\]\([^)]*\)", "]", report))
+    times 100 for percent and centimetres, or in degrees); section and figure labels, link targets and
+    file paths in code spans aside."""
+    text = re.sub(r"`[^`]*/[^`]*`", "", re.sub(r"\]\([^)]*\)", "]", report))  # link targets, file paths
+    text = LABELS.sub("", text)
     stored = np.array(stored_numbers(results, []))
     missing = []
     for match in NUMBER.finditer(text):
@@ -120,6 +121,7 @@ def unsourced_numbers(report: str, results: dict) -> list[str]:
 def test_a_number_that_no_result_gives_is_found_and_one_that_a_result_gives_is_not():
     results = {"error_m": 0.0123, "rate": 0.84, "note": "halted at phase 0.376"}
     report = "error 1.2 cm, 84 % avoided, halted at 0.376, see §7.5 and Figure 7.13 ([a](seed-0/f_7.png))"
+    report += ", data `/tmp/pytest-85/lu.h5`"
     assert unsourced_numbers(report, results) == []
     assert unsourced_numbers(report + ", and 0.91 typed in", results) == ["0.91"]
 
