@@ -303,9 +303,7 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
                 f"runs; both validated every {VAL_EVERY} steps, validation time included",
             )
         )
-        naive_curve, curve = naive_curves[0], batched_curves[0]
-        curves["naive"] = naive_curve
-        curves["batched"] = curve
+        curves["naive"], curves["batched"] = naive_curves[0], batched_curves[0]
         # time to a fixed validation error against the number of demos
         scaling = []
         fixed = 0.05

@@ -16,7 +16,6 @@ def _lever_up(ctx: Context) -> None:
     if not data.exists():
         record_lever_up(data, n_shapes=40 if ctx.quick else 100, seed=ctx.seed)
     write_report(data, ctx.out, ctx.quick, seed=ctx.train_seed, split_seed=ctx.seed)
-    ctx.figures += [(png.name, png.stem.replace("_", " ")) for png in sorted(ctx.out.glob("*.png"))]
     curve = json.loads((ctx.out / "results.json").read_text())["learning_curve"]
     last = max(r["fraction"] for r in curve)
     best = {(r["learner"], r["features"]): r["shape_acc"] for r in curve if r["fraction"] == last}

@@ -14,7 +14,7 @@ import numpy as np
 
 from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
-from cnmp_cli.experiments.stats import CONFIDENCE, INTERVALS, combine_rows, per_seed_text, to_json
+from cnmp_cli.experiments.stats import CONFIDENCE, INTERVALS, Part, combine_rows, per_seed_text, to_json
 from cnmp_cli.parallel import submitted
 from cnmp_cli.predict import Predictor
 from cnmp_cli.record import record
@@ -158,7 +158,13 @@ class Context:
         self.lines += [f"![{caption}]({file})", "", f"*{caption}*", ""]
         self.figures.append((file, caption))
 
-    def compare(self, metric: str, cnmp, thesis: str, baselines: dict | None = None) -> None:
+    def compare(
+        self,
+        metric: str,
+        cnmp: Part | tuple[Part, ...],
+        thesis: str,
+        baselines: dict[str, Part | tuple[Part, ...]] | None = None,
+    ) -> None:
         """One row of the table across experiments: this seed's figure of the CNMP and of each baseline,
         each a ``stats`` part (a ``Count``, a ``Mean``, a verdict) or a tuple of parts."""
         cells = {"cnmp": cnmp, **(baselines or {})}
