@@ -76,7 +76,9 @@ def timed(fn: Callable[[], object], repeats: int, inner: int) -> list[float]:
 # --- inference -------------------------------------------------------------------------------------------
 def _model(sm_dim: int = 9, param_dim: int = 2, seed: int = 0) -> CNMP:
     torch.manual_seed(seed)
-    return CNMP(CNMPConfig(sm_dim=sm_dim, param_dim=param_dim)).eval()
+    # PyTorch's initialization, the model that the committed inference figures were measured on: the
+    # default model.time_init places every first-layer bend inside [0, 1], as training does anyway
+    return CNMP(CNMPConfig(sm_dim=sm_dim, param_dim=param_dim, time_init=0.0)).eval()
 
 
 def _observations(rng: np.random.Generator, n: int, sm_dim: int):

@@ -48,6 +48,7 @@ class TrainerConfig(_Strict):
     lr_min: float = Field(1e-5, ge=0)
     beta_nll: float = Field(0.0, ge=0, le=1, description="beta-NLL weight sigma^(2 beta); 0: the plain NLL")
     grad_clip: float | None = Field(None, gt=0, description="max gradient norm; null: no clipping")
+    weight_decay: float = Field(0.0, ge=0, description="AdamW's decoupled weight decay; 0: plain Adam")
     n_min: int = Field(
         strict=True,
         default=1,

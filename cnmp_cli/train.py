@@ -390,6 +390,13 @@ def _truncate_metrics(path: Path, step: int) -> None:
         writer.writerows(rows)
 
 
+def _optimizer(model: torch.nn.Module, tr) -> torch.optim.Optimizer:
+    """Adam, or AdamW with ``trainer.weight_decay`` > 0 (the learning rate is set per step)."""
+    if tr.weight_decay:
+        return torch.optim.AdamW(model.parameters(), lr=tr.lr, weight_decay=tr.weight_decay)
+    return torch.optim.Adam(model.parameters(), lr=tr.lr)
+
+
 def train(
     cfg: Config,
     raw: dict,
@@ -448,12 +455,12 @@ def train(
             (run_dir / run_folder.CONFIG).write_text(yaml.safe_dump(raw, sort_keys=False))
             _record_overrides(run_dir, 0, overrides)
         start, best, best_step, elapsed0 = 0, float("inf"), 0, 0.0
-        optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
+        optimizer = _optimizer(model, tr)
     else:
         run_dir = resume_dir
         model, spec, info, state = load_checkpoint(run_dir / run_folder.LAST, device=str(device))
         model.train()
-        optimizer = torch.optim.Adam(model.parameters(), lr=tr.lr)
+        optimizer = _optimizer(model, tr)
         optimizer.load_state_dict(state["optimizer"])
         gen.set_state(state["generator"].cpu())
         start, best, best_step, elapsed0 = (

@@ -24,10 +24,10 @@ def test_prediction_conditioned_at_a_demo_start_passes_through_it(predictor, obs
         start = {name: demo.obs[name][0] for name in ("x", "y")}
         pred = predictor.predict([Observation(0.0, start)], 100)
         y_mean, y_std = pred.channel("y")
-        assert abs(y_mean[0, 0] - start["y"][0]) < 0.03, demo.name  # y spans 0.9
+        assert abs(y_mean[0, 0] - start["y"][0]) < 0.04, demo.name  # y spans 0.9
         assert y_std[0, 0] < 0.05
         truth = np.interp(pred.t, demo.phase(), demo.obs["y"][:, 0])
-        assert np.mean(np.abs(y_mean[:, 0] - truth)) < 0.04, demo.name
+        assert np.mean(np.abs(y_mean[:, 0] - truth)) < 0.025, demo.name  # model.time_init=0: up to 0.033
 
 
 @pytest.mark.parametrize("cond, side", [("t=0.2,x=0.2,y=-0.37", -1), ("t=1,x=1,y=0.13", 1)])

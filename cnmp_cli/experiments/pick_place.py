@@ -13,7 +13,7 @@ from cnmp_cli.baselines import (
 )
 from cnmp_cli.execute import Episode
 from cnmp_cli.experiments.metrics import joint_errors_deg
-from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.report import TEST_SEED, Context, experiment, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count, Mean
 from cnmp_cli.predict import Observation
 
@@ -27,6 +27,17 @@ THESIS_TABLE_7_1 = {  # (h_o, h_w): mean absolute joint errors in degrees, base 
 }
 JOINTS = ("base", "shoulder", "elbow", "wrist 1", "wrist 2", "wrist 3")
 INTERPOLATION = ((3, 3), (3, 6), (4, 7))
+N_INSIDE = 10  # random test settings inside the training range, beside the thesis's three
+
+
+def inside_settings(seed: int, n: int) -> list[tuple[float, float]]:
+    """``n`` settings (h_o, h_w) drawn uniformly inside the training range (the box spanned by the
+    training settings) from the test stream ``TEST_SEED + seed``, rounded to 0.01."""
+    from cnmp_cli.tasks.robot import PickPlace
+
+    low, high = np.min(PickPlace.TRAIN_SETTINGS, 0), np.max(PickPlace.TRAIN_SETTINGS, 0)
+    rng = np.random.default_rng(TEST_SEED + seed)
+    return [tuple(float(v) for v in np.round(rng.uniform(low, high), 2)) for _ in range(n)]
 
 
 BASELINES = ("GMR", "contextual ProMP", "linear fit", "ProMP")  # the Table 7.1 columns beside the CNMP
@@ -69,23 +80,29 @@ def _pick_place(ctx: Context) -> None:
     executed = {}
     run_settings = settings[:1] if ctx.quick else settings
     fig, axes = plt.subplots(3, n_joints, figsize=(18, 8))
-    for d, setting in zip(truth.demos, settings, strict=True):
-        gamma = np.array(setting, dtype=np.float32)
+
+    def predictions(d) -> dict[str, np.ndarray]:
+        """Every model's joint trajectory (N, 6) for ground-truth demo ``d``, conditioned on its gamma and
+        start."""
+        gamma = np.asarray(d.params, dtype=np.float32)
         phase, sm = d.phase(), d.sm(channels)
         start = Observation(0.0, {c.name: d.obs[c.name][0] for c in channels})
-        cnmp_joints = predictor.predict([start], phase, params=gamma).channel("joints")[0]
-        cond = [(0.0, sm[0], np.ones(sm.shape[1]))]
-        gmr_joints = gmr.predict(cond, phase, params=gamma)[:, :n_joints]
         start_joints = [(0.0, sm[0, :n_joints], np.ones(n_joints))]
-        promp_joints = promp.predict(start_joints, phase)[0]
+        return {
+            "CNMP": predictor.predict([start], phase, params=gamma).channel("joints")[0],
+            "GMR": gmr.predict([(0.0, sm[0], np.ones(sm.shape[1]))], phase, params=gamma)[:, :n_joints],
+            "contextual ProMP": contextual.predict(start_joints, phase, gamma)[0],
+            "linear fit": linear.predict(gamma, phase),
+            "ProMP": promp.predict(start_joints, phase)[0],
+        }
+
+    for d, setting in zip(truth.demos, settings, strict=True):
+        phase = d.phase()
         truth_joints = d.obs["joints"]
-        errs["CNMP"][setting] = joint_errors_deg(cnmp_joints, truth_joints)
-        errs["GMR"][setting] = joint_errors_deg(gmr_joints, truth_joints)
-        errs["contextual ProMP"][setting] = joint_errors_deg(
-            contextual.predict(start_joints, phase, gamma)[0], truth_joints
-        )
-        errs["linear fit"][setting] = joint_errors_deg(linear.predict(gamma, phase), truth_joints)
-        errs["ProMP"][setting] = joint_errors_deg(promp_joints, truth_joints)
+        predicted = predictions(d)
+        cnmp_joints, gmr_joints = predicted["CNMP"], predicted["GMR"]
+        for name, joints in predicted.items():
+            errs[name][setting] = joint_errors_deg(joints, truth_joints)
         if setting in ((3, 3), (4, 7), (9, 11)):
             row = ((3, 3), (4, 7), (9, 11)).index(setting)
             for j in range(n_joints):
@@ -132,6 +149,40 @@ def _pick_place(ctx: Context) -> None:
     ctx.figure(
         fig, "figure_7_9.png", "Figure 7.9: (3, 3), (4, 7), (9, 11); gray: the demos, blue: ground truth"
     )
+    inside = inside_settings(ctx.seed, 3 if ctx.quick else N_INSIDE)
+    inside_truth = ctx.record(
+        "ur10-pick-place",
+        len(inside),
+        0,
+        task_args={"settings": [list(s) for s in inside]},
+        file="inside-ground-truth",
+    )
+    inside_errs: dict[str, list[float]] = {m: [] for m in errs}
+    for d in inside_truth.demos:
+        for name, joints in predictions(d).items():
+            inside_errs[name].append(max(joint_errors_deg(joints, d.obs["joints"])))
+    ctx.text(
+        f"## Inside the training range: {len(inside)} random settings",
+        "Settings drawn uniformly in the box spanned by the training settings (the test stream "
+        f"{TEST_SEED + ctx.seed}), recorded like the ground truth above: each model's worst joint error "
+        "(degrees), conditioned on gamma and the start.",
+    )
+    ctx.table(
+        ["(h_o, h_w)", *errs],
+        [[s, *(f"{inside_errs[m][k]:.2f}" for m in errs)] for k, s in enumerate(inside)],
+    )
+
+    def spread(model: str) -> tuple[Mean, Mean]:
+        """The median and the largest worst-joint error over the random inside settings."""
+        values = inside_errs[model]
+        return Mean(float(np.median(values)), 2, "°"), Mean(max(values), 2, "°")
+
+    ctx.compare(
+        f"worst joint error at {len(inside)} random settings inside the training range, median / max",
+        spread("CNMP"),
+        "not reported",
+        {m: spread(m) for m in BASELINES},
+    )
     ctx.text("## Executed in the simulator (`cnmp execute`)")
     ctx.table(
         ["(h_o, h_w)", "success", "placement error", "upright", "wall touched", "halted", "failure"],
@@ -154,8 +205,12 @@ def _pick_place(ctx: Context) -> None:
         "test_settings": [list(s) for s in settings],
         "linear_fit_phases": len(linear.grid),
         "promp_grid": len(grid),
+        "inside_settings": [list(x) for x in inside],
+        "inside_test_seed": TEST_SEED + ctx.seed,
+        "inside_settings_count": len(inside),
     }
     ctx.results["joint_errors_deg"] = {m: {str(s): e for s, e in v.items()} for m, v in errs.items()}
+    ctx.results["inside_worst_joint_deg"] = inside_errs
     ctx.results["executed"] = {str(s): o for s, o in executed.items()}
 
     def worst(model: str) -> tuple[Mean, Mean]:

@@ -35,6 +35,12 @@ class ModelConfig(BaseModel):
         default_factory=lambda: [8, 16, 32, 64], min_length=1, description="conv layers for images (§7.2)"
     )
     image_features: int = Field(32, strict=True, ge=1, description="image features after the conv layers")
+    time_init: float = Field(
+        10.0,
+        ge=0,
+        description="std of the first layers' initial weights on t, each unit's kink placed uniformly in "
+        "[0, 1]; 0: PyTorch's default (which leaves the fit coarse in t)",
+    )
 
 
 class CNMPConfig(ModelConfig):
@@ -142,6 +148,21 @@ def mlp(sizes: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def spread_time_kinks(layer: nn.Linear, std: float) -> None:
+    """Re-initialize the weights of ``layer`` on its first input, the phase t in [0, 1]: w ~ N(0, std^2),
+    and the bias -w u with u ~ U(0, 1), so that each ReLU unit bends at a point spread over [0, 1].
+
+    PyTorch's default (|w| < 1 / sqrt(fan_in)) puts almost every bend outside [0, 1], so that a trajectory
+    is first fitted by a few linear pieces and its fast segments take many thousand steps to resolve (the
+    spectral bias of coordinate networks, Tancik et al. 2020). Only the initialization changes: the layer
+    stays linear in t.
+    """
+    with torch.no_grad():
+        w = torch.randn(layer.out_features) * std
+        layer.weight[:, 0] = w
+        layer.bias.copy_(-w * torch.rand(layer.out_features))
+
+
 class ImageEncoder(nn.Module):
     """§7.2: conv layers (8/16/32/64 channels), each followed by 2x2 max-pooling, then a linear map.
 
@@ -185,6 +206,9 @@ class CNMP(nn.Module):
         self.context_dim = c.param_dim + (c.image_features if c.image_shape else 0)
         self.encoder = mlp([1 + 2 * c.sm_dim + self.context_dim] + [c.hidden] * c.encoder_layers + [c.latent])
         self.query = mlp([1 + c.latent + self.context_dim] + [c.hidden] * c.query_layers + [2 * c.sm_dim])
+        if c.time_init:
+            for first in (self.encoder[0], self.query[0]):
+                spread_time_kinks(first, c.time_init)
 
     def context(self, batch: int, params: torch.Tensor | None, image: torch.Tensor | None) -> torch.Tensor:
         """gamma (B, P) and image (B, H, W[, C]) -> context (B, P + image_features)."""

@@ -58,6 +58,26 @@ def test_visual_test_cases_move_an_obstacle_along_the_path_into_a_room_the_demos
     assert draw_case(0, 3) == draw_case(0, 3) and draw_case(0, 3) != draw_case(1, 3)  # a fixed sequence
 
 
+def test_a_case_counts_only_a_touch_of_the_moved_obstacle_after_its_move():
+    """The §7.3 keep rule: the blind run touched the moved obstacle (not another body), later than the
+    moment the move may have put the obstacle onto the arm."""
+    from types import SimpleNamespace
+
+    from cnmp_cli.experiments.visual import MOVED, ONTO_ARM_S, touched_moved
+    from cnmp_cli.sim.expert import CONTROL_HZ
+
+    def run(watch: dict, moved_at: int | None):
+        perts = [] if moved_at is None else [SimpleNamespace(applied_at_tick=moved_at)]
+        return SimpleNamespace(outcome={"touched_watch": watch}, perturbations=perts)
+
+    late = int(100 + 2 * ONTO_ARM_S * CONTROL_HZ)
+    assert touched_moved(run({str(MOVED): late}, 100))
+    assert not touched_moved(run({str(MOVED): 101}, 100))  # the move put it onto the arm
+    assert not touched_moved(run({str(MOVED + 1): late}, 100))  # another obstacle
+    assert not touched_moved(run({str(MOVED): late}, None))  # nothing moved
+    assert not touched_moved(run({}, 100))
+
+
 def test_an_unseen_obstacle_move_keeps_the_camera_image_and_a_seen_one_renders_it_again():
     """The §7.3 counterfactual: the obstacle moves in the world either way; only a seen move re-renders."""
     from cnmp_cli.experiments.visual import MOVED, draw_case

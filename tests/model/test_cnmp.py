@@ -161,3 +161,44 @@ def test_beta_nll_with_beta_one_gives_mu_the_gradient_of_squared_error_whatever_
     mu = torch.zeros(1, 1, 2, requires_grad=True)
     gaussian_nll(mu, torch.full((1, 1, 2), 3.0), target).backward()  # plain NLL: damped by 1/sigma^2
     torch.testing.assert_close(mu.grad, -target / 2 / 9.0)
+
+
+def _bends(layer: torch.nn.Linear) -> torch.Tensor:
+    """Where each unit of a first layer bends in t, with the other inputs at 0: -b / w_t."""
+    return -layer.bias.detach() / layer.weight.detach()[:, 0]
+
+
+def test_time_init_bends_every_first_layer_unit_inside_the_phase_range():
+    spread = model()  # the default time_init
+    default = model(time_init=0.0)
+    for net, layers in ((spread, "both"), (default, "torch")):
+        for layer in (net.encoder[0], net.query[0]):
+            inside = ((_bends(layer) >= 0) & (_bends(layer) <= 1)).float().mean()
+            if layers == "both":
+                assert inside == 1.0
+            else:  # PyTorch's init bends few units inside [0, 1]
+                assert inside < 0.5
+
+
+def _fit_error(time_init: float, steps: int = 300) -> float:
+    """Mean absolute error of a CNMP fitted by MSE to one trajectory with a fast segment (a step of
+    width 0.02 in phase on a slow sine), conditioned on its start."""
+    torch.manual_seed(0)
+    net = CNMP(CNMPConfig(sm_dim=1, hidden=64, latent=32, time_init=time_init))
+    t = torch.linspace(0, 1, 200).reshape(1, -1, 1)
+    y = torch.tanh((t - 0.6) / 0.02) + 0.5 * torch.sin(2 * math.pi * t)
+    batch = Batch(t[:, :1], y[:, :1], torch.ones(1, 1, 1), torch.ones(1, 1), t)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(steps):
+        loss = ((net(batch)[0] - y) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        return float((net(batch)[0] - y).abs().mean())
+
+
+def test_time_init_fits_a_fast_segment_that_the_default_init_leaves_coarse():
+    spread, default = _fit_error(10.0), _fit_error(0.0)
+    assert spread < 0.02
+    assert spread < default / 3

@@ -5,6 +5,7 @@ lr_schedule: cosine  # constant | cosine (decays to lr_min over the run)
 lr_min: 0.00001
 beta_nll: 0.0         # 0: the thesis's Gaussian NLL; 0.5: beta-NLL, fits hard segments better
 grad_clip: null       # max gradient norm, e.g. 1.0; null for none
+weight_decay: 0.0     # AdamW decoupled weight decay; 0: plain Adam
 n_min: 1              # observations per sample: n in [n_min, n_max] (thesis §6.1: [0, n_max])
 n_max: 5
 n_targets: 16         # query points per sample
