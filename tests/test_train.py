@@ -195,3 +195,16 @@ def test_a_static_scene_image_is_held_once_per_demo_and_a_changing_one_per_step(
     moving = DemoTensors(demos.demos, spec)
     assert moving.images.shape == (3, 20, 32, 32)
     assert int(moving.image_at(torch.tensor([1]), torch.tensor([6]))[0].sum()) == 0
+
+
+def test_weight_decay_switches_the_optimizer_to_adamw_and_a_negative_one_is_refused():
+    from cnmp_cli.train import _optimizer
+
+    net = torch.nn.Linear(2, 2)
+    cfg, _ = compose_config(["trainer.weight_decay=0.01"])
+    opt = _optimizer(net, cfg.trainer)
+    assert isinstance(opt, torch.optim.AdamW) and opt.defaults["weight_decay"] == 0.01
+    plain, _ = compose_config([])
+    assert type(_optimizer(net, plain.trainer)) is torch.optim.Adam
+    with pytest.raises(CnmpError, match="weight_decay"):
+        compose_config(["trainer.weight_decay=-1"])

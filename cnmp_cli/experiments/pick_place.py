@@ -30,12 +30,10 @@ INTERPOLATION = ((3, 3), (3, 6), (4, 7))
 N_INSIDE = 10  # random test settings inside the training range, beside the thesis's three
 
 
-def inside_settings(seed: int, n: int) -> list[tuple[float, float]]:
+def inside_settings(seed: int, n: int, train_params: np.ndarray) -> list[tuple[float, float]]:
     """``n`` settings (h_o, h_w) drawn uniformly inside the training range (the box spanned by the
-    training settings) from the test stream ``TEST_SEED + seed``, rounded to 0.01."""
-    from cnmp_cli.tasks.robot import PickPlace
-
-    low, high = np.min(PickPlace.TRAIN_SETTINGS, 0), np.max(PickPlace.TRAIN_SETTINGS, 0)
+    training demos' ``train_params`` (J, 2)) from the test stream ``TEST_SEED + seed``, rounded to 0.01."""
+    low, high = train_params.min(0), train_params.max(0)
     rng = np.random.default_rng(TEST_SEED + seed)
     return [tuple(float(v) for v in np.round(rng.uniform(low, high), 2)) for _ in range(n)]
 
@@ -149,7 +147,7 @@ def _pick_place(ctx: Context) -> None:
     ctx.figure(
         fig, "figure_7_9.png", "Figure 7.9: (3, 3), (4, 7), (9, 11); gray: the demos, blue: ground truth"
     )
-    inside = inside_settings(ctx.seed, 3 if ctx.quick else N_INSIDE)
+    inside = inside_settings(ctx.seed, 3 if ctx.quick else N_INSIDE, params)
     inside_truth = ctx.record(
         "ur10-pick-place",
         len(inside),
