@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -27,6 +27,7 @@ from typing import Literal
 import h5py
 import numpy as np
 
+from cnmp_cli.data.journal import JournaledFile, journal_path, recover
 from cnmp_cli.errors import CnmpError
 
 FORMAT_NAME = "cnmp-demos"
@@ -237,6 +238,35 @@ def _read_demo(path: Path, name: str, group: h5py.Group, channels: list[Channel]
     return Demo(name, t, obs, params, actions, scene)
 
 
+@contextmanager
+def _committed(path: Path, wait_s: float = 30.0):
+    """``path`` opened for reading as of its last commit: a crash's journal is rolled back first, and a
+    commit in progress (the writer holds the file for milliseconds) is waited for."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        if journal_path(path).exists():
+            try:
+                lock = _lock(path)
+            except CnmpError:  # a live writer is committing
+                lock = None
+            if lock is not None:
+                try:
+                    recover(path)
+                finally:
+                    lock.close()
+                    Path(lock.name).unlink(missing_ok=True)
+        try:
+            handle = h5py.File(path, "r")
+            break
+        except OSError as exc:
+            busy = journal_path(path).exists() or "unable to lock file" in str(exc)
+            if not busy or time.monotonic() > deadline:
+                raise CnmpError(f"{path}: not a readable HDF5 file ({exc})") from exc
+            time.sleep(0.02)
+    with handle as f:
+        yield f
+
+
 def load_demos(path: str | os.PathLike) -> DemoSet:
     """Read and validate a demonstration file (this tool's format or plain robomimic).
 
@@ -247,11 +277,7 @@ def load_demos(path: str | os.PathLike) -> DemoSet:
         raise CnmpError(
             f"{path}: no such file, expected an HDF5 demonstration file (make one with cnmp record)"
         )
-    try:
-        handle = h5py.File(path, "r")
-    except OSError as exc:
-        raise CnmpError(f"{path}: not a readable HDF5 file ({exc})") from exc
-    with handle as f:
+    with _committed(path) as f:
         if "data" not in f:
             raise CnmpError(f"{path}: missing group /data, expected /data/demo_<i> groups")
         data = f["data"]
@@ -295,11 +321,12 @@ class DemoWriter:
 
     One writer per file: an exclusive lock on ``<file>.lock`` is held from opening to ``close``, and a
     second writer gets one clear error naming the holder. Demos are buffered and committed at most every
-    ``commit_every_s`` seconds: the committed file is copied, the new demos appended to the copy, and the
-    copy atomically renamed over the file; the masks are resizable datasets appended to once per commit (no
-    space is leaked). A killed process leaves the last committed file, complete demos only. Opening an
-    existing file with the same channels and task resumes it (``count`` tells how many demos it holds).
-    The file is first written with its first demo, so a recording that fails before one leaves nothing.
+    ``commit_every_s`` seconds, in place and all or nothing (``cnmp_cli.data.journal``: a commit writes
+    what it adds, not the file, so size and time grow linearly); the masks are resizable datasets appended
+    to once per commit. A killed process leaves the last committed file, complete demos only (its journal
+    is rolled back by the next reader or writer). Opening an existing file with the same channels and task
+    resumes it (``count`` tells how many demos it holds). The file is first written with its first demo,
+    so a recording that fails before one leaves nothing.
     """
 
     def __init__(
@@ -321,6 +348,7 @@ class DemoWriter:
         self.count = 0
         self._lock = _lock(self.path)
         try:
+            recover(self.path)
             if self.path.exists():
                 existing = load_demos(self.path)
                 if [c.to_json() for c in existing.channels] != [c.to_json() for c in channels] or (
@@ -370,37 +398,40 @@ class DemoWriter:
 
     def _commit(self) -> None:
         started = time.monotonic()
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        if self.path.exists():
-            shutil.copyfile(self.path, tmp)
-        else:
-            tmp.unlink(missing_ok=True)
-        with h5py.File(tmp, "a", libver=LIBVER) as f:
-            data = f.require_group("data")
-            if "format" not in data.attrs:
-                data.attrs["format"] = FORMAT_NAME
-                data.attrs["format_version"] = FORMAT_VERSION
-                data.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
-                data.attrs["task"] = json.dumps(self.task)
-                data.attrs["env_args"] = json.dumps(self.env_args)
-            added: dict[str, list[bytes]] = {"train": [], "valid": []}
-            for demo, split in self._pending:
-                self._write_demo(data, demo)
-                added.setdefault(split, []).append(demo.name.encode())
-            masks = f.require_group("mask")
-            for split, names in added.items():
-                _append_mask(masks, split, names)
-            self.count += len(self._pending)
-            data.attrs["total"] = int(data.attrs.get("total", 0)) + sum(
-                d.num_samples for d, _ in self._pending
-            )
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
+        if self.path.exists():  # in place, all or nothing: the journal rolls a cut-short commit back
+            with JournaledFile(self.path) as raw:
+                with h5py.File(raw, "a", libver=LIBVER) as f:
+                    self._write_pending(f)
+                raw.commit()
+        else:  # the first commit makes the file whole, then renames it into place
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            with h5py.File(tmp, "w", libver=LIBVER, fs_strategy="fsm", fs_persist=True) as f:
+                self._write_pending(f)
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.path)
+        self.count += len(self._pending)
         per_demo = (time.monotonic() - started) / max(1, len(self._pending))
         self._batch = max(1, int(COMMIT_WRITE_S / max(per_demo, 1e-6)))
         self._pending.clear()
         self._last_commit = time.monotonic()
+
+    def _write_pending(self, f: h5py.File) -> None:
+        data = f.require_group("data")
+        if "format" not in data.attrs:
+            data.attrs["format"] = FORMAT_NAME
+            data.attrs["format_version"] = FORMAT_VERSION
+            data.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
+            data.attrs["task"] = json.dumps(self.task)
+            data.attrs["env_args"] = json.dumps(self.env_args)
+        added: dict[str, list[bytes]] = {"train": [], "valid": []}
+        for demo, split in self._pending:
+            self._write_demo(data, demo)
+            added.setdefault(split, []).append(demo.name.encode())
+        masks = f.require_group("mask")
+        for split, names in added.items():
+            _append_mask(masks, split, names)
+        data.attrs["total"] = int(data.attrs.get("total", 0)) + sum(d.num_samples for d, _ in self._pending)
 
     def _write_demo(self, data: h5py.Group, demo: Demo) -> None:
         group = data.create_group(demo.name)

@@ -32,6 +32,11 @@ def containers_scene(seed: int, mass_change: bool) -> tuple[dict, list]:
 
 
 CHANGE_AFTER_LIFT = (0.02, 0.2)  # phases after lift-off at which the mass is added (uniform)
+VALID_EPISODES = 500  # validation episodes are containers_scene(500 + i), the test episodes 0 .. n-1
+# The thesis's loop (Figure 6.2: the current SM, motor and sensor channels, conditions each tick): after the
+# release the hand's position keeps the target that the empty hand's sensors no longer tell. Chosen over
+# the current sensors only on validation episodes (scripts/containers_loop_sweep.py, docs/sweeps/).
+CONDITION_ON = "all"
 CLASSIFIED_WITHIN_M = 0.05  # a predicted final position this close to the right target classifies it
 
 
@@ -66,7 +71,7 @@ def _containers(ctx: Context) -> None:
     ]
     episodes = [Episode(scene, seed, perturbations=perts) for _, seed, scene, perts in plan]
     for (mass_change, seed, scene, perts), rollout in zip(
-        plan, ctx.evaluate(predictor, "ur10-containers", episodes), strict=True
+        plan, ctx.evaluate(predictor, "ur10-containers", episodes, CONDITION_ON), strict=True
     ):
         o, perts = rollout.outcome, rollout.perturbations  # as applied in the episode
         wins[mass_change] += bool(o["success"])
@@ -126,7 +131,10 @@ def _containers(ctx: Context) -> None:
         "light or heavy, "
         "each sorted to its own target); the model is told neither, it senses them "
         "through the finger aperture "
-        f"and the wrist F/T sensor. {n} test episodes without and {n} with a mass change: a light container "
+        "and the wrist F/T sensor. Each control tick conditions the model on the current measured SM (every "
+        f"channel, `condition_on={CONDITION_ON!r}`, chosen on validation episodes: "
+        "`docs/sweeps/containers-loop.md` in the repository). "
+        f"{n} test episodes without and {n} with a mass change: a light container "
         "gets the mass that makes it heavy at a random phase between "
         f"{CHANGE_AFTER_LIFT[0]:g} and {CHANGE_AFTER_LIFT[1]:g} after its own lift-off (the object held "
         f"{100 * LIFT_M:g} cm above where it rested; `@lift+D` in `--perturb`), and must then go to the "
@@ -164,6 +172,7 @@ def _containers(ctx: Context) -> None:
         "lift_m": LIFT_M,
         "change_after_lift": CHANGE_AFTER_LIFT,
         "classified_within_m": CLASSIFIED_WITHIN_M,
+        "condition_on": CONDITION_ON,
     }
     ctx.compare(
         "success without / with mid-carry mass change",

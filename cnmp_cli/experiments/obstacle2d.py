@@ -104,33 +104,61 @@ def _obstacle2d(ctx: Context) -> None:
 
     conditions, drawn = random_conditions(demo_paths, t, 20 if ctx.quick else 100, ctx.seed)
     n = len(conditions)
+    sides = [d.scene.get("side") for d in train_demos]
+    gap = [between_modes(tc, xy[1], demo_paths, sides, t) for tc, xy in conditions]
+    n_gap = sum(gap)
     random_rows, stats = [], {}
     for model in ("CNMP", "ProMP", "GMR"):
         means = [predict(model, tc, xy)[0] for tc, xy in conditions]
-        avoided = int(sum(avoids_obstacle(m) for m in means))
+        ok = [avoids_obstacle(m) for m in means]
+        avoided = int(sum(ok))
+        avoided_gap = int(sum(o for o, g in zip(ok, gap, strict=True) if g))
         avoid = avoided / n
         dist = [distance_to_nearest_demo(m, demo_paths) for m in means]
         stats[model] = {
             "avoided": avoided,
             "avoid_fraction": avoid,
+            "avoided_among_demos": avoided - avoided_gap,
+            "avoided_between_modes": avoided_gap,
             "distance_median": float(np.median(dist)),
             "distance_max": max(dist),
         }
-        random_rows.append([model, pct(avoid), f"{np.median(dist):.3f}", f"{max(dist):.3f}"])
+        random_rows.append(
+            [
+                model,
+                pct(avoid),
+                f"{avoided - avoided_gap}/{n - n_gap}",
+                f"{avoided_gap}/{n_gap}",
+                f"{np.median(dist):.3f}",
+                f"{max(dist):.3f}",
+            ]
+        )
     ctx.text(
         f"## {n} random conditions between the demonstrations",
         "Each is drawn uniformly in t in [0, 1] and, at that t, uniformly in y between the lowest and the "
         "highest training demo (x as the demos have it at t); a draw inside the obstacle, which no path "
         f"through it can avoid, is drawn again ({drawn} draws for {n} conditions). The DMP is left out (it "
         "cannot be conditioned on a via-point). Distance: mean pointwise distance of the predicted mean to "
-        "the nearest demonstration.",
+        "the nearest demonstration. *Between the modes*: at its t, the condition's y lies above every demo "
+        "that passes below the obstacle and below every demo that passes above it, on no mode's side: "
+        "the model must pick a mode the demos do not show there.",
     )
-    ctx.table(["model", "avoid the obstacle", "distance to nearest demo (median)", "(max)"], random_rows)
+    ctx.table(
+        [
+            "model",
+            "avoid the obstacle",
+            "among the demos",
+            "between the modes",
+            "distance to nearest demo (median)",
+            "(max)",
+        ],
+        random_rows,
+    )
     ctx.results.update(
         {
             "named": {f"{m}: {c}": v for (m, c), v in outcome.items()},
             "random": stats,
-            "random_conditions": {"n": n, "drawn": drawn, "seed": ctx.seed},
+            "random_conditions": {"n": n, "drawn": drawn, "seed": ctx.seed, "between_modes": n_gap},
         }
     )
     end, mid = list(named)[2], list(named)[1]
@@ -151,6 +179,22 @@ def _obstacle2d(ctx: Context) -> None:
         "not reported",
         {m: Count(stats[m]["avoided"], n) for m in ("ProMP", "GMR")} | {"DMP": "n/a"},
     )
+    ctx.compare(
+        "avoiding fraction of those random conditions: among the demos / between the modes",
+        (
+            Count(stats["CNMP"]["avoided_among_demos"], n - n_gap),
+            Count(stats["CNMP"]["avoided_between_modes"], n_gap),
+        ),
+        "not reported",
+        {
+            m: (
+                Count(stats[m]["avoided_among_demos"], n - n_gap),
+                Count(stats[m]["avoided_between_modes"], n_gap),
+            )
+            for m in ("ProMP", "GMR")
+        }
+        | {"DMP": "n/a"},
+    )
 
 
 def random_conditions(
@@ -170,3 +214,12 @@ def random_conditions(
         if Obstacle2D.clearance(point[None]) > 0:
             conditions.append((tc, point))
     return conditions, drawn
+
+
+def between_modes(tc: float, y: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray) -> bool:
+    """Whether (``tc``, ``y``) lies between the two modes: above every demo path (each (len(t), 2)) whose
+    side is "below" and below every one whose side is "above", at ``tc``."""
+    at = [np.interp(tc, t, p[:, 1]) for p in demo_paths]
+    below = [a for a, s in zip(at, sides, strict=True) if s == "below"]
+    above = [a for a, s in zip(at, sides, strict=True) if s == "above"]
+    return bool(below and above and max(below) < y < min(above))

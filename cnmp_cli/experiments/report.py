@@ -132,11 +132,15 @@ class Context:
         }
         return Predictor.load(result.run_dir)
 
-    def evaluate(self, predictor: Predictor, task: str, episodes: list) -> list:
+    def evaluate(
+        self, predictor: Predictor, task: str, episodes: list, condition_on: str = "sensors"
+    ) -> list:
         """``execute.evaluate`` of ``episodes`` with this reproduction's jobs side by side."""
         from cnmp_cli.execute import evaluate
 
-        return evaluate(predictor, task, episodes, jobs=self.jobs, backend=self.backend)
+        return evaluate(
+            predictor, task, episodes, condition_on=condition_on, jobs=self.jobs, backend=self.backend
+        )
 
     def text(self, *paragraphs: str) -> None:
         for paragraph in paragraphs:

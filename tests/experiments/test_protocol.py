@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from cnmp_cli import load_demos
-from cnmp_cli.experiments.obstacle2d import random_conditions
+from cnmp_cli.experiments.obstacle2d import between_modes, random_conditions
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
 
@@ -29,6 +29,28 @@ def test_obstacle2d_random_conditions_are_uniform_between_the_demos_and_outside_
     gaps = [min(abs(y - np.interp(tc, t, p[:, 1])) for p in paths) for tc, (_, y) in conditions]
     assert np.median(gaps) > 0.03
     assert random_conditions(paths, t, 50, seed=0)[0][0][0] == conditions[0][0]  # seeded
+
+
+def test_a_condition_between_the_modes_lies_above_every_lower_demo_and_below_every_upper_one(obstacle_file):
+    demos = load_demos(obstacle_file)
+    t = np.linspace(0.0, 1.0, 300)
+    train = demos.split("train")
+    paths = [
+        np.stack([np.interp(t, d.phase(), d.sm(demos.sm_channels)[:, k]) for k in range(2)], 1) for d in train
+    ]
+    sides = [d.scene["side"] for d in train]
+    assert sorted(set(sides)) == ["above", "below"]
+    for tc in (0.0, 0.2, 0.5, 1.0):
+        top_of_lower = max(
+            np.interp(tc, t, p[:, 1]) for p, s in zip(paths, sides, strict=True) if s == "below"
+        )
+        bottom_of_upper = min(
+            np.interp(tc, t, p[:, 1]) for p, s in zip(paths, sides, strict=True) if s == "above"
+        )
+        assert between_modes(tc, (top_of_lower + bottom_of_upper) / 2, paths, sides, t)
+        assert not between_modes(tc, top_of_lower - 0.01, paths, sides, t)  # on a lower demo's side
+        assert not between_modes(tc, bottom_of_upper + 0.01, paths, sides, t)
+    assert not between_modes(0.5, 0.0, paths, ["below"] * len(paths), t)  # one mode: no gap
 
 
 def test_the_obstacle2d_cnmp_avoids_the_obstacle_at_both_figure_7_2_conditions(trained_run):
