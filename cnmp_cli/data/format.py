@@ -245,16 +245,16 @@ def _committed(path: Path, wait_s: float = 30.0):
     deadline = time.monotonic() + wait_s
     while True:
         if journal_path(path).exists():
+            lock = _try_lock(path, "cnmp (rolling back a cut-short commit)")
+            if lock is None:  # a live writer is committing: wait for its journal to go
+                if time.monotonic() > deadline:
+                    raise CnmpError(f"{path}: a writer has been committing for {wait_s:g} s; try again")
+                time.sleep(0.02)
+                continue
             try:
-                lock = _lock(path)
-            except CnmpError:  # a live writer is committing
-                lock = None
-            if lock is not None:
-                try:
-                    recover(path)
-                finally:
-                    lock.close()
-                    Path(lock.name).unlink(missing_ok=True)
+                recover(path)
+            finally:
+                _release(lock)
         try:
             handle = h5py.File(path, "r")
             break
@@ -392,8 +392,7 @@ class DemoWriter:
 
     def _unlock(self) -> None:
         if self._lock is not None:
-            self._lock.close()  # closing the descriptor releases the lock
-            Path(self._lock.name).unlink(missing_ok=True)
+            _release(self._lock)
             self._lock = None
 
     def _commit(self) -> None:
@@ -482,28 +481,53 @@ def _append_mask(masks: h5py.Group, split: str, names: list[bytes]) -> None:
         ds[-len(names) :] = np.array(names, dtype=MASK_NAME)
 
 
-def _lock(path: Path):
-    """An exclusive lock on ``<path>.lock`` (held until the returned file is closed); one clear error
-    naming the holder when another process has it."""
+def _lock(path: Path, holder: str = "cnmp record"):
+    """An exclusive lock on ``<path>.lock``, held until ``_release``; one clear error naming the holder
+    when another process has it."""
+    handle = _try_lock(path, holder)
+    if handle is None:
+        lock_path = path.with_name(path.name + ".lock")
+        try:
+            holder = lock_path.read_text().strip() or "another process"
+        except OSError:
+            holder = "another process"
+        raise CnmpError(f"{path}: {holder} is writing it; wait for it to finish or choose another --out")
+    return handle
+
+
+def _try_lock(path: Path, holder: str):
+    """``<path>.lock`` locked exclusively and naming ``holder``, or None while another process holds it.
+    The lock file is deleted by its holder before release, so a lock taken on a file that is no longer
+    the one at its path (deleted meanwhile) is dropped and taken again."""
     import fcntl
 
     lock_path = path.with_name(path.name + ".lock")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        handle = open(lock_path, "a+")  # noqa: SIM115 (held open for the whole recording)
-    except OSError as exc:
-        raise CnmpError(f"{path}: cannot write here ({exc.strerror})") from exc
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        handle.seek(0)
-        holder = handle.read().strip() or "another process"
+    while True:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            handle = open(lock_path, "a+")  # noqa: SIM115 (held open for the whole recording)
+        except OSError as exc:
+            raise CnmpError(f"{path}: cannot write here ({exc.strerror})") from exc
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            return None
+        try:
+            same = os.stat(lock_path).st_ino == os.fstat(handle.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
         handle.close()
-        raise CnmpError(
-            f"{path}: {holder} is writing it; wait for it to finish or choose another --out"
-        ) from None
     handle.seek(0)
     handle.truncate()
-    handle.write(f"cnmp record (pid {os.getpid()})")
+    handle.write(f"{holder} (pid {os.getpid()})")
     handle.flush()
     return handle
+
+
+def _release(handle) -> None:
+    """Delete the lock file, then release its lock (in this order: see ``_try_lock``)."""
+    Path(handle.name).unlink(missing_ok=True)
+    handle.close()

@@ -5,7 +5,8 @@ name index, the masks' chunk index, the superblock), and a process killed while 
 that no longer opens. ``JournaledFile`` is a file object for ``h5py.File`` whose writes stay in memory, in
 pages, until ``commit``:
 
-1. the committed bytes of every page about to be overwritten go to ``<file>.journal``, which is synced;
+1. the committed bytes of every page about to be overwritten (or cut by a truncate) go to
+   ``<file>.journal``, with a checksum, which is synced;
 2. the pages go to the file (an exclusive ``flock`` on it, which HDF5's readers also take, keeps readers
    out for these milliseconds), which is synced;
 3. the journal is deleted: the commit point.
@@ -21,12 +22,16 @@ import fcntl
 import io
 import os
 import struct
+import sys
+import time
+import zlib
 from pathlib import Path
 
 PAGE = 4096
 MAGIC = b"CNMPJRN1"
 _HEADER = struct.Struct("<8sQQ")  # magic, committed length, page count
 _INDEX = struct.Struct("<Q")
+_TRAILER = struct.Struct("<I8s")  # crc32 of what precedes, magic
 
 
 def journal_path(path: Path) -> Path:
@@ -115,19 +120,24 @@ class JournaledFile(io.RawIOBase):
     def commit(self) -> None:
         """Write every page to the file, all or nothing (see the module docstring)."""
         journal = journal_path(self.path)
-        overwritten = sorted(i for i in self._pages if i * PAGE < self._committed)
+        end = -(-self._committed // PAGE)  # pages holding committed bytes
+        cut = range(self._floor // PAGE, end)  # pages a truncate below the committed size zeroes
+        overwritten = sorted({i for i in self._pages if i < end} | set(cut))
+        body = bytearray(_HEADER.pack(MAGIC, self._committed, len(overwritten)))
+        for index in overwritten:
+            start = index * PAGE
+            original = os.pread(self._fd, min(PAGE, self._committed - start), start)
+            body += _INDEX.pack(index) + original.ljust(PAGE, b"\0")
+        body += _TRAILER.pack(zlib.crc32(body), MAGIC)
         with open(journal, "wb") as fh:
-            fh.write(_HEADER.pack(MAGIC, self._committed, len(overwritten)))
-            for index in overwritten:
-                start = index * PAGE
-                original = os.pread(self._fd, min(PAGE, self._committed - start), start)
-                fh.write(_INDEX.pack(index) + original.ljust(PAGE, b"\0"))
-            fh.write(MAGIC)
+            fh.write(body)
             fh.flush()
             os.fsync(fh.fileno())
         _sync_dir(self.path)
-        fcntl.flock(self._fd, fcntl.LOCK_EX)  # waits for readers that have the file open
+        _lock_exclusive(self._fd, self.path)  # waits for readers that have the file open
         try:
+            if self._floor < self._committed:  # the bytes a truncate dropped read as zeros from now on
+                os.ftruncate(self._fd, self._floor)
             for index in sorted(self._pages):
                 start = index * PAGE
                 os.pwrite(self._fd, bytes(self._pages[index][: max(0, min(PAGE, self._size - start))]), start)
@@ -150,37 +160,63 @@ class JournaledFile(io.RawIOBase):
 
 def recover(path: str | os.PathLike) -> bool:
     """Roll ``path`` back to its last commit if a crash left its journal; True if it did. The caller
-    holds the file's writer lock. A journal that is not complete was cut short before the file was
-    touched, and is deleted."""
+    holds the file's writer lock. A journal that is not whole (cut short, or failing its checksum) was
+    never followed by a write to the file, and is deleted."""
     path = Path(path)
     journal = journal_path(path)
     if not journal.exists():
         return False
     raw = journal.read_bytes()
-    complete = len(raw) >= _HEADER.size + len(MAGIC)
-    if complete:
-        magic, committed, count = _HEADER.unpack_from(raw)
-        complete = (
-            magic == MAGIC
-            and len(raw) == _HEADER.size + count * (_INDEX.size + PAGE) + len(MAGIC)
-            and raw.endswith(MAGIC)
-        )
-    if complete:
+    pages = _whole_journal(raw)
+    if pages is not None:
+        committed, entries = pages
         fd = os.open(path, os.O_RDWR)
         try:
-            for k in range(count):
-                at = _HEADER.size + k * (_INDEX.size + PAGE)
-                (index,) = _INDEX.unpack_from(raw, at)
+            _lock_exclusive(fd, path)
+            for index, original in entries:
                 start = index * PAGE
-                length = min(PAGE, committed - start)
-                os.pwrite(fd, raw[at + _INDEX.size : at + _INDEX.size + length], start)
+                os.pwrite(fd, original[: min(PAGE, committed - start)], start)
             os.ftruncate(fd, committed)
             os.fsync(fd)
         finally:
-            os.close(fd)
+            os.close(fd)  # releases the flock
     journal.unlink()
     _sync_dir(path)
-    return complete
+    return pages is not None
+
+
+def _whole_journal(raw: bytes) -> tuple[int, list[tuple[int, bytes]]] | None:
+    """The committed length and the (page index, original bytes) of a whole journal; None otherwise."""
+    if len(raw) < _HEADER.size + _TRAILER.size:
+        return None
+    magic, committed, count = _HEADER.unpack_from(raw)
+    size = _HEADER.size + count * (_INDEX.size + PAGE)
+    if magic != MAGIC or len(raw) != size + _TRAILER.size:
+        return None
+    checksum, trailer = _TRAILER.unpack_from(raw, size)
+    if trailer != MAGIC or checksum != zlib.crc32(raw[:size]):
+        return None
+    entries = []
+    for k in range(count):
+        at = _HEADER.size + k * (_INDEX.size + PAGE)
+        entries.append((_INDEX.unpack_from(raw, at)[0], raw[at + _INDEX.size : at + _INDEX.size + PAGE]))
+    return committed, entries
+
+
+def _lock_exclusive(fd: int, path: Path, notice_after_s: float = 5.0) -> None:
+    """An exclusive flock on ``fd``, waiting for the readers that have ``path`` open (said once on stderr
+    after ``notice_after_s``)."""
+    waited, told = 0.0, False
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return
+        except BlockingIOError:
+            if waited >= notice_after_s and not told:
+                print(f"{path}: waiting for a reader that has it open to close it", file=sys.stderr)
+                told = True
+            time.sleep(0.02)
+            waited += 0.02
 
 
 def _sync_dir(path: Path) -> None:

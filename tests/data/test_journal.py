@@ -3,6 +3,7 @@
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,22 +79,91 @@ def test_a_journal_cut_short_before_the_file_was_touched_is_dropped(tmp_path):
     assert not journal_path(path).exists() and path.read_bytes() == committed
 
 
-def test_readers_during_a_recording_see_whole_commits_only(tmp_path):
-    out = tmp_path / "o.h5"
-    args = [sys.executable, "-m", "cnmp_cli.cli", "record", "obstacle2d", "--n-demos", "200000"]
-    proc = subprocess.Popen([*args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+PAUSED_COMMIT = """
+import os, sys, time
+import numpy as np
+import cnmp_cli.data.journal as journal
+from cnmp_cli import Channel, Demo, DemoWriter
+
+path, marker = sys.argv[1], sys.argv[2]
+real = journal._lock_exclusive
+
+def paused(fd, p, notice_after_s=5.0):  # the journal is written: stop before the pages go out
+    open(marker, "w").close()
+    time.sleep(2.0)
+    real(fd, p, notice_after_s)
+
+journal._lock_exclusive = paused
+with DemoWriter(path, [Channel("y", 2, "motor")], {"name": "handmade"}) as writer:
+    for i in range(3, 40):
+        writer.append(Demo("", np.arange(50.0), {"y": np.full((50, 2), i, dtype=np.float32)}))
+"""
+
+
+def test_a_reader_waits_for_a_live_commit_and_leaves_its_journal_alone(tmp_path):
+    path, marker = tmp_path / "demos.h5", tmp_path / "paused"
+    with DemoWriter(path, CHANNELS, {"name": "handmade"}) as writer:
+        for i in range(3):
+            writer.append(_demo(i))
+    script = tmp_path / "paused.py"
+    script.write_text(PAUSED_COMMIT)
+    proc = subprocess.Popen([sys.executable, str(script), str(path), str(marker)])
     try:
-        counts = []
-        deadline = time.monotonic() + 60
-        while len(counts) < 15 and time.monotonic() < deadline:
-            if out.exists():
-                demos = load_demos(out)
-                named = demos.masks["train"] + demos.masks.get("valid", [])
-                assert sorted(named) == sorted(d.name for d in demos.demos)  # every demo in one mask
-                assert all(d.num_samples == 300 for d in demos.demos)
-                counts.append(len(demos.demos))
-            time.sleep(0.1)
+        for _ in range(600):
+            if marker.exists():
+                break
+            time.sleep(0.02)
+        assert marker.exists() and journal_path(path).exists()  # mid-commit: journal written, pages not
+        started = time.monotonic()
+        demos = load_demos(path)  # must neither roll the live commit back nor read it half-applied
+        assert time.monotonic() - started > 0.5  # it waited for the commit
     finally:
-        proc.kill()
-        proc.wait()
-    assert len(counts) == 15 and counts == sorted(counts) and counts[-1] > counts[0]
+        code = proc.wait(timeout=60)
+    assert code == 0
+    assert len(demos.demos) == 40 and len(load_demos(path).demos) == 40
+
+
+def test_a_truncate_below_the_committed_size_rolls_back_and_commits_exactly(tmp_path):
+    from cnmp_cli.data.journal import JournaledFile, recover
+
+    path = tmp_path / "raw.bin"
+    original = bytes(range(256)) * 64  # 16 KiB: four pages
+    path.write_bytes(original)
+    with JournaledFile(path) as raw:  # cut into the second page, then extend past the old end
+        raw.truncate(5000)
+        raw.seek(9000)
+        raw.write(b"xyz")
+        raw.seek(0)
+        seen = raw.read()
+        assert seen[:5000] == original[:5000] and seen[5000:9000] == bytes(4000) and seen[9000:] == b"xyz"
+        raw.commit()
+    assert path.read_bytes() == seen  # what the file object showed is what the file holds
+
+    path.write_bytes(original)  # the process dies after the pages went out, before the journal went
+    real_unlink = Path.unlink
+
+    def dies_first(self, *args, **kwargs):
+        if self == journal_path(path):
+            raise KeyboardInterrupt
+        return real_unlink(self, *args, **kwargs)
+
+    with JournaledFile(path) as raw, pytest.MonkeyPatch.context() as patch:
+        patch.setattr(Path, "unlink", dies_first)
+        raw.truncate(100)
+        with pytest.raises(KeyboardInterrupt):
+            raw.commit()
+    assert path.stat().st_size == 100 and journal_path(path).exists()
+    assert recover(path) and path.read_bytes() == original  # every byte the truncate cut comes back
+
+
+def test_a_journal_whose_checksum_fails_is_dropped_without_touching_the_file(tmp_path):
+    from cnmp_cli.data.journal import recover
+
+    path = tmp_path / "raw.bin"
+    original = bytes(range(256)) * 32
+    path.write_bytes(original)
+    header = b"CNMPJRN1" + (8192).to_bytes(8, "little") + (1).to_bytes(8, "little")
+    page = (0).to_bytes(8, "little") + bytes(4096)  # a page of zeros, as an OS crash could leave it
+    journal_path(path).write_bytes(header + page + (12345).to_bytes(4, "little") + b"CNMPJRN1")
+    assert not recover(path)
+    assert path.read_bytes() == original and not journal_path(path).exists()
