@@ -27,7 +27,7 @@ from typing import Literal
 import h5py
 import numpy as np
 
-from cnmp_cli.data.journal import JournaledFile, journal_path, recover
+from cnmp_cli.data.journal import JournaledFile, journal_path, recover, sync_dir
 from cnmp_cli.errors import CnmpError
 
 FORMAT_NAME = "cnmp-demos"
@@ -409,6 +409,7 @@ class DemoWriter:
             with open(tmp, "rb+") as fh:
                 os.fsync(fh.fileno())
             os.replace(tmp, self.path)
+            sync_dir(self.path)
         self.count += len(self._pending)
         per_demo = (time.monotonic() - started) / max(1, len(self._pending))
         self._batch = max(1, int(COMMIT_WRITE_S / max(per_demo, 1e-6)))

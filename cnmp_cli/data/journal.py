@@ -133,7 +133,7 @@ class JournaledFile(io.RawIOBase):
             fh.write(body)
             fh.flush()
             os.fsync(fh.fileno())
-        _sync_dir(self.path)
+        sync_dir(self.path)
         _lock_exclusive(self._fd, self.path)  # waits for readers that have the file open
         try:
             if self._floor < self._committed:  # the bytes a truncate dropped read as zeros from now on
@@ -144,7 +144,7 @@ class JournaledFile(io.RawIOBase):
             os.ftruncate(self._fd, self._size)
             os.fsync(self._fd)
             journal.unlink()
-            _sync_dir(self.path)
+            sync_dir(self.path)
         finally:
             fcntl.flock(self._fd, fcntl.LOCK_UN)
         self._committed = self._floor = self._size
@@ -181,7 +181,7 @@ def recover(path: str | os.PathLike) -> bool:
         finally:
             os.close(fd)  # releases the flock
     journal.unlink()
-    _sync_dir(path)
+    sync_dir(path)
     return pages is not None
 
 
@@ -219,7 +219,7 @@ def _lock_exclusive(fd: int, path: Path, notice_after_s: float = 5.0) -> None:
             waited += 0.02
 
 
-def _sync_dir(path: Path) -> None:
+def sync_dir(path: Path) -> None:
     fd = os.open(path.parent, os.O_RDONLY)
     try:
         os.fsync(fd)
