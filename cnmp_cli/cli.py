@@ -553,7 +553,10 @@ def reproduce(
     ),
     force: bool = typer.Option(False, "--force", help="write into an --out folder that holds other files"),
     jobs: str = typer.Option(
-        "1", "--jobs", help="recordings' demos and test episodes side by side (N >= 1, or 'auto')"
+        "1",
+        "--jobs",
+        help="side by side: the seeds' trainings and the experiments, recordings' demos, test episodes "
+        "(N >= 1, or 'auto')",
     ),
     backend: str = typer.Option("loky", "--backend", help="where those jobs run: loky (local) or ray"),
     launcher: str = typer.Option(

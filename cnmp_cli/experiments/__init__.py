@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+from functools import partial
 from pathlib import Path
 
 from cnmp_cli.errors import CnmpError
@@ -28,7 +29,7 @@ from cnmp_cli.experiments import (  # noqa: F401  (each module registers its exp
 )
 from cnmp_cli.experiments.report import EXPERIMENTS, Context, rewrite_across_seeds, write_across_seeds
 from cnmp_cli.experiments.stats import INTERVALS
-from cnmp_cli.parallel import check_backend, check_launcher, resolve_workers
+from cnmp_cli.parallel import check_backend, check_launcher, ordered, resolve_workers
 
 ORDER = ["obstacle2d", "rooms", "ur10-visual", "ur10-pick-place", "ur10-containers", "tanh-blend", "lever-up"]
 EXPERIMENTS.update({name: EXPERIMENTS.pop(name) for name in ORDER})  # the thesis's order
@@ -50,9 +51,11 @@ def reproduce(
     ``seeds`` models per experiment, trained from the seeds ``seed`` .. ``seed + seeds - 1`` on the same
     recordings and evaluated on the same test episodes (default 3; 1 with ``quick`` or ``run``);
     ``run``: evaluate that run folder instead of training (one experiment, of the run's task). ``jobs``
-    runs the independent units side by side (a recording's demos, the test episodes; ``backend``: local
-    processes or Ray), ``launcher`` where the trainings run (here, or through submitit); the results are
-    those of a serial run."""
+    runs the independent units side by side (``backend``: local processes or Ray): the seeds' trainings and
+    the experiments (``waves``), and inside one that runs alone its recordings' demos and test episodes;
+    ``launcher`` where the trainings run (here, or through submitit). The results are those of a serial
+    run whose trainings have the same threads (a unit side by side with others trains on its share of
+    the cores, and a convolution's gradient can depend on the thread count)."""
     jobs = resolve_workers(jobs, "--jobs")
     check_backend(backend)
     check_launcher(launcher)
@@ -66,34 +69,77 @@ def reproduce(
     out = Path(out)
     summary_path = out / "summary.json"
     done = read_summary(out)  # the experiments reproduced into ``out`` before
-    for name in names:
-        exp = EXPERIMENTS[name]
-        log(f"{exp.section} {name}: {exp.title}")
-        t0 = time.perf_counter()
-        for train_seed in range(seed, seed + seeds):
-            ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
-            ctx.jobs, ctx.backend, ctx.launcher, ctx.train_seed = jobs, backend, launcher, train_seed
-            if seeds > 1:
-                log(f"  training seed {train_seed}")
-            t_seed = time.perf_counter()
-            exp.run(ctx)
-            if not ctx.own_report:
-                ctx.write(time.perf_counter() - t_seed)
-        seconds = time.perf_counter() - t0
-        rows = write_across_seeds(
-            ctx.folder, exp.title, quick, seed, list(range(seed, seed + seeds)), seconds
-        )
-        done[name] = {
-            "section": exp.section,
-            "rows": rows,
-            "seconds": seconds,
-            "quick": quick,
-            "seeds": seeds,
-        }
-        summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
-        write_summary(done, out)
-        log(f"  wrote {ctx.folder / 'report.md'} ({seconds:.0f} s)")
+    train_seeds = list(range(seed, seed + seeds))
+    settings = {"out": out, "quick": quick, "seed": seed, "run": run, "launcher": launcher, "seeds": seeds}
+    times: dict[str, dict[int, float]] = {name: {} for name in names}
+    for wave in waves(names, train_seeds, jobs):
+        side = min(jobs, len(wave))  # units side by side; each gets its share of the jobs
+        # units side by side run as jobs of ``backend``, each unit's own jobs (its share) in its process
+        inner = {"jobs": max(1, jobs // side), "backend": backend if side == 1 else "loky"}
+        unit = partial(run_seed, **settings, **inner, log=log if side == 1 else None)
+        unit_backend = backend if side > 1 else "loky"  # one at a time: in this process
+        for (name, train_seed), seconds in zip(wave, ordered(unit, wave, side, unit_backend), strict=True):
+            times[name][train_seed] = seconds
+            if len(times[name]) < seeds:
+                continue
+            exp = EXPERIMENTS[name]
+            total = sum(times[name].values())  # the seeds' own times, whether side by side or not
+            rows = write_across_seeds(out / name, exp.title, quick, seed, train_seeds, total)
+            done[name] = {"section": exp.section, "rows": rows, "seconds": total, "quick": quick}
+            done[name] |= {"seeds": seeds, "side_by_side": side}
+            summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
+            write_summary(done, out)
+            log(f"  wrote {out / name / 'report.md'} ({total:.0f} s)")
     return out / "README.md"
+
+
+def waves(names: list[str], train_seeds: list[int], jobs: int) -> list[list[tuple[str, int]]]:
+    """The (experiment, training seed) units of a study, in waves whose units may run side by side:
+    serially, one wave, experiment by experiment; with ``jobs`` > 1, first every experiment's first seed
+    (which records its data), then the other seeds of all of them (which reuse it)."""
+    if jobs == 1:
+        return [[(name, s) for name in names for s in train_seeds]]
+    first, rest = train_seeds[0], train_seeds[1:]
+    return [[(name, first) for name in names]] + (
+        [[(name, s) for s in rest for name in names]] if rest else []
+    )
+
+
+def run_seed(
+    unit: tuple[str, int],
+    out: Path,
+    quick: bool,
+    seed: int,
+    run,
+    backend: str,
+    launcher: str,
+    seeds: int,
+    jobs: int,
+    log,
+) -> float:
+    """Run experiment ``unit[0]`` for the training seed ``unit[1]`` and write its seed's report; its run
+    time in seconds. ``log`` None (a unit side by side with others): its lines go to stdout, each named
+    after the unit."""
+    name, train_seed = unit
+    exp = EXPERIMENTS[name]
+    if log is None:
+        log = partial(_print_named, f"{name} seed {train_seed}:")
+    elif train_seed == seed:
+        log(f"{exp.section} {name}: {exp.title}")
+    if seeds > 1:
+        log(f"  training seed {train_seed}")
+    t0 = time.perf_counter()
+    ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
+    ctx.jobs, ctx.backend, ctx.launcher, ctx.train_seed = jobs, backend, launcher, train_seed
+    exp.run(ctx)
+    seconds = time.perf_counter() - t0
+    if not ctx.own_report:
+        ctx.write(seconds)
+    return seconds
+
+
+def _print_named(name: str, line: str) -> None:
+    print(name, line.strip(), flush=True)
 
 
 def resolve_seeds(seeds: int | None, quick: bool, run) -> int:
@@ -142,6 +188,8 @@ def write_summary(experiments: dict, out: Path) -> Path:
         "",
         INTERVALS,
         "Each experiment's report gives every seed's value; its test set is named there.",
+        "The run time is the sum of the seeds' own times; with --jobs, seeds and experiments run side by "
+        "side, so the study takes less.",
     ]
     order = [n for n in EXPERIMENTS if n in experiments]
     for name in order:

@@ -116,7 +116,7 @@ class Context:
             ]
         )
         if self.launcher == "local":
-            result = train(cfg, raw, overrides)
+            result = train(cfg, raw, overrides, log=self.log)
         else:
             result = submitted(train, (cfg, raw, overrides), self.launcher, self.out / "submitit" / label)
         self.log(
@@ -221,7 +221,8 @@ def write_across_seeds(
         f"# {title}",
         "",
         f"Run with {mode_text(quick)}, recording and test seed {seed}, {len(seeds)} training "
-        f"seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}), in {seconds:.0f} s. Every "
+        f"seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}), in {seconds:.0f} s (the "
+        "seeds' own run times summed). Every "
         "seed's model is trained on the same recordings and evaluated on the same test episodes (where an "
         "experiment keeps test cases by the model's own runs, as §7.3 does, on cases drawn from the same "
         "sequence); each seed's report: " + ", ".join(f"[seed {s}](seed-{s}/report.md)" for s in seeds) + ".",
