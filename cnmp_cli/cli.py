@@ -69,9 +69,12 @@ def _task_args(items: list[str]) -> dict:
 def record(
     task: str = typer.Argument(..., help=", ".join(task_names() + [LEVER_UP])),
     n_demos: int | None = typer.Option(
-        None, "--n-demos", min=1, help="training demos (task default if unset)"
+        None, "--n-demos", min=0, help="training demos (task default if unset; 0 only with --n-test)"
     ),
     n_valid: int | None = typer.Option(None, "--n-valid", min=0, help="validation demos (task default)"),
+    n_test: int = typer.Option(
+        0, "--n-test", help="test demos under /mask/test, never trained or validated on (default 0)"
+    ),
     steps: int | None = typer.Option(None, "--steps", min=2, help="samples per demo (task default)"),
     seed: int = typer.Option(0, "--seed"),
     out: Path | None = typer.Option(None, "--out", help="HDF5 file (default datasets/<task>.h5)"),
@@ -113,6 +116,7 @@ def record(
                 force,
                 workers,
                 backend,
+                n_test,
             )
         except KeyboardInterrupt:
             err_console.print(
@@ -427,7 +431,10 @@ def import_data(
     split_gap: float | None = typer.Option(None, "--split-gap", help="rosbag: a gap (s) that starts a demo"),
     image_size: int = typer.Option(32, "--image-size", min=8, help="side of image channels (pixels)"),
     valid_fraction: float = typer.Option(0.2, "--valid-fraction", min=0, max=0.9, help="demos masked valid"),
-    seed: int = typer.Option(0, "--seed", min=0, help="the valid split"),
+    test_fraction: float = typer.Option(
+        0.0, "--test-fraction", help="demos masked test: never trained or validated on (default 0)"
+    ),
+    seed: int = typer.Option(0, "--seed", min=0, help="the valid and test splits"),
 ) -> None:
     """Import your own demonstrations (LeRobot, ROS bags / MCAP, CSV, robomimic) into a demo file."""
     from cnmp_cli.data.importers import import_demos, parse_mapping
@@ -443,6 +450,7 @@ def import_data(
         image_size=image_size,
         valid_fraction=valid_fraction,
         seed=seed,
+        test_fraction=test_fraction,
     )
     table = Table(title=f"{source} -> {report.path}")
     for col in ("source", "channel", "role", "dim"):
@@ -452,7 +460,10 @@ def import_data(
     console.print(table)
     for line in report.skipped:
         console.print(f"skipped: {line}")
-    console.print(f"wrote [bold]{report.path}[/bold]: {report.num_demos} demos ({report.num_valid} valid)")
+    console.print(
+        f"wrote [bold]{report.path}[/bold]: {report.num_demos} demos ({report.num_valid} valid, "
+        f"{report.num_test} test)"
+    )
     inspect(report.path)
 
 

@@ -231,12 +231,13 @@ def shape_accuracy(pred: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> f
     return float(1.0 - wrong[present].mean())
 
 
-MLP_EPOCHS = 200
+MLP = {"hidden_layer_sizes": (50,), "max_iter": 200}  # sklearn MLPClassifier settings beside the thesis's
 SVM_C = 10.0
 
 
-def classifiers(seed: int = 0) -> dict:
-    """The thesis's two learners: an MLP of 50 sigmoid units (cross-entropy) and an RBF SVM."""
+def classifiers(seed: int = 0, mlp: dict | None = None) -> dict:
+    """The thesis's two learners: an MLP of 50 sigmoid units (cross-entropy) and an RBF SVM; ``mlp``
+    overrides ``MLP``'s MLPClassifier settings (``scripts/leverup_sweep.py``)."""
     from sklearn.neural_network import MLPClassifier
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
@@ -245,7 +246,7 @@ def classifiers(seed: int = 0) -> dict:
     return {
         "MLP": make_pipeline(
             StandardScaler(),
-            MLPClassifier((50,), activation="logistic", max_iter=MLP_EPOCHS, random_state=seed),
+            MLPClassifier(activation="logistic", random_state=seed, **(MLP | (mlp or {}))),
         ),
         "SVM": make_pipeline(StandardScaler(), SVC(C=SVM_C, gamma="scale")),
     }
@@ -261,13 +262,13 @@ def _fit(name: str, model, x: np.ndarray, y: np.ndarray, seed: int):
     return model.fit(x, y)
 
 
-def fit_and_score(train: list[Shape], test: list[Shape], seed: int = 0) -> dict:
+def fit_and_score(train: list[Shape], test: list[Shape], seed: int = 0, mlp: dict | None = None) -> dict:
     """{(learner, features): (corner accuracy, shape accuracy)} on ``test`` after training on ``train``."""
     out = {}
     for feats, with_sc in (("ForcePose", False), ("ShapeCon", True)):
         x_tr, y_tr, _ = features(train, with_sc)
         x_te, y_te, g_te = features(test, with_sc)
-        for name, model in classifiers(seed).items():
+        for name, model in classifiers(seed, mlp).items():
             if len(np.unique(y_tr)) < 2:
                 pred = np.full_like(y_te, y_tr[0])
             else:
@@ -284,7 +285,7 @@ THESIS = {
 
 
 def learning_curve(
-    shapes: list[Shape], fractions, seed: int = 0, split_seed: int | None = None
+    shapes: list[Shape], fractions, seed: int = 0, split_seed: int | None = None, mlp: dict | None = None
 ) -> list[dict]:
     """Shape-level and corner-level accuracy on held-out shapes, training on each fraction of shapes
     (the split drawn from ``split_seed``, default ``seed``; the learners from ``seed``)."""
@@ -295,7 +296,7 @@ def learning_curve(
         n_train = max(1, min(len(shapes) - 1, int(round(frac * len(shapes)))))
         train = [shapes[i] for i in order[:n_train]]
         test = [shapes[i] for i in order[n_train:]]
-        for (learner, feats), (corner, shape) in fit_and_score(train, test, seed).items():
+        for (learner, feats), (corner, shape) in fit_and_score(train, test, seed, mlp).items():
             rows.append(
                 {
                     "fraction": frac,
@@ -435,7 +436,9 @@ def write_report(
         f"{np.mean(np.concatenate([s.labels.ravel() for s in shapes])):.2f}. "
         f"Run time {seconds:.0f} s"
         + (" (--quick)." if quick else ".")
-        + f" The MLP trains {MLP_EPOCHS} epochs (Adam); the SVM (RBF, C = {SVM_C:g}) on at most "
+        + f" The MLP trains at most {MLP['max_iter']} epochs (Adam)"
+        + (", stopped early on a tenth of its training rows" if MLP.get("early_stopping") else "")
+        + f"; the SVM (RBF, C = {SVM_C:g}) on at most "
         f"{SVM_MAX_ROWS} corner rows"
         " (a seeded subsample). Shapes are split into training and test shapes at random (seeded).",
         "",
@@ -513,7 +516,8 @@ def write_report(
                 },
                 "protocol": {
                     "fractions": fractions,
-                    "mlp_epochs": MLP_EPOCHS,
+                    "mlp_epochs": MLP["max_iter"],
+                    "mlp": {k: list(v) if isinstance(v, tuple) else v for k, v in MLP.items()},
                     "svm_c": SVM_C,
                     "svm_max_rows": SVM_MAX_ROWS,
                 },

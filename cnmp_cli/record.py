@@ -83,8 +83,11 @@ def record(
     force: bool = False,
     workers: int | str = 1,
     backend: str = "loky",
+    n_test: int = 0,
 ) -> RecordReport:
-    """Record ``n_demos`` training and ``n_valid`` validation demos of ``task_name`` into ``out``.
+    """Record ``n_demos`` training, ``n_valid`` validation and ``n_test`` test demos of ``task_name`` into
+    ``out``, each set under its mask (``/mask/train``, ``valid``, ``test``). Validation and test demos are
+    drawn as the task draws held-out demos (each from its own index); training never reads the test ones.
 
     Demo ``i`` is drawn from a generator seeded by ``(seed, i)``, so an interrupted recording resumes
     where it stopped (same arguments, same file) and gives the file an uninterrupted run would.
@@ -97,18 +100,22 @@ def record(
     """
     if seed < 0:
         raise CnmpError(f"--seed {seed}: expected a seed >= 0")
+    if n_test < 0:
+        raise CnmpError(f"--n-test {n_test}: expected a number of test demos >= 0")
     workers = resolve_workers(workers)
     check_backend(backend)
     claim(Path(out), LEVER_UP_FILE if task_name == LEVER_UP else DEMOS, force)
     if task_name == LEVER_UP:
         if workers > 1 or backend != "loky":
             raise CnmpError(f"--workers {workers}: lever-up records its shapes in one process")
+        if n_test:
+            raise CnmpError(f"--n-test {n_test}: lever-up splits its shapes itself (cnmp lever-up)")
         from cnmp_cli.leverup import record_lever_up
 
         path, seconds = record_lever_up(out, n_shapes, seed, on_demo)
         return RecordReport(path, n_shapes, n_shapes, n_shapes, seconds, unit="shapes")
-    if n_demos is not None and n_demos < 1:
-        raise CnmpError(f"--n-demos {n_demos}: expected at least 1")
+    if n_demos is not None and n_demos < (0 if n_test else 1):
+        raise CnmpError(f"--n-demos {n_demos}: expected at least 1 (0 only for a file of test demos)")
     if steps is not None and steps < 2:
         raise CnmpError(f"--steps {steps}: expected at least 2")
     task = get_task(task_name, **(task_args or {}))
@@ -119,7 +126,11 @@ def record(
     if steps is not None and task.default_steps is None:
         raise CnmpError(f"--steps {steps}: task {task.name} sets the length of its demos itself (30 Hz)")
     steps = task.default_steps if steps is None else steps
-    total = n_demos + n_valid
+    total = n_demos + n_valid + n_test
+
+    def split_of(index: int) -> str:
+        return "train" if index < n_demos else "valid" if index < n_demos + n_valid else "test"
+
     settings = {
         "name": task.name,
         "args": task.kwargs,
@@ -127,7 +138,7 @@ def record(
         "n_valid": n_valid,
         "steps": steps,
         "seed": seed,
-    }
+    } | ({"n_test": n_test} if n_test else {})  # files recorded without test demos keep their settings
     task_key = tuple(sorted(task.kwargs.items()))
     start = time.perf_counter()
     rendered = None
@@ -140,7 +151,7 @@ def record(
                     task.name,
                     task_key,
                     index,
-                    "train" if index < n_demos else "valid",
+                    split_of(index),
                     n_demos,
                     steps,
                     seed,
@@ -149,7 +160,7 @@ def record(
                 for index in range(first, total)
             )
             for index, result in enumerate(ordered(make_demo, jobs, workers, backend), start=first):
-                writer.append(result.demo, "train" if index < n_demos else "valid")
+                writer.append(result.demo, split_of(index))
                 attempts += result.attempts
                 if result.frames is not None:
                     from cnmp_cli.sim.env import save_gif

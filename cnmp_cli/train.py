@@ -353,18 +353,30 @@ VALID_SPLIT = "valid_split.json"  # the demos held out for validation when the f
 def _splits(demos: DemoSet, seed: int, run_dir: Path | None, log) -> tuple[list, list]:
     """Training and validation demos: the file's masks; with no ``/mask/valid`` at all, a seeded tenth of
     the demos (at least one) held out and its names kept in the run folder (reused on resume); with an
-    empty one (recorded with --n-valid 0), the training demos, as the notice says."""
+    empty one (recorded with --n-valid 0), the training demos, as the notice says. The demos of
+    ``/mask/test`` are neither."""
+    test = set(demos.masks.get("test", []))
+    if test:
+        log(
+            f"note: {demos.path} holds {len(test)} test demos (/mask/test); they are neither trained nor "
+            "validated on"
+        )
+    usable = [d for d in demos.demos if d.name not in test]
     if "valid" in demos.masks:
-        train_demos = demos.split("train") or demos.demos
-        valid = demos.split("valid")
+        valid = [d for d in demos.split("valid") if d.name not in test]
+        train_demos = [d for d in demos.split("train") or demos.demos if d.name not in test]
+        if not train_demos:
+            raise CnmpError(f"{demos.path}: holds no training demos (only test ones)")
         if not valid:
             log(f"note: {demos.path} has no validation demos; the training demos pick the best checkpoint")
         return train_demos, valid or train_demos
+    pool = [d for d in demos.split("train") if d.name not in test]
+    if not pool:
+        raise CnmpError(f"{demos.path}: holds no training demos (only test ones)")
     file = run_dir / VALID_SPLIT if run_dir is not None else None
     if file is not None and file.exists():
         names = set(json.loads(file.read_text()))
     else:
-        pool = demos.split("train")
         if len(pool) < 2:
             log(f"note: {demos.path} has one demo and no /mask/valid; it is trained and validated on")
             return pool, pool
@@ -373,9 +385,7 @@ def _splits(demos: DemoSet, seed: int, run_dir: Path | None, log) -> tuple[list,
         if file is not None:
             file.write_text(json.dumps(sorted(names)))
         log(f"note: {demos.path} has no /mask/valid; {len(names)} demos held out for validation ({file})")
-    return [d for d in demos.split("train") if d.name not in names], [
-        d for d in demos.demos if d.name in names
-    ]
+    return [d for d in pool if d.name not in names], [d for d in usable if d.name in names]
 
 
 def _truncate_metrics(path: Path, step: int) -> None:

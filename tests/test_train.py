@@ -8,11 +8,12 @@ import os
 import signal
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
 
-from cnmp_cli import CNMP, CnmpError, compose_config, load_demos, train
+from cnmp_cli import CNMP, CnmpError, compose_config, load_demos, record, train
 from cnmp_cli.batching import DemoTensors
 from cnmp_cli.train import TrainingInterrupted, build_spec, validation_mae
 
@@ -208,3 +209,41 @@ def test_weight_decay_switches_the_optimizer_to_adamw_and_a_negative_one_is_refu
     assert type(_optimizer(net, plain.trainer)) is torch.optim.Adam
     with pytest.raises(CnmpError, match="weight_decay"):
         compose_config(["trainer.weight_decay=-1"])
+
+
+def test_test_demos_are_recorded_under_their_mask_and_never_trained_or_validated_on(tmp_path):
+    from cnmp_cli.train import _splits
+
+    path = record("obstacle2d", tmp_path / "o.h5", n_demos=6, n_valid=2, n_test=3).path
+    demos = load_demos(path)
+    masks = {k: set(v) for k, v in demos.masks.items()}
+    assert [len(masks[k]) for k in ("train", "valid", "test")] == [6, 2, 3]
+    assert not masks["train"] & masks["test"] and not masks["valid"] & masks["test"]
+    assert masks["train"] | masks["valid"] | masks["test"] == {d.name for d in demos.demos}
+    # the training and validation demos are those of a file recorded without test demos
+    plain = load_demos(record("obstacle2d", tmp_path / "p.h5", n_demos=6, n_valid=2).path)
+    for a, b in zip(plain.demos, demos.demos[:8], strict=False):
+        assert np.array_equal(a.obs["y"], b.obs["y"])
+    notes = []
+    train_demos, valid = _splits(demos, 0, None, notes.append)
+    used = {d.name for d in train_demos + valid}
+    assert used == masks["train"] | masks["valid"] and not used & masks["test"]
+    assert any("3 test demos" in n for n in notes)
+    # without a valid mask, the held-out tenth is drawn from the training demos, never the test ones
+    del demos.masks["valid"]
+    train_demos, valid = _splits(demos, 0, None, notes.append)
+    assert not {d.name for d in train_demos + valid} & masks["test"]
+    # a file of test demos only is refused for training
+    only = load_demos(record("obstacle2d", tmp_path / "t.h5", n_demos=0, n_valid=0, n_test=2).path)
+    assert len(only.masks["test"]) == 2 and not only.masks.get("train") and not only.masks.get("valid")
+    with pytest.raises(CnmpError, match="holds no training demos"):
+        _splits(only, 0, None, notes.append)
+
+
+def test_a_negative_or_lone_test_count_is_one_clear_error(tmp_path):
+    with pytest.raises(CnmpError, match="--n-test -1: expected a number of test demos >= 0"):
+        record("obstacle2d", tmp_path / "o.h5", n_demos=4, n_test=-1)
+    with pytest.raises(CnmpError, match="--n-demos 0: expected at least 1"):
+        record("obstacle2d", tmp_path / "o.h5", n_demos=0)
+    proc = run_cli("record", "obstacle2d", "--n-test", "-2", "--out", str(tmp_path / "c.h5"))
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "--n-test -2" in proc.stderr

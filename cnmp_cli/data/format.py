@@ -8,7 +8,8 @@ Layout (``format = "cnmp-demos"``)::
         obs/<channel>     (N, dim) float32; image channels (N, H, W[, C]) uint8
         params            (P,) float32, task parameters gamma (channels with role "param", in order)
         actions           (N, A) float32, what a controller commanded (optional)
-    /mask/train, /mask/valid   demo names as bytes (robomimic filter keys)
+    /mask/train, /mask/valid, /mask/test   demo names as bytes (robomimic filter keys; test: never
+                                           trained or validated on)
 
 A plain robomimic file (no ``channels``, no ``t``) is read too: channels are inferred from ``obs/`` and
 t is the sample index.

@@ -67,6 +67,7 @@ class Context:
         task_args=None,
         file: str | None = None,
         seed: int | None = None,
+        n_test: int = 0,
     ) -> DemoSet:
         """Record (or resume, or reuse) ``task``'s demos under ``OUT/<experiment>/data`` (``seed``: the
         recording's, default the experiment's); with an existing run, its own dataset (for the run's
@@ -86,15 +87,17 @@ class Context:
             commit_every_s=5.0,
             workers=self.jobs,
             backend=self.backend,
+            n_test=n_test,
         )
         self.log(f"  recorded {path} ({rep.recorded} new demos, {time.perf_counter() - t0:.0f} s)")
         return load_demos(path)
 
     def record_test(self, task: str, n_demos: int, task_args=None) -> DemoSet:
-        """``n_demos`` test demos of ``task`` in ``data/test.h5``, drawn from the seed ``TEST_SEED`` +
-        the experiment's: a stream apart from the training and validation demos (demo i of a recording
-        draws from (seed, i)), used for the report only, never to pick a checkpoint or a setting."""
-        return self.record(task, n_demos, 0, task_args, file="test", seed=TEST_SEED + self.seed)
+        """``n_demos`` test demos of ``task`` in ``data/test.h5`` under ``/mask/test``, drawn from the seed
+        ``TEST_SEED`` + the experiment's: a stream apart from the training and validation demos (demo i of
+        a recording draws from (seed, i)), used for the report only, never to pick a checkpoint or a
+        setting (training refuses a file of test demos only)."""
+        return self.record(task, 0, 0, task_args, file="test", seed=TEST_SEED + self.seed, n_test=n_demos)
 
     def train(self, demos: DemoSet, overrides: list[str], label: str = "cnmp") -> Predictor:
         """Train a CNMP on ``demos`` with the task's config plus ``overrides``; its best model (the given

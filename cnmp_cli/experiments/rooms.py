@@ -26,7 +26,9 @@ def _rooms(ctx: Context) -> None:
     paths = [d.sm(channels) for d in train_demos]
     promp, gmr = ProMPBaseline(phases, paths), GMRBaseline(phases, paths, n_components=4)
     rng = np.random.default_rng(ctx.seed)
-    test = ctx.record_test("rooms", 20 if ctx.quick else 50).demos  # the report's rooms, never validated on
+    test = ctx.record_test("rooms", 20 if ctx.quick else 50).split(
+        "test"
+    )  # the report's rooms, never validated on
     conditionings = ("start + end", "intermediate + end", "one intermediate")
     clear = {(m, c): [] for m in ("CNMP", "ProMP", "GMR") for c in conditionings}
     errors = {key: [] for key in clear}

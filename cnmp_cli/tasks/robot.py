@@ -172,6 +172,12 @@ class PickPlace(RobotTask):
         return 0.05 * h_w
 
     def draw_scene(self, index, split, rng, n_train, seed):
+        """Training and validation demos cycle through their settings; a test demo is drawn uniformly
+        inside the training settings' range (to 0.01)."""
+        if split == "test":
+            grid = np.asarray(self.arg("settings"), dtype=float)
+            h_o, h_w = np.round(rng.uniform(grid.min(axis=0), grid.max(axis=0)), 2)
+            return {"h_o": float(h_o), "h_w": float(h_w)}
         settings = self.arg("settings" if split == "train" else "valid_settings")
         h_o, h_w = settings[(index if split == "train" else index - n_train) % len(settings)]
         return {"h_o": float(h_o), "h_w": float(h_w)}
@@ -389,7 +395,8 @@ class Visual(RobotTask):
         k = int(self.arg("paths_per_scene"))
         if k <= 1:
             return self.draw_room(rng)
-        shared = np.random.default_rng([seed, SCENE_STREAM, int(split == "valid"), index // k])
+        stream = {"train": 0, "valid": 1}.get(split, 2)  # test scenes: a stream of their own
+        shared = np.random.default_rng([seed, SCENE_STREAM, stream, index // k])
         return self.draw_room(rng, room=self.draw_room(shared)["room"])
 
     def episode_scene(self, rng, params, args):

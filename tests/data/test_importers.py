@@ -516,3 +516,21 @@ def test_robomimic_file_is_copied_with_inferred_channels_and_its_masks(tmp_path,
     if valid is not None:
         assert copied.masks == {"train": ["demo_0", "demo_1", "demo_3"], "valid": ["demo_2"]}
     assert_masks_hold_a_valid_demo(report.path)
+
+
+def test_a_test_fraction_masks_test_demos_beside_the_same_valid_ones(csv_folder, out_dir, tmp_path):
+    from cnmp_cli.data.importers.common import assign_splits
+
+    report = import_demos("csv", csv_folder, out_dir / "demos.h5", test_fraction=0.34)
+    masks = load_demos(report.path).masks
+    assert (report.num_valid, report.num_test) == (1, 1)
+    assert [len(masks[k]) for k in ("train", "valid", "test")] == [1, 1, 1]
+    plain = load_demos(import_demos("csv", csv_folder, tmp_path / "plain.h5").path).masks
+    assert masks["valid"] == plain["valid"]  # the valid demos do not depend on the test fraction
+    splits = assign_splits(50, 0.2, 3, test_fraction=0.3)
+    assert [splits.count(k) for k in ("train", "valid", "test")] == [25, 10, 15]
+    assert [i for i, s in enumerate(splits) if s == "valid"] == [
+        i for i, s in enumerate(assign_splits(50, 0.2, 3)) if s == "valid"
+    ]
+    with pytest.raises(CnmpError, match="test_fraction 0.9: expected a number in"):
+        import_demos("csv", csv_folder, out_dir / "more.h5", test_fraction=0.9)

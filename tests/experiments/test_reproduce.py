@@ -73,6 +73,8 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
     train = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "rooms-quick.h5").split("train")}
     test = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "test-quick.h5").demos}
     assert test and not test & (valid | train)
+    test_set = load_demos(rooms / "test-quick.h5")  # its demos are masked test: training refuses the file
+    assert len(test_set.masks["test"]) == len(test_set.demos) and not test_set.masks.get("train")
 
 
 NUMBER = re.compile(r"(?<![\w.§])-?\d+(?:\.\d+)?(?!\w)")

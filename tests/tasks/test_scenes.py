@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -40,3 +42,24 @@ def test_a_drawn_visual_scene_builds_its_target_and_a_given_scene_is_kept(seed):
         assert other["room"] != drawn["room"]
     finally:
         task.close()
+
+
+def test_test_demos_draw_settings_and_rooms_of_their_own():
+    from cnmp_cli.tasks import get_task
+
+    pick = get_task("ur10-pick-place")
+    grid = {tuple(s) for s in pick.arg("settings")} | {tuple(s) for s in pick.arg("valid_settings")}
+    drawn = [pick.draw_scene(i, "test", np.random.default_rng([0, i]), 8, 0) for i in range(9, 29)]
+    settings = {(s["h_o"], s["h_w"]) for s in drawn}
+    assert len(settings) == 20 and not settings & grid  # drawn, not the demonstrated grid
+    assert all(2 <= o <= 6 and 2 <= w <= 8 for o, w in settings)  # inside the training range
+    visual = get_task("ur10-visual", paths_per_scene=3)
+    rooms = {
+        split: [
+            json.dumps(visual.draw_scene(i, split, np.random.default_rng([0, i]), 6, 0)["room"])
+            for i in range(6)
+        ]
+        for split in ("train", "valid", "test")
+    }
+    assert rooms["test"][0] == rooms["test"][2] != rooms["test"][3]  # three paths per room
+    assert not set(rooms["test"]) & (set(rooms["train"]) | set(rooms["valid"]))

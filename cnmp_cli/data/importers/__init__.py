@@ -69,6 +69,7 @@ def import_demos(
     image_size: int = 32,
     valid_fraction: float = 0.2,
     seed: int = 0,
+    test_fraction: float = 0.0,
 ) -> ImportReport:
     """Import the demonstrations at ``source`` (of ``kind``, a key of ``IMPORTERS``) into the file ``out``.
 
@@ -76,7 +77,8 @@ def import_demos(
     ``--map`` items); without it every supported stream becomes a channel with a default name and role.
     ``params`` names episode metadata or streams constant over a demo whose values become gamma.
     ``rate_hz`` and ``split_gap_s`` resample and cut ROS bags; ``image_size`` is the side of video frames.
-    A seeded ``valid_fraction`` of the demos (at least one of two or more) is masked valid.
+    A seeded ``valid_fraction`` of the demos (at least one of two or more) is masked valid, a seeded
+    ``test_fraction`` of the others test (never trained or validated on).
     """
     if kind not in IMPORTERS:
         raise CnmpError(f"import kind {kind!r}: expected one of {', '.join(IMPORTERS)}")
@@ -99,4 +101,5 @@ def import_demos(
         image_size=image_size,
         valid_fraction=valid_fraction,
         seed=seed,
+        test_fraction=test_fraction,
     )

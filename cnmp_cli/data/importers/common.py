@@ -91,6 +91,7 @@ class ImportReport:
     num_valid: int
     rows: list[tuple[str, str, str, int]]
     skipped: list[str] = field(default_factory=list)
+    num_test: int = 0
 
 
 # ---------------------------------------------------------------------------------------------- naming
@@ -373,12 +374,20 @@ def resample(
 # ---------------------------------------------------------------------------------------------- split, write
 
 
-def assign_splits(count: int, valid_fraction: float, seed: int) -> list[str]:
-    """The split of each demo: a seeded ``valid_fraction`` "valid" (at least one of two or more), the rest
-    "train"."""
+def assign_splits(count: int, valid_fraction: float, seed: int, test_fraction: float = 0.0) -> list[str]:
+    """The split of each demo: a seeded ``valid_fraction`` "valid" (at least one of two or more), then a
+    seeded ``test_fraction`` "test" of the others (at least one when above 0, and one demo left to train
+    on), the rest "train". The valid demos do not depend on ``test_fraction``."""
     n_valid = min(max(round(valid_fraction * count), 1), count - 1) if count >= 2 else 0
     valid = set(np.random.default_rng(seed).choice(count, size=n_valid, replace=False).tolist())
-    return ["valid" if i in valid else "train" for i in range(count)]
+    rest = [i for i in range(count) if i not in valid]
+    n_test = min(max(round(test_fraction * count), 1), len(rest) - 1) if test_fraction > 0 else 0
+    if test_fraction > 0 and n_test < 1:
+        raise CnmpError(
+            f"test_fraction {test_fraction}: {count} demos leave none to test on besides training"
+        )
+    test = set(np.random.default_rng([seed, 1]).choice(rest, size=n_test, replace=False).tolist())
+    return ["valid" if i in valid else "test" if i in test else "train" for i in range(count)]
 
 
 def temporary_path(out: Path) -> Path:
@@ -403,6 +412,7 @@ def write_import(
     image_size: int,
     valid_fraction: float,
     seed: int,
+    test_fraction: float = 0.0,
 ) -> ImportReport:
     """Read a source, write it to ``out`` and validate it; on any error no ``out`` (nor temporary) is left."""
     out = Path(out)
@@ -414,6 +424,11 @@ def write_import(
         raise CnmpError(f"split_gap_s {split_gap_s}: expected a positive number of seconds")
     if not 0.0 <= valid_fraction < 1.0:
         raise CnmpError(f"valid_fraction {valid_fraction}: expected a number in [0, 1)")
+    if not 0.0 <= test_fraction < 1.0 or valid_fraction + test_fraction >= 1.0:
+        raise CnmpError(
+            f"test_fraction {test_fraction}: expected a number in [0, 1) that leaves demos to train on "
+            f"beside valid_fraction {valid_fraction}"
+        )
     if image_size < 1:
         raise CnmpError(f"image_size {image_size}: expected a positive number of pixels")
     params = list(params or [])
@@ -426,7 +441,7 @@ def write_import(
     tmp = temporary_path(out)
     remove_leftovers(tmp)
     try:
-        return _write(source, out, tmp, mapping, params, valid_fraction, seed)
+        return _write(source, out, tmp, mapping, params, valid_fraction, seed, test_fraction)
     except BaseException:
         remove_leftovers(tmp)
         raise
@@ -440,13 +455,14 @@ def _write(
     params: list[str],
     valid_fraction: float,
     seed: int,
+    test_fraction: float,
 ) -> ImportReport:
     demos: Iterator[RawDemo] = iter(source.demos)
     first = next(demos)
     plan = plan_channels(source, first, mapping, params)
     channels = [p.channel for p in plan]
-    made = assign_splits(source.count, valid_fraction, seed)
-    count = num_valid = 0
+    made = assign_splits(source.count, valid_fraction, seed, test_fraction)
+    count = num_valid = num_test = 0
     writer = DemoWriter(tmp, channels, source.task, source.env_args, commit_every_s=COMMIT_EVERY_S)
     try:
         for raw in itertools.chain([first], demos):
@@ -454,6 +470,7 @@ def _write(
             writer.append(to_demo(raw, first, plan, source), split)
             count += 1
             num_valid += split == "valid"
+            num_test += split == "test"
     except BaseException:
         writer.abort()  # nothing more is committed; the caller removes the temporary file
         raise
@@ -464,4 +481,4 @@ def _write(
     if source.actions_key is not None and first.streams.get(source.actions_key) is not None:
         actions = first.streams[source.actions_key]
         rows.append((source.actions_key, "actions", "actions", int(np.prod(actions.shape[1:]))))
-    return ImportReport(out, count, num_valid, rows, list(source.skipped))
+    return ImportReport(out, count, num_valid, rows, list(source.skipped), num_test)

@@ -1,0 +1,56 @@
+"""Chapter 3's MLP settings on validation shapes: the learning curve's last point for each setting.
+
+    python scripts/leverup_sweep.py DATA [--split-seeds 0 1 2] > OUT.md
+
+DATA: a lever-up file recorded apart from the study's (``cnmp record lever-up --seed 1 --out DATA``; the
+study records its shapes with ``--seed`` 0), so no shape of the study's test split enters. For each MLP
+setting (sklearn ``MLPClassifier`` arguments over ``cnmp_cli.leverup.MLP``) and each split seed, the
+shape-level accuracy of MLP ShapeCon and ForcePose trained on 90 % of DATA's shapes and scored on the
+rest (``learning_curve``). Prints a markdown table: each split's value and the median over the splits.
+"""
+
+import argparse
+import json
+
+import numpy as np
+
+from cnmp_cli.leverup import MLP, learning_curve, load_lever_up
+
+SETTINGS = [
+    {},
+    {"max_iter": 1000},
+    {"early_stopping": True},
+    {"max_iter": 1000, "early_stopping": True},
+]
+FRACTION = 0.9
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("data")
+    parser.add_argument("--split-seeds", type=int, nargs="+", default=[0, 1, 2])
+    args = parser.parse_args()
+    shapes = load_lever_up(args.data)
+    seeds = args.split_seeds
+    print(f"Validation shapes: `{args.data}` ({len(shapes)} shapes); MLP trained on {FRACTION:.0%} of them,")
+    print(f"scored on the rest; split seeds {', '.join(map(str, seeds))}; the defaults: `{json.dumps(MLP)}`.")
+    print()
+    head = [f"ShapeCon split {s}" for s in seeds] + ["ShapeCon median", "ForcePose median"]
+    print("| MLP setting | " + " | ".join(head) + " |")
+    print("| --- | " + " | ".join("---" for _ in head) + " |")
+    for setting in SETTINGS:
+        acc = {"ShapeCon": [], "ForcePose": []}
+        for split in seeds:
+            rows = learning_curve(shapes, [FRACTION], seed=split, split_seed=split, mlp=setting)
+            for r in rows:
+                if r["learner"] == "MLP":
+                    acc[r["features"]].append(r["shape_acc"])
+        cells = [f"{100 * a:.1f} %" for a in acc["ShapeCon"]]
+        cells += [f"{100 * np.median(acc[f]):.1f} %" for f in ("ShapeCon", "ForcePose")]
+        print(
+            f"| `{json.dumps(setting) if setting else 'defaults'}` | " + " | ".join(cells) + " |", flush=True
+        )
+
+
+if __name__ == "__main__":
+    main()
