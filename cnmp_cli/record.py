@@ -44,6 +44,7 @@ class DemoJob:
     steps: int | None
     seed: int
     capture: bool = False
+    n_valid: int = 0
 
 
 @dataclass
@@ -61,7 +62,9 @@ def make_demo(job: DemoJob) -> DemoResult:
         task.env.start_capture()
     before = task.attempts
     rng = np.random.default_rng([job.seed, job.index])
-    demo = task.make_demo(job.index, job.split, rng, n_train=job.n_train, steps=job.steps, seed=job.seed)
+    demo = task.make_demo(
+        job.index, job.split, rng, n_train=job.n_train, steps=job.steps, seed=job.seed, n_valid=job.n_valid
+    )
     frames = None
     if job.capture:
         frames, task.env.frames = task.env.frames, None
@@ -156,6 +159,7 @@ def record(
                     steps,
                     seed,
                     capture=render is not None and index == first,
+                    n_valid=n_valid,
                 )
                 for index in range(first, total)
             )

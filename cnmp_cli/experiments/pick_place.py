@@ -50,12 +50,13 @@ def _pick_place(ctx: Context) -> None:
     plt = pyplot()
     settings = list(THESIS_TABLE_7_1)
     demos = ctx.record("ur10-pick-place")
-    truth = ctx.record(
+    truth = ctx.record(  # the expert's test demos, under /mask/test
         "ur10-pick-place",
-        len(settings),
         0,
-        task_args={"settings": [list(s) for s in settings]},
+        0,
+        task_args={"test_settings": [list(s) for s in settings]},
         file="ground-truth",
+        n_test=len(settings),
     )
     predictor = ctx.train(demos, quick_steps(ctx, 1500))
     channels = demos.sm_channels
@@ -94,7 +95,7 @@ def _pick_place(ctx: Context) -> None:
             "ProMP": promp.predict(start_joints, phase)[0],
         }
 
-    for d, setting in zip(truth.demos, settings, strict=True):
+    for d, setting in zip(truth.split("test"), settings, strict=True):
         phase = d.phase()
         truth_joints = d.obs["joints"]
         predicted = predictions(d)
@@ -123,8 +124,9 @@ def _pick_place(ctx: Context) -> None:
         + ", ".join(f"({o:g}, {w:g})" for o, w in params)
         + " (`cnmp record ur10-pick-place`); "
         f"tested against the scripted expert's trajectories at the {len(settings)} test settings "
-        "(recorded with "
-        "`--arg settings=...`), every model conditioned on gamma = (h_o, h_w) and the start pose. Errors are "
+        f"(the test set: {len(truth.split('test'))} demos under /mask/test of `data/{truth.path.name}`, "
+        "recorded with `--arg test_settings=... --n-test N`), every model conditioned on gamma = (h_o, h_w) "
+        "and the start pose. Errors are "
         "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "
         "trajectory), i.e. linear-Gaussian regression from gamma, conditioned on gamma and the start. "
         "Contextual ProMP: a Gaussian over (gamma, ProMP weights of the joints), conditioned on gamma, then "
@@ -150,19 +152,21 @@ def _pick_place(ctx: Context) -> None:
     inside = inside_settings(ctx.seed, 3 if ctx.quick else N_INSIDE, params)
     inside_truth = ctx.record(
         "ur10-pick-place",
-        len(inside),
         0,
-        task_args={"settings": [list(s) for s in inside]},
+        0,
+        task_args={"test_settings": [list(s) for s in inside]},
         file="inside-ground-truth",
+        n_test=len(inside),
     )
     inside_errs: dict[str, list[float]] = {m: [] for m in errs}
-    for d in inside_truth.demos:
+    for d in inside_truth.split("test"):
         for name, joints in predictions(d).items():
             inside_errs[name].append(max(joint_errors_deg(joints, d.obs["joints"])))
     ctx.text(
         f"## Inside the training range: {len(inside)} random settings",
         "Settings drawn uniformly in the box spanned by the training settings (the test stream "
-        f"{TEST_SEED + ctx.seed}), recorded like the ground truth above: each model's worst joint error "
+        f"{TEST_SEED + ctx.seed}), recorded like the ground truth above (`data/{inside_truth.path.name}`): "
+        "each model's worst joint error "
         "(degrees), conditioned on gamma and the start.",
     )
     ctx.table(

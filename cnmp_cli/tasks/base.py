@@ -56,8 +56,9 @@ class Task:
                 f"task {self.name}: unknown argument {sorted(unknown)[0]!r}, "
                 f"expected one of {', '.join(defaults) or 'none'}"
             )
-        for key, value in kwargs.items():
-            _check_argument(self.name, key, value, defaults[key])
+        settings_like = next((d for d in defaults.values() if isinstance(d, list) and d), [])
+        for key, value in kwargs.items():  # an empty list of settings by default is checked like the others
+            _check_argument(self.name, key, value, defaults[key] or settings_like)
         self.kwargs = kwargs  # as given (the recording's settings store them)
         self.attempts = 0  # expert runs, retries included
         self.successes = 0  # expert runs that achieved the task
@@ -72,9 +73,18 @@ class Task:
         return self.kwargs.get(key, self.arguments()[key])
 
     def make_demo(
-        self, index: int, split: str, rng: np.random.Generator, *, n_train: int, steps: int | None, seed: int
+        self,
+        index: int,
+        split: str,
+        rng: np.random.Generator,
+        *,
+        n_train: int,
+        steps: int | None,
+        seed: int,
+        n_valid: int = 0,
     ) -> Demo:
-        """Demo number ``index`` of the recording with ``seed`` (training demos first, then validation)."""
+        """Demo number ``index`` of the recording with ``seed``: ``n_train`` training demos first, then
+        ``n_valid`` validation demos, then the test ones (``split`` names the demo's)."""
         raise NotImplementedError
 
     def draw(self, ax, scene: dict | None = None) -> None:

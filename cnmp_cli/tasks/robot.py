@@ -60,7 +60,9 @@ class RobotTask(Task):
             self._env = None
 
     # --- what each task defines --------------------------------------------------------------------------
-    def draw_scene(self, index: int, split: str, rng: np.random.Generator, n_train: int, seed: int) -> dict:
+    def draw_scene(
+        self, index: int, split: str, rng: np.random.Generator, n_train: int, seed: int, n_valid: int = 0
+    ) -> dict:
         """The scene of demo ``index`` (a JSON-able dict)."""
         raise NotImplementedError
 
@@ -98,10 +100,10 @@ class RobotTask(Task):
                 f"expected one of {', '.join(self.scene_keys) or 'none'}"
             )
 
-    def make_demo(self, index, split, rng, *, n_train, steps, seed):
+    def make_demo(self, index, split, rng, *, n_train, steps, seed, n_valid=0):
         env = self.env
         for _ in range(self.max_retries):
-            scene = self.draw_scene(index, split, rng, n_train, seed)
+            scene = self.draw_scene(index, split, rng, n_train, seed, n_valid)
             env.reset(scene)
             rec = Recording(
                 env.observe,
@@ -161,7 +163,7 @@ class PickPlace(RobotTask):
 
     @classmethod
     def arguments(cls):
-        return {"settings": cls.TRAIN_SETTINGS, "valid_settings": cls.VALID_SETTINGS}
+        return {"settings": cls.TRAIN_SETTINGS, "valid_settings": cls.VALID_SETTINGS, "test_settings": []}
 
     @staticmethod
     def object_height(h_o: float) -> float:
@@ -171,9 +173,14 @@ class PickPlace(RobotTask):
     def wall_height(h_w: float) -> float:
         return 0.05 * h_w
 
-    def draw_scene(self, index, split, rng, n_train, seed):
-        """Training and validation demos cycle through their settings; a test demo is drawn uniformly
+    def draw_scene(self, index, split, rng, n_train, seed, n_valid=0):
+        """Training, validation and test demos cycle through their settings (``settings``,
+        ``valid_settings``, ``test_settings``); with no ``test_settings``, a test demo's is drawn uniformly
         inside the training settings' range (to 0.01)."""
+        if split == "test" and self.arg("test_settings"):
+            tests = self.arg("test_settings")
+            h_o, h_w = tests[(index - n_train - n_valid) % len(tests)]
+            return {"h_o": float(h_o), "h_w": float(h_w)}
         if split == "test":
             grid = np.asarray(self.arg("settings"), dtype=float)
             h_o, h_w = np.round(rng.uniform(grid.min(axis=0), grid.max(axis=0)), 2)
@@ -275,7 +282,7 @@ class Containers(RobotTask):
     def target_of(cls, shape: str, mass: float) -> np.ndarray:
         return np.array(cls.TARGETS[(shape, cls.category(mass))])
 
-    def draw_scene(self, index, split, rng, n_train, seed):
+    def draw_scene(self, index, split, rng, n_train, seed, n_valid=0):
         """The 20 training demos are 2 shapes x 2 categories x 5 weights; others are drawn."""
         if split == "train":
             category = ("light", "heavy")[(index // 2) % 2]
@@ -388,7 +395,7 @@ class Visual(RobotTask):
         x = cls.REGION_X[0] + (cls.REGION_X[1] - cls.REGION_X[0]) * uv[:, 1]
         return np.stack([x, y], axis=1)
 
-    def draw_scene(self, index, split, rng, n_train, seed):
+    def draw_scene(self, index, split, rng, n_train, seed, n_valid=0):
         """With ``paths_per_scene`` k > 1, k consecutive demos of a split share one room (drawn from the
         recording's seed and the scene's number) and differ in their start and end, so that no image tells
         the end."""

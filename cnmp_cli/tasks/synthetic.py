@@ -32,7 +32,7 @@ class Obstacle2D(Task):
     UPPER = (0.05, 0.4)
     DURATION_S = 3.0
 
-    def make_demo(self, index, split, rng, *, n_train, steps, seed):
+    def make_demo(self, index, split, rng, *, n_train, steps, seed, n_valid=0):
         if split == "train":
             side = index % 2  # alternate modes: 0 below, 1 above
             n_side = (n_train + 1 - side) // 2
@@ -74,7 +74,7 @@ class TanhBlend(Task):
     def arguments(cls):
         return {"k": 4.0}
 
-    def make_demo(self, index, split, rng, *, n_train, steps, seed):
+    def make_demo(self, index, split, rng, *, n_train, steps, seed, n_valid=0):
         k = float(self.arg("k"))
         phase = np.linspace(0.0, 1.0, steps)
         sign = 1.0 if index % 2 == 0 else -1.0
@@ -99,7 +99,7 @@ class Rooms(Task):
     default_steps = 100
     DURATION_S = 2.0
 
-    def make_demo(self, index, split, rng, *, n_train, steps, seed):
+    def make_demo(self, index, split, rng, *, n_train, steps, seed, n_valid=0):
         phase = np.linspace(0.0, 1.0, steps)
         scene = geometry.draw_room_scene(rng, phase)
         xy = geometry.room_path(scene["room"], scene["y_start"], scene["y_end"], phase)

@@ -75,6 +75,10 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
     assert test and not test & (valid | train)
     test_set = load_demos(rooms / "test-quick.h5")  # its demos are masked test: training refuses the file
     assert len(test_set.masks["test"]) == len(test_set.demos) and not test_set.masks.get("train")
+    # §7.4: the expert's demos at the table's settings and inside the range are test demos too
+    for file in ("ground-truth", "inside-ground-truth"):
+        truth = load_demos(tmp_path / "ur10-pick-place" / "data" / f"{file}-quick.h5")
+        assert len(truth.split("test")) == len(truth.demos) > 0 and not truth.masks.get("train"), file
 
 
 NUMBER = re.compile(r"(?<![\w.§])-?\d+(?:\.\d+)?(?!\w)")

@@ -63,3 +63,22 @@ def test_test_demos_draw_settings_and_rooms_of_their_own():
     }
     assert rooms["test"][0] == rooms["test"][2] != rooms["test"][3]  # three paths per room
     assert not set(rooms["test"]) & (set(rooms["train"]) | set(rooms["valid"]))
+
+
+def test_given_test_settings_are_cycled_after_the_training_and_validation_demos():
+    from cnmp_cli.errors import CnmpError
+    from cnmp_cli.tasks import get_task
+
+    pick = get_task("ur10-pick-place", test_settings=[[3, 3], [4, 7]])
+    rng = np.random.default_rng(0)
+    drawn = [pick.draw_scene(i, "test", rng, 8, 0, 1) for i in range(9, 12)]
+    assert [(s["h_o"], s["h_w"]) for s in drawn] == [(3, 3), (4, 7), (3, 3)]
+    assert (
+        pick.draw_scene(0, "train", rng, 8, 0, 1)["h_o"],
+        pick.draw_scene(8, "valid", rng, 8, 0, 1)["h_w"],
+    ) == (
+        2,
+        5,
+    )
+    with pytest.raises(CnmpError, match=r"test_settings=\[\[3, 3, 1\]\].*\[number, number\]"):
+        get_task("ur10-pick-place", test_settings=[[3, 3, 1]])
