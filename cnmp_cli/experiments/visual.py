@@ -1,9 +1,9 @@
 """§7.3: dynamic visual conditioning; the UR10 avoids obstacles seen by a camera, moved mid-run.
 
-A move counts only where it demands re-planning: test scenes and moves are drawn from a fixed sequence,
-and a scene is kept when the model's blind run (the obstacle moved, the camera image not re-rendered)
-touches the moved obstacle; in the kept scenes the adapted run (the image re-rendered) is reported beside
-the blind one."""
+A move counts only where it demands re-planning and can be solved: test scenes and moves are drawn from a
+fixed sequence, and a scene is kept when the model's blind run (the obstacle moved, the camera image not
+re-rendered) touches the moved obstacle and the scripted expert solves the moved scene; in the kept scenes
+the adapted run (the image re-rendered) is reported beside the blind one."""
 
 from __future__ import annotations
 
@@ -85,6 +85,11 @@ def _visual(ctx: Context) -> None:
         perts = [] if move is None else [Perturbation("obstacle", list(move), MOVE_AT, seen=seen)]
         return Episode(scene, TEST_SEED + ctx.seed + i, [goal], None, perts)
 
+    demonstrator = Visual()  # the scripted expert, run in a moved scene as a static one
+
+    def expert_achieves(scene: dict, move: list[float]) -> bool:
+        return demonstrator.run_expert(dict(scene, room=moved_room(scene["room"], move[1])))[0]
+
     cases, kept = [], []  # every drawn case; the kept ones' indices
     while len(kept) < wanted and len(cases) < most:
         draws = [(len(cases) + j, *draw_case(ctx.seed, len(cases) + j)) for j in range(batch)]
@@ -95,11 +100,17 @@ def _visual(ctx: Context) -> None:
         rollouts = ctx.evaluate(predictor, "ur10-visual", episodes)
         for k, (i, scene, move) in enumerate(draws):
             still, blind = rollouts[2 * k], rollouts[2 * k + 1]
-            cases.append({"case": i, "scene": scene, "move": move, "still": still, "blind": blind})
+            case = {"case": i, "scene": scene, "move": move, "still": still, "blind": blind}
+            # a blind touch: the move demands re-planning; can the demonstrator solve the moved scene?
             if touched_moved(blind):
-                kept.append(i)
+                case["expert_achieves_moved"] = expert_achieves(scene, move)
+                if case["expert_achieves_moved"]:
+                    kept.append(i)
+            cases.append(case)
             if len(kept) == wanted:  # the cases drawn are those up to the last one kept
                 break
+    demonstrator.close()
+    infeasible = sum(c.get("expert_achieves_moved") is False for c in cases)
     adapted = ctx.evaluate(
         predictor, "ur10-visual", [episode(cases[i]["scene"], i, cases[i]["move"]) for i in kept]
     )
@@ -155,11 +166,16 @@ def _visual(ctx: Context) -> None:
         "*still* (no move) and *blind* (the obstacle moved, the camera image not re-rendered: the path the "
         "model takes without seeing the move). A case is kept when the blind run touches the moved obstacle "
         f"(a touch within {ONTO_ARM_S:g} s of the move, the obstacle put onto the arm, does not count), so "
-        f"that the move demands re-planning; the first {wanted} kept cases (of at most {most} drawn) are run "
+        "that the move demands re-planning, and the scripted expert, given the moved scene from the start, "
+        "places the object without touching anything (so that the moved scene can be solved: where the "
+        "expert itself touches, the demos' strategy does not solve it); the first "
+        f"{wanted} kept cases (of at most {most} drawn) are run "
         "*adapted*: the image re-rendered after the move and the conditioning rebuilt. Each training seed's "
         "model keeps its own cases (a blind path is the model's). Success: the object placed within 3 cm of "
         "the target, upright, no obstacle touched.",
         f"## Closed-loop success in the kept cases (Figure 7.6): {n} kept of {len(cases)} drawn",
+        f"{infeasible} more blind runs touched the moved obstacle in scenes where the expert touches too "
+        "(not kept).",
     )
     ctx.table(
         [
@@ -186,11 +202,16 @@ def _visual(ctx: Context) -> None:
             "case": c["case"],
             "move": c["move"],
             "kept": c["case"] in kept,
+            "expert_achieves_moved": c.get("expert_achieves_moved"),  # None: the blind run did not touch
             **{run: c[run].outcome for run in ("still", "blind", "adapted") if run in c},
         }
         for c in cases
     ]
-    ctx.results["success"] = {run: wins[run] for run in wins} | {"kept": n, "drawn": len(cases)}
+    ctx.results["success"] = {run: wins[run] for run in wins} | {
+        "kept": n,
+        "drawn": len(cases),
+        "blind_touched_expert_fails": infeasible,
+    }
     ctx.results["thesis"] = {"demos": THESIS_DEMOS}
     ctx.results["protocol"] = {
         "train_demos": n_train,
@@ -210,5 +231,7 @@ def _visual(ctx: Context) -> None:
         {"ProMP": "n/a (no image input)"},
     )
     ctx.compare(
-        "cases kept (blind run touches the moved obstacle) / drawn", (Count(n, len(cases)),), "not reported"
+        "cases kept (blind run touches the moved obstacle, the expert solves the moved scene) / drawn",
+        (Count(n, len(cases)),),
+        "not reported",
     )

@@ -100,19 +100,27 @@ class RobotTask(Task):
                 f"expected one of {', '.join(self.scene_keys) or 'none'}"
             )
 
+    def run_expert(self, scene: dict) -> tuple[bool, Recording]:
+        """The scripted expert once in ``scene``: whether it achieved the task (judged from the simulation
+        state: placed, upright, nothing watched touched) and what it recorded."""
+        env = self.env
+        env.reset(scene)
+        rec = Recording(
+            env.observe,
+            watch=[b.id for b in env.layout.watch],
+            hooks=[lambda world, tick: env.capture(tick)] if env.frames is not None else [],
+        )
+        self.attempts += 1
+        achieved = bool(self.expert(env, scene, rec) and env.outcome(touched=rec.touched)["success"])
+        self.successes += achieved
+        return achieved, rec
+
     def make_demo(self, index, split, rng, *, n_train, steps, seed, n_valid=0):
         env = self.env
         for _ in range(self.max_retries):
             scene = self.draw_scene(index, split, rng, n_train, seed, n_valid)
-            env.reset(scene)
-            rec = Recording(
-                env.observe,
-                watch=[b.id for b in env.layout.watch],
-                hooks=[lambda world, tick: env.capture(tick)] if env.frames is not None else [],
-            )
-            self.attempts += 1
-            if self.expert(env, scene, rec) and env.outcome(touched=rec.touched)["success"]:
-                self.successes += 1
+            achieved, rec = self.run_expert(scene)
+            if achieved:
                 return self.demo(rec, scene)
             if env.frames is not None:
                 env.frames.clear()

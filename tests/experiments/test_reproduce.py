@@ -57,6 +57,8 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
     cases = read_results(tmp_path, "ur10-visual")["cases"]
     kept = [c for c in cases if c["kept"]]
     assert all(str(MOVED) in c["blind"]["touched_watch"] and "adapted" in c for c in kept)
+    assert all(c["expert_achieves_moved"] for c in kept)  # the expert solves a kept case's moved scene
+    assert all(c["expert_achieves_moved"] is None for c in cases if not c["blind"]["touched_watch"])
     assert all("adapted" not in c for c in cases if not c["kept"])
     # ch. 3: shape contexts learn (far above chance for a whole-shape label), the report quotes the thesis
     lever = read_results(tmp_path, "lever-up")
