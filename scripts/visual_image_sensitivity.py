@@ -21,13 +21,6 @@ from cnmp_cli.tasks import geometry
 from cnmp_cli.tasks.robot import Visual
 
 
-def to_room(xy: np.ndarray) -> np.ndarray:
-    """Table x, y (N, 2) -> room u, v (N, 2)."""
-    u = (xy[:, 1] - Visual.REGION_Y[0]) / (Visual.REGION_Y[1] - Visual.REGION_Y[0])
-    v = (xy[:, 0] - Visual.REGION_X[0]) / (Visual.REGION_X[1] - Visual.REGION_X[0])
-    return np.stack([u, v], axis=1)
-
-
 def main(run: str, cases: list[int]) -> None:
     predictor = Run(run).best()
     task = Visual()
@@ -47,7 +40,8 @@ def main(run: str, cases: list[int]) -> None:
                 planned.append(predictor.predict(conditions, t=phase, image=task.env.image).mean[:, :2])
                 expert.append(Visual.path(sc))
             clearance = [
-                round(geometry.room_clearance(to_room(xy), moved["room"]), 3) for xy in planned + expert[1:]
+                round(geometry.room_clearance(Visual.to_room(xy), moved["room"]), 3)
+                for xy in planned + expert[1:]
             ]
             plan_shift = 100 * np.abs(planned[1] - planned[0]).max()
             expert_shift = 100 * np.abs(expert[1] - expert[0]).max()

@@ -403,6 +403,13 @@ class Visual(RobotTask):
         x = cls.REGION_X[0] + (cls.REGION_X[1] - cls.REGION_X[0]) * uv[:, 1]
         return np.stack([x, y], axis=1)
 
+    @classmethod
+    def to_room(cls, xy: np.ndarray) -> np.ndarray:
+        """Table (x, y) (N, 2) -> room coordinates (N, 2), the inverse of ``to_table``."""
+        u = (xy[:, 1] - cls.REGION_Y[0]) / (cls.REGION_Y[1] - cls.REGION_Y[0])
+        v = (xy[:, 0] - cls.REGION_X[0]) / (cls.REGION_X[1] - cls.REGION_X[0])
+        return np.stack([u, v], axis=1)
+
     def draw_scene(self, index, split, rng, n_train, seed, n_valid=0):
         """With ``paths_per_scene`` k > 1, k consecutive demos of a split share one room (drawn from the
         recording's seed and the scene's number) and differ in their start and end, so that no image tells

@@ -102,3 +102,10 @@ def test_the_expert_touches_in_a_moved_scene_that_crowds_its_target_and_solves_a
         assert achieved == {0: (True, False), 19: (True, True)}
     finally:
         task.close()
+
+
+def test_room_and_table_coordinates_round_trip():
+    from cnmp_cli.tasks.robot import Visual
+
+    uv = np.random.default_rng(0).uniform(0.0, 1.0, (20, 2))
+    np.testing.assert_allclose(Visual.to_room(Visual.to_table(uv)), uv, atol=1e-12)
