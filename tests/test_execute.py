@@ -126,19 +126,20 @@ def test_a_mass_perturbation_makes_the_held_object_heavier(tiny_pick_place_run):
         task.close()
 
 
-def _default_training(tmp_path_factory, task: str):
-    """A task's default recording and training (its task config), made here."""
+def _default_training(tmp_path_factory, task: str, steps: int):
+    """A task's default recording and its task config's training, cut to ``steps`` (two thirds or less of
+    the task's default; the assertions below hold there already), made here."""
     root = tmp_path_factory.mktemp(task)
     data = record(task, root / "demos.h5").path
-    overrides = [f"task={task}", f"task.dataset={data}", f"run_dir={root / 'runs'}"]
+    overrides = [f"task={task}", f"task.dataset={data}", f"run_dir={root / 'runs'}", f"trainer.steps={steps}"]
     cfg, raw = compose_config(overrides)
     return train(cfg, raw, overrides).run_dir
 
 
 @pytest.fixture(scope="module")
 def pick_place_run(tmp_path_factory):
-    """The default ur10-pick-place training (8 demos, task config) on a freshly recorded set."""
-    return _default_training(tmp_path_factory, "ur10-pick-place")
+    """The default ur10-pick-place recording (8 demos) and task config, 15 000 of its 30 000 steps."""
+    return _default_training(tmp_path_factory, "ur10-pick-place", steps=15000)
 
 
 @pytest.mark.parametrize("params", [(2.0, 8.0), (3.0, 3.0)])
@@ -163,8 +164,8 @@ def test_time_halts_under_a_push_and_resumes_after_it(pick_place_run):
 
 @pytest.fixture(scope="module")
 def containers_run(tmp_path_factory):
-    """The default ur10-containers training (20 demos, task config) on a freshly recorded set."""
-    return _default_training(tmp_path_factory, "ur10-containers")
+    """The default ur10-containers recording (20 demos) and task config, 8000 of its 12 000 steps."""
+    return _default_training(tmp_path_factory, "ur10-containers", steps=8000)
 
 
 def test_a_mass_increase_during_the_carry_sends_the_box_to_the_heavy_target(containers_run):

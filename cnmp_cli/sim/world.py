@@ -8,8 +8,11 @@ F/T sensor. Units: metres, radians, seconds, newtons.
 
 from __future__ import annotations
 
+import atexit
 import importlib.metadata
 import math
+import os
+import shutil
 import tempfile
 import time
 from contextlib import contextmanager
@@ -91,7 +94,8 @@ def ur10_share_dir() -> Path:
 
 @cache
 def robot_urdf() -> Path:
-    """The UR10 URDF with our gripper appended, written once per process to a temporary folder."""
+    """The UR10 URDF with our gripper appended, written once per process to a temporary folder that the
+    process removes when it exits (a forked child that inherits the path leaves it to its parent)."""
     share = ur10_share_dir()
     text = (share / "example-robot-data/robots/ur_description/urdf/ur10_robot.urdf").read_text()
     text = text.replace("package://", f"{share}/")  # meshes by absolute path: the URDF is written elsewhere
@@ -100,7 +104,10 @@ def robot_urdf() -> Path:
         for side, sign in (("left", 1), ("right", -1))
     )
     text = text.replace("</robot>", GRIPPER_URDF.format(fingers=fingers) + "\n</robot>")
-    path = Path(tempfile.mkdtemp(prefix="cnmp-urdf-")) / "ur10_gripper.urdf"
+    folder = Path(tempfile.mkdtemp(prefix="cnmp-urdf-"))
+    owner = os.getpid()
+    atexit.register(lambda: os.getpid() == owner and shutil.rmtree(folder, ignore_errors=True))
+    path = folder / "ur10_gripper.urdf"
     path.write_text(text)
     return path
 

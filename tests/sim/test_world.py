@@ -3,6 +3,10 @@ grasping."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -100,3 +104,10 @@ def test_a_grasp_needs_both_fingers_on_the_object():
 
 def test_physics_runs_at_240_hz():
     assert PHYSICS_HZ == 240
+
+
+def test_the_urdf_a_process_writes_is_gone_when_it_exits():
+    code = "from cnmp_cli.sim.world import World, robot_urdf; World().close(); print(robot_urdf())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    urdf = Path(out.stdout.strip().splitlines()[-1])
+    assert urdf.name == "ur10_gripper.urdf" and not urdf.parent.exists()
