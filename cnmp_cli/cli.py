@@ -240,6 +240,9 @@ def train(
 @app.command()
 def predict(
     run: Path = typer.Argument(..., help="run folder (or a folder of runs: its newest)"),
+    member: list[Path] = typer.Option(
+        [], "--member", help="another run on the same data: predict as their ensemble; repeatable"
+    ),
     cond: list[str] = typer.Option([], "--cond", help="a condition, e.g. t=0.2,x=0.2,y=-0.37; repeatable"),
     cond_file: Path | None = typer.Option(None, "--cond-file", help="CSV of conditions: t,<channel>..."),
     params: str | None = typer.Option(None, "--params", help="task parameters, e.g. h_o=3,h_w=3"),
@@ -266,12 +269,12 @@ def predict(
     import numpy as np
 
     from cnmp_cli.data.format import load_demos
-    from cnmp_cli.predict import Observation, parse_condition, parse_params, read_conditions
+    from cnmp_cli.predict import Observation, load_predictor, parse_condition, parse_params, read_conditions
     from cnmp_cli.run import Run
     from cnmp_cli.tasks import get_task
 
     the_run = Run(run)
-    predictor = the_run.best()
+    predictor = load_predictor(the_run.path, member)
     spec = predictor.spec
     conditions = [parse_condition(c, spec.sm_channels) for c in cond]
     if cond_file:
@@ -322,6 +325,9 @@ def predict(
 @app.command()
 def execute(
     run: Path = typer.Argument(..., help="run folder (or a folder of runs: its newest)"),
+    member: list[Path] = typer.Option(
+        [], "--member", help="another run on the same data: predict as their ensemble; repeatable"
+    ),
     task: str | None = typer.Option(
         None, "--task", help=f"{', '.join(task_names(simulated=True))} (default: the run's task)"
     ),
@@ -351,10 +357,10 @@ def execute(
     """Close the control loop with a trained CNMP on the simulated UR10, with perturbations."""
     from cnmp_cli.execute import LoopPolicy, parse_perturbation
     from cnmp_cli.execute import execute as run_execution
-    from cnmp_cli.predict import Predictor, parse_condition, parse_params
+    from cnmp_cli.predict import load_predictor, parse_condition, parse_params
 
     perturbations = [parse_perturbation(spec) for spec in perturb]
-    predictor = Predictor.load(run)
+    predictor = load_predictor(run, member)
     spec = predictor.spec
     goals = [parse_condition(c, spec.sm_channels) for c in cond]
     gamma = parse_params(params, spec.param_channels) if params else None

@@ -339,11 +339,88 @@ class Conditioned:
         return Prediction(query, mean.astype(np.float64), std.astype(np.float64), list(spec.sm_channels))
 
 
+class Ensemble:
+    """Several CNMPs trained on the same data (other training seeds) that predict as one: the moment-matched
+    Gaussian of their equally weighted mixture, mean = the members' mean of mu and variance = the mean of
+    (sigma^2 + mu^2) less mean^2 (deep ensembles, Lakshminarayanan et al. 2017). It conditions, predicts and
+    drives ``cnmp execute`` wherever a ``Predictor`` does, at the members' summed cost."""
+
+    def __init__(self, members: list[Predictor]) -> None:
+        first = members[0]
+        for other in members[1:]:
+            mine, theirs = first.spec, other.spec
+            if (mine.sm_channels, mine.param_channels, mine.image_channel) != (
+                theirs.sm_channels,
+                theirs.param_channels,
+                theirs.image_channel,
+            ):
+                raise CnmpError(
+                    f"{other.run_dir}: an ensemble member has other channels than {first.run_dir}, "
+                    "expected runs trained on the same data"
+                )
+        self.members = members
+        self.spec = first.spec
+        self.run_dir = first.run_dir
+
+    @property
+    def channels(self) -> list[Channel]:
+        return self.spec.sm_channels
+
+    def condition(
+        self,
+        conditions: list[Observation] = (),
+        params: np.ndarray | None = None,
+        image: np.ndarray | None = None,
+    ) -> EnsembleConditioned:
+        """Every member conditioned on the same observations (see ``Predictor.condition``)."""
+        return EnsembleConditioned([m.condition(conditions, params, image) for m in self.members])
+
+    predict = Predictor.predict  # conditions through ``self.condition``, then predicts
+
+
+class EnsembleConditioned:
+    """An ensemble's members conditioned alike; observations are added to and removed from all at once."""
+
+    def __init__(self, members: list[Conditioned]) -> None:
+        self.members = members
+        self._handles: dict[int, list[int]] = {}
+        self._next = 0
+
+    def add(self, obs: Observation) -> int:
+        self._next += 1
+        self._handles[self._next] = [m.add(obs) for m in self.members]
+        return self._next
+
+    def remove(self, handle: int) -> None:
+        for member, own in zip(self.members, self._handles.pop(handle), strict=True):
+            member.remove(own)
+
+    def predict(
+        self, t: np.ndarray | int = 200, now: Observation | None = None, sigma_lw: float | None = None
+    ) -> Prediction:
+        """The mixture's mean and std (m, D) at phases ``t`` (see ``Conditioned.predict``)."""
+        parts = [m.predict(t, now, sigma_lw) for m in self.members]
+        mean = np.mean([p.mean for p in parts], axis=0)
+        second = np.mean([p.std**2 + p.mean**2 for p in parts], axis=0)
+        std = np.sqrt(np.maximum(second - mean**2, 0.0))
+        return Prediction(parts[0].t, mean, std, parts[0].channels)
+
+
+def load_predictor(run: str | Path, members: list[str | Path] = ()) -> Predictor | Ensemble:
+    """The best model of ``run`` (see ``Predictor.load``), or, with ``members`` (other runs trained on the
+    same data), the ensemble of all of them."""
+    first = Predictor.load(run)
+    return Ensemble([first, *(Predictor.load(m) for m in members)]) if members else first
+
+
 __all__ = [
     "Observation",
     "Prediction",
     "Predictor",
     "Conditioned",
+    "Ensemble",
+    "EnsembleConditioned",
+    "load_predictor",
     "parse_condition",
     "parse_params",
     "read_conditions",

@@ -67,6 +67,23 @@ def test_predict_writes_the_prediction_and_a_plot(workspace):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
 
+def test_predict_with_a_member_run_predicts_as_their_ensemble(workspace):
+    out = workspace / "ensemble.csv"
+    run = str(workspace / "runs")
+    proc = run_cli(
+        "predict", run, "--member", run, "--cond", "t=0,x=0,y=0.1", "--steps", "20", "--out", str(out)
+    )
+    assert proc.returncode == 0, proc.stderr
+    alone = workspace / "alone.csv"
+    assert (
+        run_cli("predict", run, "--cond", "t=0,x=0,y=0.1", "--steps", "20", "--out", str(alone)).returncode
+        == 0
+    )
+    # a run with itself: the mixture of two equal Gaussians is that Gaussian
+    a, b = (np.loadtxt(f, delimiter=",", skiprows=1) for f in (out, alone))
+    assert a.shape == b.shape and np.allclose(a, b, atol=1e-5)
+
+
 def test_predict_from_a_demo_conditions_on_its_first_point(workspace):
     proc = run_cli(
         "predict", str(workspace / "runs"), "--demo", "demo_7", "--plot", str(workspace / "d7.png")
@@ -83,6 +100,10 @@ def test_predict_from_a_demo_conditions_on_its_first_point(workspace):
         (["predict", "RUNS", "--cond", "t=2,x=1"], ["t=2.0 is outside [0, 1]"]),
         (["predict", "RUNS", "--cond", "t=0.5,x=1", "--out", "p.txt"], ["unknown suffix '.txt'"]),
         (["predict", "NOWHERE", "--cond", "t=0.5,x=1"], ["no trained model here"]),
+        (
+            ["predict", "RUNS", "--member", "NOWHERE", "--cond", "t=0.5,x=1"],
+            ["nowhere", "no trained model here"],
+        ),
         (["predict", "RUNS"], ["no condition given"]),
         (["train", "model.hiden=3"], ["model.hiden"]),
         (["train", "trainer.steps=0"], ["trainer.steps=0", "greater than or equal to 1"]),

@@ -1,5 +1,5 @@
 """Prediction: conditioning passes through its conditions, the thesis's conditions pick one mode,
-condition parsing, output files and checkpoint safety."""
+condition parsing, output files, checkpoint safety and ensembles of runs."""
 
 from __future__ import annotations
 
@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 
 from cnmp_cli import CnmpError, Observation, Predictor, load_demos
-from cnmp_cli.predict import parse_condition, parse_params, read_conditions
+from cnmp_cli.config import compose_config
+from cnmp_cli.predict import Ensemble, load_predictor, parse_condition, parse_params, read_conditions
+from cnmp_cli.record import record
 from cnmp_cli.tasks.synthetic import Obstacle2D
+from cnmp_cli.train import train
 
 
 @pytest.fixture(scope="module")
@@ -107,3 +110,38 @@ def test_a_checkpoint_is_never_unpickled(trained_run, tmp_path):
 def test_a_folder_without_a_model_is_refused(tmp_path):
     with pytest.raises(CnmpError, match="no trained model here"):
         Predictor.load(tmp_path)
+
+
+def _short_run(task: str, data, root, seed: int):
+    overrides = [f"task={task}", f"task.dataset={data}", f"run_dir={root}", "trainer.steps=300"]
+    overrides += [f"trainer.seed={seed}", "trainer.val_every=100"]
+    cfg, raw = compose_config(overrides)
+    return train(cfg, raw, overrides).run_dir
+
+
+def test_an_ensemble_predicts_the_moment_matched_mixture_of_its_members(trained_run, obstacle_file, tmp_path):
+    other = _short_run("obstacle2d", obstacle_file, tmp_path / "runs", seed=1)
+    a, b = Predictor.load(trained_run.run_dir), Predictor.load(other)
+    both = load_predictor(trained_run.run_dir, [other])
+    assert isinstance(both, Ensemble) and both.spec.sm_channels == a.spec.sm_channels
+    start = [Observation(0.0, {"x": np.array([0.0]), "y": np.array([0.1])})]
+    pa, pb, pe = (p.predict(start, 50) for p in (a, b, both))
+    assert np.abs(pa.mean - pb.mean).max() > 0.01  # two different models
+    assert np.allclose(pe.mean, (pa.mean + pb.mean) / 2, atol=1e-6)
+    var = (pa.std**2 + pa.mean**2 + pb.std**2 + pb.mean**2) / 2 - pe.mean**2
+    assert np.allclose(pe.std, np.sqrt(var), atol=1e-6)
+    assert np.all(pe.std >= np.minimum(pa.std, pb.std) - 1e-9)  # the spread of the means only adds
+    twice = Ensemble([a, a]).predict(start, 50)
+    assert np.allclose(twice.mean, pa.mean, atol=1e-6) and np.allclose(twice.std, pa.std, atol=1e-5)
+    live = both.condition(start)  # what the control loop does: add an observation, then take it away
+    handle = live.add(Observation(0.5, {"y": np.array([0.4])}))
+    assert np.abs(live.predict(50).mean - pe.mean).max() > 0.01
+    live.remove(handle)
+    assert np.allclose(live.predict(50).mean, pe.mean, atol=1e-6)
+
+
+def test_an_ensemble_of_runs_on_other_channels_is_refused(trained_run, tmp_path):
+    blend = record("tanh-blend", tmp_path / "blend.h5").path
+    other = _short_run("tanh-blend", blend, tmp_path / "runs", seed=0)
+    with pytest.raises(CnmpError, match="an ensemble member has other channels"):
+        load_predictor(trained_run.run_dir, [other])

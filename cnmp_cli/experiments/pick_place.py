@@ -28,6 +28,7 @@ THESIS_TABLE_7_1 = {  # (h_o, h_w): mean absolute joint errors in degrees, base 
 JOINTS = ("base", "shoulder", "elbow", "wrist 1", "wrist 2", "wrist 3")
 INTERPOLATION = ((3, 3), (3, 6), (4, 7))
 N_INSIDE = 10  # random test settings inside the training range, beside the thesis's three
+MEMBERS = 3  # the CNMP: an ensemble of this many training seeds (docs/sweeps/pick-place-training.md)
 
 
 def inside_settings(seed: int, n: int, train_params: np.ndarray) -> list[tuple[float, float]]:
@@ -58,7 +59,8 @@ def _pick_place(ctx: Context) -> None:
         file="ground-truth",
         n_test=len(settings),
     )
-    predictor = ctx.train(demos, quick_steps(ctx, 1500))
+    members = 2 if ctx.quick else MEMBERS
+    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 1500), members)
     channels = demos.sm_channels
     train_demos = demos.split("train")
     phases = [d.phase() for d in train_demos]
@@ -126,7 +128,10 @@ def _pick_place(ctx: Context) -> None:
         f"tested against the scripted expert's trajectories at the {len(settings)} test settings "
         f"(the test set: {len(truth.split('test'))} demos under /mask/test of `data/{truth.path.name}`, "
         "recorded with `--arg test_settings=... --n-test N`), every model conditioned on gamma = (h_o, h_w) "
-        "and the start pose. Errors are "
+        "and the start pose. "
+        f"CNMP: an ensemble of {members} CNMPs, this training seed s and s + 1000, s + 2000, ..., "
+        "predicting the moment-matched Gaussian of their mixture (chosen on the validation demo, "
+        "docs/sweeps/pick-place-training.md). Errors are "
         "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "
         "trajectory), i.e. linear-Gaussian regression from gamma, conditioned on gamma and the start. "
         "Contextual ProMP: a Gaussian over (gamma, ProMP weights of the joints), conditioned on gamma, then "

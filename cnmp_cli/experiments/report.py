@@ -16,7 +16,7 @@ from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
 from cnmp_cli.experiments.stats import CONFIDENCE, INTERVALS, Part, combine_rows, per_seed_text, to_json
 from cnmp_cli.parallel import submitted
-from cnmp_cli.predict import Predictor
+from cnmp_cli.predict import Ensemble, Predictor
 from cnmp_cli.record import record
 from cnmp_cli.run import Run
 from cnmp_cli.train import train
@@ -134,6 +134,19 @@ class Context:
             "overrides": overrides,
         }
         return Predictor.load(result.run_dir)
+
+    def train_ensemble(self, demos: DemoSet, overrides: list[str], members: int) -> Predictor | Ensemble:
+        """``members`` CNMPs trained on ``demos`` as ``train`` trains one, the first with this reproduction's
+        training seed and member k with that seed + 1000 k (never another seed's), as one ``Ensemble``;
+        one member (or a given run): ``train``'s model."""
+        first = self.train(demos, overrides)
+        if members == 1 or self.run is not None:
+            return first
+        rest = [
+            self.train(demos, [*overrides, f"trainer.seed={self.train_seed + 1000 * k}"], f"cnmp-member-{k}")
+            for k in range(1, members)
+        ]
+        return Ensemble([first, *rest])
 
     def evaluate(
         self, predictor: Predictor, task: str, episodes: list, condition_on: str = "sensors"
