@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cnmp_cli.data.format import Demo, DemoWriter
+from cnmp_cli.data.format import Demo, DemoWriter, load_demos
 from cnmp_cli.errors import CnmpError, WorkerLost
 from cnmp_cli.outputs import DEMOS, claim
 from cnmp_cli.outputs import LEVER_UP as LEVER_UP_FILE
@@ -69,6 +69,17 @@ def make_demo(job: DemoJob) -> DemoResult:
     if job.capture:
         frames, task.env.frames = task.env.frames, None
     return DemoResult(demo, max(1, task.attempts - before), frames)
+
+
+def _complete(out: Path, task, settings: dict, total: int) -> bool:
+    """Whether ``out`` already holds all ``total`` demos of this recording (same channels and settings)."""
+    if not out.exists():
+        return False
+    try:
+        existing = load_demos(out)
+    except CnmpError:
+        return False  # the writer's own checks name what is wrong with it
+    return existing.recorded_as(task.channels, settings) and len(existing.demos) == total
 
 
 def record(
@@ -142,6 +153,8 @@ def record(
         "steps": steps,
         "seed": seed,
     } | ({"n_test": n_test} if n_test else {})  # files recorded without test demos keep their settings
+    if _complete(Path(out), task, settings, total):
+        return RecordReport(Path(out), 0, 0, 0, 0.0)  # read only: a second reader takes no writer's lock
     task_key = tuple(sorted(task.kwargs.items()))
     start = time.perf_counter()
     rendered = None

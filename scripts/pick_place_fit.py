@@ -7,11 +7,19 @@ per-phase least-squares fit on [1, h_o, h_w] (§7.4's linear fit); the error of 
 joint's error in each tenth of the phase, median over the runs, beside the linear fit's.
 
     python scripts/pick_place_fit.py DATA.h5 RUN_DIR [RUN_DIR ...]
+
+With ``--sweep``, for the runs of ``cnmp train -m`` sweeps (their ``sweep.csv``, run folders relative to
+the working directory) grouped by setting (the overrides less ``trainer.seed``): the validation demos'
+worst-joint error, median over the setting's seeds, and that of the seeds' mean prediction:
+
+    python scripts/pick_place_fit.py DATA.h5 --sweep SWEEP.csv [SWEEP.csv ...]
 """
 
 from __future__ import annotations
 
+import csv
 import sys
+from collections import defaultdict
 
 import numpy as np
 
@@ -31,23 +39,63 @@ def by_tenth(predicted: np.ndarray, truth: np.ndarray, phase: np.ndarray) -> np.
     return np.array([err[tenth == k].mean() for k in range(10)])
 
 
-def main(data_path: str, runs: list[str]) -> None:
-    data = load_demos(data_path)
-    channels = data.sm_channels
-    predictors = [Run(r).best() for r in runs]
+def linear_fit(data) -> LinearFitBaseline:
+    """§7.4's per-phase least-squares fit on [1, gamma] to the training demos' joints."""
     train = data.split("train")
-    linear = LinearFitBaseline(
+    return LinearFitBaseline(
         [d.phase() for d in train],
-        [d.sm(channels)[:, :N_JOINTS] for d in train],
+        [d.sm(data.sm_channels)[:, :N_JOINTS] for d in train],
         np.stack([d.params for d in train]),
     )
+
+
+def start_predictions(predictors, d) -> list[np.ndarray]:
+    """Each predictor's joints (N, 6) for demo ``d``, conditioned on its start and gamma."""
+    gamma = np.asarray(d.params, dtype=np.float32)
+    start = Observation(0.0, {c.name: d.obs[c.name][0] for c in predictors[0].spec.sm_channels})
+    return [p.predict([start], d.phase(), params=gamma).channel("joints")[0] for p in predictors]
+
+
+def by_setting(data_path: str, sweeps: list[str]) -> None:
+    data = load_demos(data_path)
+    groups: dict[str, list[str]] = defaultdict(list)
+    for path in sweeps:
+        with open(path, newline="") as fh:
+            for row in csv.DictReader(fh):
+                keep = [
+                    o
+                    for o in row["overrides"].split()
+                    if not o.startswith(("trainer.seed=", "task", "run_dir"))
+                ]
+                groups[" ".join(keep) or "(task defaults)"].append(row["run_dir"])
+    linear = linear_fit(data)
+    print(
+        "| setting | valid demo | median worst joint over seeds | the seeds' mean prediction | linear fit |"
+    )
+    print("| --- | --- | --- | --- | --- |")
+    for setting, runs in groups.items():
+        predictors = [Run(r).best() for r in runs]
+        for d in data.split("valid"):
+            cnmp = start_predictions(predictors, d)
+            single = np.median([joint_errors_deg(m, d.obs["joints"]).max() for m in cnmp])
+            mean = joint_errors_deg(np.mean(cnmp, axis=0), d.obs["joints"]).max()
+            line = joint_errors_deg(linear.predict(d.params, d.phase()), d.obs["joints"]).max()
+            where = f"({d.params[0]:g}, {d.params[1]:g})"
+            print(
+                f"| `{setting}` ({len(runs)} seeds) | {where} | {single:.3f}° | {mean:.3f}° | {line:.3f}° |"
+            )
+
+
+def main(data_path: str, runs: list[str]) -> None:
+    data = load_demos(data_path)
+    predictors = [Run(r).best() for r in runs]
+    linear = linear_fit(data)
     print("split  (h_o, h_w)  CNMP worst joint per run (deg)  |  the runs' mean mu  |  linear fit")
     for split in ("train", "valid"):
         for d in data.split(split):
             gamma = np.asarray(d.params, dtype=np.float32)
             phase, truth = d.phase(), d.obs["joints"]
-            start = Observation(0.0, {c.name: d.obs[c.name][0] for c in channels})
-            cnmp = [p.predict([start], phase, params=gamma).channel("joints")[0] for p in predictors]
+            cnmp = start_predictions(predictors, d)
             line = linear.predict(gamma, phase)
             errors = " ".join(f"{joint_errors_deg(m, truth).max():.3f}" for m in cnmp)
             mean_error = joint_errors_deg(np.mean(cnmp, axis=0), truth).max()
@@ -66,4 +114,7 @@ def main(data_path: str, runs: list[str]) -> None:
 if __name__ == "__main__":
     if len(sys.argv) < 3:
         sys.exit(__doc__)
-    main(sys.argv[1], sys.argv[2:])
+    if sys.argv[2] == "--sweep":
+        by_setting(sys.argv[1], sys.argv[3:])
+    else:
+        main(sys.argv[1], sys.argv[2:])

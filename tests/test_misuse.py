@@ -12,7 +12,7 @@ from pathlib import Path
 import h5py
 import pytest
 
-from cnmp_cli import cli, load_demos, record
+from cnmp_cli import CnmpError, cli, load_demos, record
 
 
 @pytest.fixture
@@ -141,6 +141,22 @@ def test_a_second_recorder_on_the_same_file_is_refused_and_the_first_one_finishe
     assert second.returncode == 2 and "is writing it" in second.stderr and "pid" in second.stderr
     assert first.wait(timeout=300) == 0, first.stderr.read()
     assert len(load_demos(out).demos) == 400 + 50
+
+
+def test_a_complete_file_is_reused_while_another_process_holds_its_lock(tmp_path):
+    """What `reproduce --jobs` does: two seeds of one experiment read the recording that its first seed
+    made; only a recording that still has demos to add needs the writer's lock."""
+    from cnmp_cli.data.format import _lock, _release
+
+    out = record("obstacle2d", tmp_path / "o.h5", n_demos=4, n_valid=1).path
+    handle = _lock(out, "cnmp record (pid 1)")  # another writer, as far as record() can tell
+    try:
+        again = record("obstacle2d", out, n_demos=4, n_valid=1)
+        assert again.recorded == 0 and len(load_demos(out).demos) == 5
+        with pytest.raises(CnmpError, match="is writing it"):  # other settings: the writer's checks
+            record("obstacle2d", out, n_demos=6, n_valid=1)
+    finally:
+        _release(handle)
 
 
 def test_the_demo_file_grows_linearly_and_stays_near_the_size_of_its_arrays(tmp_path):

@@ -113,6 +113,10 @@ class DemoSet:
     task: dict = field(default_factory=dict)
     env_args: dict = field(default_factory=dict)
 
+    def recorded_as(self, channels: list[Channel], task: dict) -> bool:
+        """Whether the file was recorded with these channels and task settings (a recording resumes it)."""
+        return [c.to_json() for c in self.channels] == [c.to_json() for c in channels] and self.task == task
+
     def by_role(self, *roles: str) -> list[Channel]:
         return [c for c in self.channels if c.role in roles]
 
@@ -352,9 +356,7 @@ class DemoWriter:
             recover(self.path)
             if self.path.exists():
                 existing = load_demos(self.path)
-                if [c.to_json() for c in existing.channels] != [c.to_json() for c in channels] or (
-                    existing.task != task
-                ):
+                if not existing.recorded_as(channels, task):
                     raise CnmpError(
                         f"{self.path}: exists with other channels or task settings; "
                         "choose another --out or delete it to record afresh"
