@@ -208,10 +208,8 @@ def ensemble_tick(repeats: int, inner: int, members: int = 3) -> Figure:
     sm = [Channel("joints", 6, "motor"), Channel("gripper", 1, "motor"), Channel("fingers", 2, "sensor")]
     gamma = [Channel("h_o", 1, "param"), Channel("h_w", 1, "param")]
     norm = Normalizer(*(np.full(n, v, dtype=np.float32) for n, v in ((9, 0.0), (9, 1.0), (2, 0.0), (2, 1.0))))
-    predictors = [
-        Predictor(_model(seed=k), ModelSpec(_model(seed=k).config, sm, gamma, None, norm))
-        for k in range(members)
-    ]
+    models = [_model(seed=k) for k in range(members)]
+    predictors = [Predictor(m, ModelSpec(m.config, sm, gamma, None, norm)) for m in models]
     rng = np.random.default_rng(1)
     starts = [Observation(float(t), {"joints": rng.standard_normal(6)}) for t in rng.random(5)]
     now = Observation(0.5, {"fingers": rng.standard_normal(2)})

@@ -70,15 +70,11 @@ def test_predict_writes_the_prediction_and_a_plot(workspace):
 def test_predict_with_a_member_run_predicts_as_their_ensemble(workspace):
     out = workspace / "ensemble.csv"
     run = str(workspace / "runs")
-    proc = run_cli(
-        "predict", run, "--member", run, "--cond", "t=0,x=0,y=0.1", "--steps", "20", "--out", str(out)
-    )
+    query = ["--cond", "t=0,x=0,y=0.1", "--steps", "20"]
+    proc = run_cli("predict", run, "--member", run, *query, "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     alone = workspace / "alone.csv"
-    assert (
-        run_cli("predict", run, "--cond", "t=0,x=0,y=0.1", "--steps", "20", "--out", str(alone)).returncode
-        == 0
-    )
+    assert run_cli("predict", run, *query, "--out", str(alone)).returncode == 0
     # a run with itself: the mixture of two equal Gaussians is that Gaussian
     a, b = (np.loadtxt(f, delimiter=",", skiprows=1) for f in (out, alone))
     assert a.shape == b.shape and np.allclose(a, b, atol=1e-5)
