@@ -20,16 +20,17 @@ class DemoTensors:
         J, L, D = len(demos), max(lengths), spec.config.sm_dim
         t = np.ones((J, L), dtype=np.float32)
         sm = np.zeros((J, L, D), dtype=np.float32)
+        params = np.stack([spec.norm.params(d.params) for d in demos]) if spec.param_channels else None
         for j, d in enumerate(demos):
             t[j, : lengths[j]] = d.phase()
-            sm[j, : lengths[j]] = spec.norm.sm(d.sm(spec.sm_channels))
+            gamma = params[j] if params is not None else None
+            sm[j, : lengths[j]] = spec.norm.sm(d.sm(spec.sm_channels), d.phase(), gamma)
         self.device = torch.device(device)
         self.t = torch.from_numpy(t).to(self.device)
         self.sm = torch.from_numpy(sm).to(self.device)
         self.lengths = torch.tensor(lengths, device=self.device)
         self.params = None
-        if spec.param_channels:
-            params = np.stack([spec.norm.params(d.params) for d in demos])
+        if params is not None:
             self.params = torch.from_numpy(params.astype(np.float32)).to(self.device)
         self.images = None
         if spec.image_channel is not None:

@@ -149,7 +149,7 @@ def bench_inference(repeats: int = 7, quick: bool = False) -> tuple[list[Figure]
             timed(lambda: _eager(model, tick_t, tick_y, next_t, params), repeats, inner),
         )
     )
-    figures.append(ensemble_tick(repeats, inner * 5))
+    figures += predictor_ticks(repeats, inner * 5)
     # 1000 trajectories: one batched frozen pass vs one eager call each
     B = 100 if quick else 1000
     bt = rng.random((B, 5)).astype(np.float32)
@@ -197,33 +197,48 @@ def bench_inference(repeats: int = 7, quick: bool = False) -> tuple[list[Figure]
     return figures, curves
 
 
-def ensemble_tick(repeats: int, inner: int, members: int = 3) -> Figure:
+def predictor_ticks(repeats: int, inner: int, members: int = 3) -> list[Figure]:
     """A control tick as ``cnmp execute`` runs it (``Conditioned.predict`` in the user's units, the current
-    observation counted in the call) for an ``Ensemble`` of ``members`` benchmark models, against one."""
+    observation counted in the call) with a γ trend (``model.param_trend``, as §7.4 trains), against the
+    same model without it; and for an ``Ensemble`` of ``members`` such models, against one."""
     from cnmp_cli.data.format import Channel
     from cnmp_cli.model.checkpoint import ModelSpec
-    from cnmp_cli.model.normalizer import Normalizer
+    from cnmp_cli.model.normalizer import TREND_KNOTS, Normalizer
     from cnmp_cli.predict import Ensemble, Observation, Predictor
 
     sm = [Channel("joints", 6, "motor"), Channel("gripper", 1, "motor"), Channel("fingers", 2, "sensor")]
     gamma = [Channel("h_o", 1, "param"), Channel("h_w", 1, "param")]
-    norm = Normalizer(*(np.full(n, v, dtype=np.float32) for n, v in ((9, 0.0), (9, 1.0), (2, 0.0), (2, 1.0))))
-    models = [_model(seed=k) for k in range(members)]
-    predictors = [Predictor(m, ModelSpec(m.config, sm, gamma, None, norm)) for m in models]
     rng = np.random.default_rng(1)
+    stats = [np.full(n, v, dtype=np.float32) for n, v in ((9, 0.0), (9, 1.0), (2, 0.0), (2, 1.0))]
+    trend = Normalizer(*stats, rng.standard_normal((TREND_KNOTS, 2, 9)).astype(np.float32))
+    models = [_model(seed=k) for k in range(members)]
+    predictors = [Predictor(m, ModelSpec(m.config, sm, gamma, None, trend)) for m in models]
+    plain = Predictor(models[0], ModelSpec(models[0].config, sm, gamma, None, Normalizer(*stats)))
     starts = [Observation(float(t), {"joints": rng.standard_normal(6)}) for t in rng.random(5)]
     now = Observation(0.5, {"fingers": rng.standard_normal(2)})
     params, query = np.array([3.0, 3.0]), np.array([0.5, 0.51, 1.0])
     one = predictors[0].condition(starts, params)
+    without = plain.condition(starts, params)
     together = Ensemble(predictors).condition(starts, params)
-    return Figure(
-        f"control tick through the predictor, an ensemble of {members}",
-        "s",
-        timed(lambda: together.predict(query, now), repeats, inner),
-        "one model through the predictor",
-        timed(lambda: one.predict(query, now), repeats, inner),
-        note="the ensemble's cost at inference (ratio below 1: slower)",
-    )
+    one_times = timed(lambda: one.predict(query, now), repeats, inner)
+    return [
+        Figure(
+            "control tick through the predictor, with a γ trend",
+            "s",
+            one_times,
+            "the same model without it",
+            timed(lambda: without.predict(query, now), repeats, inner),
+            note="model.param_trend's cost at inference (ratio below 1: slower)",
+        ),
+        Figure(
+            f"control tick through the predictor, an ensemble of {members}",
+            "s",
+            timed(lambda: together.predict(query, now), repeats, inner),
+            "one model through the predictor",
+            one_times,
+            note="the ensemble's cost at inference (ratio below 1: slower)",
+        ),
+    ]
 
 
 # --- training --------------------------------------------------------------------------------------------

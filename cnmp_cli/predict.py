@@ -239,8 +239,9 @@ class Predictor:
     def channels(self) -> list[Channel]:
         return self.spec.sm_channels
 
-    def _normalize(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
-        """One observation -> y and mask (D,) in network units, y zero where unobserved."""
+    def _normalize(self, obs: Observation, gamma: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """One observation under gamma (P,) in network units -> y and mask (D,) in network units, y zero
+        where unobserved."""
         D = self.spec.config.sm_dim
         values = np.zeros(D, dtype=np.float32)
         mask = np.zeros(D, dtype=np.float32)
@@ -249,7 +250,7 @@ class Predictor:
                 sl = slice(self._offsets[k], self._offsets[k + 1])
                 values[sl] = obs.values[c.name]
                 mask[sl] = 1.0
-        return self.spec.norm.sm(values) * mask, mask
+        return self.spec.norm.sm(values, obs.t, gamma) * mask, mask
 
     def _check_inputs(self, params, image) -> None:
         spec = self.spec
@@ -274,9 +275,9 @@ class Predictor:
         gamma = None
         if params is not None and spec.param_channels:
             gamma = spec.norm.params(params)
-        live = Conditioned(self, self.frozen.condition(self.frozen.context(gamma, image)))
+        live = Conditioned(self, self.frozen.condition(self.frozen.context(gamma, image)), gamma)
         if conditions:
-            y, mask = zip(*(self._normalize(obs) for obs in conditions), strict=True)
+            y, mask = zip(*(self._normalize(obs, gamma) for obs in conditions), strict=True)
             live.conditioning.add_many(np.array([obs.t for obs in conditions]), np.stack(y), np.stack(mask))
         return live
 
@@ -301,13 +302,14 @@ class Predictor:
 class Conditioned:
     """A predictor conditioned on a set of observations that can grow and shrink, in the user's units."""
 
-    def __init__(self, predictor: Predictor, conditioning: Conditioning) -> None:
+    def __init__(self, predictor: Predictor, conditioning: Conditioning, gamma: np.ndarray | None) -> None:
         self.predictor = predictor
         self.conditioning = conditioning
+        self.gamma = gamma  # (P,) in network units, or None
 
     def add(self, obs: Observation) -> int:
         """Condition on ``obs`` too; returns a handle for ``remove``."""
-        return self.conditioning.add(obs.t, *self.predictor._normalize(obs))
+        return self.conditioning.add(obs.t, *self.predictor._normalize(obs, self.gamma))
 
     def remove(self, handle: int) -> None:
         self.conditioning.remove(handle)
@@ -325,7 +327,7 @@ class Conditioned:
         handle = None
         if now is not None:
             if width is None:
-                extra = conditioning.encode(now.t, *self.predictor._normalize(now))
+                extra = conditioning.encode(now.t, *self.predictor._normalize(now, self.gamma))
             else:
                 handle = self.add(now)
         try:
@@ -333,7 +335,7 @@ class Conditioned:
         finally:
             if handle is not None:
                 self.remove(handle)
-        mean, std = spec.norm.sm_back(mu, sigma)
+        mean, std = spec.norm.sm_back(mu, sigma, query, self.gamma)
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std))):
             raise CnmpError("the model predicted NaN or Inf; the checkpoint may be corrupt")
         return Prediction(query, mean.astype(np.float64), std.astype(np.float64), list(spec.sm_channels))

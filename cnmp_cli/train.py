@@ -66,6 +66,12 @@ def build_spec(demos: DemoSet, cfg: Config, train_demos: list | None = None) -> 
         offsets(sm_channels),
         np.stack([d.params for d in train_demos]) if params else None,
     )
+    if params and config.param_trend:
+        norm = norm.with_param_trend(
+            [d.phase() for d in train_demos],
+            [d.sm(sm_channels) for d in train_demos],
+            np.stack([d.params for d in train_demos]),
+        )
     return ModelSpec(
         config,
         sm_channels,
@@ -139,8 +145,10 @@ def _log_validation_figure(loggers, step: int, model: CNMP, data: DemoTensors, s
         )
     )
     model.train(was_training)
-    mean, std = spec.norm.sm_back(mu[0].cpu().numpy(), sigma[0].cpu().numpy())
-    truth, _ = spec.norm.sm_back(data.sm[0, :n].cpu().numpy(), np.zeros(1, dtype=np.float32))
+    phase = t[0].cpu().numpy()
+    gamma = data.params[0].cpu().numpy() if data.params is not None else None
+    mean, std = spec.norm.sm_back(mu[0].cpu().numpy(), sigma[0].cpu().numpy(), phase, gamma)
+    truth, _ = spec.norm.sm_back(data.sm[0, :n].cpu().numpy(), np.zeros(1, dtype=np.float32), phase, gamma)
     labels = [c.name if c.dim == 1 else f"{c.name}[{i}]" for c in spec.sm_channels for i in range(c.dim)]
     fig = validation_figure(t[0].cpu().numpy(), truth, mean, std, labels)
     loggers.figure(step, "validation", fig)

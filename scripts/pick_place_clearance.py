@@ -27,6 +27,14 @@ def flange(joints: np.ndarray) -> np.ndarray:
     return np.array([dh_forward_kinematics(q)[:3, 3] for q in joints])
 
 
+def crossing_gap(joints: np.ndarray, truth: np.ndarray) -> float:
+    """Flange height of ``joints`` (N, 6) less the ``truth``'s (N, 6) where the truth crosses the wall, cm."""
+    path = flange(truth)
+    middle = (path[:, 1].max() + path[:, 1].min()) / 2  # the wall stands between pick and place
+    crossing = np.argmin(np.abs(path[:, 1] - middle))
+    return 100 * float(flange(joints)[crossing, 2] - path[crossing, 2])
+
+
 def main(study: str) -> None:
     folder = Path(study)
     data = load_demos(folder / "data/ur10-pick-place.h5")
@@ -40,15 +48,13 @@ def main(study: str) -> None:
     print("| --- |" + " --- |" * (len(models) + 1))
     for d in load_demos(folder / "data/ground-truth.h5").split("test"):
         gamma = np.asarray(d.params, dtype=np.float32)
-        truth = flange(d.obs["joints"])
-        middle = (truth[:, 1].max() + truth[:, 1].min()) / 2  # the wall stands between pick and place
-        crossing = np.argmin(np.abs(truth[:, 1] - middle))
+        truth = d.obs["joints"]
         start = Observation(0.0, {c.name: d.obs[c.name][0] for c in channels})
         cells = []
         for model in models.values():
             joints = model.predict([start], d.phase(), params=gamma).channel("joints")[0]
-            cells.append(100 * (flange(joints)[crossing, 2] - truth[crossing, 2]))
-        cells.append(100 * (flange(linear.predict(gamma, d.phase()))[crossing, 2] - truth[crossing, 2]))
+            cells.append(crossing_gap(joints, truth))
+        cells.append(crossing_gap(linear.predict(gamma, d.phase()), truth))
         print(f"| ({gamma[0]:g}, {gamma[1]:g}) | " + " | ".join(f"{c:+.1f} cm" for c in cells) + " |")
 
 

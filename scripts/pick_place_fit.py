@@ -56,8 +56,8 @@ def start_predictions(predictors, d) -> list[np.ndarray]:
     return [p.predict([start], d.phase(), params=gamma).channel("joints")[0] for p in predictors]
 
 
-def by_setting(data_path: str, sweeps: list[str]) -> None:
-    data = load_demos(data_path)
+def sweep_groups(sweeps: list[str]) -> dict[str, list[str]]:
+    """The run folders of ``sweeps`` (sweep.csv files) by setting: the overrides less the seed and data."""
     groups: dict[str, list[str]] = defaultdict(list)
     for path in sweeps:
         with open(path, newline="") as fh:
@@ -68,6 +68,12 @@ def by_setting(data_path: str, sweeps: list[str]) -> None:
                     if not o.startswith(("trainer.seed=", "task", "run_dir"))
                 ]
                 groups[" ".join(keep) or "(task defaults)"].append(row["run_dir"])
+    return groups
+
+
+def by_setting(data_path: str, sweeps: list[str]) -> None:
+    data = load_demos(data_path)
+    groups = sweep_groups(sweeps)
     linear = linear_fit(data)
     print(
         "| setting | valid demo | median worst joint over seeds | the seeds' mean prediction | linear fit |"

@@ -138,12 +138,16 @@ def _default_training(tmp_path_factory, task: str, steps: int):
 
 @pytest.fixture(scope="module")
 def pick_place_run(tmp_path_factory):
-    """The default ur10-pick-place recording (8 demos) and task config, 15 000 of its 30 000 steps."""
-    return _default_training(tmp_path_factory, "ur10-pick-place", steps=15000)
+    """The default ur10-pick-place recording (8 demos) and task config, 8000 of its 30 000 steps."""
+    return _default_training(tmp_path_factory, "ur10-pick-place", steps=8000)
 
 
-@pytest.mark.parametrize("params", [(2.0, 8.0), (3.0, 3.0)])
-def test_unperturbed_pick_place_reaches_its_goal_at_a_training_and_a_novel_setting(pick_place_run, params):
+@pytest.mark.parametrize("params", [(2.0, 8.0), (3.0, 3.0), (7.0, 9.0)])
+def test_unperturbed_pick_place_reaches_its_goal_at_a_training_a_novel_and_an_extrapolated_setting(
+    pick_place_run, params
+):
+    """(7, 9): a taller object over a higher wall than any demo's (h_o <= 6, h_w <= 8), §7.4's first
+    extrapolation setting."""
     rollout = execute(pick_place_run, "ur10-pick-place", params=np.array(params, dtype=np.float32))
     assert rollout.outcome["success"], rollout.outcome
     assert rollout.outcome["placement_error_m"] < 0.03 and not rollout.outcome["touched"]

@@ -4,6 +4,7 @@ condition parsing, output files, checkpoint safety and ensembles of runs."""
 from __future__ import annotations
 
 import json
+import re
 
 import h5py
 import numpy as np
@@ -104,6 +105,32 @@ def test_a_checkpoint_is_never_unpickled(trained_run, tmp_path):
     shutil.copytree(trained_run.run_dir, run)
     (run / "model.safetensors").write_bytes(pickle.dumps({"weights": [1, 2, 3]}))
     with pytest.raises(CnmpError, match="not a readable safetensors file"):
+        Predictor.load(run)
+
+
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("sm_std", [1.0], "normalization.sm_std has shape (1,), expected (2,)"),
+        (
+            "param_slope",
+            [[[0.0, 0.0]]],
+            "normalization.param_slope has shape (1, 1, 2), expected (knots >= 2, 0, 2)",
+        ),
+        ("param_slope", [[0.0], [0.0, 1.0]], "not a cnmp model description"),
+    ],
+)
+def test_a_model_json_whose_normalization_does_not_fit_the_model_is_one_clear_error(
+    trained_run, tmp_path, key, value, message
+):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run.run_dir, run)
+    meta = json.loads((run / "model.json").read_text())
+    meta["normalization"][key] = value
+    (run / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(CnmpError, match=re.escape(message)):
         Predictor.load(run)
 
 

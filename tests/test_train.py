@@ -247,3 +247,53 @@ def test_a_negative_or_lone_test_count_is_one_clear_error(tmp_path):
         record("obstacle2d", tmp_path / "o.h5", n_demos=0)
     proc = run_cli("record", "obstacle2d", "--n-test", "-2", "--out", str(tmp_path / "c.h5"))
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "--n-test -2" in proc.stderr
+
+
+def _gain_file(path: Path) -> Path:
+    """Demos y = g sin(pi s) + 0.3 sin(2 pi s) at phase s, gains g in [1, 3] (2.2 valid): linear in gamma."""
+    from cnmp_cli.data.format import Channel, Demo, DemoWriter
+
+    with DemoWriter(
+        path, [Channel("y", 1, "motor"), Channel("gain", 1, "param")], {"name": "gain"}
+    ) as writer:
+        for gain, split in [
+            (1, "train"),
+            (1.5, "train"),
+            (2, "train"),
+            (2.5, "train"),
+            (3, "train"),
+            (2.2, "valid"),
+        ]:
+            t = np.linspace(0.0, 2.0, 101)
+            y = gain * np.sin(np.pi * t / 2) + 0.3 * np.sin(np.pi * t)
+            writer.append(Demo("", t, {"y": y[:, None].astype(np.float32)}, params=np.array([gain])), split)
+    return path
+
+
+@pytest.mark.parametrize("trend", [True, False])
+def test_with_the_param_trend_a_cnmp_extrapolates_in_gamma_and_without_it_it_does_not(tmp_path, trend):
+    from cnmp_cli import Observation, Predictor
+
+    path = _gain_file(tmp_path / "gain.h5")
+    overrides = [
+        f"task.dataset={path}",
+        "task.name=gain",
+        f"run_dir={tmp_path / 'runs'}",
+        "trainer.steps=800",
+        "trainer.beta_nll=1.0",
+        f"model.param_trend={str(trend).lower()}",
+    ]
+    predictor = Predictor.load(train(*compose_config(overrides), overrides).run_dir)
+    assert (predictor.spec.norm.param_slope is not None) == trend
+    phase = np.linspace(0.0, 1.0, 50)
+    start = [Observation(0.0, {"y": np.array([0.0])})]
+    error = {}
+    for gain in (2.2, 4.0):
+        truth = gain * np.sin(np.pi * phase) + 0.3 * np.sin(2 * np.pi * phase)
+        mean = predictor.predict(start, phase, params=np.array([gain])).mean[:, 0]
+        error[gain] = np.abs(mean - truth).max()
+    assert error[2.2] < 0.05  # both fit inside the demonstrated gains
+    if trend:  # a third beyond the largest gain: still within 5 % of its amplitude
+        assert error[4.0] < 0.2
+    else:  # the plain standardization leaves the ReLU network to extrapolate: it falls short
+        assert error[4.0] > 0.2

@@ -80,7 +80,7 @@ class ModelSpec:
     @staticmethod
     def from_json(data: dict, where: str) -> ModelSpec:
         try:
-            return ModelSpec(
+            spec = ModelSpec(
                 config=CNMPConfig.from_json(data["model"]),
                 sm_channels=[Channel.from_json(c, where) for c in data["sm_channels"]],
                 param_channels=[Channel.from_json(c, where) for c in data["param_channels"]],
@@ -95,12 +95,18 @@ class ModelSpec:
                 if data.get("param_range")
                 else None,
             )
-        except (KeyError, TypeError) as exc:
-            raise CnmpError(f"{where}: not a cnmp model description (missing {exc})") from exc
         except ValidationError as exc:
             err = exc.errors()[0]
             key = ".".join(str(p) for p in err["loc"])
             raise CnmpError(f"{where}: model.{key}={err.get('input')!r}: {err['msg']}") from exc
+        except (KeyError, TypeError) as exc:
+            raise CnmpError(f"{where}: not a cnmp model description (missing {exc})") from exc
+        except ValueError as exc:  # e.g. a ragged array
+            raise CnmpError(f"{where}: not a cnmp model description ({exc})") from exc
+        wrong = spec.norm.shape_error(spec.config.sm_dim, spec.config.param_dim)
+        if wrong:
+            raise CnmpError(f"{where}: normalization.{wrong}")
+        return spec
 
 
 def _atomic_write(path: Path, write) -> None:

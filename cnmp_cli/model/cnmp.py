@@ -41,6 +41,13 @@ class ModelConfig(BaseModel):
         description="std of the first layers' initial weights on t, each unit's kink placed uniformly in "
         "[0, 1]; 0: PyTorch's default (which leaves the fit coarse in t)",
     )
+    param_trend: bool = Field(
+        True,
+        strict=True,
+        description="with task parameters: the network predicts each SM dim less its per-phase least-squares "
+        "linear effect of gamma over the training demos (added back to every prediction), so that it "
+        "extrapolates in gamma at least linearly; false: the thesis's plain standardization",
+    )
 
 
 class CNMPConfig(ModelConfig):

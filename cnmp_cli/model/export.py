@@ -5,7 +5,11 @@ use outside this package's training stack. Batch, observation and query counts a
 The exported module takes and returns network units (B samples, n observations, m queries, D SM dims):
 ``(obs_t (B, n, 1), obs_y (B, n, D), obs_dim_mask (B, n, D), obs_mask (B, n), query_t (B, m, 1)
 [, params (B, P)] [, image (B, H, W[, C]) uint8]) -> (mu, sigma) (B, m, D)``; the JSON written beside it
-holds the channels and the per-dim mean and std that map to and from the user's units.
+holds the channels and the per-dim mean and std that map to and from the user's units: y = mu * sm_std +
+sm_mean, and, for a model with task parameters and a ``param_slope`` (K, P, D), plus gamma_net @
+param_slope interpolated linearly at the query's phase between the knots linspace(0, 1, K), with gamma_net
+= (gamma - param_mean) / param_std (``cnmp_cli.model.normalizer.Normalizer``); observations are mapped the
+other way.
 """
 
 from __future__ import annotations

@@ -2,26 +2,32 @@
 
 Each SM dim and each task parameter is standardized with its mean and std over the training demos. A dim's
 std is floored at 5 % of the largest std of its channel (an almost constant joint would otherwise turn tiny
-deviations into huge normalized errors); a constant dim keeps std 1. Shapes: D SM dims, P parameters.
+deviations into huge normalized errors); a constant dim keeps std 1. With task parameters, the mean may
+also hold the parameters' linear effect at each phase (``with_param_trend``), so that the network predicts
+what a linear model of gamma leaves over. Shapes: D SM dims, P parameters, K phase knots.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 STD_FLOOR = 0.05  # of the largest std within the same channel
+TREND_KNOTS = 101  # phases in [0, 1] at which the parameters' linear effect is fitted
 
 
 @dataclass
 class Normalizer:
-    """``sm_mean``/``sm_std`` (D,) and ``param_mean``/``param_std`` (P,), float32."""
+    """``sm_mean``/``sm_std`` (D,) and ``param_mean``/``param_std`` (P,), float32; ``param_slope`` (K, P, D)
+    the change of each SM dim per unit of normalized gamma at the phases ``linspace(0, 1, K)``, or None."""
 
     sm_mean: np.ndarray
     sm_std: np.ndarray
     param_mean: np.ndarray
     param_std: np.ndarray
+    param_slope: np.ndarray | None = None
+    _last_table: tuple = field(default=(None, None), init=False, repr=False, compare=False)
 
     @classmethod
     def fit(cls, sm: np.ndarray, channel_offsets: np.ndarray, params: np.ndarray | None) -> Normalizer:
@@ -37,25 +43,102 @@ class Normalizer:
             p_mean = p_std = np.zeros(0, dtype=np.float32)
         return cls(_f32(sm_mean), _floor(sm_std), _f32(p_mean), _floor(p_std))
 
-    def sm(self, values: np.ndarray) -> np.ndarray:
-        """SM values (..., D) in the user's units -> network units."""
-        return ((values - self.sm_mean) / self.sm_std).astype(np.float32)
+    def with_param_trend(self, phases: list[np.ndarray], paths: list[np.ndarray], params: np.ndarray):
+        """This normalization with ``param_slope`` fitted to J demos: ``phases`` (N_j,) in [0, 1], ``paths``
+        (N_j, D) in the user's units, ``params`` (J, P): at each knot, the least-squares slope of the demos'
+        SM values (linearly interpolated there) on their normalized gamma (the minimum-norm one where J <= P).
 
-    def sm_back(self, mu: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A predicted mean and std (..., D) in network units -> the user's units."""
-        return mu * self.sm_std + self.sm_mean, sigma * self.sm_std
+        A ReLU network extrapolates a trajectory's dependence on gamma poorly beyond the demonstrated range
+        (on §7.4 it bends back); with the linear part taken out it only has to learn the rest."""
+        knots = np.linspace(0.0, 1.0, TREND_KNOTS)
+        at_knots = np.stack(
+            [
+                np.stack([np.interp(knots, p, y[:, i]) for i in range(y.shape[1])], -1)
+                for p, y in zip(phases, paths, strict=True)
+            ],
+            axis=1,
+        )  # (K, J, D)
+        gamma = self.params(params).astype(np.float64)
+        gamma -= gamma.mean(0)
+        slope = np.linalg.pinv(gamma) @ (at_knots - at_knots.mean(1, keepdims=True))  # (K, P, D)
+        return Normalizer(self.sm_mean, self.sm_std, self.param_mean, self.param_std, _f32(slope))
+
+    def trend(self, t: np.ndarray | float | None, gamma: np.ndarray | None) -> np.ndarray | float:
+        """The parameters' linear effect (..., D) at phases ``t`` (...,) for ``gamma`` (P,) in network units;
+        0 without a fitted ``param_slope``."""
+        if self.param_slope is None:
+            return 0.0
+        if t is None or gamma is None:
+            raise ValueError("this normalization depends on the phase and gamma: pass both")
+        at_knots, step = self._knot_table(gamma)
+        last = len(at_knots) - 1
+        if np.ndim(t) == 0:  # one phase (a control tick's observation): no array arithmetic on t
+            x = min(max(float(t), 0.0), 1.0) * last
+            k = min(int(x), last - 1)
+            return at_knots[k] + np.float32(x - k) * step[k]
+        x = np.asarray(t, dtype=np.float32) * np.float32(last)
+        x = np.minimum(np.maximum(x, 0.0, out=x), last, out=x)
+        k = np.minimum(x.astype(np.intp), last - 1)
+        return at_knots[k] + (x - k)[..., None] * step[k]
+
+    def _knot_table(self, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """gamma's effect at the knots (K, D) and its change to the next knot (K - 1, D), float32; the last
+        gamma's is kept, as a control loop asks for the same gamma at every tick."""
+        key = np.asarray(gamma, dtype=np.float32).tobytes()
+        if self._last_table[0] != key:
+            at_knots = (np.asarray(gamma, dtype=np.float64) @ self.param_slope).astype(np.float32)
+            self._last_table = (key, (at_knots, np.diff(at_knots, axis=0)))
+        return self._last_table[1]
+
+    def sm(
+        self, values: np.ndarray, t: np.ndarray | None = None, gamma: np.ndarray | None = None
+    ) -> np.ndarray:
+        """SM values (..., D) in the user's units at phases ``t`` (...,) with gamma (P,) in network units
+        -> network units (``t`` and ``gamma`` are needed with a ``param_slope`` only)."""
+        return ((values - self.sm_mean - self.trend(t, gamma)) / self.sm_std).astype(np.float32)
+
+    def sm_back(
+        self, mu: np.ndarray, sigma: np.ndarray, t: np.ndarray | None = None, gamma: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """A predicted mean and std (..., D) in network units at phases ``t`` (...,) -> the user's units."""
+        return mu * self.sm_std + self.sm_mean + self.trend(t, gamma), sigma * self.sm_std
 
     def params(self, gamma: np.ndarray) -> np.ndarray:
         """Task parameters (..., P) in the user's units -> network units."""
         return ((np.asarray(gamma) - self.param_mean) / self.param_std).astype(np.float32)
 
+    def shape_error(self, sm_dim: int, param_dim: int) -> str:
+        """What does not fit a model of ``sm_dim`` SM dims and ``param_dim`` parameters ("" if all does)."""
+        expected = {
+            "sm_mean": (sm_dim,),
+            "sm_std": (sm_dim,),
+            "param_mean": (param_dim,),
+            "param_std": (param_dim,),
+        }
+        for name, shape in expected.items():
+            if getattr(self, name).shape != shape:
+                return f"{name} has shape {getattr(self, name).shape}, expected {shape}"
+        slope = self.param_slope
+        if slope is not None and (
+            slope.ndim != 3 or len(slope) < 2 or slope.shape[1:] != (param_dim, sm_dim)
+        ):
+            return f"param_slope has shape {slope.shape}, expected (knots >= 2, {param_dim}, {sm_dim})"
+        return ""
+
     def to_json(self) -> dict:
-        return {k: getattr(self, k).tolist() for k in ("sm_mean", "sm_std", "param_mean", "param_std")}
+        data = {k: getattr(self, k).tolist() for k in ("sm_mean", "sm_std", "param_mean", "param_std")}
+        if self.param_slope is not None:
+            data["param_slope"] = self.param_slope.tolist()
+        return data
 
     @classmethod
     def from_json(cls, data: dict) -> Normalizer:
         keys = ("sm_mean", "sm_std", "param_mean", "param_std")
-        return cls(*(np.asarray(data[k], dtype=np.float32) for k in keys))
+        slope = data.get("param_slope")
+        return cls(
+            *(np.asarray(data[k], dtype=np.float32) for k in keys),
+            None if slope is None else np.asarray(slope, dtype=np.float32),
+        )
 
 
 def _f32(x: np.ndarray) -> np.ndarray:

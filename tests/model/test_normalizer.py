@@ -1,0 +1,65 @@
+"""The normalization: standardization per SM dim, and the linear effect of gamma taken out per phase."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cnmp_cli.model.normalizer import Normalizer
+
+
+def _demos(gammas: list[tuple[float, float]], rng: np.random.Generator):
+    """Demos of unequal lengths, 2 SM dims linear in gamma at every phase: (phases, paths, params)."""
+    phases, paths = [], []
+    for g in gammas:
+        t = np.sort(np.concatenate([[0.0, 1.0], rng.random(int(rng.integers(200, 300)))]))
+        base = np.stack([np.sin(3 * t), t**2], -1)
+        effect = g[0] * np.stack([np.cos(2 * t), 0 * t], -1) + g[1] * np.stack([t, np.sin(5 * t)], -1)
+        phases.append(t)
+        paths.append((base + effect).astype(np.float32))
+    return phases, paths, np.array(gammas, dtype=np.float32)
+
+
+def _fit(phases, paths, params) -> Normalizer:
+    return Normalizer.fit(np.concatenate(paths), np.array([0, 2]), params).with_param_trend(
+        phases, paths, params
+    )
+
+
+def test_the_param_trend_takes_out_the_linear_effect_of_gamma_and_adds_it_back_exactly():
+    rng = np.random.default_rng(0)
+    phases, paths, params = _demos([(2, 2), (2, 6), (6, 2), (6, 6), (4, 3)], rng)
+    norm = _fit(phases, paths, params)
+    grid = np.linspace(0, 1, 57)
+    left_over = []
+    for t, y, g in zip(phases, paths, params, strict=True):
+        gamma = norm.params(g)
+        net = norm.sm(y, t, gamma)
+        back, _ = norm.sm_back(net, np.ones_like(net), t, gamma)
+        np.testing.assert_allclose(back, y, atol=1e-5)
+        left_over.append(np.stack([np.interp(grid, t, net[:, i]) for i in range(2)], -1))
+    # what is left is the same for every gamma (the mean path), up to the knots' linear interpolation
+    assert np.abs(np.array(left_over) - np.mean(left_over, axis=0)).max() < 0.01
+    # and a gamma outside the demos' range is mapped with the same slope
+    far = norm.params(np.array([9.0, 11.0]))
+    t = np.linspace(0, 1, 11)
+    expected = np.stack([np.cos(2 * t), 0 * t], -1) * 9 + np.stack([t, np.sin(5 * t)], -1) * 11
+    mean_gamma = params.mean(0)
+    expected -= (
+        np.stack([np.cos(2 * t), 0 * t], -1) * mean_gamma[0]
+        + np.stack([t, np.sin(5 * t)], -1) * mean_gamma[1]
+    )
+    np.testing.assert_allclose(norm.trend(t, far), expected, atol=0.02)
+
+
+def test_a_normalization_with_a_trend_needs_the_phase_and_gamma_and_survives_its_json():
+    rng = np.random.default_rng(1)
+    phases, paths, params = _demos([(1, 1), (3, 1), (1, 3)], rng)
+    norm = _fit(phases, paths, params)
+    with pytest.raises(ValueError, match="phase and gamma"):
+        norm.sm(paths[0])
+    again = Normalizer.from_json(norm.to_json())
+    np.testing.assert_array_equal(again.param_slope, norm.param_slope)
+    plain = Normalizer.fit(np.concatenate(paths), np.array([0, 2]), params)
+    assert "param_slope" not in plain.to_json() and Normalizer.from_json(plain.to_json()).param_slope is None
+    np.testing.assert_allclose(plain.sm(paths[0]), (paths[0] - plain.sm_mean) / plain.sm_std, rtol=1e-6)
