@@ -316,8 +316,8 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
     from cnmp_cli.config import compose_config
     from cnmp_cli.train import build_spec
 
-    naive_steps = 2000 if quick else 300_000
-    batched_steps = 500 if quick else 20_000
+    naive_steps = 600 if quick else 300_000
+    batched_steps = 300 if quick else 20_000
     figures = []
     curves: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -514,8 +514,8 @@ def _bench_episodes(repeats: int, quick: bool, jobs: int) -> Figure:
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        data = _recorded(root, 8 if quick else 24, "ur10-containers").path
-        run = _train_run(data, "ur10-containers", root / "run", 200 if quick else 1500)
+        data = _recorded(root, 4 if quick else 24, "ur10-containers").path
+        run = _train_run(data, "ur10-containers", root / "run", 100 if quick else 1500)
         times = {1: [], jobs: []}
         for r in range(repeats):
             for j in (1, jobs):

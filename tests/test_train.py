@@ -293,6 +293,13 @@ def test_with_the_param_trend_a_cnmp_extrapolates_in_gamma_and_without_it_it_doe
         mean = predictor.predict(start, phase, params=np.array([gain])).mean[:, 0]
         error[gain] = np.abs(mean - truth).max()
     assert error[2.2] < 0.05  # both fit inside the demonstrated gains
+    # an observation reaches the network as its sample reached it in training (the trend at its phase)
+    demo = load_demos(path).split("valid")[0]
+    spec, k = predictor.spec, 37
+    seen = DemoTensors([demo], spec).sm[0, k].numpy()
+    gamma = spec.norm.params(demo.params)
+    observed, _ = predictor._normalize(Observation(float(demo.phase()[k]), {"y": demo.obs["y"][k]}), gamma)
+    np.testing.assert_allclose(observed, seen, atol=1e-5)
     if trend:  # a third beyond the largest gain: still within 5 % of its amplitude
         assert error[4.0] < 0.2
     else:  # the plain standardization leaves the ReLU network to extrapolate: it falls short

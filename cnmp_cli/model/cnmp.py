@@ -62,7 +62,8 @@ class CNMPConfig(ModelConfig):
 
     @staticmethod
     def from_json(data: dict) -> CNMPConfig:
-        return CNMPConfig.model_validate(data)
+        """A stored architecture; one saved before ``param_trend`` existed was trained without it."""
+        return CNMPConfig.model_validate({"param_trend": False, **data})
 
 
 @dataclass

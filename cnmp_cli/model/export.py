@@ -7,9 +7,9 @@ The exported module takes and returns network units (B samples, n observations, 
 [, params (B, P)] [, image (B, H, W[, C]) uint8]) -> (mu, sigma) (B, m, D)``; the JSON written beside it
 holds the channels and the per-dim mean and std that map to and from the user's units: y = mu * sm_std +
 sm_mean, and, for a model with task parameters and a ``param_slope`` (K, P, D), plus gamma_net @
-param_slope interpolated linearly at the query's phase between the knots linspace(0, 1, K), with gamma_net
-= (gamma - param_mean) / param_std (``cnmp_cli.model.normalizer.Normalizer``); observations are mapped the
-other way.
+param_slope interpolated linearly at the query's phase between the knots linspace(0, 1, K) (the end
+knots' values outside [0, 1]), with gamma_net = (gamma - param_mean) / param_std
+(``cnmp_cli.model.normalizer.Normalizer``); observations are mapped the other way.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ class Normalizer:
     param_mean: np.ndarray
     param_std: np.ndarray
     param_slope: np.ndarray | None = None
-    _last_table: tuple = field(default=(None, None), init=False, repr=False, compare=False)
+    _last_table: tuple = field(default=(None, None, None), init=False, repr=False, compare=False)
 
     @classmethod
     def fit(cls, sm: np.ndarray, channel_offsets: np.ndarray, params: np.ndarray | None) -> Normalizer:
@@ -83,12 +83,15 @@ class Normalizer:
 
     def _knot_table(self, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """gamma's effect at the knots (K, D) and its change to the next knot (K - 1, D), float32; the last
-        gamma's is kept, as a control loop asks for the same gamma at every tick."""
+        one is kept (with the slope and gamma it was made from), as a control loop asks for the same gamma
+        at every tick."""
         key = np.asarray(gamma, dtype=np.float32).tobytes()
-        if self._last_table[0] != key:
+        slope, cached_key, table = self._last_table
+        if slope is not self.param_slope or cached_key != key:
             at_knots = (np.asarray(gamma, dtype=np.float64) @ self.param_slope).astype(np.float32)
-            self._last_table = (key, (at_knots, np.diff(at_knots, axis=0)))
-        return self._last_table[1]
+            table = (at_knots, np.diff(at_knots, axis=0))
+            self._last_table = (self.param_slope, key, table)
+        return table
 
     def sm(
         self, values: np.ndarray, t: np.ndarray | None = None, gamma: np.ndarray | None = None

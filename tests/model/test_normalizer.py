@@ -62,4 +62,18 @@ def test_a_normalization_with_a_trend_needs_the_phase_and_gamma_and_survives_its
     np.testing.assert_array_equal(again.param_slope, norm.param_slope)
     plain = Normalizer.fit(np.concatenate(paths), np.array([0, 2]), params)
     assert "param_slope" not in plain.to_json() and Normalizer.from_json(plain.to_json()).param_slope is None
-    np.testing.assert_allclose(plain.sm(paths[0]), (paths[0] - plain.sm_mean) / plain.sm_std, rtol=1e-6)
+    assert plain.trend(np.linspace(0, 1, 5), norm.params(params[0])) == 0.0
+
+
+def test_one_phase_and_many_give_the_same_trend_clamped_to_the_end_knots_and_a_new_slope_is_used():
+    rng = np.random.default_rng(2)
+    phases, paths, params = _demos([(1, 1), (3, 1), (1, 3), (2, 2)], rng)
+    norm = _fit(phases, paths, params)
+    gamma = norm.params(np.array([5.0, -1.0]))
+    t = np.array([-0.3, 0.0, 0.123, 0.5, 0.999, 1.0, 1.4])
+    many = norm.trend(t, gamma)
+    np.testing.assert_allclose([norm.trend(float(x), gamma) for x in t], many, atol=1e-6)
+    np.testing.assert_array_equal(many[0], many[1])  # before 0: the first knot's value
+    np.testing.assert_array_equal(many[-1], many[-2])  # after 1: the last knot's
+    norm.param_slope = 2 * norm.param_slope  # the table kept for this gamma is not reused
+    np.testing.assert_allclose(norm.trend(t, gamma), 2 * many, rtol=1e-5, atol=1e-6)
