@@ -45,22 +45,16 @@ class Normalizer:
 
     def with_param_trend(self, phases: list[np.ndarray], paths: list[np.ndarray], params: np.ndarray):
         """This normalization with ``param_slope`` fitted to J demos: ``phases`` (N_j,) in [0, 1], ``paths``
-        (N_j, D) in the user's units, ``params`` (J, P): at each knot, the least-squares slope of the demos'
-        SM values (linearly interpolated there) on their normalized gamma (the minimum-norm one where J <= P).
+        (N_j, D) in the user's units, ``params`` (J, P): at each knot, the slope on normalized gamma of §7.4's
+        linear fit (``LinearFitBaseline``: least squares of the demos' values on [1, gamma]).
 
         A ReLU network extrapolates a trajectory's dependence on gamma poorly beyond the demonstrated range
         (on §7.4 it bends back); with the linear part taken out it only has to learn the rest."""
-        knots = np.linspace(0.0, 1.0, TREND_KNOTS)
-        at_knots = np.stack(
-            [
-                np.stack([np.interp(knots, p, y[:, i]) for i in range(y.shape[1])], -1)
-                for p, y in zip(phases, paths, strict=True)
-            ],
-            axis=1,
-        )  # (K, J, D)
-        gamma = self.params(params).astype(np.float64)
-        gamma -= gamma.mean(0)
-        slope = np.linalg.pinv(gamma) @ (at_knots - at_knots.mean(1, keepdims=True))  # (K, P, D)
+        from cnmp_cli.baselines import LinearFitBaseline
+
+        fit = LinearFitBaseline(phases, paths, self.params(params), grid=np.linspace(0.0, 1.0, TREND_KNOTS))
+        K, D = fit.shape
+        slope = fit.coef[1:].reshape(-1, K, D).transpose(1, 0, 2)  # (K, P, D)
         return Normalizer(self.sm_mean, self.sm_std, self.param_mean, self.param_std, _f32(slope))
 
     def trend(self, t: np.ndarray | float | None, gamma: np.ndarray | None) -> np.ndarray | float:
