@@ -25,6 +25,8 @@ import math
 
 import numpy as np
 
+from cnmp_cli.model.linear import fit_on_params, resample
+
 Condition = tuple[float, np.ndarray, np.ndarray]  # (t, values (D,), mask (D,))
 
 PROMP_BASIS = 31
@@ -152,10 +154,9 @@ class LinearFitBaseline:
         grid: np.ndarray | None = None,
     ):
         self.grid = np.linspace(0.0, 1.0, 100) if grid is None else np.asarray(grid, dtype=float)
-        ys = np.stack([resample(p, y, self.grid) for p, y in zip(phases, trajectories, strict=True)])
-        design = np.hstack([np.ones((len(ys), 1)), np.asarray(params, dtype=float).reshape(len(ys), -1)])
-        self.shape = ys.shape[1:]
-        self.coef = np.linalg.lstsq(design, ys.reshape(len(ys), -1), rcond=None)[0]  # (1 + P, G * D)
+        coef = fit_on_params(phases, trajectories, params, self.grid)  # (1 + P, G, D)
+        self.shape = coef.shape[1:]
+        self.coef = coef.reshape(len(coef), -1)  # (1 + P, G * D)
 
     def predict(self, params: np.ndarray, t: np.ndarray) -> np.ndarray:
         """The fitted trajectory (m, D) at phases ``t`` (m,) for gamma ``params`` (P,)."""
@@ -269,8 +270,3 @@ class GMRBaseline:
             mean[rest] = self.gmm.predict(index, z[None])[0] * self.scale[rest] + self.offset[rest]
         traj = mean[self.n_params :].reshape(len(self.grid), self.dims)
         return resample(self.grid, traj, np.asarray(t, dtype=float))
-
-
-def resample(phase: np.ndarray, y: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """``y`` (N, D) at ``phase`` (N,) linearly interpolated at ``query`` (m,): (m, D)."""
-    return np.stack([np.interp(query, phase, y[:, d]) for d in range(y.shape[1])], axis=1)

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cnmp_cli.model.linear import fit_on_params
+
 STD_FLOOR = 0.05  # of the largest std within the same channel
 TREND_KNOTS = 101  # phases in [0, 1] at which the parameters' linear effect is fitted
 
@@ -45,16 +47,13 @@ class Normalizer:
 
     def with_param_trend(self, phases: list[np.ndarray], paths: list[np.ndarray], params: np.ndarray):
         """This normalization with ``param_slope`` fitted to J demos: ``phases`` (N_j,) in [0, 1], ``paths``
-        (N_j, D) in the user's units, ``params`` (J, P): at each knot, the slope on normalized gamma of §7.4's
-        linear fit (``LinearFitBaseline``: least squares of the demos' values on [1, gamma]).
+        (N_j, D) in the user's units, ``params`` (J, P): at each knot, the slope on normalized gamma of the
+        least-squares fit of the demos' values on [1, gamma] (the fit of §7.4's ``LinearFitBaseline``).
 
         A ReLU network extrapolates a trajectory's dependence on gamma poorly beyond the demonstrated range
         (on §7.4 it bends back); with the linear part taken out it only has to learn the rest."""
-        from cnmp_cli.baselines import LinearFitBaseline
-
-        fit = LinearFitBaseline(phases, paths, self.params(params), grid=np.linspace(0.0, 1.0, TREND_KNOTS))
-        K, D = fit.shape
-        slope = fit.coef[1:].reshape(-1, K, D).transpose(1, 0, 2)  # (K, P, D)
+        coef = fit_on_params(phases, paths, self.params(params), np.linspace(0.0, 1.0, TREND_KNOTS))
+        slope = coef[1:].transpose(1, 0, 2)  # (K, P, D)
         return Normalizer(self.sm_mean, self.sm_std, self.param_mean, self.param_std, _f32(slope))
 
     def trend(self, t: np.ndarray | float | None, gamma: np.ndarray | None) -> np.ndarray | float:
