@@ -113,11 +113,12 @@ def test_a_checkpoint_is_never_unpickled(trained_run, tmp_path):
     [
         ("sm_std", [1.0], "normalization.sm_std has shape (1,), expected (2,)"),
         (
-            "param_slope",
+            "trend_coef",
             [[[0.0, 0.0]]],
-            "normalization.param_slope has shape (1, 1, 2), expected (knots >= 2, 0, 2)",
+            "normalization.trend_coef has shape (1, 1, 2), expected (knots >= 2, 1, 2)",
         ),
-        ("param_slope", [[0.0], [0.0, 1.0]], "not a cnmp model description"),
+        ("trend_coef", [[0.0], [0.0, 1.0]], "not a cnmp model description"),
+        ("param_slope", [[[0.0, 0.0]], [[0.0, 0.0]]], "not a cnmp model description"),
     ],
 )
 def test_a_model_json_whose_normalization_does_not_fit_the_model_is_one_clear_error(

@@ -284,7 +284,7 @@ def test_with_the_param_trend_a_cnmp_extrapolates_in_gamma_and_without_it_it_doe
         f"model.param_trend={str(trend).lower()}",
     ]
     predictor = Predictor.load(train(*compose_config(overrides), overrides).run_dir)
-    assert (predictor.spec.norm.param_slope is not None) == trend
+    assert (predictor.spec.norm.trend_coef is not None) == trend
     phase = np.linspace(0.0, 1.0, 50)
     start = [Observation(0.0, {"y": np.array([0.0])})]
     error = {}

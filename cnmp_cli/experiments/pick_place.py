@@ -131,7 +131,7 @@ def _pick_place(ctx: Context) -> None:
         "and the start pose. "
         f"CNMP: an ensemble of {members} CNMPs, this training seed s and s + 1000, s + 2000, ..., "
         "predicting the moment-matched Gaussian of their mixture (docs/sweeps/pick-place-training.md); "
-        "each predicts what the per-phase linear effect of gamma on the training demos leaves over "
+        "each predicts what the per-phase linear fit of the training demos on [1, gamma] leaves over "
         "(`model.param_trend`, the default with task parameters). Errors are "
         "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "
         "trajectory), i.e. linear-Gaussian regression from gamma, conditioned on gamma and the start. "

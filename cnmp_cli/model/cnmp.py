@@ -44,9 +44,10 @@ class ModelConfig(BaseModel):
     param_trend: bool = Field(
         True,
         strict=True,
-        description="with task parameters: the network predicts each SM dim less its per-phase least-squares "
-        "linear effect of gamma over the training demos (added back to every prediction), so that it "
-        "extrapolates in gamma at least linearly; false: the thesis's plain standardization",
+        description="with task parameters: the network predicts each SM dim less the per-phase least-squares "
+        "fit of the training demos on [1, gamma] (added back to every prediction), so that it extrapolates "
+        "in gamma at least linearly and learns only what the fit leaves over; false: the thesis's plain "
+        "standardization",
     )
 
 

@@ -3,8 +3,8 @@
 Each SM dim and each task parameter is standardized with its mean and std over the training demos. A dim's
 std is floored at 5 % of the largest std of its channel (an almost constant joint would otherwise turn tiny
 deviations into huge normalized errors); a constant dim keeps std 1. With task parameters, the mean may
-also hold the parameters' linear effect at each phase (``with_param_trend``), so that the network predicts
-what a linear model of gamma leaves over. Shapes: D SM dims, P parameters, K phase knots.
+follow, at each phase, the least-squares linear fit of the demos on gamma (``with_param_trend``), so that the
+network predicts what a linear model of gamma leaves over. Shapes: D SM dims, P parameters, K phase knots.
 """
 
 from __future__ import annotations
@@ -16,19 +16,20 @@ import numpy as np
 from cnmp_cli.model.linear import fit_on_params
 
 STD_FLOOR = 0.05  # of the largest std within the same channel
-TREND_KNOTS = 101  # phases in [0, 1] at which the parameters' linear effect is fitted
+TREND_KNOTS = 101  # phases in [0, 1] at which the linear fit on gamma is made
 
 
 @dataclass
 class Normalizer:
-    """``sm_mean``/``sm_std`` (D,) and ``param_mean``/``param_std`` (P,), float32; ``param_slope`` (K, P, D)
-    the change of each SM dim per unit of normalized gamma at the phases ``linspace(0, 1, K)``, or None."""
+    """``sm_mean``/``sm_std`` (D,) and ``param_mean``/``param_std`` (P,), float32; ``trend_coef``
+    (K, 1 + P, D) at the phases ``linspace(0, 1, K)``: the linear fit's intercept less ``sm_mean`` (row 0)
+    and its change of each SM dim per unit of normalized gamma (rows 1..), or None."""
 
     sm_mean: np.ndarray
     sm_std: np.ndarray
     param_mean: np.ndarray
     param_std: np.ndarray
-    param_slope: np.ndarray | None = None
+    trend_coef: np.ndarray | None = None
     _last_table: tuple = field(default=(None, None, None), init=False, repr=False, compare=False)
 
     @classmethod
@@ -46,20 +47,23 @@ class Normalizer:
         return cls(_f32(sm_mean), _floor(sm_std), _f32(p_mean), _floor(p_std))
 
     def with_param_trend(self, phases: list[np.ndarray], paths: list[np.ndarray], params: np.ndarray):
-        """This normalization with ``param_slope`` fitted to J demos: ``phases`` (N_j,) in [0, 1], ``paths``
-        (N_j, D) in the user's units, ``params`` (J, P): at each knot, the slope on normalized gamma of the
-        least-squares fit of the demos' values on [1, gamma] (the fit of §7.4's ``LinearFitBaseline``).
+        """This normalization with ``trend_coef`` fitted to J demos: ``phases`` (N_j,) in [0, 1], ``paths``
+        (N_j, D) in the user's units, ``params`` (J, P): at each knot, the least-squares fit of the demos'
+        values on [1, normalized gamma] (the fit of §7.4's ``LinearFitBaseline``).
 
         A ReLU network extrapolates a trajectory's dependence on gamma poorly beyond the demonstrated range
-        (on §7.4 it bends back); with the linear part taken out it only has to learn the rest."""
+        (on §7.4 it bends back), and fits a whole trajectory less precisely than a small correction; with
+        the linear fit taken out it only has to learn what that fit leaves over."""
         coef = fit_on_params(phases, paths, self.params(params), np.linspace(0.0, 1.0, TREND_KNOTS))
-        slope = coef[1:].transpose(1, 0, 2)  # (K, P, D)
-        return Normalizer(self.sm_mean, self.sm_std, self.param_mean, self.param_std, _f32(slope))
+        coef[0] -= self.sm_mean
+        return Normalizer(
+            self.sm_mean, self.sm_std, self.param_mean, self.param_std, _f32(coef.transpose(1, 0, 2))
+        )
 
     def trend(self, t: np.ndarray | float | None, gamma: np.ndarray | None) -> np.ndarray | float:
-        """The parameters' linear effect (..., D) at phases ``t`` (...,) for ``gamma`` (P,) in network units;
-        0 without a fitted ``param_slope``."""
-        if self.param_slope is None:
+        """The linear fit less ``sm_mean`` (..., D) at phases ``t`` (...,) for ``gamma`` (P,) in network
+        units; 0 without a fitted ``trend_coef``."""
+        if self.trend_coef is None:
             return 0.0
         if t is None or gamma is None:
             raise ValueError("this normalization depends on the phase and gamma: pass both")
@@ -75,22 +79,23 @@ class Normalizer:
         return at_knots[k] + (x - k)[..., None] * step[k]
 
     def _knot_table(self, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """gamma's effect at the knots (K, D) and its change to the next knot (K - 1, D), float32; the last
-        one is kept (with the slope and gamma it was made from), as a control loop asks for the same gamma
-        at every tick."""
+        """The trend for gamma at the knots (K, D) and its change to the next knot (K - 1, D), float32; the
+        last one is kept (with the coefficients and gamma it was made from), as a control loop asks for the
+        same gamma at every tick."""
         key = np.asarray(gamma, dtype=np.float32).tobytes()
-        slope, cached_key, table = self._last_table
-        if slope is not self.param_slope or cached_key != key:
-            at_knots = (np.asarray(gamma, dtype=np.float64) @ self.param_slope).astype(np.float32)
+        coef, cached_key, table = self._last_table
+        if coef is not self.trend_coef or cached_key != key:
+            design = np.concatenate([[1.0], np.asarray(gamma, dtype=np.float64).reshape(-1)])
+            at_knots = (design @ self.trend_coef).astype(np.float32)
             table = (at_knots, np.diff(at_knots, axis=0))
-            self._last_table = (self.param_slope, key, table)
+            self._last_table = (self.trend_coef, key, table)
         return table
 
     def sm(
         self, values: np.ndarray, t: np.ndarray | None = None, gamma: np.ndarray | None = None
     ) -> np.ndarray:
         """SM values (..., D) in the user's units at phases ``t`` (...,) with gamma (P,) in network units
-        -> network units (``t`` and ``gamma`` are needed with a ``param_slope`` only)."""
+        -> network units (``t`` and ``gamma`` are needed with a ``trend_coef`` only)."""
         return ((values - self.sm_mean - self.trend(t, gamma)) / self.sm_std).astype(np.float32)
 
     def sm_back(
@@ -114,26 +119,29 @@ class Normalizer:
         for name, shape in expected.items():
             if getattr(self, name).shape != shape:
                 return f"{name} has shape {getattr(self, name).shape}, expected {shape}"
-        slope = self.param_slope
-        if slope is not None and (
-            slope.ndim != 3 or len(slope) < 2 or slope.shape[1:] != (param_dim, sm_dim)
+        coef = self.trend_coef
+        if coef is not None and (
+            coef.ndim != 3 or len(coef) < 2 or coef.shape[1:] != (1 + param_dim, sm_dim)
         ):
-            return f"param_slope has shape {slope.shape}, expected (knots >= 2, {param_dim}, {sm_dim})"
+            return f"trend_coef has shape {coef.shape}, expected (knots >= 2, {1 + param_dim}, {sm_dim})"
         return ""
 
     def to_json(self) -> dict:
         data = {k: getattr(self, k).tolist() for k in ("sm_mean", "sm_std", "param_mean", "param_std")}
-        if self.param_slope is not None:
-            data["param_slope"] = self.param_slope.tolist()
+        if self.trend_coef is not None:
+            data["trend_coef"] = self.trend_coef.tolist()
         return data
 
     @classmethod
     def from_json(cls, data: dict) -> Normalizer:
         keys = ("sm_mean", "sm_std", "param_mean", "param_std")
-        slope = data.get("param_slope")
+        unknown = sorted(set(data) - {*keys, "trend_coef"})
+        if unknown:  # e.g. a version's trend that this one would silently leave out
+            raise ValueError(f"unknown normalization keys {unknown}")
+        coef = data.get("trend_coef")
         return cls(
             *(np.asarray(data[k], dtype=np.float32) for k in keys),
-            None if slope is None else np.asarray(slope, dtype=np.float32),
+            None if coef is None else np.asarray(coef, dtype=np.float32),
         )
 
 

@@ -1,4 +1,4 @@
-"""The normalization: standardization per SM dim, and the linear effect of gamma taken out per phase."""
+"""The normalization: standardization per SM dim, and the linear fit on gamma taken out per phase."""
 
 from __future__ import annotations
 
@@ -38,18 +38,15 @@ def test_the_param_trend_takes_out_the_linear_effect_of_gamma_and_adds_it_back_e
         back, _ = norm.sm_back(net, np.ones_like(net), t, gamma)
         np.testing.assert_allclose(back, y, atol=1e-5)
         left_over.append(np.stack([np.interp(grid, t, net[:, i]) for i in range(2)], -1))
-    # what is left is the same for every gamma (the mean path), up to the knots' linear interpolation
-    assert np.abs(np.array(left_over) - np.mean(left_over, axis=0)).max() < 0.01
-    # and a gamma outside the demos' range is mapped with the same slope
-    far = norm.params(np.array([9.0, 11.0]))
+    # paths linear in gamma leave nothing over, up to the knots' linear interpolation
+    assert np.abs(np.array(left_over)).max() < 0.01
+    # and a gamma outside the demos' range is mapped with the same intercept and slope
     t = np.linspace(0, 1, 11)
-    expected = np.stack([np.cos(2 * t), 0 * t], -1) * 9 + np.stack([t, np.sin(5 * t)], -1) * 11
-    mean_gamma = params.mean(0)
-    expected -= (
-        np.stack([np.cos(2 * t), 0 * t], -1) * mean_gamma[0]
-        + np.stack([t, np.sin(5 * t)], -1) * mean_gamma[1]
+    expected = np.stack([np.sin(3 * t), t**2], -1)
+    expected += np.stack([np.cos(2 * t), 0 * t], -1) * 9 + np.stack([t, np.sin(5 * t)], -1) * 11
+    np.testing.assert_allclose(
+        norm.trend(t, norm.params(np.array([9.0, 11.0]))) + norm.sm_mean, expected, atol=0.02
     )
-    np.testing.assert_allclose(norm.trend(t, far), expected, atol=0.02)
 
 
 def test_a_normalization_with_a_trend_needs_the_phase_and_gamma_and_survives_its_json():
@@ -59,9 +56,9 @@ def test_a_normalization_with_a_trend_needs_the_phase_and_gamma_and_survives_its
     with pytest.raises(ValueError, match="phase and gamma"):
         norm.sm(paths[0])
     again = Normalizer.from_json(norm.to_json())
-    np.testing.assert_array_equal(again.param_slope, norm.param_slope)
+    np.testing.assert_array_equal(again.trend_coef, norm.trend_coef)
     plain = Normalizer.fit(np.concatenate(paths), np.array([0, 2]), params)
-    assert "param_slope" not in plain.to_json() and Normalizer.from_json(plain.to_json()).param_slope is None
+    assert "trend_coef" not in plain.to_json() and Normalizer.from_json(plain.to_json()).trend_coef is None
     assert plain.trend(np.linspace(0, 1, 5), norm.params(params[0])) == 0.0
 
 
@@ -75,5 +72,5 @@ def test_one_phase_and_many_give_the_same_trend_clamped_to_the_end_knots_and_a_n
     np.testing.assert_allclose([norm.trend(float(x), gamma) for x in t], many, atol=1e-6)
     np.testing.assert_array_equal(many[0], many[1])  # before 0: the first knot's value
     np.testing.assert_array_equal(many[-1], many[-2])  # after 1: the last knot's
-    norm.param_slope = 2 * norm.param_slope  # the table kept for this gamma is not reused
+    norm.trend_coef = 2 * norm.trend_coef  # the table kept for this gamma is not reused
     np.testing.assert_allclose(norm.trend(t, gamma), 2 * many, rtol=1e-5, atol=1e-6)
