@@ -66,8 +66,10 @@ class DemoTensors:
         n_targets: int,
         channel_subset_prob: float,
         n_min: int = 1,
+        obs_noise: float = 0.0,
     ) -> Batch:
-        """B random demos; per sample n in [n_min, n_max] random observations and ``n_targets`` targets."""
+        """B random demos; per sample n in [n_min, n_max] random observations and ``n_targets`` targets;
+        ``obs_noise`` > 0 adds Gaussian noise of that std (network units) to the observed values only."""
         dev = self.device
         demo = torch.randint(len(self), (batch_size,), generator=gen, device=dev)
         length = self.lengths[demo].unsqueeze(1)  # (B, 1)
@@ -84,9 +86,12 @@ class DemoTensors:
         shown = shown | keep_one  # a subset is never empty
         use_subset = torch.rand(batch_size, n_max, 1, generator=gen, device=dev) < channel_subset_prob
         channel_mask = torch.where(use_subset, shown, torch.ones_like(shown)).float()
+        obs_y = self.sm[rows, obs_idx]
+        if obs_noise > 0:  # drawn only then: a run without noise keeps its random stream
+            obs_y = obs_y + obs_noise * torch.randn(obs_y.shape, generator=gen, device=dev)
         return Batch(
             obs_t=self.t[rows, obs_idx].unsqueeze(-1),
-            obs_y=self.sm[rows, obs_idx],
+            obs_y=obs_y,
             obs_dim_mask=channel_mask @ self.channel_dims,
             obs_mask=obs_mask,
             query_t=self.t[rows, tgt_idx].unsqueeze(-1),

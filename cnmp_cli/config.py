@@ -65,6 +65,13 @@ class TrainerConfig(_Strict):
     channel_subset_prob: float = Field(
         0.3, ge=0, le=1, description="chance that an observation shows a random subset of SM channels"
     )
+    obs_noise: float = Field(
+        0.0,
+        ge=0,
+        description="std of Gaussian noise added to the observations' SM values in training (network "
+        "units; targets stay exact): the model learns to map an observation off the demos to the nearest "
+        "demonstrated behaviour; 0: none",
+    )
     val_every: int = Field(strict=True, default=500, ge=1)
     seed: int = Field(strict=True, default=0, ge=0)
     device: Literal["cpu", "cuda", "auto"] = "cpu"

@@ -198,6 +198,24 @@ def test_a_static_scene_image_is_held_once_per_demo_and_a_changing_one_per_step(
     assert int(moving.image_at(torch.tensor([1]), torch.tensor([6]))[0].sum()) == 0
 
 
+def test_observation_noise_moves_the_observations_only_and_none_keeps_the_random_stream(obstacle_file):
+    cfg, _, _ = small(obstacle_file, "unused")
+    demos = load_demos(obstacle_file)
+    data = DemoTensors(demos.split("train"), build_spec(demos, cfg))
+
+    def batch(noise: float):
+        return data.sample(torch.Generator().manual_seed(3), 64, 5, 16, 0.3, 1, obs_noise=noise)
+
+    exact, again, noisy = batch(0.0), batch(0.0), batch(0.1)
+    assert torch.equal(exact.obs_y, again.obs_y)
+    for name in ("obs_t", "obs_dim_mask", "obs_mask", "query_t", "target_y"):  # the same samples
+        assert torch.equal(getattr(exact, name), getattr(noisy, name)), name
+    moved = (noisy.obs_y - exact.obs_y).flatten()
+    assert 0.08 < float(moved.std()) < 0.12 and abs(float(moved.mean())) < 0.02
+    with pytest.raises(CnmpError, match="obs_noise"):
+        compose_config(["trainer.obs_noise=-0.1"])
+
+
 def test_weight_decay_switches_the_optimizer_to_adamw_and_a_negative_one_is_refused():
     from cnmp_cli.train import _optimizer
 
