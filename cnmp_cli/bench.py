@@ -210,7 +210,7 @@ def predictor_ticks(repeats: int, inner: int, members: int = 3) -> list[Figure]:
     gamma = [Channel("h_o", 1, "param"), Channel("h_w", 1, "param")]
     rng = np.random.default_rng(1)
     stats = [np.full(n, v, dtype=np.float32) for n, v in ((9, 0.0), (9, 1.0), (2, 0.0), (2, 1.0))]
-    trend = Normalizer(*stats, rng.standard_normal((TREND_KNOTS, 2, 9)).astype(np.float32))
+    trend = Normalizer(*stats, rng.standard_normal((TREND_KNOTS, 1 + 2, 9)).astype(np.float32))
     models = [_model(seed=k) for k in range(members)]
     predictors = [Predictor(m, ModelSpec(m.config, sm, gamma, None, trend)) for m in models]
     plain = Predictor(models[0], ModelSpec(models[0].config, sm, gamma, None, Normalizer(*stats)))
@@ -276,12 +276,13 @@ def _recorded(root: Path, n_demos: int | None = None, task: str = "obstacle2d"):
 
 
 def _batched_training(dataset: Path, task: str, root: Path, steps: int, extra: list[str] = ()):
-    """The default trainer on ``dataset``; returns [(step, elapsed_s, val_mae)] from its metrics."""
+    """The default trainer on ``dataset``, without observation noise (the original scheme has none; a task
+    config may set it); returns [(step, elapsed_s, val_mae)] from its metrics."""
     from cnmp_cli.run import Run
 
     return [
         (int(r["step"]), r["elapsed_s"], r["val_mae"])
-        for r in Run(_train_run(dataset, task, root, steps, extra)).metrics()
+        for r in Run(_train_run(dataset, task, root, steps, ["trainer.obs_noise=0", *extra])).metrics()
     ]
 
 
