@@ -49,7 +49,7 @@ def test_run_folder_holds_config_overrides_metrics_and_both_checkpoints(trained_
     ):
         assert (run / name).is_file(), name
     rows = list(csv.DictReader((run / "metrics.csv").open()))
-    assert [int(r["step"]) for r in rows] == list(range(250, 10001, 250))
+    assert [int(r["step"]) for r in rows] == list(range(250, trained_run.steps + 1, 250))
     assert min(float(r["val_mae"]) for r in rows) == pytest.approx(trained_run.best_val_mae, rel=1e-5)
 
 

@@ -35,6 +35,7 @@ def _tanh_blend(ctx: Context) -> None:
     conds = [Observation(0.0, {"y": np.array([1.0])}), Observation(1.0, {"y": np.array([1.0])})]
     t = np.linspace(0.0, 1.0, 200)
     train_demos = demos.split("train")
+    steepness = float(train_demos[0].scene["k"])  # the recording's k in y = tanh(k(2t - 1))
     promp = ProMPBaseline([d.phase() for d in train_demos], [d.sm(demos.sm_channels) for d in train_demos])
     means = {
         "CNMP": plain.predict(conds, t).mean[:, 0],
@@ -74,7 +75,8 @@ def _tanh_blend(ctx: Context) -> None:
     ax2.set_title("the LW-CNMP's sigma_lw at query time")
     ax2.legend(fontsize=8)
     ctx.text(
-        "Two demos, y = tanh(4(2t - 1)) and y = -tanh(4(2t - 1)) (`cnmp record tanh-blend`); no demo passes "
+        f"Two demos, y = tanh({steepness:g}(2t - 1)) and y = -tanh({steepness:g}(2t - 1)) (`cnmp record "
+        "tanh-blend`); no demo passes "
         "through both (t=0, y=1) and (t=1, y=1). The plain CNMP averages the two representations; the "
         "locally weighted CNMP weights each by a Gaussian in time around the query (width sigma_lw) and so "
         "can switch from one primitive to the other. Errors: |predicted mean - 1| at t = 0 and t = 1. "
@@ -107,6 +109,7 @@ def _tanh_blend(ctx: Context) -> None:
     ctx.results["errors"] = {m: errors(y) for m, y in means.items()}
     ctx.results["switching"] = verdicts
     ctx.results["protocol"] = {
+        "steepness": steepness,
         "switch_window": SWITCH_WINDOW,
         "switch_window_end": 1 - SWITCH_WINDOW,
         "switch_tolerance": SWITCH_TOLERANCE,
