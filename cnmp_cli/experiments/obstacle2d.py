@@ -11,6 +11,8 @@ from cnmp_cli.experiments.stats import Count
 from cnmp_cli.predict import Observation
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
+GAP_POINTS = 99  # conditions across the gap between the modes, at the start and at the end
+
 
 @experiment("obstacle2d", "§7.1", "§7.1 Multiple modes of one skill: obstacle avoidance, CNMP against ProMP")
 def _obstacle2d(ctx: Context) -> None:
@@ -154,11 +156,42 @@ def _obstacle2d(ctx: Context) -> None:
         ],
         random_rows,
     )
+    gap_rows, gap_stats = [], {}
+    for tc in (0.0, 1.0):
+        gap = mode_gap(tc, demo_paths, sides, t)
+        if gap is None:  # one mode only there
+            continue
+        low, high = gap
+        ys = np.linspace(low, high, GAP_POINTS + 2)[1:-1]
+        x = float(np.mean([np.interp(tc, t, d[:, 0]) for d in demo_paths]))
+        gap_stats[f"t={tc:g}"] = {"low": low, "high": high, "n": GAP_POINTS}
+        for model in models:
+            colliding = [float(y) for y in ys if not avoids_obstacle(predict(model, tc, np.array([x, y]))[0])]
+            gap_stats[f"t={tc:g}"][model] = {
+                "colliding": len(colliding),
+                "fraction": len(colliding) / GAP_POINTS,
+                "from": min(colliding, default=None),
+                "to": max(colliding, default=None),
+            }
+            band = f"y {min(colliding):.3f} to {max(colliding):.3f}" if colliding else "none"
+            gap_rows.append(
+                [f"t={tc:g}", f"{low:.3f} to {high:.3f}", model, pct(len(colliding) / GAP_POINTS), band]
+            )
+    ctx.text(
+        "## Across the gap between the modes, at the start and at the end",
+        f"{GAP_POINTS} conditions evenly spaced in y strictly between the highest demo below the obstacle "
+        "and the lowest above it, at t = 0 and at t = 1 (x as the demos have it). A model whose mean moves "
+        "continuously with the condition goes from one mode to the other somewhere in this gap, and on the "
+        "way its mean crosses the obstacle: the width of that band is what limits the random conditions "
+        "between the modes above.",
+    )
+    ctx.table(["condition at", "gap (y)", "model", "mean collides", "where"], gap_rows)
     ctx.results.update(
         {
             "named": {f"{m}: {c}": v for (m, c), v in outcome.items()},
             "random": stats,
             "random_conditions": {"n": n, "drawn": drawn, "seed": ctx.seed, "between_modes": n_gap},
+            "mode_gap": gap_stats,
         }
     )
     end, mid = list(named)[2], list(named)[1]
@@ -216,10 +249,22 @@ def random_conditions(
     return conditions, drawn
 
 
-def between_modes(tc: float, y: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray) -> bool:
-    """Whether (``tc``, ``y``) lies between the two modes: above every demo path (each (len(t), 2)) whose
-    side is "below" and below every one whose side is "above", at ``tc``."""
+def mode_gap(
+    tc: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray
+) -> tuple[float, float] | None:
+    """The y interval between the two modes at ``tc``: from the highest demo path (each (len(t), 2))
+    whose side is "below" to the lowest whose side is "above"; None when one mode is missing or they
+    overlap there."""
     at = [np.interp(tc, t, p[:, 1]) for p in demo_paths]
     below = [a for a, s in zip(at, sides, strict=True) if s == "below"]
     above = [a for a, s in zip(at, sides, strict=True) if s == "above"]
-    return bool(below and above and max(below) < y < min(above))
+    if not below or not above or max(below) >= min(above):
+        return None
+    return float(max(below)), float(min(above))
+
+
+def between_modes(tc: float, y: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray) -> bool:
+    """Whether (``tc``, ``y``) lies between the two modes: above every demo path (each (len(t), 2)) whose
+    side is "below" and below every one whose side is "above", at ``tc``."""
+    gap = mode_gap(tc, demo_paths, sides, t)
+    return gap is not None and gap[0] < y < gap[1]

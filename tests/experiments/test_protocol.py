@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cnmp_cli import load_demos
-from cnmp_cli.experiments.obstacle2d import between_modes, random_conditions
+from cnmp_cli.experiments.obstacle2d import between_modes, mode_gap, random_conditions
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
 
@@ -47,10 +48,12 @@ def test_a_condition_between_the_modes_lies_above_every_lower_demo_and_below_eve
         bottom_of_upper = min(
             np.interp(tc, t, p[:, 1]) for p, s in zip(paths, sides, strict=True) if s == "above"
         )
+        assert mode_gap(tc, paths, sides, t) == pytest.approx((top_of_lower, bottom_of_upper))
         assert between_modes(tc, (top_of_lower + bottom_of_upper) / 2, paths, sides, t)
         assert not between_modes(tc, top_of_lower - 0.01, paths, sides, t)  # on a lower demo's side
         assert not between_modes(tc, bottom_of_upper + 0.01, paths, sides, t)
     assert not between_modes(0.5, 0.0, paths, ["below"] * len(paths), t)  # one mode: no gap
+    assert mode_gap(0.5, paths, ["below"] * len(paths), t) is None
 
 
 def test_the_obstacle2d_cnmp_avoids_the_obstacle_at_both_figure_7_2_conditions(trained_run):
