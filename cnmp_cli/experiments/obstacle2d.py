@@ -93,7 +93,10 @@ def _obstacle2d(ctx: Context) -> None:
         f"{len(train_demos)} training demonstrations (above and below the obstacle, "
         f"`cnmp record obstacle2d`) train the CNMP (encoder {config.encoder_layers} x {config.hidden}, "
         "query network "
-        f"{config.query_layers} x {config.hidden}), a ProMP ({PROMP_BASIS} basis functions, sigma "
+        f"{config.query_layers} x {config.hidden}; trained with observation noise "
+        f"{ctx.results['training']['cnmp']['obs_noise']:g}, `trainer.obs_noise` of "
+        "`conf/task/obstacle2d.yaml`, chosen on validation conditions in `docs/sweeps/obstacle2d-noise.md`), "
+        f"a ProMP ({PROMP_BASIS} basis functions, sigma "
         f"{PROMP_SIGMA:g}), a GMR ({gmr.n_components}-component "
         "mixture over whole demos) and DMPs (start/goal conditioning only: the DMP of the demo that "
         "starts, or ends, nearest the condition runs from it, so that it follows the conditioned mode).",

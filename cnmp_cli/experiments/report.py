@@ -105,7 +105,11 @@ class Context:
         if self.run is not None and label == self.primary:
             run = Run(self.run)
             self.log(f"  evaluating {run.path} (not trained here)")
-            self.results.setdefault("training", {})[label] = {"run": str(run.path), "given": True}
+            self.results.setdefault("training", {})[label] = {
+                "run": str(run.path),
+                "given": True,
+                "obs_noise": run.config.get("trainer", {}).get("obs_noise", 0.0),
+            }
             return run.best()
         task = demos.task["name"]
         run_root = self.out / "runs" / label
@@ -132,6 +136,7 @@ class Context:
             "best_val_mae": result.best_val_mae,
             "wall_s": result.wall_s,
             "overrides": overrides,
+            "obs_noise": cfg.trainer.obs_noise,
         }
         return Predictor.load(result.run_dir)
 
