@@ -9,6 +9,8 @@ from cnmp_cli.data.format import Demo
 from cnmp_cli.model.checkpoint import ModelSpec
 from cnmp_cli.model.cnmp import Batch
 
+BEND_WIDTH = 0.1  # std in phase of trainer.bend_noise's bump
+
 
 class DemoTensors:
     """Demos padded to the longest: ``t`` (J, L) phase in [0, 1], ``sm`` (J, L, D) normalized,
@@ -67,9 +69,13 @@ class DemoTensors:
         channel_subset_prob: float,
         n_min: int = 1,
         obs_noise: float = 0.0,
+        bend_noise: float = 0.0,
     ) -> Batch:
         """B random demos; per sample n in [n_min, n_max] random observations and ``n_targets`` targets;
-        ``obs_noise`` > 0 adds Gaussian noise of that std (network units) to the observed values only."""
+        ``obs_noise`` > 0 adds Gaussian noise of that std (network units) to the observed values only;
+        ``bend_noise`` > 0 bends each sample's demo, observations and targets alike, by a bump of Gaussian
+        height (that std, per SM dim) and width ``BEND_WIDTH`` in phase centred on its first observation,
+        so that the demo passes through an observation off it and returns to itself away from it."""
         dev = self.device
         demo = torch.randint(len(self), (batch_size,), generator=gen, device=dev)
         length = self.lengths[demo].unsqueeze(1)  # (B, 1)
@@ -86,16 +92,22 @@ class DemoTensors:
         shown = shown | keep_one  # a subset is never empty
         use_subset = torch.rand(batch_size, n_max, 1, generator=gen, device=dev) < channel_subset_prob
         channel_mask = torch.where(use_subset, shown, torch.ones_like(shown)).float()
-        obs_y = self.sm[rows, obs_idx]
+        obs_t, query_t = self.t[rows, obs_idx].unsqueeze(-1), self.t[rows, tgt_idx].unsqueeze(-1)
+        obs_y, target_y = self.sm[rows, obs_idx], self.sm[rows, tgt_idx]
         if obs_noise > 0:  # drawn only then: a run without noise keeps its random stream
             obs_y = obs_y + obs_noise * torch.randn(obs_y.shape, generator=gen, device=dev)
+        if bend_noise > 0:
+            height = bend_noise * torch.randn(batch_size, 1, obs_y.shape[-1], generator=gen, device=dev)
+            centre = obs_t[:, :1]  # (B, 1, 1): the first observation, always shown
+            obs_y = obs_y + height * torch.exp(-0.5 * ((obs_t - centre) / BEND_WIDTH) ** 2)
+            target_y = target_y + height * torch.exp(-0.5 * ((query_t - centre) / BEND_WIDTH) ** 2)
         return Batch(
-            obs_t=self.t[rows, obs_idx].unsqueeze(-1),
+            obs_t=obs_t,
             obs_y=obs_y,
             obs_dim_mask=channel_mask @ self.channel_dims,
             obs_mask=obs_mask,
-            query_t=self.t[rows, tgt_idx].unsqueeze(-1),
-            target_y=self.sm[rows, tgt_idx],
+            query_t=query_t,
+            target_y=target_y,
             params=self.params[demo] if self.params is not None else None,
             image=self.image_at(demo, obs_idx[:, 0]),
         )

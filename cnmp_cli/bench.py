@@ -276,13 +276,15 @@ def _recorded(root: Path, n_demos: int | None = None, task: str = "obstacle2d"):
 
 
 def _batched_training(dataset: Path, task: str, root: Path, steps: int, extra: list[str] = ()):
-    """The default trainer on ``dataset``, without observation noise (the original scheme has none; a task
-    config may set it); returns [(step, elapsed_s, val_mae)] from its metrics."""
+    """The default trainer on ``dataset``, without observation or bend noise (the original scheme has none;
+    a task config may set them); returns [(step, elapsed_s, val_mae)] from its metrics."""
     from cnmp_cli.run import Run
 
     return [
         (int(r["step"]), r["elapsed_s"], r["val_mae"])
-        for r in Run(_train_run(dataset, task, root, steps, ["trainer.obs_noise=0", *extra])).metrics()
+        for r in Run(
+            _train_run(dataset, task, root, steps, ["trainer.obs_noise=0", "trainer.bend_noise=0", *extra])
+        ).metrics()
     ]
 
 

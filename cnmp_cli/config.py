@@ -72,6 +72,14 @@ class TrainerConfig(_Strict):
         "units; targets stay exact): the model learns to map an observation off the demos to the nearest "
         "demonstrated behaviour; 0: none",
     )
+    bend_noise: float = Field(
+        0.0,
+        ge=0,
+        description="std of the height of a smooth bump (width 0.1 in phase, network units) added to each "
+        "training sample's demo around its first observation, observations and targets alike: the model "
+        "learns to pass through an observation off the demos and to return to the nearest demonstrated "
+        "behaviour away from it; 0: none",
+    )
     val_every: int = Field(strict=True, default=500, ge=1)
     seed: int = Field(strict=True, default=0, ge=0)
     device: Literal["cpu", "cuda", "auto"] = "cpu"

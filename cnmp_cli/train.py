@@ -532,7 +532,14 @@ def train(
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(tr, step)
                 batch = train_data.sample(
-                    gen, tr.batch_size, tr.n_max, tr.n_targets, tr.channel_subset_prob, tr.n_min, tr.obs_noise
+                    gen,
+                    tr.batch_size,
+                    tr.n_max,
+                    tr.n_targets,
+                    tr.channel_subset_prob,
+                    tr.n_min,
+                    tr.obs_noise,
+                    tr.bend_noise,
                 ).rows(share)
                 mu, sigma = net(batch)
                 loss = gaussian_nll(mu, sigma, batch.target_y, tr.beta_nll)

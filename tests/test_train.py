@@ -216,6 +216,38 @@ def test_observation_noise_moves_the_observations_only_and_none_keeps_the_random
         compose_config(["trainer.obs_noise=-0.1"])
 
 
+def test_bend_noise_bends_observations_and_targets_by_one_bump_at_the_first_observation(obstacle_file):
+    from cnmp_cli.batching import BEND_WIDTH
+
+    cfg, _, _ = small(obstacle_file, "unused")
+    demos = load_demos(obstacle_file)
+    data = DemoTensors(demos.split("train"), build_spec(demos, cfg))
+
+    def batch(noise: float):
+        return data.sample(torch.Generator().manual_seed(3), 64, 5, 16, 0.3, 1, bend_noise=noise)
+
+    exact, bent = batch(0.0), batch(0.1)
+    for name in ("obs_t", "obs_dim_mask", "obs_mask", "query_t"):  # the same samples
+        assert torch.equal(getattr(exact, name), getattr(bent, name)), name
+    centre = exact.obs_t[:, :1]  # (B, 1, 1)
+    heights = []
+    for t, moved in (
+        (exact.obs_t, bent.obs_y - exact.obs_y),
+        (exact.query_t, bent.target_y - exact.target_y),
+    ):
+        bump = torch.exp(-0.5 * ((t - centre) / BEND_WIDTH) ** 2)  # (B, N, 1)
+        near = bump[..., 0] > 0.5
+        heights.append(torch.where(near[..., None], moved / bump, torch.nan))
+        assert torch.all(moved[bump[..., 0] < 1e-3].abs() < 1e-3)  # back on the demo away from the bump
+    height = bent.obs_y[:, 0] - exact.obs_y[:, 0]  # (B, D): the bump's height, at its centre
+    for h in heights:  # observations and targets are moved by the same bump
+        same = ~torch.isnan(h[..., 0])
+        assert torch.allclose(h[same], height[:, None].expand_as(h)[same], atol=1e-4)
+    assert 0.07 < float(height.std()) < 0.13 and abs(float(height.mean())) < 0.03
+    with pytest.raises(CnmpError, match="bend_noise"):
+        compose_config(["trainer.bend_noise=-0.1"])
+
+
 def test_weight_decay_switches_the_optimizer_to_adamw_and_a_negative_one_is_refused():
     from cnmp_cli.train import _optimizer
 

@@ -108,7 +108,7 @@ class Context:
             self.results.setdefault("training", {})[label] = {
                 "run": str(run.path),
                 "given": True,
-                "obs_noise": run.config.get("trainer", {}).get("obs_noise", 0.0),
+                **{k: run.config.get("trainer", {}).get(k, 0.0) for k in ("obs_noise", "bend_noise")},
             }
             return run.best()
         task = demos.task["name"]
@@ -137,6 +137,7 @@ class Context:
             "wall_s": result.wall_s,
             "overrides": overrides,
             "obs_noise": cfg.trainer.obs_noise,
+            "bend_noise": cfg.trainer.bend_noise,
         }
         return Predictor.load(result.run_dir)
 

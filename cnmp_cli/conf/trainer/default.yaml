@@ -11,6 +11,7 @@ n_max: 5
 n_targets: 16         # query points per sample
 channel_subset_prob: 0.3   # chance an observation shows only a random subset of the SM channels
 obs_noise: 0.0        # std of noise on the observations in training (network units); targets stay exact
+bend_noise: 0.0       # std of a smooth bump on each sample's demo at its first observation, targets too
 val_every: 500
 checkpoint_every: 1000
 seed: 0
