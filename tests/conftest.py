@@ -29,8 +29,9 @@ def trained_run(obstacle_file, tmp_path_factory):
     overrides = [
         f"task.dataset={obstacle_file}",
         f"run_dir={tmp_path_factory.mktemp('runs')}",
-        # 10 000 steps left a demo start up to 4.6 cm off (obs_noise 0.03, seeds 0-2), 20 000 up to 2.9 cm
-        "trainer.steps=20000",
+        # with the task's bend noise, 10 000 steps leave a demo start at most 1.8 cm off (seeds 0-2);
+        # 20 000 up to 4.5 cm
+        "trainer.steps=10000",
         "trainer.beta_nll=1.0",  # plain NLL at this budget leaves some demos' starts 3-12 cm off (seeds 0-2)
         *SMALL_TRAINING,
     ]

@@ -74,7 +74,7 @@ CASES = [
     (["train", "model.hiden=3"], "unknown key 'model.hiden'"),
     (["train", "--nproc", "0"], "--nproc"),
     (["train", "trainer.resume=run", "model.hidden=64"], "model.hidden was 128, cannot become 64 on resume"),
-    (["train", "trainer.resume=run", "trainer.steps=10"], "trainer.steps=10 is below the run's 20000"),
+    (["train", "trainer.resume=run", "trainer.steps=10"], "trainer.steps=10 is below the run's 10000"),
     (["train", "trainer.resume=notes"], "expected a run folder made by cnmp train"),
     (["predict", "run", "--steps", "100000000"], "--steps"),
     (["predict", "run", "--cond", "t=0,x=0", "--plot", "p.jpg2"], "--plot p.jpg2: unknown suffix"),

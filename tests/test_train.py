@@ -198,15 +198,16 @@ def test_a_static_scene_image_is_held_once_per_demo_and_a_changing_one_per_step(
     assert int(moving.image_at(torch.tensor([1]), torch.tensor([6]))[0].sum()) == 0
 
 
-def test_observation_noise_moves_the_observations_only_and_none_keeps_the_random_stream(obstacle_file):
+def _seeded_batch(obstacle_file, **noise):
+    """One training batch of 64 samples from seed 3 of ``obstacle_file``'s training demos, with ``noise``."""
     cfg, _, _ = small(obstacle_file, "unused")
     demos = load_demos(obstacle_file)
     data = DemoTensors(demos.split("train"), build_spec(demos, cfg))
+    return data.sample(torch.Generator().manual_seed(3), 64, 5, 16, 0.3, 1, **noise)
 
-    def batch(noise: float):
-        return data.sample(torch.Generator().manual_seed(3), 64, 5, 16, 0.3, 1, obs_noise=noise)
 
-    exact, again, noisy = batch(0.0), batch(0.0), batch(0.1)
+def test_observation_noise_moves_the_observations_only_and_none_keeps_the_random_stream(obstacle_file):
+    exact, again, noisy = (_seeded_batch(obstacle_file, obs_noise=n) for n in (0.0, 0.0, 0.1))
     assert torch.equal(exact.obs_y, again.obs_y)
     for name in ("obs_t", "obs_dim_mask", "obs_mask", "query_t", "target_y"):  # the same samples
         assert torch.equal(getattr(exact, name), getattr(noisy, name)), name
@@ -219,14 +220,7 @@ def test_observation_noise_moves_the_observations_only_and_none_keeps_the_random
 def test_bend_noise_bends_observations_and_targets_by_one_bump_at_the_first_observation(obstacle_file):
     from cnmp_cli.batching import BEND_WIDTH
 
-    cfg, _, _ = small(obstacle_file, "unused")
-    demos = load_demos(obstacle_file)
-    data = DemoTensors(demos.split("train"), build_spec(demos, cfg))
-
-    def batch(noise: float):
-        return data.sample(torch.Generator().manual_seed(3), 64, 5, 16, 0.3, 1, bend_noise=noise)
-
-    exact, bent = batch(0.0), batch(0.1)
+    exact, bent = (_seeded_batch(obstacle_file, bend_noise=n) for n in (0.0, 0.1))
     for name in ("obs_t", "obs_dim_mask", "obs_mask", "query_t"):  # the same samples
         assert torch.equal(getattr(exact, name), getattr(bent, name)), name
     centre = exact.obs_t[:, :1]  # (B, 1, 1)

@@ -65,7 +65,7 @@ def test_the_obstacle2d_cnmp_avoids_the_obstacle_at_both_figure_7_2_conditions(t
     for tc, (x, y) in ((0.2, (0.2, -0.37)), (1.0, (1.0, 0.13))):  # intermediate and end (Figure 7.2)
         mean = predictor.predict([Observation(tc, {"x": np.array([x]), "y": np.array([y])})], t).mean
         assert avoids_obstacle(mean), (tc, x, y)
-        assert abs(np.interp(tc, t, mean[:, 1]) - y) < 0.04  # through its condition: 1.7-3.3 cm, seeds 0-2
+        assert abs(np.interp(tc, t, mean[:, 1]) - y) < 0.04  # through its condition: 1.2-2.6 cm, seeds 0-2
 
 
 def test_visual_test_cases_move_an_obstacle_along_the_path_into_a_room_the_demos_could_have_had():
