@@ -98,9 +98,12 @@ class DemoTensors:
             obs_y = obs_y + obs_noise * torch.randn(obs_y.shape, generator=gen, device=dev)
         if bend_noise > 0:
             height = bend_noise * torch.randn(batch_size, 1, obs_y.shape[-1], generator=gen, device=dev)
-            centre = obs_t[:, :1]  # (B, 1, 1): the first observation, always shown
-            obs_y = obs_y + height * torch.exp(-0.5 * ((obs_t - centre) / BEND_WIDTH) ** 2)
-            target_y = target_y + height * torch.exp(-0.5 * ((query_t - centre) / BEND_WIDTH) ** 2)
+            centre = obs_t[:, :1]  # (B, 1, 1): the first observation (shown whenever n_min >= 1)
+
+            def bump(at: torch.Tensor) -> torch.Tensor:  # (B, N, 1) phases -> (B, N, D) shifts
+                return height * torch.exp(-0.5 * ((at - centre) / BEND_WIDTH) ** 2)
+
+            obs_y, target_y = obs_y + bump(obs_t), target_y + bump(query_t)
         return Batch(
             obs_t=obs_t,
             obs_y=obs_y,
