@@ -75,7 +75,8 @@ class DemoTensors:
         ``obs_noise`` > 0 adds Gaussian noise of that std (network units) to the observed values only;
         ``bend_noise`` > 0 bends each sample's demo, observations and targets alike, by a bump of Gaussian
         height (that std, per SM dim) and width ``BEND_WIDTH`` in phase centred on its first observation,
-        so that the demo passes through an observation off it and returns to itself away from it."""
+        so that the demo passes through an observation off it and returns to itself away from it (a dim
+        that observation hides, or a sample without observations, is not bent)."""
         dev = self.device
         demo = torch.randint(len(self), (batch_size,), generator=gen, device=dev)
         length = self.lengths[demo].unsqueeze(1)  # (B, 1)
@@ -96,9 +97,12 @@ class DemoTensors:
         obs_y, target_y = self.sm[rows, obs_idx], self.sm[rows, tgt_idx]
         if obs_noise > 0:  # drawn only then: a run without noise keeps its random stream
             obs_y = obs_y + obs_noise * torch.randn(obs_y.shape, generator=gen, device=dev)
+        obs_dim_mask = channel_mask @ self.channel_dims  # (B, n_max, D)
         if bend_noise > 0:
             height = bend_noise * torch.randn(batch_size, 1, obs_y.shape[-1], generator=gen, device=dev)
-            centre = obs_t[:, :1]  # (B, 1, 1): the first observation (shown whenever n_min >= 1)
+            # (B, 1, D): the bump goes through the first observation where it shows a dim, else nowhere
+            height = height * obs_mask[:, :1, None] * obs_dim_mask[:, :1]
+            centre = obs_t[:, :1]  # (B, 1, 1)
 
             def bump(at: torch.Tensor) -> torch.Tensor:  # (B, N, 1) phases -> (B, N, D) shifts
                 return height * torch.exp(-0.5 * ((at - centre) / BEND_WIDTH) ** 2)
@@ -107,7 +111,7 @@ class DemoTensors:
         return Batch(
             obs_t=obs_t,
             obs_y=obs_y,
-            obs_dim_mask=channel_mask @ self.channel_dims,
+            obs_dim_mask=obs_dim_mask,
             obs_mask=obs_mask,
             query_t=query_t,
             target_y=target_y,

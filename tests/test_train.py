@@ -198,12 +198,12 @@ def test_a_static_scene_image_is_held_once_per_demo_and_a_changing_one_per_step(
     assert int(moving.image_at(torch.tensor([1]), torch.tensor([6]))[0].sum()) == 0
 
 
-def _seeded_batch(obstacle_file, **noise):
+def _seeded_batch(obstacle_file, n_min=1, **noise):
     """One training batch of 64 samples from seed 3 of ``obstacle_file``'s training demos, with ``noise``."""
     cfg, _, _ = small(obstacle_file, "unused")
     demos = load_demos(obstacle_file)
     data = DemoTensors(demos.split("train"), build_spec(demos, cfg))
-    return data.sample(torch.Generator().manual_seed(3), 64, 5, 16, 0.3, 1, **noise)
+    return data.sample(torch.Generator().manual_seed(3), 64, 5, 16, 0.3, n_min, **noise)
 
 
 def test_observation_noise_moves_the_observations_only_and_none_keeps_the_random_stream(obstacle_file):
@@ -237,7 +237,15 @@ def test_bend_noise_bends_observations_and_targets_by_one_bump_at_the_first_obse
     for h in heights:  # observations and targets are moved by the same bump
         same = ~torch.isnan(h[..., 0])
         assert torch.allclose(h[same], height[:, None].expand_as(h)[same], atol=1e-4)
-    assert 0.07 < float(height.std()) < 0.13 and abs(float(height.mean())) < 0.03
+    shown = exact.obs_dim_mask[:, 0].bool()  # (B, D): the dims the first observation shows
+    assert (~shown).any() and torch.all(height[~shown] == 0)  # a hidden dim is not bent
+    assert 0.07 < float(height[shown].std()) < 0.13 and abs(float(height[shown].mean())) < 0.03
+    both = shown.all(dim=1)
+    assert float((height[both, 0] - height[both, 1]).abs().median()) > 0.03  # one height per dim
+    exact, bent = (_seeded_batch(obstacle_file, n_min=0, bend_noise=n) for n in (0.0, 0.1))
+    empty = exact.obs_mask[:, 0] == 0  # samples without observations: their targets are not bent
+    assert empty.any() and torch.equal(bent.target_y[empty], exact.target_y[empty])
+    assert not torch.equal(bent.target_y[~empty], exact.target_y[~empty])
     with pytest.raises(CnmpError, match="bend_noise"):
         compose_config(["trainer.bend_noise=-0.1"])
 
