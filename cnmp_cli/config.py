@@ -81,6 +81,13 @@ class TrainerConfig(_Strict):
         "behaviour away from it; 0: none",
     )
     val_every: int = Field(strict=True, default=500, ge=1)
+    val_condition_at: list[float] = Field(
+        default_factory=lambda: [0.0],
+        min_length=1,
+        description="phases in [0, 1] of the points each validation demo is conditioned on (its samples "
+        "nearest them) for val_mae, which picks the best checkpoint: condition it as the task is run, "
+        "e.g. [0, 1] where runs are given the start and the goal",
+    )
     seed: int = Field(strict=True, default=0, ge=0)
     device: Literal["cpu", "cuda", "auto"] = "cpu"
     resume: str | None = Field(None, description="a run folder to continue")
@@ -95,6 +102,8 @@ class TrainerConfig(_Strict):
             raise ValueError(f"trainer.n_min={self.n_min} is above trainer.n_max={self.n_max}")
         if self.lr_min > self.lr:
             raise ValueError(f"trainer.lr_min={self.lr_min} is above trainer.lr={self.lr}")
+        if any(not 0.0 <= p <= 1.0 for p in self.val_condition_at):
+            raise ValueError(f"trainer.val_condition_at={self.val_condition_at}: expected phases in [0, 1]")
         return self
 
 

@@ -95,23 +95,26 @@ def build_spec(demos: DemoSet, cfg: Config, train_demos: list | None = None) -> 
 
 
 @torch.no_grad()
-def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec) -> float:
-    """Whole-trajectory mean absolute error (user units) of each demo conditioned on its first point."""
+def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec, condition_at=(0.0,)) -> float:
+    """Whole-trajectory mean absolute error (user units) of each demo conditioned on its points nearest
+    the phases ``condition_at`` (K,) (default its first point)."""
     was_training = model.training
     model.eval()
     J, L = data.t.shape
-    ones = torch.ones(J, 1, device=data.device)
-    first = torch.zeros(J, dtype=torch.long, device=data.device)
+    phases = torch.as_tensor(condition_at, dtype=torch.float32, device=data.device)  # (K,)
+    last = (data.lengths - 1).unsqueeze(1).float()  # (J, 1)
+    index = torch.round(phases.unsqueeze(0) * last).long()  # (J, K): the samples nearest those phases
     rows = torch.arange(J, device=data.device)
+    obs_y = data.sm[rows.unsqueeze(1), index]  # (J, K, D)
     mu, _ = model(
         Batch(
-            data.t[:, :1].unsqueeze(-1),
-            data.sm[:, :1],
-            torch.ones_like(data.sm[:, :1]),
-            ones,
+            data.t[rows.unsqueeze(1), index].unsqueeze(-1),
+            obs_y,
+            torch.ones_like(obs_y),
+            torch.ones(J, len(condition_at), device=data.device),
             data.t.unsqueeze(-1),
             data.params,
-            data.image_at(rows, first),
+            data.image_at(rows, index[:, 0]),
         )
     )
     valid = (torch.arange(L, device=data.device).unsqueeze(0) < data.lengths.unsqueeze(1)).unsqueeze(-1)
@@ -121,7 +124,6 @@ def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec) -> float:
     return float(err)
 
 
-@torch.no_grad()
 def _log_validation_figure(loggers, step: int, model: CNMP, data: DemoTensors, spec: ModelSpec) -> None:
     """The first validation demo and its prediction from its first point, in the user's units."""
     import matplotlib.pyplot as plt
@@ -551,7 +553,7 @@ def train(
                 running += loss.detach()  # no device sync per step; read at validation
                 count += 1
                 if step % tr.val_every == 0 or step == tr.steps:
-                    val = validation_mae(model, valid_data, spec)
+                    val = validation_mae(model, valid_data, spec, tr.val_condition_at)
                     running = dist.mean(float(running))
                     if not np.isfinite(val) or not np.isfinite(running):
                         raise CnmpError(

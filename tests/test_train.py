@@ -36,6 +36,23 @@ def test_seeded_training_brings_validation_error_well_below_the_untrained_model(
     assert trained_run.best_val_mae < 0.02  # y spans about 0.9
 
 
+def test_validation_conditions_each_demo_at_the_phases_given_as_runs_are(trained_run, obstacle_file):
+    """trainer.val_condition_at: each validation demo conditioned on its own points at those phases (the
+    default: its start); its end besides its start lowers the error, its end alone tells as much."""
+    from cnmp_cli.predict import Predictor
+
+    predictor = Predictor.load(trained_run.run_dir)
+    demos = load_demos(obstacle_file)
+    valid = DemoTensors(demos.split("valid"), predictor.spec)
+    start = validation_mae(predictor.model, valid, predictor.spec)
+    assert start == validation_mae(predictor.model, valid, predictor.spec, [0.0])
+    ends = validation_mae(predictor.model, valid, predictor.spec, [0.0, 1.0])
+    assert ends < start
+    assert validation_mae(predictor.model, valid, predictor.spec, [1.0]) < 2 * start
+    with pytest.raises(CnmpError, match="val_condition_at"):
+        compose_config(["trainer.val_condition_at=[0,1.5]"])
+
+
 def test_run_folder_holds_config_overrides_metrics_and_both_checkpoints(trained_run):
     run = trained_run.run_dir
     for name in (

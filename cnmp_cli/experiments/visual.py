@@ -1,7 +1,8 @@
 """§7.3: dynamic visual conditioning; the UR10 avoids obstacles seen by a camera, moved mid-run.
 
-A move counts only where it demands re-planning and can be solved: test scenes and moves are drawn from a
-fixed sequence, and a scene is kept when the model's blind run (the obstacle moved, the camera image not
+A move counts only where it demands re-planning and can be solved: test scenes and moves (into the path
+of the demos' strategy in the scene as it was, ahead of the gripper) are drawn from a fixed sequence, and a
+scene is kept when the model's blind run (the obstacle moved, the camera image not
 re-rendered) touches the moved obstacle and the scripted expert solves the moved scene; in the kept scenes
 the adapted run (the image re-rendered) is reported beside the blind one."""
 
@@ -18,7 +19,7 @@ from cnmp_cli.tasks import geometry
 from cnmp_cli.tasks.robot import Visual
 
 MOVE_M = (0.08, 0.2)  # the floor-side obstacle moves this far along the path, either way (uniform) ...
-MOVE_AT = 0.3  # ... at this phase
+MOVE_AT = 0.3  # ... at this phase, when the gripper has just lifted the object (room u below 0.1)
 ONTO_ARM_S = 0.1  # a touch this soon after the move is the obstacle put onto the arm: not a blind path's
 VISUAL_DEMOS = 1500  # in scenes of 3 paths: see the report's text for why not the thesis's 500
 THESIS_DEMOS = 500  # one per scene (§7.3)
@@ -34,24 +35,52 @@ def moved_room(room, shift_y: float) -> list[float]:
     return moved
 
 
+def room_of_the_demos(room) -> bool:
+    """Whether a moved ``room`` (6,) is one the demos could have had: its walls stand where a random room's
+    can (their edges 0.15-0.85 along the path: clear of the start and the target, and ahead of the gripper
+    at the move), with the heuristic path's way between them (its margins beside both walls)."""
+    walls = geometry.room_walls(room)
+    lo = geometry.WALL_X[0] - geometry.WALL_WIDTH[1] / 2
+    hi = geometry.WALL_X[1] + geometry.WALL_WIDTH[1] / 2
+    gap = abs(room[0] - room[3]) - (room[1] + room[4]) / 2
+    return all(lo <= u0 and u1 <= hi for u0, u1, _, _ in walls) and gap >= 2 * geometry.ROOM_MARGIN
+
+
 def draw_case(seed: int, i: int) -> tuple[dict, list[float]]:
     """Test case ``i``: a scene (from the test stream ``[TEST_SEED + seed, i]``, apart from the training
-    rooms) and an obstacle move [dx, dy] (m) along the path that leaves a room the demos could have had:
-    both walls inside the table region, a gap between them, and a heuristic path from the scene's start
-    and end that clears both."""
+    rooms) and an obstacle move [dx, dy] (m) along the path into the scene's heuristic path (the path of
+    the demos' strategy in the scene as it was runs into the moved obstacle) that leaves a room the demos
+    could have had (``room_of_the_demos``) with a heuristic path from the scene's start and end that
+    clears both walls."""
     rng = np.random.default_rng([TEST_SEED + seed, i])
     phase = np.linspace(0, 1, Visual.PATH_POINTS)
     while True:
         scene = Visual.draw_room(rng)
+        old_path = geometry.room_path(scene["room"], scene["y_start"], scene["y_end"], phase)
         for _ in range(20):
             shift = float(rng.choice([-1.0, 1.0]) * rng.uniform(*MOVE_M))
             room = np.array(moved_room(scene["room"], shift))
-            (a0, a1, _, _), _ = geometry.room_walls(room)
-            inside = a0 >= 0.0 and a1 <= 1.0
-            apart = abs(room[0] - room[3]) >= (room[1] + room[4]) / 2 + 0.2
+            blocks = geometry.room_clearance(old_path, room) < 0.0
             path = geometry.room_path(room, scene["y_start"], scene["y_end"], phase)
-            if inside and apart and geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE:
+            clears = geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE
+            if blocks and clears and room_of_the_demos(room):
                 return scene, [0.0, shift]
+
+
+def place_height(demos) -> float:
+    """The gripper's height (m) at the end of ``demos``' training demos, averaged: the place target's z."""
+    return float(np.mean([d.obs["tcp"][-1, 2] for d in demos.split("train")]))
+
+
+def visual_episode(
+    scene: dict, seed: int, place_z: float, move: list[float] | None = None, seen: bool = True
+) -> Episode:
+    """A run in ``scene``, the CNMP given the scene's place target at t = 1 besides the measured start (its
+    x is drawn per scene, independently of the obstacles; as in §7.2's start + end conditioning), with the
+    obstacle ``move`` [dx, dy] (m) at ``MOVE_AT``, re-rendered (``seen``) or not."""
+    goal = Observation(1.0, {"tcp": np.array([*Visual.path(scene)[-1], place_z])})
+    perts = [] if move is None else [Perturbation("obstacle", list(move), MOVE_AT, seen=seen)]
+    return Episode(scene, seed, [goal], None, perts)
 
 
 def touched_moved(rollout) -> bool:
@@ -74,16 +103,12 @@ def _visual(ctx: Context) -> None:
     )
     predictor = ctx.train(demos, quick_steps(ctx, 300))
     n_train = len(demos.split("train"))
-    place_z = float(np.mean([d.obs["tcp"][-1, 2] for d in demos.split("train")]))
+    place_z = place_height(demos)
     wanted, most = (1, 4) if ctx.quick else (10, 60)
     batch = 2 if ctx.quick else 10
 
     def episode(scene: dict, i: int, move: list[float] | None, seen: bool = True) -> Episode:
-        # the scene's place target (its x is drawn per scene, independently of the obstacles): as in
-        # §7.2's start + end conditioning, the CNMP is given it at t = 1, besides the measured start
-        goal = Observation(1.0, {"tcp": np.array([*Visual.path(scene)[-1], place_z])})
-        perts = [] if move is None else [Perturbation("obstacle", list(move), MOVE_AT, seen=seen)]
-        return Episode(scene, TEST_SEED + ctx.seed + i, [goal], None, perts)
+        return visual_episode(scene, TEST_SEED + ctx.seed + i, place_z, move, seen)
 
     demonstrator = Visual()  # the scripted expert, run in a moved scene as a static one
 
@@ -161,8 +186,11 @@ def _visual(ctx: Context) -> None:
         "independently of the obstacles, so no image tells it).",
         "Test cases are drawn in order from a stream apart from the training scenes (scene and seed "
         f"{TEST_SEED + ctx.seed}, case i): a scene and a move of the floor-side obstacle along the path by "
-        f"{MOVE_M[0]:g} to {MOVE_M[1]:g} m either way at phase {MOVE_AT:g}, such that the moved scene is "
-        "a room the demos could have had (a gap between the walls, a path that clears them). Each case runs "
+        f"{MOVE_M[0]:g} to {MOVE_M[1]:g} m either way at phase {MOVE_AT:g} (the gripper has just lifted "
+        "the object), into the scene's heuristic path (the demos' strategy in the scene as it was runs into "
+        "the moved obstacle), such that the moved scene is a room the demos could have had (walls where a "
+        "random training room's can stand, clear of the start and the target and so ahead of the gripper, "
+        "with room between them for the heuristic path, which clears them). Each case runs "
         "*still* (no move) and *blind* (the obstacle moved, the camera image not re-rendered: the path the "
         "model takes without seeing the move). A case is kept when the blind run touches the moved obstacle "
         f"(a touch within {ONTO_ARM_S:g} s of the move, the obstacle put onto the arm, does not count), so "

@@ -52,13 +52,19 @@ def room_mask(room, size: int) -> np.ndarray:
     return (mask * 255).astype(np.uint8)
 
 
+WALL_X = (0.25, 0.75)  # where a random room's walls stand (centres) ...
+WALL_WIDTH = (0.08, 0.2)  # ... how wide ...
+WALL_HEIGHT = (0.25, 0.55)  # ... and how high they are ...
+WALL_GAP = 0.2  # ... and the least free length between them
+
+
 def draw_room(rng: np.random.Generator) -> np.ndarray:
     """A random room (6,): two walls 0.08-0.2 wide and 0.25-0.55 high, far enough apart to pass between."""
     while True:
-        wa, wb = rng.uniform(0.08, 0.2, size=2)
-        ha, hb = rng.uniform(0.25, 0.55, size=2)
-        xa, xb = rng.uniform(0.25, 0.75, size=2)
-        if abs(xa - xb) >= (wa + wb) / 2 + 0.2:
+        wa, wb = rng.uniform(*WALL_WIDTH, size=2)
+        ha, hb = rng.uniform(*WALL_HEIGHT, size=2)
+        xa, xb = rng.uniform(*WALL_X, size=2)
+        if abs(xa - xb) >= (wa + wb) / 2 + WALL_GAP:
             return np.array([xa, wa, ha, xb, wb, hb])
 
 

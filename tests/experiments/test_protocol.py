@@ -68,8 +68,8 @@ def test_the_obstacle2d_cnmp_avoids_the_obstacle_at_both_figure_7_2_conditions(t
         assert abs(np.interp(tc, t, mean[:, 1]) - y) < 0.04  # through its condition: 1.2-2.6 cm, seeds 0-2
 
 
-def test_visual_test_cases_move_an_obstacle_along_the_path_into_a_room_the_demos_could_have_had():
-    from cnmp_cli.experiments.visual import MOVE_M, draw_case, moved_room
+def test_visual_test_cases_move_an_obstacle_into_the_way_ahead_leaving_a_room_the_demos_could_have_had():
+    from cnmp_cli.experiments.visual import MOVE_M, draw_case, moved_room, room_of_the_demos
     from cnmp_cli.tasks import geometry
     from cnmp_cli.tasks.robot import Visual
 
@@ -78,6 +78,10 @@ def test_visual_test_cases_move_an_obstacle_along_the_path_into_a_room_the_demos
         scene, (dx, dy) = draw_case(0, i)
         assert dx == 0.0 and MOVE_M[0] <= abs(dy) <= MOVE_M[1]
         room = moved_room(scene["room"], dy)
+        old_path = geometry.room_path(scene["room"], scene["y_start"], scene["y_end"], phase)
+        assert geometry.room_clearance(old_path, scene["room"]) >= geometry.ROOM_CLEARANCE
+        assert geometry.room_clearance(old_path, room) < 0  # the old way runs into the moved obstacle ...
+        assert room_of_the_demos(room)  # ... into a room the demos could have had
         path = geometry.room_path(room, scene["y_start"], scene["y_end"], phase)
         assert geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE  # a path around it exists
     assert draw_case(0, 3) == draw_case(0, 3) and draw_case(0, 3) != draw_case(1, 3)  # a fixed sequence

@@ -84,22 +84,23 @@ def test_given_test_settings_are_cycled_after_the_training_and_validation_demos(
         get_task("ur10-pick-place", test_settings=[[3, 3, 1]])
 
 
-def test_the_expert_touches_in_a_moved_scene_that_crowds_its_target_and_solves_another():
-    """§7.3 keeps a case only where the expert solves the moved scene: case 0's move leaves the obstacle
-    beside the target (the expert touches it), case 19's leaves a way through (it places cleanly)."""
-    from cnmp_cli.experiments.visual import draw_case, moved_room
+def test_the_expert_solves_a_drawn_moved_scene_and_touches_in_one_that_crowds_its_target():
+    """§7.3 keeps a case only where the expert solves the moved scene: case 0's drawn move leaves a way
+    through (it places cleanly); the same wall moved beside the target (centre at 0.88 of the path, where
+    no training room has one) makes it touch."""
+    from cnmp_cli.experiments.visual import draw_case, moved_room, room_of_the_demos
     from cnmp_cli.tasks.robot import Visual
 
     task = Visual()
     try:
-        achieved = {}
-        for i in (0, 19):
-            scene, move = draw_case(0, i)
-            achieved[i] = (
-                task.run_expert(scene)[0],
-                task.run_expert(dict(scene, room=moved_room(scene["room"], move[1])))[0],
-            )
-        assert achieved == {0: (True, False), 19: (True, True)}
+        scene, (_, shift) = draw_case(0, 0)
+        crowding = (0.88 - scene["room"][0]) * (Visual.REGION_Y[1] - Visual.REGION_Y[0])
+        assert not room_of_the_demos(moved_room(scene["room"], crowding))
+        achieved = [
+            task.run_expert(dict(scene, room=moved_room(scene["room"], move)))[0]
+            for move in (0.0, shift, crowding)
+        ]
+        assert achieved == [True, True, False]
     finally:
         task.close()
 

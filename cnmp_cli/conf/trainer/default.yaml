@@ -13,6 +13,7 @@ channel_subset_prob: 0.3   # chance an observation shows only a random subset of
 obs_noise: 0.0        # std of noise on the observations in training (network units); targets stay exact
 bend_noise: 0.0       # std of a smooth bump on each sample's demo at its first observation, targets too
 val_every: 500
+val_condition_at: [0.0]   # phases each validation demo is conditioned on for val_mae (the best checkpoint)
 checkpoint_every: 1000
 seed: 0
 device: cpu           # cpu | cuda | auto
