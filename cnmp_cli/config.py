@@ -84,9 +84,9 @@ class TrainerConfig(_Strict):
     val_condition_at: list[float] = Field(
         default_factory=lambda: [0.0],
         min_length=1,
-        description="phases in [0, 1] of the points each validation demo is conditioned on (its samples "
-        "nearest them) for val_mae, which picks the best checkpoint: condition it as the task is run, "
-        "e.g. [0, 1] where runs are given the start and the goal",
+        description="where each validation demo is conditioned for val_mae, which picks the best "
+        "checkpoint: fractions in [0, 1] of its length (its samples there, every SM channel shown); give "
+        "the phases at which the task's runs are given points, e.g. [0, 1] for a start and a goal",
     )
     seed: int = Field(strict=True, default=0, ge=0)
     device: Literal["cpu", "cuda", "auto"] = "cpu"

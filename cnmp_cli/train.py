@@ -96,14 +96,14 @@ def build_spec(demos: DemoSet, cfg: Config, train_demos: list | None = None) -> 
 
 @torch.no_grad()
 def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec, condition_at=(0.0,)) -> float:
-    """Whole-trajectory mean absolute error (user units) of each demo conditioned on its points nearest
-    the phases ``condition_at`` (K,) (default its first point)."""
+    """Whole-trajectory mean absolute error (user units) of each demo conditioned on every SM channel of
+    its samples at the fractions ``condition_at`` (K,) of its length (default its first point)."""
     was_training = model.training
     model.eval()
     J, L = data.t.shape
     phases = torch.as_tensor(condition_at, dtype=torch.float32, device=data.device)  # (K,)
     last = (data.lengths - 1).unsqueeze(1).float()  # (J, 1)
-    index = torch.round(phases.unsqueeze(0) * last).long()  # (J, K): the samples nearest those phases
+    index = torch.round(phases.unsqueeze(0) * last).long()  # (J, K): the samples at those fractions
     rows = torch.arange(J, device=data.device)
     obs_y = data.sm[rows.unsqueeze(1), index]  # (J, K, D)
     mu, _ = model(
@@ -124,6 +124,7 @@ def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec, condition_at
     return float(err)
 
 
+@torch.no_grad()
 def _log_validation_figure(loggers, step: int, model: CNMP, data: DemoTensors, spec: ModelSpec) -> None:
     """The first validation demo and its prediction from its first point, in the user's units."""
     import matplotlib.pyplot as plt

@@ -35,23 +35,27 @@ def moved_room(room, shift_y: float) -> list[float]:
     return moved
 
 
-def room_of_the_demos(room) -> bool:
-    """Whether a moved ``room`` (6,) is one the demos could have had: its walls stand where a random room's
-    can (their edges 0.15-0.85 along the path: clear of the start and the target, and ahead of the gripper
-    at the move), with the heuristic path's way between them (its margins beside both walls)."""
-    walls = geometry.room_walls(room)
-    lo = geometry.WALL_X[0] - geometry.WALL_WIDTH[1] / 2
-    hi = geometry.WALL_X[1] + geometry.WALL_WIDTH[1] / 2
+# a moved room's walls keep their edges where a random room's lie (0.15-0.85 along the path) ...
+HALF_WIDEST = geometry.WALL_WIDTH[1] / 2
+FAIR_EDGES = (geometry.WALL_X[0] - HALF_WIDEST, geometry.WALL_X[1] + HALF_WIDEST)
+FAIR_GAP = 2 * geometry.ROOM_MARGIN  # ... and this gap between them at least (a random room's: WALL_GAP)
+
+
+def fair_moved_room(room) -> bool:
+    """Whether a moved ``room`` (6,) is a fair test: its walls' edges lie within ``FAIR_EDGES`` along the
+    path, as a random room's do (clear of the start and the target, and ahead of the gripper at the move),
+    and the heuristic path's margins fit between them. The gap may be narrower (``FAIR_GAP``) than any
+    training room's (``WALL_GAP``): moving a wall into the path squeezes it."""
     gap = abs(room[0] - room[3]) - (room[1] + room[4]) / 2
-    return all(lo <= u0 and u1 <= hi for u0, u1, _, _ in walls) and gap >= 2 * geometry.ROOM_MARGIN
+    edges = all(FAIR_EDGES[0] <= u0 and u1 <= FAIR_EDGES[1] for u0, u1, _, _ in geometry.room_walls(room))
+    return edges and gap >= FAIR_GAP
 
 
 def draw_case(seed: int, i: int) -> tuple[dict, list[float]]:
     """Test case ``i``: a scene (from the test stream ``[TEST_SEED + seed, i]``, apart from the training
     rooms) and an obstacle move [dx, dy] (m) along the path into the scene's heuristic path (the path of
-    the demos' strategy in the scene as it was runs into the moved obstacle) that leaves a room the demos
-    could have had (``room_of_the_demos``) with a heuristic path from the scene's start and end that
-    clears both walls."""
+    the demos' strategy in the scene as it was runs into the moved obstacle) that leaves a fair room
+    (``fair_moved_room``) with a heuristic path from the scene's start and end that clears both walls."""
     rng = np.random.default_rng([TEST_SEED + seed, i])
     phase = np.linspace(0, 1, Visual.PATH_POINTS)
     while True:
@@ -63,7 +67,7 @@ def draw_case(seed: int, i: int) -> tuple[dict, list[float]]:
             blocks = geometry.room_clearance(old_path, room) < 0.0
             path = geometry.room_path(room, scene["y_start"], scene["y_end"], phase)
             clears = geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE
-            if blocks and clears and room_of_the_demos(room):
+            if blocks and clears and fair_moved_room(room):
                 return scene, [0.0, shift]
 
 
@@ -188,9 +192,11 @@ def _visual(ctx: Context) -> None:
         f"{TEST_SEED + ctx.seed}, case i): a scene and a move of the floor-side obstacle along the path by "
         f"{MOVE_M[0]:g} to {MOVE_M[1]:g} m either way at phase {MOVE_AT:g} (the gripper has just lifted "
         "the object), into the scene's heuristic path (the demos' strategy in the scene as it was runs into "
-        "the moved obstacle), such that the moved scene is a room the demos could have had (walls where a "
-        "random training room's can stand, clear of the start and the target and so ahead of the gripper, "
-        "with room between them for the heuristic path, which clears them). Each case runs "
+        f"the moved obstacle), such that the walls' edges stay within {FAIR_EDGES[0]:g}-{FAIR_EDGES[1]:g} "
+        "of the path as a training room's do (clear of the start and the target, and so ahead of the "
+        "gripper) and a heuristic path clears them; the gap between the walls may be narrower than in any "
+        f"training room (at least {FAIR_GAP:g} of the path, where a training room keeps "
+        f"{geometry.WALL_GAP:g}), as moving a wall into the path squeezes it. Each case runs "
         "*still* (no move) and *blind* (the obstacle moved, the camera image not re-rendered: the path the "
         "model takes without seeing the move). A case is kept when the blind run touches the moved obstacle "
         f"(a touch within {ONTO_ARM_S:g} s of the move, the obstacle put onto the arm, does not count), so "
@@ -246,6 +252,8 @@ def _visual(ctx: Context) -> None:
         "paths_per_scene": VISUAL_PATHS_PER_SCENE,
         "move_m": MOVE_M,
         "move_at": MOVE_AT,
+        "fair_edges": FAIR_EDGES,
+        "fair_gap": FAIR_GAP,
         "onto_arm_s": ONTO_ARM_S,
         "cases_wanted": wanted,
         "cases_at_most": most,

@@ -68,8 +68,8 @@ def test_the_obstacle2d_cnmp_avoids_the_obstacle_at_both_figure_7_2_conditions(t
         assert abs(np.interp(tc, t, mean[:, 1]) - y) < 0.04  # through its condition: 1.2-2.6 cm, seeds 0-2
 
 
-def test_visual_test_cases_move_an_obstacle_into_the_way_ahead_leaving_a_room_the_demos_could_have_had():
-    from cnmp_cli.experiments.visual import MOVE_M, draw_case, moved_room, room_of_the_demos
+def test_visual_test_cases_move_an_obstacle_into_the_way_ahead_leaving_a_way_through():
+    from cnmp_cli.experiments.visual import MOVE_M, draw_case, fair_moved_room, moved_room
     from cnmp_cli.tasks import geometry
     from cnmp_cli.tasks.robot import Visual
 
@@ -81,10 +81,12 @@ def test_visual_test_cases_move_an_obstacle_into_the_way_ahead_leaving_a_room_th
         old_path = geometry.room_path(scene["room"], scene["y_start"], scene["y_end"], phase)
         assert geometry.room_clearance(old_path, scene["room"]) >= geometry.ROOM_CLEARANCE
         assert geometry.room_clearance(old_path, room) < 0  # the old way runs into the moved obstacle ...
-        assert room_of_the_demos(room)  # ... into a room the demos could have had
+        assert fair_moved_room(room)  # ... into a fair room
         path = geometry.room_path(room, scene["y_start"], scene["y_end"], phase)
         assert geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE  # a path around it exists
     assert draw_case(0, 3) == draw_case(0, 3) and draw_case(0, 3) != draw_case(1, 3)  # a fixed sequence
+    rng = np.random.default_rng(0)  # every training room is a fair one: the rule is no stricter
+    assert all(fair_moved_room(geometry.draw_room(rng)) for _ in range(200))
 
 
 def test_a_case_counts_only_a_touch_of_the_moved_obstacle_after_its_move():

@@ -88,14 +88,14 @@ def test_the_expert_solves_a_drawn_moved_scene_and_touches_in_one_that_crowds_it
     """§7.3 keeps a case only where the expert solves the moved scene: case 0's drawn move leaves a way
     through (it places cleanly); the same wall moved beside the target (centre at 0.88 of the path, where
     no training room has one) makes it touch."""
-    from cnmp_cli.experiments.visual import draw_case, moved_room, room_of_the_demos
+    from cnmp_cli.experiments.visual import draw_case, fair_moved_room, moved_room
     from cnmp_cli.tasks.robot import Visual
 
     task = Visual()
     try:
         scene, (_, shift) = draw_case(0, 0)
         crowding = (0.88 - scene["room"][0]) * (Visual.REGION_Y[1] - Visual.REGION_Y[0])
-        assert not room_of_the_demos(moved_room(scene["room"], crowding))
+        assert not fair_moved_room(moved_room(scene["room"], crowding))
         achieved = [
             task.run_expert(dict(scene, room=moved_room(scene["room"], move)))[0]
             for move in (0.0, shift, crowding)

@@ -6,4 +6,4 @@ trainer:
   n_max: 3
   batch_size: 64
   beta_nll: 1.0
-  val_condition_at: [0.0, 1.0]  # its runs are given the start and the place target (docs/sweeps/visual-validation.md)
+  val_condition_at: [0.0, 1.0]  # its runs are given points at the start and the place target (docs/sweeps/visual-validation.md)
