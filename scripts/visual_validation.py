@@ -36,8 +36,9 @@ def main() -> None:
     for path in args.runs:
         run = Run(path)
         demos = load_demos(run.dataset)
+        place_z = place_height(demos)
         scenes = [d.scene for d in demos.split("valid")]
-        episodes = [visual_episode(s, VALID_SEED + i, place_height(demos)) for i, s in enumerate(scenes)]
+        episodes = [visual_episode(s, VALID_SEED + i, place_z) for i, s in enumerate(scenes)]
         best = min(run.metrics(), key=lambda r: r["val_mae"])
         cells = []
         for predictor in (run.best(), Predictor.from_checkpoint(run.path / LAST, run.path)):

@@ -38,7 +38,8 @@ def test_seeded_training_brings_validation_error_well_below_the_untrained_model(
 
 def test_validation_conditions_each_demo_at_the_phases_given_as_runs_are(trained_run, obstacle_file):
     """trainer.val_condition_at: each validation demo conditioned on its own points at those phases (the
-    default: its start); its end besides its start lowers the error, its end alone tells as much."""
+    default: its start); its end besides its start lowers the error, and its end alone gives an error of
+    the start's order."""
     from cnmp_cli.predict import Predictor
 
     predictor = Predictor.load(trained_run.run_dir)
