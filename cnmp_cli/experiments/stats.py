@@ -99,7 +99,7 @@ def combine(per_seed: list[list]) -> str:
     texts = []
     for parts in zip(*per_seed, strict=True):
         first, seeds = parts[0], len(parts)
-        same = all(p == first for p in parts)
+        same = all(_same(p, first) for p in parts)
         if isinstance(first, str):
             if same:
                 texts.append(first)
@@ -123,6 +123,14 @@ def combine(per_seed: list[list]) -> str:
             shown = f"{mean:.{digits}f}{unit}"
             texts.append(shown if seeds == 1 or same else f"{shown} ± {half:.{digits}f}")
     return " / ".join(texts)
+
+
+def _same(a, b) -> bool:
+    """Whether two JSON parts are one figure: equal, a measured value to a relative 1e-6 (a baseline's
+    least-squares solve may differ in its last digits from one process to the next)."""
+    if isinstance(a, dict) and "mean" in a and isinstance(b, dict) and "mean" in b:
+        return {**a, "mean": 0} == {**b, "mean": 0} and math.isclose(a["mean"], b["mean"], rel_tol=1e-6)
+    return a == b
 
 
 def per_seed_text(parts: list) -> str:

@@ -24,6 +24,7 @@ ONTO_ARM_S = 0.1  # a touch this soon after the move is the obstacle put onto th
 VISUAL_DEMOS = 1500  # in scenes of 3 paths: see the report's text for why not the thesis's 500
 THESIS_DEMOS = 500  # one per scene (§7.3)
 VISUAL_PATHS_PER_SCENE = 3
+CASE_SCENES = 10_000  # scenes a test case may draw before one has a fair move that blocks its path
 MOVED = 0  # the index of the moved obstacle in the scene's watched bodies (the floor-side wall)
 
 
@@ -58,7 +59,7 @@ def draw_case(seed: int, i: int) -> tuple[dict, list[float]]:
     (``fair_moved_room``) with a heuristic path from the scene's start and end that clears both walls."""
     rng = np.random.default_rng([TEST_SEED + seed, i])
     phase = np.linspace(0, 1, Visual.PATH_POINTS)
-    while True:
+    for _ in range(CASE_SCENES):
         scene = Visual.draw_room(rng)
         old_path = geometry.room_path(scene["room"], scene["y_start"], scene["y_end"], phase)
         for _ in range(20):
@@ -69,6 +70,7 @@ def draw_case(seed: int, i: int) -> tuple[dict, list[float]]:
             clears = geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE
             if blocks and clears and fair_moved_room(room):
                 return scene, [0.0, shift]
+    raise RuntimeError(f"§7.3 test case {i} of seed {seed}: no fair blocking move in {CASE_SCENES} scenes")
 
 
 def place_height(demos) -> float:

@@ -89,6 +89,15 @@ def test_visual_test_cases_move_an_obstacle_into_the_way_ahead_leaving_a_way_thr
     assert all(fair_moved_room(geometry.draw_room(rng)) for _ in range(200))
 
 
+def test_a_visual_test_case_draws_a_bounded_number_of_scenes(monkeypatch):
+    from cnmp_cli.experiments import visual
+
+    monkeypatch.setattr(visual, "fair_moved_room", lambda room: False)  # no move is ever fair
+    monkeypatch.setattr(visual, "CASE_SCENES", 3)
+    with pytest.raises(RuntimeError, match="test case 4 of seed 1: no fair blocking move in 3 scenes"):
+        visual.draw_case(1, 4)
+
+
 def test_a_case_counts_only_a_touch_of_the_moved_obstacle_after_its_move():
     """The §7.3 keep rule: the blind run touched the moved obstacle (not another body), later than the
     moment the move may have put the obstacle onto the arm."""

@@ -34,6 +34,9 @@ def test_cells_across_seeds_average_rates_and_values_and_count_verdicts():
     lo, hi = wilson(5, 8)  # a baseline that the training seed does not change
     assert combine([to_json(Count(5, 8))] * 3) == f"5/8 ({100 * lo:.0f}–{100 * hi:.0f} %) in every seed"
     assert combine([to_json(Mean(0.25))] * 3) == "0.250"
+    # a baseline's solve that differs in its last digits from one process to the next is one figure
+    assert combine([to_json(Mean(v)) for v in (0.25, 0.25 * (1 + 1e-9), 0.25)]) == "0.250"
+    assert combine([to_json(Mean(v)) for v in (0.25, 0.2501, 0.25)]).startswith("0.250 ± ")
     verdicts = combine([to_json("avoids"), to_json("collides"), to_json("avoids")])
     assert verdicts == "avoids in 2 of 3 seeds, collides in 1 of 3 seeds"
     rows = combine_rows(
