@@ -431,7 +431,8 @@ def write_report(
     lines = [
         "# Lever-up support prediction with shape contexts (thesis chapter 3)",
         "",
-        f"Data: `{data}`, {len(shapes)} shapes, {n_cases} lever-ups, "
+        f"Data: `{os.path.relpath(data, out)}` (from this report's folder), {len(shapes)} shapes, "
+        f"{n_cases} lever-ups, "
         f"{sum(s.labels.size for s in shapes)} corner labels; support rate "
         f"{np.mean(np.concatenate([s.labels.ravel() for s in shapes])):.2f}. "
         f"Run time {seconds:.0f} s"

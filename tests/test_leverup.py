@@ -11,6 +11,7 @@ import pytest
 from cnmp_cli import CnmpError
 from cnmp_cli.leverup import (
     centroid,
+    force_points,
     force_pose,
     load_lever_up,
     random_polygon,
@@ -53,6 +54,21 @@ def test_a_square_levered_at_the_middle_of_an_edge_rests_on_the_opposite_edge():
         assert world.lever_up(np.array([-0.2, 0.0])).tolist() == [True, False, False, True]
     finally:
         world.close()
+
+
+def test_a_lever_up_gives_the_same_supports_whatever_lever_ups_came_before_it():
+    rng = np.random.default_rng([0, 2])  # a shape whose 15th lever-up once changed with the 14 before it
+    corners = random_polygon(rng)
+    points, _ = force_points(rng, corners)
+    world = LeverUpWorld()
+    try:
+        world.set_shape(corners, centroid(corners))
+        after_others = [world.lever_up(point) for point in points[:15]][-1]
+        world.set_shape(corners, centroid(corners))
+        alone = world.lever_up(points[14])
+    finally:
+        world.close()
+    assert after_others.tolist() == alone.tolist()
 
 
 def test_a_small_dataset_round_trips_and_a_broken_one_is_refused(tmp_path):

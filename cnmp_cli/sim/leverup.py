@@ -15,6 +15,7 @@ from cnmp_cli.sim import pybullet as p
 THICKNESS = 0.02  # m
 TILT = 0.1  # rad of tilt at which the supports are read
 SUPPORT_Z = 0.004  # m: a corner this close to the ground supports the lever-up
+RAMP_S = 2.0  # s for the lifting force to ramp to twice the prism's weight
 
 
 class LeverUpWorld:
@@ -30,23 +31,27 @@ class LeverUpWorld:
 
     def set_shape(self, corners: np.ndarray, centroid: np.ndarray) -> None:
         """Replace the prism by one with these corners (K, 2), its centre of mass at ``centroid`` (2,)."""
+        self.local = corners - centroid
+        self.offset = np.asarray(centroid)
+        self._new_body()
+
+    def _new_body(self) -> None:
+        """The prism anew, at rest flat on the plane: no contact state of an earlier lever-up carries over."""
         p = self.p
         if self.body is not None:
             p.removeBody(self.body, physicsClientId=self.client)
-        local = corners - centroid
         half = THICKNESS / 2
-        vertices = [[x, y, z] for z in (-half, half) for x, y in local]
+        vertices = [[x, y, z] for z in (-half, half) for x, y in self.local]
         shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices, physicsClientId=self.client)
         self.body = p.createMultiBody(1.0, shape, basePosition=[0, 0, half], physicsClientId=self.client)
         p.changeDynamics(self.body, -1, lateralFriction=1.0, physicsClientId=self.client)
-        self.local = local
-        self.offset = np.asarray(centroid)
 
-    def lever_up(self, point: np.ndarray, max_s: float = 2.0) -> np.ndarray:
-        """Lift at ``point`` (2,) (shape coordinates) until the prism tilts by TILT; supports (K,) bool."""
+    def lever_up(self, point: np.ndarray, max_s: float = RAMP_S) -> np.ndarray:
+        """Lift at ``point`` (2,) (shape coordinates) until the prism tilts by TILT, the force ramping to
+        twice the weight over ``max_s``; supports (K,) bool. Each lever-up starts from a new body, so its
+        labels do not depend on the lever-ups before it."""
         p, c = self.p, self.client
-        p.resetBasePositionAndOrientation(self.body, [0, 0, THICKNESS / 2], [0, 0, 0, 1], physicsClientId=c)
-        p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        self._new_body()
         for _ in range(10):
             p.stepSimulation(physicsClientId=c)
         at = np.append(point - self.offset, 0.0)  # in the body frame, at mid-thickness
