@@ -9,8 +9,9 @@ one of its edges, predicted from the force point alone (ForcePose) or with shape
   window by its diameter, normalized to sum to one (200 features); ``force_pose``: the force point in
   each corner's frame (origin at the corner, y towards the previous corner), scaled like the shape.
 - ``record_lever_up`` writes ``/shapes/shape_<i>/{corners, force_points, force_edges, labels}`` (HDF5, a
-  sibling of the demonstration format, ``format="cnmp-lever-up"``); ``evaluate`` trains an MLP (50 sigmoid
-  units, cross-entropy) and an SVM on both feature sets and reports corner- and shape-level accuracy.
+  sibling of the demonstration format, ``format="cnmp-lever-up"``); ``fit_and_score`` trains an MLP (50
+  sigmoid units, cross-entropy) and an SVM on both feature sets (the shape context scaled as one block:
+  ``BlockScaler``) and reports corner- and shape-level accuracy.
 
 Shapes: K corners, F force points (5 per edge), 200 shape-context features.
 """
@@ -233,22 +234,61 @@ def shape_accuracy(pred: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> f
 
 MLP = {"hidden_layer_sizes": (50,), "max_iter": 200}  # sklearn MLPClassifier settings beside the thesis's
 SVM_C = 10.0
+SCALING = "block"  # the shape context standardized as one block ("per-feature": each bin on its own)
 
 
-def classifiers(seed: int = 0, mlp: dict | None = None) -> dict:
-    """The thesis's two learners: an MLP of 50 sigmoid units (cross-entropy) and an RBF SVM; ``mlp``
+class BlockScaler:
+    """Standardizes the force pose's 2 columns each and the shape context's columns as one block (one mean,
+    one std): a histogram's rare bins are not blown up to unit variance. Rows (N, 2 [+ 200])."""
+
+    def __init__(self, singles: int = 2) -> None:
+        self.singles = singles
+
+    def fit(self, x: np.ndarray, y=None) -> BlockScaler:
+        self.mean_, self.std_ = x[:, : self.singles].mean(0), x[:, : self.singles].std(0)
+        rest = x[:, self.singles :]
+        self.block_ = (float(rest.mean()), float(rest.std())) if rest.size else (0.0, 1.0)
+        return self
+
+    def transform(self, x: np.ndarray) -> np.ndarray:
+        singles = (x[:, : self.singles] - self.mean_) / np.where(self.std_ > 0, self.std_, 1.0)
+        mean, std = self.block_
+        return np.hstack([singles, (x[:, self.singles :] - mean) / (std if std > 0 else 1.0)])
+
+    def fit_transform(self, x: np.ndarray, y=None) -> np.ndarray:
+        return self.fit(x).transform(x)
+
+    def get_params(self, deep: bool = True) -> dict:
+        return {"singles": self.singles}
+
+    def set_params(self, **params) -> BlockScaler:
+        unknown = set(params) - {"singles"}
+        if unknown:
+            raise ValueError(f"BlockScaler: unknown parameters {sorted(unknown)}, expected 'singles'")
+        self.singles = params.get("singles", self.singles)
+        return self
+
+
+def classifiers(seed: int = 0, mlp: dict | None = None, scaling: str | None = None) -> dict:
+    """The thesis's two learners: an MLP of 50 sigmoid units (cross-entropy) and an RBF SVM, each after
+    ``scaling`` of its inputs (default ``SCALING``; "block": ``BlockScaler``; "per-feature": every column
+    standardized); ``mlp``
     overrides ``MLP``'s MLPClassifier settings (``scripts/leverup_sweep.py``)."""
     from sklearn.neural_network import MLPClassifier
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
     from sklearn.svm import SVC
 
+    scaling = SCALING if scaling is None else scaling
+    if scaling not in ("block", "per-feature"):
+        raise ValueError(f"scaling {scaling!r}: expected 'block' or 'per-feature'")
+    scaler = BlockScaler if scaling == "block" else StandardScaler
     return {
         "MLP": make_pipeline(
-            StandardScaler(),
+            scaler(),
             MLPClassifier(activation="logistic", random_state=seed, **(MLP | (mlp or {}))),
         ),
-        "SVM": make_pipeline(StandardScaler(), SVC(C=SVM_C, gamma="scale")),
+        "SVM": make_pipeline(scaler(), SVC(C=SVM_C, gamma="scale")),
     }
 
 
@@ -262,13 +302,15 @@ def _fit(name: str, model, x: np.ndarray, y: np.ndarray, seed: int):
     return model.fit(x, y)
 
 
-def fit_and_score(train: list[Shape], test: list[Shape], seed: int = 0, mlp: dict | None = None) -> dict:
+def fit_and_score(
+    train: list[Shape], test: list[Shape], seed: int = 0, mlp: dict | None = None, scaling: str | None = None
+) -> dict:
     """{(learner, features): (corner accuracy, shape accuracy)} on ``test`` after training on ``train``."""
     out = {}
     for feats, with_sc in (("ForcePose", False), ("ShapeCon", True)):
         x_tr, y_tr, _ = features(train, with_sc)
         x_te, y_te, g_te = features(test, with_sc)
-        for name, model in classifiers(seed, mlp).items():
+        for name, model in classifiers(seed, mlp, scaling).items():
             if len(np.unique(y_tr)) < 2:
                 pred = np.full_like(y_te, y_tr[0])
             else:
@@ -285,7 +327,12 @@ THESIS = {
 
 
 def learning_curve(
-    shapes: list[Shape], fractions, seed: int = 0, split_seed: int | None = None, mlp: dict | None = None
+    shapes: list[Shape],
+    fractions,
+    seed: int = 0,
+    split_seed: int | None = None,
+    mlp: dict | None = None,
+    scaling: str | None = None,
 ) -> list[dict]:
     """Shape-level and corner-level accuracy on held-out shapes, training on each fraction of shapes
     (the split drawn from ``split_seed``, default ``seed``; the learners from ``seed``)."""
@@ -296,7 +343,7 @@ def learning_curve(
         n_train = max(1, min(len(shapes) - 1, int(round(frac * len(shapes)))))
         train = [shapes[i] for i in order[:n_train]]
         test = [shapes[i] for i in order[n_train:]]
-        for (learner, feats), (corner, shape) in fit_and_score(train, test, seed, mlp).items():
+        for (learner, feats), (corner, shape) in fit_and_score(train, test, seed, mlp, scaling).items():
             rows.append(
                 {
                     "fraction": frac,
@@ -441,7 +488,13 @@ def write_report(
         + (", stopped early on a tenth of its training rows" if MLP.get("early_stopping") else "")
         + f"; the SVM (RBF, C = {SVM_C:g}) on at most "
         f"{SVM_MAX_ROWS} corner rows"
-        " (a seeded subsample). Shapes are split into training and test shapes at random (seeded).",
+        " (a seeded subsample). Inputs: "
+        + (
+            "the force pose standardized per column, the shape context as one block (one mean, one std)."
+            if SCALING == "block"
+            else "every column standardized."
+        )
+        + " Shapes are split into training and test shapes at random (seeded).",
         "",
         "## Learning curve (Figures 3.10, 3.11): shape-level accuracy on held-out shapes",
         "",
@@ -521,6 +574,7 @@ def write_report(
                     "mlp": {k: list(v) if isinstance(v, tuple) else v for k, v in MLP.items()},
                     "svm_c": SVM_C,
                     "svm_max_rows": SVM_MAX_ROWS,
+                    "scaling": SCALING,
                 },
                 "thesis": THESIS,
             },

@@ -3,8 +3,9 @@
     python scripts/leverup_sweep.py DATA [--split-seeds 0 1 2] > OUT.md
 
 DATA: a lever-up file recorded apart from the study's (``cnmp record lever-up --seed 1 --out DATA``; the
-study records its shapes with ``--seed`` 0), so no shape of the study's test split enters. For each MLP
-setting (sklearn ``MLPClassifier`` arguments over ``cnmp_cli.leverup.MLP``) and each split seed, the
+study records its shapes with ``--seed`` 0), so no shape of the study's test split enters. For each
+setting (sklearn ``MLPClassifier`` arguments over ``cnmp_cli.leverup.MLP``, or ``"scaling"``: the inputs'
+scaling over ``cnmp_cli.leverup.SCALING``) and each split seed, the
 shape-level accuracy of MLP ShapeCon and ForcePose trained on 90 % of DATA's shapes and scored on the
 rest (``learning_curve``). Prints a markdown table: each split's value and the median over the splits.
 """
@@ -14,13 +15,13 @@ import json
 
 import numpy as np
 
-from cnmp_cli.leverup import MLP, learning_curve, load_lever_up
+from cnmp_cli.leverup import MLP, SCALING, learning_curve, load_lever_up
 
-SETTINGS = [
+SETTINGS = [  # MLPClassifier arguments; "scaling": the inputs' (cnmp_cli.leverup.SCALING)
     {},
+    {"scaling": "per-feature"},
     {"max_iter": 1000},
     {"early_stopping": True},
-    {"max_iter": 1000, "early_stopping": True},
 ]
 FRACTION = 0.9
 
@@ -33,7 +34,8 @@ def main() -> None:
     shapes = load_lever_up(args.data)
     seeds = args.split_seeds
     print(f"Validation shapes: `{args.data}` ({len(shapes)} shapes); MLP trained on {FRACTION:.0%} of them,")
-    print(f"scored on the rest; split seeds {', '.join(map(str, seeds))}; the defaults: `{json.dumps(MLP)}`.")
+    print(f"scored on the rest; split seeds {', '.join(map(str, seeds))}; the defaults: `{json.dumps(MLP)}`,")
+    print(f"inputs scaled `{SCALING}`.")
     print()
     head = [f"ShapeCon split {s}" for s in seeds] + ["ShapeCon median", "ForcePose median"]
     print("| MLP setting | " + " | ".join(head) + " |")
@@ -41,7 +43,9 @@ def main() -> None:
     for setting in SETTINGS:
         acc = {"ShapeCon": [], "ForcePose": []}
         for split in seeds:
-            rows = learning_curve(shapes, [FRACTION], seed=split, split_seed=split, mlp=setting)
+            mlp = {k: v for k, v in setting.items() if k != "scaling"}
+            scaling = setting.get("scaling", SCALING)
+            rows = learning_curve(shapes, [FRACTION], split, split, mlp, scaling)
             for r in rows:
                 if r["learner"] == "MLP":
                     acc[r["features"]].append(r["shape_acc"])

@@ -10,7 +10,9 @@ import pytest
 
 from cnmp_cli import CnmpError
 from cnmp_cli.leverup import (
+    BlockScaler,
     centroid,
+    classifiers,
     force_points,
     force_pose,
     load_lever_up,
@@ -82,6 +84,45 @@ def test_a_small_dataset_round_trips_and_a_broken_one_is_refused(tmp_path):
         del f["shapes/shape_1/labels"]
     with pytest.raises(CnmpError, match="missing"):
         load_lever_up(path)
+
+
+def test_the_shape_context_is_scaled_as_one_block_and_the_force_pose_per_column():
+    rng = np.random.default_rng(0)
+    pose = rng.normal([0.3, -2.0], [0.1, 5.0], size=(500, 2))
+    context = rng.dirichlet(np.full(20, 0.05), size=500)  # histograms: most bins rarely filled
+    x = np.hstack([pose, context])
+    scaled = BlockScaler().fit(x[:400]).transform(x)
+    assert np.allclose(scaled[:400, :2].mean(0), 0, atol=1e-9) and np.allclose(scaled[:400, :2].std(0), 1)
+    block = scaled[:400, 2:]
+    assert abs(block.mean()) < 1e-9 and abs(block.std() - 1) < 1e-9  # the block as a whole: mean 0, std 1
+    ratio = (x[:, 2:] - x[:400, 2:].mean()) / (scaled[:, 2:] + 1e-300)
+    assert np.allclose(ratio, ratio[0, 0])  # one mean and one factor for every bin: no rare bin blown up
+    assert np.array_equal(
+        BlockScaler().fit_transform(x[:, :2]), BlockScaler().fit(x[:, :2]).transform(x[:, :2])
+    )
+    from sklearn.preprocessing import StandardScaler
+
+    for learner in ("MLP", "SVM"):  # the default scales by block; "per-feature" each column
+        assert type(classifiers(0)[learner][0]) is BlockScaler
+        assert type(classifiers(0, scaling="per-feature")[learner][0]) is StandardScaler
+    with pytest.raises(ValueError, match="scaling 'bins'"):
+        classifiers(0, scaling="bins")
+
+
+def test_the_learning_curve_passes_its_scaling_to_the_learners(tmp_path, monkeypatch):
+    from cnmp_cli import leverup
+
+    path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=4, seed=4)
+    asked = []
+    real = leverup.classifiers
+
+    def recording(seed=0, mlp=None, scaling=None):
+        asked.append(scaling)
+        return real(seed, {"max_iter": 5}, scaling)
+
+    monkeypatch.setattr(leverup, "classifiers", recording)
+    leverup.learning_curve(load_lever_up(path), [0.5], scaling="per-feature")
+    assert asked and set(asked) == {"per-feature"}
 
 
 def test_shape_level_accuracy_needs_every_corner_of_a_case_right():

@@ -17,8 +17,8 @@ INTERVALS = (
     "seeds, each evaluated on the same test episodes: a rate is the mean over the seeds ± the half-width of "
     "its 95 % Student-t interval (as many degrees of freedom as seeds less one), followed by every seed's "
     "count; a measured value is the mean ± the same interval; a verdict shown alone holds for every seed; a "
-    "figure that no seed changes (a baseline that does not depend on the training seed) is shown once, a "
-    "count with its Wilson interval."
+    "figure that no seed changes (a baseline that does not depend on the training seed; equal to six "
+    "significant digits) is shown once, a count with its Wilson interval."
 )
 
 
@@ -129,7 +129,9 @@ def _same(a, b) -> bool:
     """Whether two JSON parts are one figure: equal, a measured value to a relative 1e-6 (a baseline's
     least-squares solve may differ in its last digits from one process to the next)."""
     if isinstance(a, dict) and "mean" in a and isinstance(b, dict) and "mean" in b:
-        return {**a, "mean": 0} == {**b, "mean": 0} and math.isclose(a["mean"], b["mean"], rel_tol=1e-6)
+        return {**a, "mean": 0} == {**b, "mean": 0} and math.isclose(
+            a["mean"], b["mean"], rel_tol=1e-6, abs_tol=1e-12
+        )
     return a == b
 
 

@@ -31,20 +31,25 @@ class LeverUpWorld:
 
     def set_shape(self, corners: np.ndarray, centroid: np.ndarray) -> None:
         """Replace the prism by one with these corners (K, 2), its centre of mass at ``centroid`` (2,)."""
+        p, c = self.p, self.client
+        self._remove_body()  # PyBullet keeps a collision shape once used: one per shape, not per lever-up
         self.local = corners - centroid
         self.offset = np.asarray(centroid)
-        self._new_body()
+        half = THICKNESS / 2
+        vertices = [[x, y, z] for z in (-half, half) for x, y in self.local]
+        self.shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices, physicsClientId=c)
+
+    def _remove_body(self) -> None:
+        if self.body is not None:
+            self.p.removeBody(self.body, physicsClientId=self.client)
+            self.body = None
 
     def _new_body(self) -> None:
         """The prism anew, at rest flat on the plane: no contact state of an earlier lever-up carries over."""
-        p = self.p
-        if self.body is not None:
-            p.removeBody(self.body, physicsClientId=self.client)
-        half = THICKNESS / 2
-        vertices = [[x, y, z] for z in (-half, half) for x, y in self.local]
-        shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices, physicsClientId=self.client)
-        self.body = p.createMultiBody(1.0, shape, basePosition=[0, 0, half], physicsClientId=self.client)
-        p.changeDynamics(self.body, -1, lateralFriction=1.0, physicsClientId=self.client)
+        p, c = self.p, self.client
+        self._remove_body()
+        self.body = p.createMultiBody(1.0, self.shape, basePosition=[0, 0, THICKNESS / 2], physicsClientId=c)
+        p.changeDynamics(self.body, -1, lateralFriction=1.0, physicsClientId=c)
 
     def lever_up(self, point: np.ndarray, max_s: float = RAMP_S) -> np.ndarray:
         """Lift at ``point`` (2,) (shape coordinates) until the prism tilts by TILT, the force ramping to
