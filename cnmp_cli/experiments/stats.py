@@ -126,8 +126,8 @@ def combine(per_seed: list[list]) -> str:
 
 
 def _same(a, b) -> bool:
-    """Whether two JSON parts are one figure: equal, a measured value to a relative 1e-6 (a baseline's
-    least-squares solve may differ in its last digits from one process to the next)."""
+    """Whether two JSON parts are one figure: equal, a measured value to a relative 1e-6 or an absolute
+    1e-12 (a baseline's least-squares solve may differ in its last digits from one process to the next)."""
     if isinstance(a, dict) and "mean" in a and isinstance(b, dict) and "mean" in b:
         return {**a, "mean": 0} == {**b, "mean": 0} and math.isclose(
             a["mean"], b["mean"], rel_tol=1e-6, abs_tol=1e-12

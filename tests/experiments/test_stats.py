@@ -37,6 +37,7 @@ def test_cells_across_seeds_average_rates_and_values_and_count_verdicts():
     # a baseline's solve that differs in its last digits from one process to the next is one figure
     assert combine([to_json(Mean(v)) for v in (0.25, 0.25 * (1 + 1e-9), 0.25)]) == "0.250"
     assert combine([to_json(Mean(v)) for v in (0.25, 0.2501, 0.25)]).startswith("0.250 ± ")
+    assert combine([to_json(Mean(v)) for v in (0.0, 1e-17, 0.0)]) == "0.000"  # zero: an absolute floor
     verdicts = combine([to_json("avoids"), to_json("collides"), to_json("avoids")])
     assert verdicts == "avoids in 2 of 3 seeds, collides in 1 of 3 seeds"
     rows = combine_rows(
