@@ -313,6 +313,43 @@ def _time_to(curve, target: float) -> float | None:
     return next((elapsed for _, elapsed, val in curve if val <= target), None)
 
 
+def _step_figure(data, spec, trainer, repeats: int, inner: int) -> Figure:
+    """One step of the default trainer (sample, forward, backward, update) with its fused Adam, against
+    the same step with PyTorch's per-tensor Adam."""
+    from cnmp_cli.train import make_optimizer
+
+    def step_with(optimizer_for: Callable[[CNMP], torch.optim.Optimizer]) -> Callable[[], None]:
+        torch.manual_seed(0)
+        model, gen = CNMP(spec.config), torch.Generator().manual_seed(0)
+        optimizer = optimizer_for(model)
+
+        def step() -> None:
+            batch = data.sample(
+                gen, trainer.batch_size, trainer.n_max, trainer.n_targets, trainer.channel_subset_prob
+            )
+            loss = gaussian_nll(*model(batch), batch.target_y, trainer.beta_nll)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+
+        return step
+
+    fused = step_with(lambda m: make_optimizer(m, trainer))
+    per_tensor = step_with(lambda m: torch.optim.Adam(m.parameters(), lr=trainer.lr, fused=False))
+    times, base = [], []
+    for _ in range(repeats):  # interleaved, so that a slow spell of the machine hits both
+        times += timed(fused, 1, inner)
+        base += timed(per_tensor, 1, inner)
+    return Figure(
+        f"training step of the default model (batch {trainer.batch_size}, {trainer.n_targets} targets)",
+        "s",
+        times,
+        "per-tensor Adam",
+        base,
+        note=f"the trainer's fused Adam; {inner} steps per repeat, the two interleaved",
+    )
+
+
 def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict]:
     """Batched vs the original scheme, and time to a fixed validation error against the demo count."""
     from cnmp_cli.batching import DemoTensors
@@ -354,6 +391,7 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
             )
         )
         curves["naive"], curves["batched"] = naive_curves[0], batched_curves[0]
+        figures.append(_step_figure(train_data, spec, cfg.trainer, repeats, 50 if quick else 200))
         # time to a fixed validation error against the number of demos
         scaling = []
         fixed = 0.05

@@ -50,3 +50,13 @@ def run_cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> subpro
         env=env,
         timeout=timeout,
     )
+
+
+@pytest.fixture(scope="session")
+def tanh_blend_seeds(tmp_path_factory) -> Path:
+    """``cnmp reproduce tanh-blend --quick --seeds 3 --seed 4``, serial: training seeds 4, 5 and 6 on the
+    recording of seed 4 (its output folder; copy it before changing anything in it)."""
+    out = tmp_path_factory.mktemp("tanh-blend-seeds")
+    proc = run_cli("reproduce", "tanh-blend", "--quick", "--seeds", "3", "--seed", "4", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out

@@ -138,8 +138,8 @@ def _default_training(tmp_path_factory, task: str, steps: int):
 
 @pytest.fixture(scope="module")
 def pick_place_run(tmp_path_factory):
-    """The default ur10-pick-place recording (8 demos) and task config, 8000 of its 30 000 steps."""
-    return _default_training(tmp_path_factory, "ur10-pick-place", steps=8000)
+    """The default ur10-pick-place recording (8 demos) and task config, 5000 of its 30 000 steps."""
+    return _default_training(tmp_path_factory, "ur10-pick-place", steps=5000)
 
 
 @pytest.mark.parametrize("params", [(2.0, 8.0), (3.0, 3.0), (7.0, 9.0)])
@@ -168,8 +168,8 @@ def test_time_halts_under_a_push_and_resumes_after_it(pick_place_run):
 
 @pytest.fixture(scope="module")
 def containers_run(tmp_path_factory):
-    """The default ur10-containers recording (20 demos) and task config, 8000 of its 12 000 steps."""
-    return _default_training(tmp_path_factory, "ur10-containers", steps=8000)
+    """The default ur10-containers recording (20 demos) and task config, 5000 of its 12 000 steps."""
+    return _default_training(tmp_path_factory, "ur10-containers", steps=5000)
 
 
 def test_a_mass_increase_during_the_carry_sends_the_box_to_the_heavy_target(containers_run):

@@ -110,13 +110,14 @@ def _without_timings(value):
 
 
 def _close(a, b) -> bool:
-    """``a == b``, floats up to the rounding of BLAS sums split by the thread count (rel. 1e-6)."""
+    """``a == b``, floats up to the rounding of BLAS sums split by the thread count: rel. 1e-6, or abs. 1e-6
+    for an error that is a difference of float32 values near 1 (a few of their ulps, 1.2e-7 each)."""
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
     if isinstance(a, list) and isinstance(b, list):
         return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, float) and isinstance(b, float):
-        return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12)
+        return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
     return a == b and type(a) is type(b)
 
 
@@ -140,28 +141,24 @@ def test_reproduce_with_jobs_gives_the_results_of_a_serial_run(tmp_path):
 
 
 @pytest.mark.slow
-def test_reproduce_trains_the_seeds_side_by_side_with_the_results_of_a_serial_run(tmp_path):
+def test_reproduce_trains_the_seeds_side_by_side_with_the_results_of_a_serial_run(tanh_blend_seeds, tmp_path):
     from cnmp_cli.experiments import reproduce, waves
 
     # with jobs, the first seed records the data alone, then the other two train side by side
-    assert waves(["obstacle2d"], [0, 1, 2], 2) == [
-        [("obstacle2d", 0)],
-        [("obstacle2d", 1), ("obstacle2d", 2)],
+    assert waves(["tanh-blend"], [4, 5, 6], 2) == [
+        [("tanh-blend", 4)],
+        [("tanh-blend", 5), ("tanh-blend", 6)],
     ]
-    for out, jobs in (("serial", 1), ("jobs", 2)):
-        reproduce(["obstacle2d"], tmp_path / out, quick=True, seeds=3, log=lambda *_: None, jobs=jobs)
-    summary = json.loads((tmp_path / "jobs" / "summary.json").read_text())["obstacle2d"]
+    reproduce(["tanh-blend"], tmp_path, quick=True, seed=4, seeds=3, log=lambda *_: None, jobs=2)
+    summary = json.loads((tmp_path / "summary.json").read_text())["tanh-blend"]
     assert summary["side_by_side"] == 2 and summary["seeds"] == 3
-    for results in ("results.json", "seed-0/results.json", "seed-1/results.json", "seed-2/results.json"):
+    for results in ("results.json", "seed-4/results.json", "seed-5/results.json", "seed-6/results.json"):
         serial, jobs = (
-            json.loads((tmp_path / d / "obstacle2d" / results).read_text()) for d in ("serial", "jobs")
+            json.loads((d / "tanh-blend" / results).read_text()) for d in (tanh_blend_seeds, tmp_path)
         )
         assert _close(_without_timings(jobs), _without_timings(serial)), results
-    seeds = [
-        json.loads((tmp_path / "jobs" / "obstacle2d" / f"seed-{s}" / "results.json").read_text())
-        for s in range(3)
-    ]
-    assert len({json.dumps(s["training"]["cnmp"]["best_val_mae"]) for s in seeds}) == 3  # three models
+    seeds = [json.loads((tmp_path / "tanh-blend" / f"seed-{s}" / "results.json").read_text()) for s in "456"]
+    assert len({json.dumps(s["training"]["lw-cnmp"]["best_val_mae"]) for s in seeds}) == 3  # three models
 
 
 def test_a_training_through_submitit_gives_the_run_of_one_trained_here(tmp_path, obstacle_file):

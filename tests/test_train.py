@@ -269,16 +269,39 @@ def test_bend_noise_bends_observations_and_targets_by_one_bump_at_the_first_obse
 
 
 def test_weight_decay_switches_the_optimizer_to_adamw_and_a_negative_one_is_refused():
-    from cnmp_cli.train import _optimizer
+    from cnmp_cli.train import make_optimizer
 
     net = torch.nn.Linear(2, 2)
     cfg, _ = compose_config(["trainer.weight_decay=0.01"])
-    opt = _optimizer(net, cfg.trainer)
+    opt = make_optimizer(net, cfg.trainer)
     assert isinstance(opt, torch.optim.AdamW) and opt.defaults["weight_decay"] == 0.01
     plain, _ = compose_config([])
-    assert type(_optimizer(net, plain.trainer)) is torch.optim.Adam
+    assert type(make_optimizer(net, plain.trainer)) is torch.optim.Adam
     with pytest.raises(CnmpError, match="weight_decay"):
         compose_config(["trainer.weight_decay=-1"])
+
+
+def test_the_fused_optimizer_takes_the_steps_of_the_per_tensor_one():
+    from torch import nn
+
+    from cnmp_cli.train import make_optimizer
+
+    torch.manual_seed(0)
+    nets = [nn.Sequential(nn.Linear(3, 16), nn.Tanh(), nn.Linear(16, 2)) for _ in "ab"]
+    nets[1].load_state_dict(nets[0].state_dict())
+    start = [w.detach().clone() for w in nets[0].parameters()]
+    trainer = compose_config([])[0].trainer
+    fused, plain = make_optimizer(nets[0], trainer), torch.optim.Adam(nets[1].parameters(), lr=trainer.lr)
+    x = torch.randn(32, 3)
+    for _ in range(50):
+        for net, opt in zip(nets, (fused, plain), strict=True):
+            opt.zero_grad()
+            net(x).pow(2).sum().backward()
+            opt.step()
+    assert fused.defaults["fused"] and not plain.defaults["fused"]
+    pairs = zip(nets[0].parameters(), nets[1].parameters(), start, strict=True)
+    apart, moved = np.array([[(a - b).abs().max().item(), (a - w).abs().max().item()] for a, b, w in pairs]).T
+    assert apart.max() < 1e-5 < 1e-3 < moved.min()  # 50 steps of 1e-3 move every layer; both alike
 
 
 def test_test_demos_are_recorded_under_their_mask_and_never_trained_or_validated_on(tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -139,26 +140,24 @@ def read_results(out, name: str, seed: int = 0) -> dict:
     return json.loads((out / name / f"seed-{seed}" / "results.json").read_text())
 
 
-def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_across_them(tmp_path):
-    proc = run_cli(
-        "reproduce", "tanh-blend", "--quick", "--seeds", "2", "--seed", "4", "--out", str(tmp_path)
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    seeds = [read_results(tmp_path, "tanh-blend", s) for s in (4, 5)]
-    assert [r["train_seed"] for r in seeds] == [4, 5] and all(r["seed"] == 4 for r in seeds)
+def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_across_them(
+    tanh_blend_seeds, tmp_path
+):
+    shutil.copytree(tanh_blend_seeds, tmp_path, dirs_exist_ok=True)  # the --summary below edits it
+    seeds = [read_results(tmp_path, "tanh-blend", s) for s in (4, 5, 6)]
+    assert [r["train_seed"] for r in seeds] == [4, 5, 6] and all(r["seed"] == 4 for r in seeds)
     runs = [r["training"]["lw-cnmp"]["run"] for r in seeds]
-    assert runs[0] != runs[1] and seeds[0]["training"]["lw-cnmp"]["best_val_mae"] != pytest.approx(
-        seeds[1]["training"]["lw-cnmp"]["best_val_mae"], rel=1e-6
-    )  # two trainings, from two seeds
+    maes = [r["training"]["lw-cnmp"]["best_val_mae"] for r in seeds]
+    assert len(set(runs)) == 3 and len({round(m, 6) for m in maes}) == 3  # three trainings, three seeds
     across = json.loads((tmp_path / "tanh-blend" / "results.json").read_text())
-    assert across["seeds"] == [4, 5]
-    assert across["summary"] == combine_rows([4, 5], [r["summary"] for r in seeds])
+    assert across["seeds"] == [4, 5, 6]
+    assert across["summary"] == combine_rows([4, 5, 6], [r["summary"] for r in seeds])
     worst = next(row for row in across["summary"] if row["metric"].startswith("worst error"))
-    values = [worst["per_seed"]["cnmp"][s][0]["mean"] for s in ("4", "5")]
-    assert worst["cnmp"].startswith(f"{sum(values) / 2:.3f} ± ")  # the mean and its interval
+    values = [worst["per_seed"]["cnmp"][s][0]["mean"] for s in ("4", "5", "6")]
+    assert worst["cnmp"].startswith(f"{sum(values) / 3:.3f} ± ")  # the mean and its interval
     report = (tmp_path / "tanh-blend" / "report.md").read_text()
     assert "[seed 5](seed-5/report.md)" in report and worst["cnmp"] in report
-    assert "2 seeds" in (tmp_path / "README.md").read_text()
+    assert "3 seeds" in (tmp_path / "README.md").read_text()
     # --summary writes the reports across seeds again from the seeds' results.json alone
     seed_file = tmp_path / "tanh-blend" / "seed-5" / "results.json"
     edited = json.loads(seed_file.read_text())
@@ -168,7 +167,7 @@ def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_acr
     assert run_cli("reproduce", "--summary", "--out", str(tmp_path)).returncode == 0
     rewritten = json.loads((tmp_path / "tanh-blend" / "results.json").read_text())
     worst = next(row for row in rewritten["summary"] if row["metric"].startswith("worst error"))
-    assert worst["cnmp"].startswith(f"{(values[0] + 0.5) / 2:.3f} ± ")
+    assert worst["cnmp"].startswith(f"{(values[0] + 0.5 + values[2]) / 3:.3f} ± ")
     assert worst["cnmp"] in (tmp_path / "tanh-blend" / "report.md").read_text()
     assert worst["cnmp"] in (tmp_path / "README.md").read_text()
 
