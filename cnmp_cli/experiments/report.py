@@ -14,6 +14,7 @@ import numpy as np
 
 from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
+from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments.stats import CONFIDENCE, INTERVALS, Part, combine_rows, per_seed_text, to_json
 from cnmp_cli.parallel import submitted
 from cnmp_cli.predict import Ensemble, Predictor
@@ -236,8 +237,16 @@ def write_across_seeds(
 ) -> list[dict]:
     """``folder/report.md`` and ``results.json`` across the training seeds ``seeds``, from each seed's
     ``folder/seed-<s>/results.json``: every summary figure with its interval and each seed's value, links
-    to the seeds' reports and the first seed's figures. Returns the combined summary rows."""
+    to the seeds' reports and the first seed's figures, and the protocol that the seeds share (a
+    CnmpError if they do not). Returns the combined summary rows."""
     runs = [seed_results(folder / f"seed-{s}") for s in seeds]
+    protocol = runs[0].get("protocol")
+    differ = [s for s, r in zip(seeds, runs, strict=True) if r.get("protocol") != protocol]
+    if differ:
+        raise CnmpError(
+            f"{folder}: seed(s) {', '.join(map(str, differ))} ran under another protocol than seed {seeds[0]}"
+            " (see each seed-*/results.json): expected the seeds of one study, run with the same settings"
+        )
     rows = combine_rows(seeds, [r["summary"] for r in runs])
     lines = [
         f"# {title}",
@@ -279,6 +288,7 @@ def write_across_seeds(
         "quick": quick,
         "reports": [f"seed-{s}/results.json" for s in seeds],
         "confidence": CONFIDENCE,
+        "protocol": protocol,
     }
     (folder / "results.json").write_text(json.dumps(results, indent=1))
     return rows

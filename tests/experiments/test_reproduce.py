@@ -152,6 +152,7 @@ def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_acr
     across = json.loads((tmp_path / "tanh-blend" / "results.json").read_text())
     assert across["seeds"] == [4, 5, 6]
     assert across["summary"] == combine_rows([4, 5, 6], [r["summary"] for r in seeds])
+    assert across["protocol"] == seeds[0]["protocol"] and across["protocol"]["steepness"] > 0
     worst = next(row for row in across["summary"] if row["metric"].startswith("worst error"))
     values = [worst["per_seed"]["cnmp"][s][0]["mean"] for s in ("4", "5", "6")]
     assert worst["cnmp"].startswith(f"{sum(values) / 3:.3f} ± ")  # the mean and its interval
@@ -170,6 +171,12 @@ def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_acr
     assert worst["cnmp"].startswith(f"{(values[0] + 0.5 + values[2]) / 3:.3f} ± ")
     assert worst["cnmp"] in (tmp_path / "tanh-blend" / "report.md").read_text()
     assert worst["cnmp"] in (tmp_path / "README.md").read_text()
+    # seeds run under other settings are not one study: one line naming the folder and the seed
+    edited["protocol"]["steepness"] += 1
+    seed_file.write_text(json.dumps(edited))
+    proc = run_cli("reproduce", "--summary", "--out", str(tmp_path))
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+    assert "seed(s) 5 ran under another protocol than seed 4" in proc.stderr and "tanh-blend" in proc.stderr
 
 
 def test_a_corrupt_summary_is_one_clear_error_before_any_work(tmp_path):
