@@ -6,8 +6,9 @@ median and min-max of several repeats, and written as a rich table, JSON and PNG
   the current observation, query the next step), 1000 trajectories batched vs one by one; and the time
   against the number of observations (1-100) and of query points (10-10 000).
 - training: batched, masked training against the original scheme (one demo, one target per step, Adam
-  1e-4), to the validation error the original reaches after its steps; and the time to a fixed validation
-  error against the number of demos.
+  1e-4), to the validation error the original reaches after its steps; one training step with the
+  trainer's fused Adam against PyTorch's per-tensor Adam; and the time to a fixed validation error against
+  the number of demos.
 - sim: physics steps/s; demos recorded/s of the robot tasks at 1 worker (with the share of the time spent
   in ``stepSimulation``) and at N workers against 1; an experiment's test episodes with ``--jobs`` against
   serial.
@@ -250,7 +251,7 @@ def naive_training(data, valid, spec, steps: int, lr: float = 1e-4, seed: int = 
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
     model = CNMP(spec.config)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)  # the trainer's Adam
     curve = []
     t0 = time.perf_counter()
     for step in range(1, steps + 1):
@@ -314,44 +315,45 @@ def _time_to(curve, target: float) -> float | None:
 
 
 def _step_figure(data, spec, trainer, repeats: int, inner: int) -> Figure:
-    """One step of the default trainer (sample, forward, backward, update) with its fused Adam, against
-    the same step with PyTorch's per-tensor Adam."""
-    from cnmp_cli.train import make_optimizer
+    """One step of the default trainer (its sampling, forward, backward, update; without its learning-rate
+    schedule) with its fused Adam, against the same step with PyTorch's per-tensor Adam."""
+    from cnmp_cli.train import make_optimizer, training_batch
 
-    def step_with(optimizer_for: Callable[[CNMP], torch.optim.Optimizer]) -> Callable[[], None]:
+    def step_with(fused: bool) -> Callable[[], None]:
         torch.manual_seed(0)
         model, gen = CNMP(spec.config), torch.Generator().manual_seed(0)
-        optimizer = optimizer_for(model)
+        optimizer = make_optimizer(model, trainer, fused)
+        tr = trainer
 
         def step() -> None:
-            batch = data.sample(
-                gen, trainer.batch_size, trainer.n_max, trainer.n_targets, trainer.channel_subset_prob
-            )
-            loss = gaussian_nll(*model(batch), batch.target_y, trainer.beta_nll)
+            batch = training_batch(data, gen, tr)
+            loss = gaussian_nll(*model(batch), batch.target_y, tr.beta_nll)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            if tr.grad_clip:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tr.grad_clip)
             optimizer.step()
 
         return step
 
-    fused = step_with(lambda m: make_optimizer(m, trainer))
-    per_tensor = step_with(lambda m: torch.optim.Adam(m.parameters(), lr=trainer.lr, fused=False))
-    times, base = [], []
-    for _ in range(repeats):  # interleaved, so that a slow spell of the machine hits both
-        times += timed(fused, 1, inner)
-        base += timed(per_tensor, 1, inner)
+    steps = {True: step_with(True), False: step_with(False)}
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for r in range(repeats):  # interleaved, each first in turn, so that a slow spell hits both alike
+        for fused in (True, False) if r % 2 == 0 else (False, True):
+            times[fused] += timed(steps[fused], 1, inner)
     return Figure(
         f"training step of the default model (batch {trainer.batch_size}, {trainer.n_targets} targets)",
         "s",
-        times,
+        times[True],
         "per-tensor Adam",
-        base,
+        times[False],
         note=f"the trainer's fused Adam; {inner} steps per repeat, the two interleaved",
     )
 
 
 def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure], dict]:
-    """Batched vs the original scheme, and time to a fixed validation error against the demo count."""
+    """Batched vs the original scheme, a training step with the fused Adam vs the per-tensor one, and time
+    to a fixed validation error against the demo count."""
     from cnmp_cli.batching import DemoTensors
     from cnmp_cli.config import compose_config
     from cnmp_cli.train import build_spec

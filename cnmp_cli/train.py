@@ -411,12 +411,29 @@ def _truncate_metrics(path: Path, step: int) -> None:
         writer.writerows(rows)
 
 
-def make_optimizer(model: torch.nn.Module, tr) -> torch.optim.Optimizer:
+def training_batch(data: DemoTensors, gen: torch.Generator, tr: TrainerConfig) -> Batch:
+    """One training step's batch under the trainer settings ``tr``: ``batch_size`` samples, each n in
+    [n_min, n_max] observations and ``n_targets`` targets (with its channel subsets and noise)."""
+    return data.sample(
+        gen,
+        tr.batch_size,
+        tr.n_max,
+        tr.n_targets,
+        tr.channel_subset_prob,
+        tr.n_min,
+        tr.obs_noise,
+        tr.bend_noise,
+    )
+
+
+def make_optimizer(model: torch.nn.Module, tr, fused: bool | None = None) -> torch.optim.Optimizer:
     """Adam, or AdamW with ``trainer.weight_decay`` > 0 (the learning rate is set per step).
 
-    Fused (one kernel over all parameters) on CPU and CUDA: the same update as the per-tensor loop up to
-    floating-point order, in a fifth of its time (``cnmp bench training``)."""
-    fused = next(model.parameters()).device.type in ("cpu", "cuda")
+    ``fused`` (default: on CPU and CUDA) runs one kernel over all parameters: the per-tensor update up to
+    floating-point order, faster (``cnmp bench training`` times a step with each). A resumed run keeps the
+    Adam it started with: loading its state restores that choice."""
+    if fused is None:
+        fused = next(model.parameters()).device.type in ("cpu", "cuda")
     if tr.weight_decay:
         return torch.optim.AdamW(model.parameters(), lr=tr.lr, weight_decay=tr.weight_decay, fused=fused)
     return torch.optim.Adam(model.parameters(), lr=tr.lr, fused=fused)
@@ -538,16 +555,7 @@ def train(
             for step in range(start + 1, tr.steps + 1):
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(tr, step)
-                batch = train_data.sample(
-                    gen,
-                    tr.batch_size,
-                    tr.n_max,
-                    tr.n_targets,
-                    tr.channel_subset_prob,
-                    tr.n_min,
-                    tr.obs_noise,
-                    tr.bend_noise,
-                ).rows(share)
+                batch = training_batch(train_data, gen, tr).rows(share)
                 mu, sigma = net(batch)
                 loss = gaussian_nll(mu, sigma, batch.target_y, tr.beta_nll)
                 optimizer.zero_grad(set_to_none=True)

@@ -110,14 +110,14 @@ def _without_timings(value):
 
 
 def _close(a, b) -> bool:
-    """``a == b``, floats up to the rounding of BLAS sums split by the thread count: rel. 1e-6, or abs. 1e-6
-    for an error that is a difference of float32 values near 1 (a few of their ulps, 1.2e-7 each)."""
+    """``a == b``, floats up to the rounding of BLAS sums split by the thread count: rel. 1e-6, or abs. 5e-7
+    for an error that is a difference of float32 values near 1 (four of their ulps, 1.2e-7 each)."""
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
     if isinstance(a, list) and isinstance(b, list):
         return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, float) and isinstance(b, float):
-        return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
+        return math.isclose(a, b, rel_tol=1e-6, abs_tol=5e-7)
     return a == b and type(a) is type(b)
 
 

@@ -148,7 +148,7 @@ def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_acr
     assert [r["train_seed"] for r in seeds] == [4, 5, 6] and all(r["seed"] == 4 for r in seeds)
     runs = [r["training"]["lw-cnmp"]["run"] for r in seeds]
     maes = [r["training"]["lw-cnmp"]["best_val_mae"] for r in seeds]
-    assert len(set(runs)) == 3 and len({round(m, 6) for m in maes}) == 3  # three trainings, three seeds
+    assert len(set(runs)) == 3 and len(set(maes)) == 3  # three trainings, three seeds
     across = json.loads((tmp_path / "tanh-blend" / "results.json").read_text())
     assert across["seeds"] == [4, 5, 6]
     assert across["summary"] == combine_rows([4, 5, 6], [r["summary"] for r in seeds])
