@@ -618,7 +618,9 @@ SUITES = {"inference": bench_inference, "training": bench_training, "sim": bench
 # --- output ----------------------------------------------------------------------------------------------
 def _format(value: float, unit: str) -> str:
     if unit == "s":
-        return f"{value * 1e6:,.1f} µs" if value < 1e-2 else f"{value:,.2f} s"
+        if value < 1e-3:
+            return f"{value * 1e6:,.1f} µs"
+        return f"{value * 1e3:,.2f} ms" if value < 1 else f"{value:,.2f} s"
     return f"{value:,.1f} {unit}"
 
 

@@ -36,3 +36,9 @@ def test_every_benchmark_runs_once_and_writes_its_table_json_and_plots(tmp_path)
 def test_an_unknown_benchmark_suite_is_one_clear_error():
     proc = run_cli("bench", "gpu")
     assert proc.returncode == 2 and "unknown suite, expected one of inference, training, sim" in proc.stderr
+
+
+def test_times_are_shown_in_a_unit_that_keeps_their_digits():
+    from cnmp_cli.bench import _format
+
+    assert [_format(v, "s") for v in (2.5e-4, 0.01004, 36.9)] == ["250.0 µs", "10.04 ms", "36.90 s"]
