@@ -317,24 +317,13 @@ def _time_to(curve, target: float) -> float | None:
 def _step_figure(data, spec, trainer, repeats: int, inner: int) -> Figure:
     """One step of the default trainer (its sampling, forward, backward, update; without its learning-rate
     schedule) with its fused Adam, against the same step with PyTorch's per-tensor Adam."""
-    from cnmp_cli.train import make_optimizer, training_batch
+    from cnmp_cli.train import make_optimizer, optimization_step, training_batch
 
     def step_with(fused: bool) -> Callable[[], None]:
         torch.manual_seed(0)
         model, gen = CNMP(spec.config), torch.Generator().manual_seed(0)
         optimizer = make_optimizer(model, trainer, fused)
-        tr = trainer
-
-        def step() -> None:
-            batch = training_batch(data, gen, tr)
-            loss = gaussian_nll(*model(batch), batch.target_y, tr.beta_nll)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if tr.grad_clip:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), tr.grad_clip)
-            optimizer.step()
-
-        return step
+        return lambda: optimization_step(model, optimizer, training_batch(data, gen, trainer), trainer)
 
     steps = {True: step_with(True), False: step_with(False)}
     times: dict[bool, list[float]] = {True: [], False: []}

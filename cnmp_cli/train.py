@@ -426,6 +426,20 @@ def training_batch(data: DemoTensors, gen: torch.Generator, tr: TrainerConfig) -
     )
 
 
+def optimization_step(
+    net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: Batch, tr: TrainerConfig
+) -> torch.Tensor:
+    """One update of ``net`` on ``batch``: its β-NLL, backward, gradient clip (``trainer.grad_clip``) and
+    optimizer step. Returns the loss, detached (a scalar tensor, not synced to the host)."""
+    loss = gaussian_nll(*net(batch), batch.target_y, tr.beta_nll)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if tr.grad_clip:
+        torch.nn.utils.clip_grad_norm_(net.parameters(), tr.grad_clip)
+    optimizer.step()
+    return loss.detach()
+
+
 def make_optimizer(model: torch.nn.Module, tr, fused: bool | None = None) -> torch.optim.Optimizer:
     """Adam, or AdamW with ``trainer.weight_decay`` > 0 (the learning rate is set per step).
 
@@ -556,14 +570,8 @@ def train(
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(tr, step)
                 batch = training_batch(train_data, gen, tr).rows(share)
-                mu, sigma = net(batch)
-                loss = gaussian_nll(mu, sigma, batch.target_y, tr.beta_nll)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if tr.grad_clip:
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), tr.grad_clip)
-                optimizer.step()
-                running += loss.detach()  # no device sync per step; read at validation
+                loss = optimization_step(net, optimizer, batch, tr)
+                running += loss  # no device sync per step; read at validation
                 count += 1
                 if step % tr.val_every == 0 or step == tr.steps:
                     val = validation_mae(model, valid_data, spec, tr.val_condition_at)
