@@ -319,7 +319,7 @@ def _step_figure(data, spec, trainer, repeats: int, inner: int) -> Figure:
     schedule) with its fused Adam, against the same step with PyTorch's per-tensor Adam."""
     from cnmp_cli.train import make_optimizer, optimization_step, training_batch
 
-    def step_with(fused: bool) -> Callable[[], None]:
+    def step_with(fused: bool) -> Callable[[], object]:
         torch.manual_seed(0)
         model, gen = CNMP(spec.config), torch.Generator().manual_seed(0)
         optimizer = make_optimizer(model, trainer, fused)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from cnmp_cli.data.format import offsets as channel_offsets
-from cnmp_cli.execute import Episode, Perturbation
+from cnmp_cli.execute import Episode, LoopPolicy, Perturbation
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count
 from cnmp_cli.sim.env import LIFT_M
@@ -37,7 +37,20 @@ VALID_EPISODES = 500  # validation episodes are containers_scene(500 + i), the t
 # release the hand's position keeps the target that the empty hand's sensors no longer tell. Chosen over
 # the current sensors only on validation episodes (scripts/containers_loop_sweep.py, docs/sweeps/).
 CONDITION_ON = "all"
+# The loop's sensor memory: one past reading beside the current one, not the policy's three. With three, a
+# mass added late in the carry was outvoted by the remembered light readings in a test episode
+# (scripts/containers_change_trace.py); the sweep that followed chose one on validation episodes only
+# (scripts/containers_loop_sweep.py --variants all:3 all:1 all:0, docs/sweeps/containers-loop.md).
+LOOP_POLICY = LoopPolicy(sensor_memory=1)
 CLASSIFIED_WITHIN_M = 0.05  # a predicted final position this close to the right target classifies it
+
+
+def hand_xy(rollout, which: str = "predicted_final") -> np.ndarray:
+    """(N, 2): the hand's (x, y) at each of the rollout's N ticks, from its ``which`` array: "measured", or
+    "predicted_final" (the final position as the loop predicted it then)."""
+    k = [c.name for c in rollout.channels].index("tcp")
+    start = channel_offsets(rollout.channels)[k]
+    return getattr(rollout, which)[:, start : start + 2]
 
 
 def classified_before_change(rollout, scene: dict) -> bool | None:
@@ -46,8 +59,7 @@ def classified_before_change(rollout, scene: dict) -> bool | None:
     hit = rollout.perturbations[0].applied_at_tick
     if hit is None or hit == 0:
         return None
-    k = [c.name for c in rollout.channels].index("tcp")
-    final = rollout.predicted_final[hit - 1, channel_offsets(rollout.channels)[k] :][:2]
+    final = hand_xy(rollout)[hit - 1]
     target = Containers.TARGETS[(scene["shape"], Containers.category(scene["mass"]))]
     return bool(np.linalg.norm(final - np.array(target)) < CLASSIFIED_WITHIN_M)
 
@@ -71,7 +83,9 @@ def _containers(ctx: Context) -> None:
     ]
     episodes = [Episode(scene, seed, perturbations=perts) for _, seed, scene, perts in plan]
     for (mass_change, seed, scene, perts), rollout in zip(
-        plan, ctx.evaluate(predictor, "ur10-containers", episodes, CONDITION_ON), strict=True
+        plan,
+        ctx.evaluate(predictor, "ur10-containers", episodes, condition_on=CONDITION_ON, halt=LOOP_POLICY),
+        strict=True,
     ):
         o, perts = rollout.outcome, rollout.perturbations  # as applied in the episode
         wins[mass_change] += bool(o["success"])
@@ -106,9 +120,7 @@ def _containers(ctx: Context) -> None:
         )
     # Figure 7.13: the mass-change episode of the lowest seed (chosen by rule, whatever its outcome)
     scene, perts, rollout = examples[0]
-    offsets = channel_offsets(rollout.channels)
-    k = [c.name for c in rollout.channels].index("tcp")
-    final = rollout.predicted_final[:, offsets[k] : offsets[k] + 2]
+    final = hand_xy(rollout)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5))
     for (shape, category), xy in Containers.TARGETS.items():
         ax.plot(*xy, "s", ms=14, mfc="none", color="k")
@@ -132,8 +144,11 @@ def _containers(ctx: Context) -> None:
         "each sorted to its own target); the model is told neither, it senses them "
         "through the finger aperture "
         "and the wrist F/T sensor. Each control tick conditions the model on the current measured SM (every "
-        f"channel, `condition_on={CONDITION_ON!r}`, chosen on validation episodes: "
-        "`docs/sweeps/containers-loop.md` in the repository). "
+        f"channel, `condition_on={CONDITION_ON!r}`) and on the readings the loop keeps every "
+        f"{LOOP_POLICY.sensor_memory_s:g} s of phase time, the last {LOOP_POLICY.sensor_memory} "
+        f"(`sensor_memory={LOOP_POLICY.sensor_memory}`). Both were chosen on validation episodes "
+        "(`docs/sweeps/containers-loop.md` in the repository); the memory's sweep was made after a test "
+        "episode missed with the loop's default memory. "
         f"{n} test episodes without and {n} with a mass change: a light container "
         "gets the mass that makes it heavy at a random phase between "
         f"{CHANGE_AFTER_LIFT[0]:g} and {CHANGE_AFTER_LIFT[1]:g} after its own lift-off (the object held "
@@ -173,6 +188,8 @@ def _containers(ctx: Context) -> None:
         "change_after_lift": CHANGE_AFTER_LIFT,
         "classified_within_m": CLASSIFIED_WITHIN_M,
         "condition_on": CONDITION_ON,
+        "sensor_memory": LOOP_POLICY.sensor_memory,
+        "sensor_memory_s": LOOP_POLICY.sensor_memory_s,
     }
     ctx.compare(
         "success without / with mid-carry mass change",

@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,9 @@ from cnmp_cli.predict import Ensemble, Predictor
 from cnmp_cli.record import record
 from cnmp_cli.run import Run
 from cnmp_cli.train import train
+
+if TYPE_CHECKING:
+    from cnmp_cli.execute import LoopPolicy
 
 TEST_SEED = 1_000_003  # test recordings draw from (TEST_SEED + seed, i), apart from (seed, i)
 
@@ -156,13 +160,20 @@ class Context:
         return Ensemble([first, *rest])
 
     def evaluate(
-        self, predictor: Predictor, task: str, episodes: list, condition_on: str = "sensors"
+        self,
+        predictor: Predictor,
+        task: str,
+        episodes: list,
+        *,
+        condition_on: str = "sensors",
+        halt: LoopPolicy | None = None,
     ) -> list:
-        """``execute.evaluate`` of ``episodes`` with this reproduction's jobs side by side."""
+        """``execute.evaluate`` of ``episodes`` (with the loop policy ``halt``, default ``LoopPolicy()``) with
+        this reproduction's jobs side by side."""
         from cnmp_cli.execute import evaluate
 
         return evaluate(
-            predictor, task, episodes, condition_on=condition_on, jobs=self.jobs, backend=self.backend
+            predictor, task, episodes, halt, condition_on=condition_on, jobs=self.jobs, backend=self.backend
         )
 
     def text(self, *paragraphs: str) -> None:
