@@ -247,3 +247,27 @@ def test_task_parameters_beyond_the_training_range_are_named_for_a_warning(tiny_
     assert spec.outside_training(np.array([2.0, 4.1])) == []  # within 10 % of the span
     (far,) = spec.outside_training(np.array([2.0, 9.0]))
     assert far.startswith("h_w=9 (trained on [2, 4])")
+
+
+def test_one_remembered_reading_turns_the_prediction_sooner_after_a_mass_change_than_three(containers_run):
+    """§7.5's loop (``LOOP_POLICY``: one past reading): after a mass change the predicted final position
+    reaches the heavy target sooner than with the policy's default three, whose remembered light readings
+    outvote the heavy one for longer."""
+    from cnmp_cli.experiments.containers import CONDITION_ON, LOOP_POLICY, hand_xy
+
+    def turn_lag(memory: int) -> float:
+        rollout = execute(
+            containers_run,
+            "ur10-containers",
+            perturbations=[parse_perturbation("mass:+1.4@lift+0.05")],
+            scene={"shape": "cube", "mass": 0.5},
+            halt=LoopPolicy(sensor_memory=memory),
+            condition_on=CONDITION_ON,
+        )
+        hit = rollout.perturbations[0].applied_at_tick
+        near = np.linalg.norm(hand_xy(rollout)[hit:] - np.array([0.5, -0.4]), axis=1) < 0.05
+        assert near.any(), memory  # the prediction does reach the heavy target (cube, heavy)
+        return rollout.phase[hit + int(np.argmax(near))] - rollout.phase[hit]
+
+    assert LOOP_POLICY.sensor_memory == 1 and LoopPolicy().sensor_memory == 3
+    assert turn_lag(1) < turn_lag(3)
