@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Sets up .venv and runs the linter and the test suite.
+# Sets up .venv and runs the linter and the test suite, on one pytest-xdist worker per core (files stay
+# whole on a worker; each worker's torch and BLAS use one thread, so that the workers do not contend).
 set -euo pipefail
 cd "$(dirname "$0")"
 scripts/setup.sh
 .venv/bin/ruff check .
-.venv/bin/python -m pytest "$@"
+OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} .venv/bin/python -m pytest -n auto --dist loadfile "$@"

@@ -233,6 +233,7 @@ def shape_accuracy(pred: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> f
 
 
 MLP = {"hidden_layer_sizes": (50,), "max_iter": 200}  # sklearn MLPClassifier settings beside the thesis's
+QUICK_MLP = {"max_iter": 40}  # --quick: a smoke run of the report, not its figures
 SVM_C = 10.0
 SCALING = "block"  # the shape context standardized as one block ("per-feature": each bin on its own)
 
@@ -370,7 +371,11 @@ def type_halves(shapes: list[Shape], seed: int = 0) -> dict[int, tuple[list[Shap
 
 
 def type_matrix(
-    shapes: list[Shape], learner: str = "MLP", seed: int = 0, split_seed: int | None = None
+    shapes: list[Shape],
+    learner: str = "MLP",
+    seed: int = 0,
+    split_seed: int | None = None,
+    mlp: dict | None = None,
 ) -> dict:
     """Train on the training half of one polygon type, test on the remaining polygons of each type (the
     held-out half of the same type, every shape of another): {features: (types, (T, T))} shape-level
@@ -383,7 +388,7 @@ def type_matrix(
         for i, k_train in enumerate(types):
             train = halves[k_train][0]
             x_tr, y_tr, _ = features(train, with_sc)
-            model = classifiers(seed)[learner]
+            model = classifiers(seed, mlp)[learner]
             constant = len(np.unique(y_tr)) < 2
             if not constant:
                 _fit(learner, model, x_tr, y_tr, seed)
@@ -417,14 +422,15 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     fractions = [0.1, 0.5, 0.9] if quick else [0.1, 0.3, 0.5, 0.7, 0.9]
+    mlp = MLP | (QUICK_MLP if quick else {})
     import warnings
 
     from sklearn.exceptions import ConvergenceWarning
 
     with warnings.catch_warnings():  # the MLP runs its fixed 200 epochs; that it could go on is expected
         warnings.simplefilter("ignore", ConvergenceWarning)
-        curve = learning_curve(shapes, fractions, seed, split_seed)
-        matrices = type_matrix(shapes, "MLP", seed, split_seed)
+        curve = learning_curve(shapes, fractions, seed, split_seed, mlp)
+        matrices = type_matrix(shapes, "MLP", seed, split_seed, mlp)
     # learning curves (Figures 3.10, 3.11)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for ax, learner in zip(axes, ("MLP", "SVM"), strict=True):
@@ -483,8 +489,8 @@ def write_report(
         f"{np.mean(np.concatenate([s.labels.ravel() for s in shapes])):.2f}. "
         f"Run time {seconds:.0f} s"
         + (" (--quick)." if quick else ".")
-        + f" The MLP trains at most {MLP['max_iter']} epochs (Adam)"
-        + (", stopped early on a tenth of its training rows" if MLP.get("early_stopping") else "")
+        + f" The MLP trains at most {mlp['max_iter']} epochs (Adam)"
+        + (", stopped early on a tenth of its training rows" if mlp.get("early_stopping") else "")
         + f"; the SVM (RBF, C = {SVM_C:g}) on at most "
         f"{SVM_MAX_ROWS} corner rows"
         " (a seeded subsample). Inputs: "
@@ -569,8 +575,8 @@ def write_report(
                 },
                 "protocol": {
                     "fractions": fractions,
-                    "mlp_epochs": MLP["max_iter"],
-                    "mlp": {k: list(v) if isinstance(v, tuple) else v for k, v in MLP.items()},
+                    "mlp_epochs": mlp["max_iter"],
+                    "mlp": {k: list(v) if isinstance(v, tuple) else v for k, v in mlp.items()},
                     "svm_c": SVM_C,
                     "svm_max_rows": SVM_MAX_ROWS,
                     "scaling": SCALING,

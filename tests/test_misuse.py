@@ -220,9 +220,13 @@ def test_sigterm_stops_training_at_a_step_boundary_with_exit_143_and_a_resumable
 
 
 def test_an_internal_error_is_one_line_exit_70_and_its_traceback_in_a_log_file(
-    obstacle_file, capsys, monkeypatch
+    obstacle_file, capsys, monkeypatch, tmp_path
 ):
+    import tempfile
+
     import cnmp_cli.data.format
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the log goes to the system's temporary folder
 
     def broken(path):
         raise RuntimeError("a bug")
@@ -232,4 +236,4 @@ def test_an_internal_error_is_one_line_exit_70_and_its_traceback_in_a_log_file(
     (line,) = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
     assert code == 70 and "internal error: RuntimeError: a bug" in line
     log = Path(line.split("traceback in ")[1].split(";")[0])
-    assert "Traceback" in log.read_text() and "a bug" in log.read_text()
+    assert log.parent == tmp_path and "Traceback" in log.read_text() and "a bug" in log.read_text()

@@ -29,8 +29,8 @@ SIGMAS_LW = (0.02, 0.05, 0.1, 0.2, 0.5, math.inf)
 def _tanh_blend(ctx: Context) -> None:
     plt = pyplot()
     demos = ctx.record("tanh-blend")
-    plain = ctx.train(demos, ["model.sigma_lw=null", *quick_steps(ctx, 2000)], label="cnmp")
-    local = ctx.train(demos, quick_steps(ctx, 2000), label="lw-cnmp")
+    plain = ctx.train(demos, ["model.sigma_lw=null", *quick_steps(ctx, 1000)], label="cnmp")
+    local = ctx.train(demos, quick_steps(ctx, 1000), label="lw-cnmp")
     sigma = local.spec.config.sigma_lw
     conds = [Observation(0.0, {"y": np.array([1.0])}), Observation(1.0, {"y": np.array([1.0])})]
     t = np.linspace(0.0, 1.0, 200)
