@@ -376,10 +376,12 @@ def type_matrix(
     seed: int = 0,
     split_seed: int | None = None,
     mlp: dict | None = None,
+    scaling: str | None = None,
 ) -> dict:
     """Train on the training half of one polygon type, test on the remaining polygons of each type (the
     held-out half of the same type, every shape of another): {features: (types, (T, T))} shape-level
-    accuracies (NaN where a type has no held-out shape)."""
+    accuracies (NaN where a type has no held-out shape); ``mlp`` and ``scaling`` as ``classifiers`` takes
+    them."""
     halves = type_halves(shapes, seed if split_seed is None else split_seed)
     types = list(halves)
     out = {}
@@ -388,7 +390,7 @@ def type_matrix(
         for i, k_train in enumerate(types):
             train = halves[k_train][0]
             x_tr, y_tr, _ = features(train, with_sc)
-            model = classifiers(seed, mlp)[learner]
+            model = classifiers(seed, mlp, scaling)[learner]
             constant = len(np.unique(y_tr)) < 2
             if not constant:
                 _fit(learner, model, x_tr, y_tr, seed)
