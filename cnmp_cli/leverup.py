@@ -429,7 +429,7 @@ def write_report(
 
     from sklearn.exceptions import ConvergenceWarning
 
-    with warnings.catch_warnings():  # the MLP runs its fixed 200 epochs; that it could go on is expected
+    with warnings.catch_warnings():  # the MLP runs its fixed epochs; that it could go on is expected
         warnings.simplefilter("ignore", ConvergenceWarning)
         curve = learning_curve(shapes, fractions, seed, split_seed, mlp)
         matrices = type_matrix(shapes, "MLP", seed, split_seed, mlp)

@@ -29,10 +29,16 @@ def made_once(tmp_path_factory, name: str, make: Callable[[Path], None]) -> Path
         return folder
     folder = tmp_path_factory.getbasetemp().parent / name  # the root above every worker's basetemp
     with FileLock(str(folder) + ".lock"):
-        done = folder / ".made"
+        done, failed = folder / ".made", folder / ".failed"
+        if failed.exists():  # another worker's make raised: fail here too rather than make it again
+            pytest.fail(f"{name}: {failed.read_text()}", pytrace=False)
         if not done.exists():
             folder.mkdir(exist_ok=True)
-            make(folder)
+            try:
+                make(folder)
+            except BaseException as exc:
+                failed.write_text(f"made by another worker, which failed: {exc!r}"[:2000])
+                raise
             done.touch()
     return folder
 

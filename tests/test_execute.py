@@ -77,7 +77,8 @@ def test_the_loop_records_every_tick_and_reports_its_outcome(tiny_pick_place_run
     n = rollout.outcome["ticks"]
     assert n > 10 and rollout.measured.shape == (n, 9) and rollout.predicted.shape == (n, 9)
     assert np.all(np.diff(rollout.phase) >= 0) and rollout.phase[0] == 0.0
-    assert rollout.outcome["control_rate_hz"] > 30  # faster than real time
+    # ticks per wall-clock second: reported, not timed here (the tick's speed is cnmp bench's figure)
+    assert np.isfinite(rollout.outcome["control_rate_hz"]) and rollout.outcome["control_rate_hz"] > 0
     saved = rollout.save(tmp_path / "rollout.h5")
     import h5py
 
