@@ -17,13 +17,7 @@ import dataclasses
 import numpy as np
 
 from cnmp_cli.execute import Perturbation, execute
-from cnmp_cli.experiments.containers import (
-    CLASSIFIED_WITHIN_M,
-    CONDITION_ON,
-    LOOP_POLICY,
-    containers_scene,
-    hand_xy,
-)
+from cnmp_cli.experiments.containers import CONDITION_ON, LOOP_POLICY, containers_scene, hand_xy, near_target
 from cnmp_cli.run import Run
 from cnmp_cli.tasks.robot import Containers
 
@@ -38,7 +32,7 @@ def main() -> None:
     predictor = Run(args.run).best()
     policy = dataclasses.replace(LOOP_POLICY, sensor_memory=args.sensor_memory)
     scene, (change,) = containers_scene(args.episode, True)
-    heavy = np.array(Containers.TARGETS[(scene["shape"], "heavy")])
+    heavy = Containers.TARGETS[(scene["shape"], "heavy")]
     print(
         f"episode {args.episode}: {scene['shape']} {scene['mass']:.3f} kg, +{change.value[0]} kg; "
         f"sensor_memory={args.sensor_memory}\n"
@@ -64,7 +58,7 @@ def main() -> None:
         if hit is None or hit >= len(rollout.phase):
             print(f"| {after:g} | not applied | | | {placed} |")
             continue
-        near = np.linalg.norm(hand_xy(rollout)[hit:] - heavy, axis=1) < CLASSIFIED_WITHIN_M
+        near = near_target(hand_xy(rollout)[hit:], heavy)
         turned = f"{rollout.phase[hit + int(np.argmax(near))]:.3f}" if near.any() else "never"
         print(
             f"| {after:g} | {rollout.perturbations[0].applied_at_phase:.3f} | "

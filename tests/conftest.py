@@ -70,8 +70,9 @@ def trained_run(obstacle_file, tmp_path_factory) -> TrainResult:
             *SMALL_TRAINING,
         ]
         cfg, raw = compose_config(overrides)
-        result = dataclasses.asdict(train(cfg, raw, overrides))
-        (folder / "result.json").write_text(json.dumps(result | {"run_dir": str(result["run_dir"])}))
+        (folder / "result.json").write_text(
+            json.dumps(dataclasses.asdict(train(cfg, raw, overrides)), default=str)
+        )
 
     fields = json.loads((made_once(tmp_path_factory, "trained", make) / "result.json").read_text())
     return TrainResult(**fields | {"run_dir": Path(fields["run_dir"])})

@@ -254,7 +254,8 @@ def test_one_remembered_reading_turns_the_prediction_sooner_after_a_mass_change_
     """§7.5's loop (``LOOP_POLICY``: one past reading): after a mass change the predicted final position
     reaches the heavy target sooner than with the policy's default three, whose remembered light readings
     outvote the heavy one for longer."""
-    from cnmp_cli.experiments.containers import CONDITION_ON, LOOP_POLICY, hand_xy
+    from cnmp_cli.experiments.containers import CONDITION_ON, LOOP_POLICY, hand_xy, near_target
+    from cnmp_cli.tasks.robot import Containers
 
     def turn_lag(memory: int) -> float:
         rollout = execute(
@@ -266,8 +267,8 @@ def test_one_remembered_reading_turns_the_prediction_sooner_after_a_mass_change_
             condition_on=CONDITION_ON,
         )
         hit = rollout.perturbations[0].applied_at_tick
-        near = np.linalg.norm(hand_xy(rollout)[hit:] - np.array([0.5, -0.4]), axis=1) < 0.05
-        assert near.any(), memory  # the prediction does reach the heavy target (cube, heavy)
+        near = near_target(hand_xy(rollout)[hit:], Containers.TARGETS[("cube", "heavy")])
+        assert near.any(), memory  # the prediction does reach the heavy target
         return rollout.phase[hit + int(np.argmax(near))] - rollout.phase[hit]
 
     assert LOOP_POLICY.sensor_memory == 1 and LoopPolicy().sensor_memory == 3

@@ -226,7 +226,7 @@ def test_an_internal_error_is_one_line_exit_70_and_its_traceback_in_a_log_file(
 
     import cnmp_cli.data.format
 
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the log goes to the system's temporary folder
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the CLI logs to tempfile.gettempdir()
 
     def broken(path):
         raise RuntimeError("a bug")

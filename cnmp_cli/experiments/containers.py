@@ -53,15 +53,20 @@ def hand_xy(rollout, which: str = "predicted_final") -> np.ndarray:
     return getattr(rollout, which)[:, start : start + 2]
 
 
+def near_target(final: np.ndarray, target) -> np.ndarray:
+    """(...,) bool: whether predicted final positions (..., 2) lie within ``CLASSIFIED_WITHIN_M`` of
+    ``target`` (2,)."""
+    return np.linalg.norm(final - np.asarray(target), axis=-1) < CLASSIFIED_WITHIN_M
+
+
 def classified_before_change(rollout, scene: dict) -> bool | None:
     """Whether, at the last tick before the mass change, the predicted final position lay within
     ``CLASSIFIED_WITHIN_M`` of the target of the container as it was (None: the change never came)."""
     hit = rollout.perturbations[0].applied_at_tick
     if hit is None or hit == 0:
         return None
-    final = hand_xy(rollout)[hit - 1]
     target = Containers.TARGETS[(scene["shape"], Containers.category(scene["mass"]))]
-    return bool(np.linalg.norm(final - np.array(target)) < CLASSIFIED_WITHIN_M)
+    return bool(near_target(hand_xy(rollout)[hit - 1], target))
 
 
 @experiment(
