@@ -9,7 +9,7 @@ from cnmp_cli.data.format import Demo
 from cnmp_cli.model.checkpoint import ModelSpec
 from cnmp_cli.model.cnmp import Batch
 
-BEND_WIDTH = 0.1  # std in phase of trainer.bend_noise's bump
+BEND_WIDTH = 0.1  # default std in phase of trainer.bend_noise's bump (trainer.bend_width)
 
 
 class DemoTensors:
@@ -57,6 +57,25 @@ class DemoTensors:
             return None
         return self.images[demo, step if self.images.shape[1] > 1 else torch.zeros_like(step)]
 
+    def index_at(self, demo: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
+        """The sample indices (B, N) of demos ``demo`` (B,) nearest at or after ``phase`` (B, N)."""
+        index = torch.searchsorted(self.t[demo].contiguous(), phase.contiguous())
+        return torch.minimum(index, (self.lengths[demo] - 1).unsqueeze(1))
+
+    def nearest_demo(
+        self, phase: torch.Tensor, value: torch.Tensor, shows: torch.Tensor, demo: torch.Tensor
+    ) -> torch.Tensor:
+        """For each sample, the demo (B,) whose SM values at ``phase`` (B,) are nearest to ``value`` (B, D)
+        in the dims ``shows`` (B, D) marks, plus its task parameters' distance from those of ``demo`` (B,);
+        a sample that shows no dim keeps ``demo``."""
+        every = torch.arange(len(self), device=self.device)
+        at = self.index_at(every.repeat(len(phase)), phase.repeat_interleave(len(self)).unsqueeze(1))
+        sm = self.sm[every.repeat(len(phase)), at[:, 0]].view(len(phase), len(self), -1)  # (B, J, D)
+        distance = (((sm - value[:, None]) ** 2) * shows[:, None]).sum(-1)  # (B, J)
+        if self.params is not None:
+            distance = distance + ((self.params[None] - self.params[demo][:, None]) ** 2).sum(-1)
+        return torch.where(shows.any(dim=1), distance.argmin(dim=1), demo)  # showing nothing: its own
+
     def __len__(self) -> int:
         return len(self.lengths)
 
@@ -70,13 +89,17 @@ class DemoTensors:
         n_min: int = 1,
         obs_noise: float = 0.0,
         bend_noise: float = 0.0,
+        bend_nearest: bool = False,
+        bend_width: float = BEND_WIDTH,
     ) -> Batch:
         """B random demos; per sample n in [n_min, n_max] random observations and ``n_targets`` targets;
         ``obs_noise`` > 0 adds Gaussian noise of that std (network units) to the observed values only;
         ``bend_noise`` > 0 bends each sample's demo, observations and targets alike, by a bump of Gaussian
-        height (that std, per SM dim) and width ``BEND_WIDTH`` in phase centred on its first observation,
+        height (that std, per SM dim) and width ``bend_width`` in phase centred on its first observation,
         so that the demo passes through an observation off it and returns to itself away from it (a dim
-        that observation hides, or a sample without observations, is not bent)."""
+        that observation hides, or a sample without observations, is not bent); ``bend_nearest`` then makes
+        the sample the demo nearest to that bent observation (``nearest_demo``), bent through it, so that an
+        observation between two modes is labelled with the mode it is nearer to."""
         dev = self.device
         demo = torch.randint(len(self), (batch_size,), generator=gen, device=dev)
         length = self.lengths[demo].unsqueeze(1)  # (B, 1)
@@ -101,11 +124,22 @@ class DemoTensors:
         if bend_noise > 0:
             height = bend_noise * torch.randn(batch_size, 1, obs_y.shape[-1], generator=gen, device=dev)
             # (B, 1, D): the bump goes through the first observation where it shows a dim, else nowhere
-            height = height * obs_mask[:, :1, None] * obs_dim_mask[:, :1]
+            shows = obs_mask[:, :1, None] * obs_dim_mask[:, :1]
+            height = height * shows
             centre = obs_t[:, :1]  # (B, 1, 1)
+            if bend_nearest:
+                noise = obs_y - self.sm[rows, obs_idx]  # (B, n_max, D): the observation noise, if any
+                bent = self.sm[demo, obs_idx[:, 0]] + height[:, 0]  # (B, D): the bent first observation
+                demo = self.nearest_demo(centre[:, 0, 0], bent, shows[:, 0], demo)
+                rows = demo.unsqueeze(1)
+                obs_idx, tgt_idx = self.index_at(demo, obs_t[..., 0]), self.index_at(demo, query_t[..., 0])
+                obs_t, query_t = self.t[rows, obs_idx].unsqueeze(-1), self.t[rows, tgt_idx].unsqueeze(-1)
+                obs_y, target_y = self.sm[rows, obs_idx] + noise, self.sm[rows, tgt_idx]
+                height = (bent - self.sm[demo, obs_idx[:, 0]])[:, None] * shows
+                centre = obs_t[:, :1]
 
             def bump(at: torch.Tensor) -> torch.Tensor:  # (B, N, 1) phases -> (B, N, D) shifts
-                return height * torch.exp(-0.5 * ((at - centre) / BEND_WIDTH) ** 2)
+                return height * torch.exp(-0.5 * ((at - centre) / bend_width) ** 2)
 
             obs_y, target_y = obs_y + bump(obs_t), target_y + bump(query_t)
         return Batch(

@@ -75,10 +75,22 @@ class TrainerConfig(_Strict):
     bend_noise: float = Field(
         0.0,
         ge=0,
-        description="std of the height of a smooth bump (width 0.1 in phase, network units) added to each "
-        "training sample's demo around its first observation, observations and targets alike: the model "
+        description="std of the height of a smooth bump (width bend_width in phase, network units) added to "
+        "each training sample's demo around its first observation, observations and targets alike: the model "
         "learns to pass through an observation off the demos and to return to the nearest demonstrated "
         "behaviour away from it; 0: none",
+    )
+    bend_nearest: bool = Field(
+        False,
+        strict=True,
+        description="with bend_noise: each bent sample becomes the demo nearest to its bent observation (in "
+        "the dims it shows, and the task parameters), bent through it, so that an observation between two "
+        "modes is labelled with the nearer one; false: the sample's own demo",
+    )
+    bend_width: float = Field(
+        0.1,
+        gt=0,
+        description="with bend_noise: the std in phase of the bump (how soon the bent demo returns)",
     )
     val_every: int = Field(strict=True, default=500, ge=1)
     val_condition_at: list[float] = Field(

@@ -423,6 +423,8 @@ def training_batch(data: DemoTensors, gen: torch.Generator, tr: TrainerConfig) -
         tr.n_min,
         tr.obs_noise,
         tr.bend_noise,
+        tr.bend_nearest,
+        tr.bend_width,
     )
 
 

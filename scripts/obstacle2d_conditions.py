@@ -4,8 +4,10 @@ For the runs of each setting of ``cnmp train -m`` sweeps (their ``sweep.csv``, r
 working directory; grouped by the overrides less ``trainer.seed``): conditioned on one point drawn as §7.1
 draws its random conditions, but from another seed (``VALIDATION_SEED``: never §7.1's test draw), the
 number of the 100 predicted means that avoid the obstacle, of them those between the modes, the median
-distance of the mean from the condition at its t (how closely it passes through it), and the best
-val_mae; each the median over the setting's seeds, with every seed's value.
+distance of the mean from the condition at its t (how closely it passes through it), how many of the
+report's evenly spaced conditions across the gap between the modes at t = 0 and at t = 1 collide (the
+band where the mean goes from one mode to the other), and the best val_mae; each the median over the
+setting's seeds, with every seed's value.
 
     python scripts/obstacle2d_conditions.py DATA.h5 --sweep SWEEP.csv [SWEEP.csv ...]
 """
@@ -20,7 +22,7 @@ from pick_place_fit import sweep_groups  # beside this script
 
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.experiments.metrics import avoids_obstacle
-from cnmp_cli.experiments.obstacle2d import between_modes, random_conditions
+from cnmp_cli.experiments.obstacle2d import GAP_POINTS, between_modes, mode_gap, random_conditions
 from cnmp_cli.predict import Observation
 from cnmp_cli.run import Run
 
@@ -28,9 +30,11 @@ VALIDATION_SEED = 1000
 N_CONDITIONS = 100
 
 
-def seed_figures(run_dir: str, conditions, gap, t) -> tuple[int, int, float]:
-    """(avoided, avoided between the modes, median distance from the condition) of one run."""
+def seed_figures(run_dir: str, conditions, gap, t, gap_scan) -> tuple[int, int, float, int]:
+    """(avoided, avoided between the modes, median distance from the condition, colliding of ``gap_scan``)
+    of one run."""
     predictor = Run(run_dir).best()
+    colliding = sum(not avoids_obstacle(predictor.predict([o], t).mean) for o in gap_scan)
     avoided = avoided_gap = 0
     misses = []
     for (tc, xy), between in zip(conditions, gap, strict=True):
@@ -39,7 +43,7 @@ def seed_figures(run_dir: str, conditions, gap, t) -> tuple[int, int, float]:
         avoided += ok
         avoided_gap += ok and between
         misses.append(abs(np.interp(tc, t, mean[:, 1]) - xy[1]))
-    return avoided, avoided_gap, float(np.median(misses))
+    return avoided, avoided_gap, float(np.median(misses)), colliding
 
 
 def main(data_path: str, sweeps: list[str]) -> None:
@@ -52,6 +56,14 @@ def main(data_path: str, sweeps: list[str]) -> None:
     sides = [d.scene.get("side") for d in train]
     conditions, _ = random_conditions(paths, t, N_CONDITIONS, VALIDATION_SEED)
     gap = [between_modes(tc, xy[1], paths, sides, t) for tc, xy in conditions]
+    gap_scan = []  # as the report's scan across the gap between the modes at t = 0 and at t = 1
+    for tc in (0.0, 1.0):
+        low, high = mode_gap(tc, paths, sides, t)
+        x = np.array([np.mean([np.interp(tc, t, p[:, 0]) for p in paths])])
+        gap_scan += [
+            Observation(tc, {"x": x, "y": np.array([y])})
+            for y in np.linspace(low, high, GAP_POINTS + 2)[1:-1]
+        ]
     val_mae = {}
     for path in sweeps:
         with open(path, newline="") as fh:
@@ -59,16 +71,20 @@ def main(data_path: str, sweeps: list[str]) -> None:
     print(
         f"{N_CONDITIONS} conditions drawn with seed {VALIDATION_SEED}, {sum(gap)} of them between the modes"
     )
-    print("| setting | avoided | between the modes | distance from the condition | best val_mae |")
-    print("| --- | --- | --- | --- | --- |")
+    print(
+        "| setting | avoided | between the modes | distance from the condition "
+        f"| colliding across the gap, of {len(gap_scan)} | best val_mae |"
+    )
+    print("| --- | --- | --- | --- | --- | --- |")
     for setting, runs in sweep_groups(sweeps).items():
-        figures = np.array([seed_figures(r, conditions, gap, t) for r in runs])
+        figures = np.array([seed_figures(r, conditions, gap, t, gap_scan) for r in runs])
         maes = [val_mae[r] for r in runs]
 
         cells = [
             cell(figures[:, 0], "{:.0f}"),
             cell(figures[:, 1], "{:.0f}") + f" of {sum(gap)}",
             cell(figures[:, 2], "{:.3f}"),
+            cell(figures[:, 3], "{:.0f}"),
             cell(maes, "{:.4f}"),
         ]
         print(f"| `{setting}` ({len(runs)} seeds) | " + " | ".join(cells) + " |")

@@ -235,10 +235,13 @@ def test_observation_noise_moves_the_observations_only_and_none_keeps_the_random
         compose_config(["trainer.obs_noise=-0.1"])
 
 
-def test_bend_noise_bends_observations_and_targets_by_one_bump_at_the_first_observation(obstacle_file):
+@pytest.mark.parametrize("width", [None, 0.04])
+def test_bend_noise_bends_observations_and_targets_by_one_bump_at_the_first_observation(obstacle_file, width):
     from cnmp_cli.batching import BEND_WIDTH
 
-    exact, bent = (_seeded_batch(obstacle_file, bend_noise=n) for n in (0.0, 0.1))
+    exact = _seeded_batch(obstacle_file)
+    bent = _seeded_batch(obstacle_file, bend_noise=0.1, **({"bend_width": width} if width else {}))
+    width = width or BEND_WIDTH
     for name in ("obs_t", "obs_dim_mask", "obs_mask", "query_t"):  # the same samples
         assert torch.equal(getattr(exact, name), getattr(bent, name)), name
     centre = exact.obs_t[:, :1]  # (B, 1, 1)
@@ -247,7 +250,7 @@ def test_bend_noise_bends_observations_and_targets_by_one_bump_at_the_first_obse
         (exact.obs_t, bent.obs_y - exact.obs_y),
         (exact.query_t, bent.target_y - exact.target_y),
     ):
-        bump = torch.exp(-0.5 * ((t - centre) / BEND_WIDTH) ** 2)  # (B, N, 1)
+        bump = torch.exp(-0.5 * ((t - centre) / width) ** 2)  # (B, N, 1)
         near = bump[..., 0] > 0.5
         heights.append(torch.where(near[..., None], moved / bump, torch.nan))
         assert torch.all(moved[bump[..., 0] < 1e-3].abs() < 1e-3)  # back on the demo away from the bump
@@ -266,6 +269,34 @@ def test_bend_noise_bends_observations_and_targets_by_one_bump_at_the_first_obse
     assert not torch.equal(bent.target_y[~empty], exact.target_y[~empty])
     with pytest.raises(CnmpError, match="bend_noise"):
         compose_config(["trainer.bend_noise=-0.1"])
+    with pytest.raises(CnmpError, match="bend_width"):
+        compose_config(["trainer.bend_width=0"])
+
+
+def test_bend_nearest_bends_the_demo_nearest_to_the_bent_observation(obstacle_file):
+    from cnmp_cli.batching import BEND_WIDTH
+
+    own, nearest = (_seeded_batch(obstacle_file, bend_noise=0.3, bend_nearest=n) for n in (False, True))
+    assert torch.equal(own.obs_t, nearest.obs_t)  # equal-length demos: the same phases
+    shown = nearest.obs_dim_mask[:, 0].bool()  # (B, D): the dims the first observation shows
+    assert torch.allclose(own.obs_y[:, 0][shown], nearest.obs_y[:, 0][shown], atol=1e-5)  # the same bend
+    cfg, _, _ = small(obstacle_file, "unused")
+    demos = load_demos(obstacle_file)
+    data = DemoTensors(demos.split("train"), build_spec(demos, cfg))
+    steps = data.sm.shape[1] - 1  # equal-length demos: sample index = phase * steps
+
+    def index(phase: torch.Tensor) -> torch.Tensor:
+        return torch.round(phase * steps).long()
+
+    start = data.sm[:, index(nearest.obs_t[:, 0, 0])].transpose(0, 1)  # (B, J, D): each demo there
+    chosen = (((start - nearest.obs_y[:, None, 0]) ** 2) * shown[:, None].float()).sum(-1).argmin(dim=1)
+    on_chosen = data.sm[chosen[:, None], index(nearest.query_t[..., 0])]  # (B, n_targets, D)
+    far = torch.exp(-0.5 * ((nearest.query_t - nearest.obs_t[:, :1]) / BEND_WIDTH) ** 2)[..., 0] < 1e-3
+    assert far.any() and torch.allclose(nearest.target_y[far], on_chosen[far], atol=1e-3)
+    moved = (nearest.target_y - own.target_y).abs().amax(dim=(1, 2)) > 1e-3
+    assert 0 < int(moved.sum()) < len(moved)  # some samples changed demo, most kept their own
+    with pytest.raises(CnmpError, match="bend_nearest"):
+        compose_config(["trainer.bend_nearest=maybe"])
 
 
 def test_weight_decay_switches_the_optimizer_to_adamw_and_a_negative_one_is_refused():

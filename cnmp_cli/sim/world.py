@@ -8,11 +8,11 @@ F/T sensor. Units: metres, radians, seconds, newtons.
 
 from __future__ import annotations
 
-import atexit
+import getpass
+import hashlib
 import importlib.metadata
 import math
 import os
-import shutil
 import tempfile
 import time
 from contextlib import contextmanager
@@ -94,8 +94,9 @@ def ur10_share_dir() -> Path:
 
 @cache
 def robot_urdf() -> Path:
-    """The UR10 URDF with our gripper appended, written once per process to a temporary folder that the
-    process removes when it exits (a forked child that inherits the path leaves it to its parent)."""
+    """The UR10 URDF with our gripper appended, in a temporary folder named after the user and the text's
+    hash: every process, parallel workers and killed ones included, shares one file per version instead of
+    leaving a folder each. A file there that differs from the text is written again (atomically)."""
     share = ur10_share_dir()
     text = (share / "example-robot-data/robots/ur_description/urdf/ur10_robot.urdf").read_text()
     text = text.replace("package://", f"{share}/")  # meshes by absolute path: the URDF is written elsewhere
@@ -104,11 +105,13 @@ def robot_urdf() -> Path:
         for side, sign in (("left", 1), ("right", -1))
     )
     text = text.replace("</robot>", GRIPPER_URDF.format(fingers=fingers) + "\n</robot>")
-    folder = Path(tempfile.mkdtemp(prefix="cnmp-urdf-"))
-    owner = os.getpid()
-    atexit.register(lambda: os.getpid() == owner and shutil.rmtree(folder, ignore_errors=True))
-    path = folder / "ur10_gripper.urdf"
-    path.write_text(text)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    path = Path(tempfile.gettempdir()) / f"cnmp-urdf-{getpass.getuser()}-{digest}" / "ur10_gripper.urdf"
+    if not path.is_file() or path.read_text() != text:
+        path.parent.mkdir(exist_ok=True)
+        partial = path.with_name(f".{os.getpid()}.partial")
+        partial.write_text(text)
+        os.replace(partial, path)
     return path
 
 

@@ -3,6 +3,7 @@ grasping."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -106,8 +107,24 @@ def test_physics_runs_at_240_hz():
     assert PHYSICS_HZ == 240
 
 
-def test_the_urdf_a_process_writes_is_gone_when_it_exits():
+def test_every_process_shares_one_urdf_file_and_a_changed_one_is_written_again(tmp_path):
     code = "from cnmp_cli.sim.world import World, robot_urdf; World().close(); print(robot_urdf())"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    urdf = Path(out.stdout.strip().splitlines()[-1])
-    assert urdf.name == "ur10_gripper.urdf" and not urdf.parent.exists()
+    env = {
+        **os.environ,
+        "TMPDIR": str(tmp_path),
+    }  # its own temporary folder: other tests' file is never touched
+
+    def urdf_of_a_new_process() -> Path:
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+        )
+        return Path(out.stdout.strip().splitlines()[-1])
+
+    paths = [urdf_of_a_new_process() for _ in range(2)]  # two processes: the same file, left for the next
+    urdf = paths[0]
+    assert paths[1] == urdf and urdf.name == "ur10_gripper.urdf" and "<robot" in urdf.read_text()
+    assert [f.name for f in urdf.parent.iterdir()] == [urdf.name]  # no partial file left behind
+    good = urdf.read_text()
+    assert urdf.parent.parent == tmp_path
+    urdf.write_text("<robot name='tampered'/>")
+    assert urdf_of_a_new_process() == urdf and urdf.read_text() == good

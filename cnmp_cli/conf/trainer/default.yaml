@@ -12,6 +12,8 @@ n_targets: 16         # query points per sample
 channel_subset_prob: 0.3   # chance an observation shows only a random subset of the SM channels
 obs_noise: 0.0        # std of noise on the observations in training (network units); targets stay exact
 bend_noise: 0.0       # std of a smooth bump on each sample's demo at its first observation, targets too
+bend_nearest: false   # with bend_noise: bend the demo nearest to the bent observation, not the sample's own
+bend_width: 0.1       # with bend_noise: the bump's std in phase
 val_every: 500
 val_condition_at: [0.0]   # phases each validation demo is conditioned on for val_mae (the best checkpoint)
 checkpoint_every: 1000
