@@ -255,10 +255,28 @@ def predict(
     out: Path | None = typer.Option(None, "--out", help="write the prediction: .h5, .csv or .npz"),
     plot: Path | None = typer.Option(None, "--plot", help="write a PNG like the thesis's Figure 7.2"),
     force: bool = typer.Option(False, "--force", help="replace an --out file of another kind"),
+    split: str | None = typer.Option(
+        None, "--split", help="predict every demo of this split (e.g. test) and report its error; --out: CSV"
+    ),
+    condition_at: str | None = typer.Option(
+        None,
+        "--condition-at",
+        help="with --split: fractions of each demo to condition on, e.g. 0,1 "
+        "(default: the run's trainer.val_condition_at)",
+    ),
 ) -> None:
     """Condition a trained CNMP on any subset of channels and predict the whole trajectory."""
     from cnmp_cli.outputs import PREDICTION, check_output, claim
 
+    if split is not None:
+        given = {"--cond": cond, "--cond-file": cond_file, "--params": params, "--demo": demo, "--plot": plot}
+        clash = [name for name, value in given.items() if value]
+        if clash:
+            raise CnmpError(f"--split {split}: conditions each demo itself, expected no {', '.join(clash)}")
+        _predict_split(run, member, data, split, condition_at, out, force)
+        return
+    if condition_at is not None:
+        raise CnmpError("--condition-at: only with --split (a split's demos to condition)")
     if out:
         check_output(out, (".h5", ".hdf5", ".csv", ".npz"), "--out")
         claim(out, PREDICTION, force)
@@ -320,6 +338,67 @@ def predict(
             title=f"{spec.task}: " + "; ".join(cond) if cond else spec.task,
         )
         console.print(f"wrote [bold]{plot}[/bold]")
+
+
+def _predict_split(
+    run: Path, member: list[Path], data: Path | None, split: str, condition_at: str | None, out, force
+) -> None:
+    """``cnmp predict RUN --split NAME``: every demo of that split, its error per channel, and their mean."""
+    import csv
+
+    import numpy as np
+
+    from cnmp_cli.data.format import load_demos
+    from cnmp_cli.outputs import ERRORS, check_output, claim
+    from cnmp_cli.predict import held_out_errors, load_predictor
+    from cnmp_cli.run import Run
+
+    if out:
+        check_output(out, (".csv",), "--out")
+        claim(out, ERRORS, force)
+    the_run = Run(run)
+    if condition_at is None:
+        fractions = list(the_run.config.get("trainer", {}).get("val_condition_at", [0.0]))
+    else:
+        try:
+            fractions = [float(f) for f in condition_at.split(",")]
+        except ValueError:
+            fractions = []
+        if not fractions or not all(0.0 <= f <= 1.0 for f in fractions):
+            raise CnmpError(f"--condition-at {condition_at}: expected fractions in [0, 1], e.g. 0,1")
+    dataset_path = data or the_run.dataset
+    if not dataset_path.exists():
+        raise CnmpError(f"--split {split}: dataset {dataset_path} is missing, give --data FILE")
+    demos = load_demos(dataset_path)
+    if split not in demos.masks:
+        have = ", ".join(sorted(demos.masks)) or "none"
+        raise CnmpError(f"--split {split}: {dataset_path} has no such split, expected one of: {have}")
+    chosen = demos.split(split)
+    if not chosen:
+        raise CnmpError(f"--split {split}: {dataset_path} has no demo in that split")
+    predictor = load_predictor(the_run.path, member)
+    errors = held_out_errors(predictor, chosen, fractions)
+    names = [c.name for c in predictor.channels]
+    table = Table(
+        title=f"{split} demos of {dataset_path}, conditioned at {', '.join(f'{f:g}' for f in fractions)} "
+        "of each: mean absolute error (user units)"
+    )
+    for column in ["demo", *names, "all SM dims"]:
+        table.add_column(column)
+    for e in errors:
+        table.add_row(e.demo, *(f"{e.per_channel[n]:.4g}" for n in names), f"{e.overall:.4g}")
+    mean = {n: float(np.mean([e.per_channel[n] for e in errors])) for n in names}
+    overall = float(np.mean([e.overall for e in errors]))
+    table.add_row(f"mean of {len(errors)}", *(f"{mean[n]:.4g}" for n in names), f"{overall:.4g}")
+    console.print(table)
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with out.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(["demo", *(f"{n}_mae" for n in names), "all_mae"])
+            for e in errors:
+                writer.writerow([e.demo, *(e.per_channel[n] for n in names), e.overall])
+        console.print(f"wrote [bold]{out}[/bold]")
 
 
 @app.command()

@@ -18,6 +18,7 @@ from cnmp_cli.errors import CnmpError
 DEMOS = "cnmp-demos"
 LEVER_UP = "cnmp-lever-up"
 PREDICTION = "cnmp-prediction"
+ERRORS = "cnmp-errors"  # the per-demo errors of `cnmp predict --split`
 ROLLOUT = "cnmp-rollout"
 EXPORT = "cnmp-export"
 REPORTS = "cnmp-reports"
@@ -41,6 +42,8 @@ def kind_of(path: Path) -> str | None:
                 return DEMOS if "data" in f else None
         if suffix == ".csv":
             header = path.open(encoding="utf-8", errors="replace").readline()
+            if header.startswith("demo,") and header.rstrip().endswith(",all_mae"):
+                return ERRORS
             return PREDICTION if header.startswith("t,") and "_mean" in header else None
         if suffix == ".npz":
             import numpy as np

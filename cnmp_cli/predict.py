@@ -35,7 +35,15 @@ class Observation:
     @classmethod
     def start_of(cls, demo, channels: list[Channel]) -> Observation:
         """A demo's first sample of ``channels``, at t = 0."""
-        return cls(0.0, {c.name: np.asarray(demo.obs[c.name][0], dtype=np.float64) for c in channels})
+        return cls.at(demo, channels, 0.0)
+
+    @classmethod
+    def at(cls, demo, channels: list[Channel], fraction: float) -> Observation:
+        """A demo's sample of ``channels`` at ``fraction`` in [0, 1] of its length (the nearest one), at
+        its phase."""
+        i = round(fraction * (demo.num_samples - 1))
+        values = {c.name: np.asarray(demo.obs[c.name][i], dtype=np.float64) for c in channels}
+        return cls(float(demo.phase()[i]), values)
 
 
 @dataclass
@@ -408,6 +416,39 @@ class EnsembleConditioned:
         return Prediction(parts[0].t, mean, std, parts[0].channels)
 
 
+@dataclass
+class DemoError:
+    """One demo's whole-trajectory mean absolute error (user units) per SM channel and over all SM dims."""
+
+    demo: str
+    per_channel: dict[str, float]
+    overall: float
+
+
+def held_out_errors(
+    predictor: Predictor | Ensemble, demos: list, condition_at: list[float] = (0.0,)
+) -> list[DemoError]:
+    """Each of ``demos`` predicted at its own phases, conditioned on every SM channel of its samples at the
+    fractions ``condition_at`` (K,) of its length, with its task parameters and its image there; its error
+    as training's val_mae measures it (``trainer.val_condition_at``)."""
+    spec, channels = predictor.spec, predictor.channels
+    errors = []
+    for demo in demos:
+        conditions = [Observation.at(demo, channels, f) for f in condition_at]
+        image = None
+        if spec.image_channel is not None:
+            image = demo.obs[spec.image_channel.name][round(condition_at[0] * (demo.num_samples - 1))]
+        params = demo.params if spec.param_channels else None
+        prediction = predictor.predict(conditions, demo.phase(), params, image)
+        gap = np.abs(prediction.mean - demo.sm(channels))  # (N, D)
+        per_channel, start = {}, 0
+        for c in channels:
+            per_channel[c.name] = float(gap[:, start : start + c.dim].mean())
+            start += c.dim
+        errors.append(DemoError(demo.name, per_channel, float(gap.mean())))
+    return errors
+
+
 def load_predictor(run: str | Path, members: list[str | Path] = ()) -> Predictor | Ensemble:
     """The best model of ``run`` (see ``Predictor.load``), or, with ``members`` (other runs trained on the
     same data), the ensemble of all of them."""
@@ -416,6 +457,8 @@ def load_predictor(run: str | Path, members: list[str | Path] = ()) -> Predictor
 
 
 __all__ = [
+    "DemoError",
+    "held_out_errors",
     "Observation",
     "Prediction",
     "Predictor",

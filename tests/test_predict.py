@@ -3,6 +3,7 @@ condition parsing, output files, checkpoint safety and ensembles of runs."""
 
 from __future__ import annotations
 
+import csv
 import json
 import re
 
@@ -12,10 +13,20 @@ import pytest
 
 from cnmp_cli import CnmpError, Observation, Predictor, load_demos
 from cnmp_cli.config import compose_config
-from cnmp_cli.predict import Ensemble, load_predictor, parse_condition, parse_params, read_conditions
+from cnmp_cli.predict import (
+    Ensemble,
+    held_out_errors,
+    load_predictor,
+    parse_condition,
+    parse_params,
+    read_conditions,
+)
 from cnmp_cli.record import record
+from cnmp_cli.run import Run
 from cnmp_cli.tasks.synthetic import Obstacle2D
 from cnmp_cli.train import train
+
+from .conftest import run_cli
 
 
 @pytest.fixture(scope="module")
@@ -173,3 +184,43 @@ def test_an_ensemble_of_runs_on_other_channels_is_refused(trained_run, tmp_path)
     other = _short_run("tanh-blend", blend, tmp_path / "runs", seed=0)
     with pytest.raises(CnmpError, match="an ensemble member has other channels"):
         load_predictor(trained_run.run_dir, [other])
+
+
+def test_predict_split_reports_each_demo_s_error_as_training_measured_it(trained_run, tmp_path):
+    out = tmp_path / "errors.csv"
+    done = run_cli("predict", str(trained_run.run_dir), "--split", "valid", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    with out.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    valid = load_demos(Run(trained_run.run_dir).dataset).masks["valid"]
+    assert [r["demo"] for r in rows] == valid and list(rows[0]) == ["demo", "x_mae", "y_mae", "all_mae"]
+    for r in rows:  # all SM dims: here x and y, one dim each
+        assert float(r["all_mae"]) == pytest.approx((float(r["x_mae"]) + float(r["y_mae"])) / 2)
+    # equal-length demos: the mean over them is the val_mae that picked the best checkpoint
+    mean = float(np.mean([float(r["all_mae"]) for r in rows]))
+    assert mean == pytest.approx(trained_run.best_val_mae, rel=1e-3)
+    assert f"mean of {len(valid)}" in done.stdout
+    demos = load_demos(Run(trained_run.run_dir).dataset).split("valid")
+    both_ends = held_out_errors(Predictor.load(trained_run.run_dir), demos, [0.0, 1.0])
+    assert np.mean([e.overall for e in both_ends]) != pytest.approx(mean, rel=1e-3)  # --condition-at counts
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--split", "test"], "--split test: .* has no such split, expected one of: train, valid"),
+        (
+            ["--split", "valid", "--cond", "t=0,x=0,y=0"],
+            "--split valid: conditions each demo itself, expected no --cond",
+        ),
+        (
+            ["--split", "valid", "--condition-at", "0,2"],
+            r"--condition-at 0,2: expected fractions in \[0, 1\]",
+        ),
+        (["--condition-at", "0"], "--condition-at: only with --split"),
+    ],
+)
+def test_predict_split_misuse_is_one_line_exit_2(trained_run, args, message):
+    done = run_cli("predict", str(trained_run.run_dir), *args)
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 2 and len(lines) == 1 and re.search(message, lines[0]), done.stderr
