@@ -58,7 +58,8 @@ class DemoTensors:
         return self.images[demo, step if self.images.shape[1] > 1 else torch.zeros_like(step)]
 
     def index_at(self, demo: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
-        """The sample indices (B, N) of demos ``demo`` (B,) nearest at or after ``phase`` (B, N)."""
+        """The sample indices (B, N) of demos ``demo`` (B,): the first sample at or after ``phase`` (B, N),
+        the last one beyond it."""
         index = torch.searchsorted(self.t[demo].contiguous(), phase.contiguous())
         return torch.minimum(index, (self.lengths[demo] - 1).unsqueeze(1))
 
@@ -66,15 +67,21 @@ class DemoTensors:
         self, phase: torch.Tensor, value: torch.Tensor, shows: torch.Tensor, demo: torch.Tensor
     ) -> torch.Tensor:
         """For each sample, the demo (B,) whose SM values at ``phase`` (B,) are nearest to ``value`` (B, D)
-        in the dims ``shows`` (B, D) marks, plus its task parameters' distance from those of ``demo`` (B,);
-        a sample that shows no dim keeps ``demo``."""
-        every = torch.arange(len(self), device=self.device)
-        at = self.index_at(every.repeat(len(phase)), phase.repeat_interleave(len(self)).unsqueeze(1))
-        sm = self.sm[every.repeat(len(phase)), at[:, 0]].view(len(phase), len(self), -1)  # (B, J, D)
+        in the dims ``shows`` (B, D) marks, its task parameters' distance from those of ``demo`` (B,)
+        added (normalized units: on a task whose demos each have their own parameters this mostly keeps
+        ``demo``); ``demo`` itself unless another is strictly nearer (ties, e.g. a dim that every demo
+        shares, and samples that show nothing keep their own)."""
+        J = len(self)
+        every = torch.arange(J, device=self.device)
+        at = torch.searchsorted(self.t, phase.unsqueeze(0).expand(J, -1).contiguous())  # (J, B)
+        at = torch.minimum(at, (self.lengths - 1).unsqueeze(1))
+        sm = self.sm[every.unsqueeze(1), at].transpose(0, 1)  # (B, J, D): each demo at each phase
         distance = (((sm - value[:, None]) ** 2) * shows[:, None]).sum(-1)  # (B, J)
         if self.params is not None:
             distance = distance + ((self.params[None] - self.params[demo][:, None]) ** 2).sum(-1)
-        return torch.where(shows.any(dim=1), distance.argmin(dim=1), demo)  # showing nothing: its own
+        nearest = distance.min(dim=1)
+        own = distance.gather(1, demo.unsqueeze(1))[:, 0]
+        return torch.where(nearest.values < own, nearest.indices, demo)
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -98,8 +105,9 @@ class DemoTensors:
         height (that std, per SM dim) and width ``bend_width`` in phase centred on its first observation,
         so that the demo passes through an observation off it and returns to itself away from it (a dim
         that observation hides, or a sample without observations, is not bent); ``bend_nearest`` then makes
-        the sample the demo nearest to that bent observation (``nearest_demo``), bent through it, so that an
-        observation between two modes is labelled with the mode it is nearer to."""
+        the sample the demo nearest to that bent observation (``nearest_demo``; chosen on the value before
+        ``obs_noise``), bent through it, so that an observation between two modes is labelled with the mode
+        it is nearer to."""
         dev = self.device
         demo = torch.randint(len(self), (batch_size,), generator=gen, device=dev)
         length = self.lengths[demo].unsqueeze(1)  # (B, 1)

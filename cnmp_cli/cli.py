@@ -270,6 +270,7 @@ def predict(
 
     if split is not None:
         given = {"--cond": cond, "--cond-file": cond_file, "--params": params, "--demo": demo, "--plot": plot}
+        given |= {"--sigma-lw": sigma_lw is not None, "--steps": steps != 200}  # each demo at its own phases
         clash = [name for name, value in given.items() if value]
         if clash:
             raise CnmpError(f"--split {split}: conditions each demo itself, expected no {', '.join(clash)}")
@@ -341,7 +342,13 @@ def predict(
 
 
 def _predict_split(
-    run: Path, member: list[Path], data: Path | None, split: str, condition_at: str | None, out, force
+    run: Path,
+    member: list[Path],
+    data: Path | None,
+    split: str,
+    condition_at: str | None,
+    out: Path | None,
+    force: bool,
 ) -> None:
     """``cnmp predict RUN --split NAME``: every demo of that split, its error per channel, and their mean."""
     import csv
@@ -379,10 +386,12 @@ def _predict_split(
     predictor = load_predictor(the_run.path, member)
     errors = held_out_errors(predictor, chosen, fractions)
     names = [c.name for c in predictor.channels]
-    table = Table(
-        title=f"{split} demos of {dataset_path}, conditioned at {', '.join(f'{f:g}' for f in fractions)} "
-        "of each: mean absolute error (user units)"
+    console.print(
+        f"{split} demos of {dataset_path}, conditioned at {', '.join(f'{f:g}' for f in fractions)} of "
+        "each: mean absolute error (user units)",
+        soft_wrap=True,
     )
+    table = Table()
     for column in ["demo", *names, "all SM dims"]:
         table.add_column(column)
     for e in errors:

@@ -85,7 +85,8 @@ class TrainerConfig(_Strict):
         strict=True,
         description="with bend_noise: each bent sample becomes the demo nearest to its bent observation (in "
         "the dims it shows, and the task parameters), bent through it, so that an observation between two "
-        "modes is labelled with the nearer one; false: the sample's own demo",
+        "modes is labelled with the nearer one (on a task whose demos each have their own parameters it "
+        "mostly keeps the sample's own); false: the sample's own demo",
     )
     bend_width: float = Field(
         0.1,

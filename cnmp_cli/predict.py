@@ -15,7 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from cnmp_cli.data.format import Channel
+from cnmp_cli.data.format import Channel, Demo
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint
 from cnmp_cli.model.cnmp import CNMP
@@ -41,7 +41,7 @@ class Observation:
     def at(cls, demo, channels: list[Channel], fraction: float) -> Observation:
         """A demo's sample of ``channels`` at ``fraction`` in [0, 1] of its length (the nearest one), at
         its phase."""
-        i = round(fraction * (demo.num_samples - 1))
+        i = demo.index_at(fraction)
         values = {c.name: np.asarray(demo.obs[c.name][i], dtype=np.float64) for c in channels}
         return cls(float(demo.phase()[i]), values)
 
@@ -426,18 +426,19 @@ class DemoError:
 
 
 def held_out_errors(
-    predictor: Predictor | Ensemble, demos: list, condition_at: list[float] = (0.0,)
+    predictor: Predictor | Ensemble, demos: list[Demo], condition_at: tuple[float, ...] | list[float] = (0.0,)
 ) -> list[DemoError]:
     """Each of ``demos`` predicted at its own phases, conditioned on every SM channel of its samples at the
     fractions ``condition_at`` (K,) of its length, with its task parameters and its image there; its error
-    as training's val_mae measures it (``trainer.val_condition_at``)."""
+    as training's val_mae measures it (``trainer.val_condition_at``; val_mae pools the samples, so the
+    mean over demos equals it for equal-length demos)."""
     spec, channels = predictor.spec, predictor.channels
     errors = []
     for demo in demos:
         conditions = [Observation.at(demo, channels, f) for f in condition_at]
         image = None
         if spec.image_channel is not None:
-            image = demo.obs[spec.image_channel.name][round(condition_at[0] * (demo.num_samples - 1))]
+            image = demo.obs[spec.image_channel.name][demo.index_at(condition_at[0])]
         params = demo.params if spec.param_channels else None
         prediction = predictor.predict(conditions, demo.phase(), params, image)
         gap = np.abs(prediction.mean - demo.sm(channels))  # (N, D)

@@ -27,7 +27,7 @@ import yaml
 from cnmp_cli import run as run_folder
 from cnmp_cli.batching import DemoTensors
 from cnmp_cli.config import Config, TrainerConfig, merge_overrides
-from cnmp_cli.data.format import DemoSet, load_demos, offsets
+from cnmp_cli.data.format import DemoSet, load_demos, offsets, sample_index
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.loggers import RunLoggers, check_kinds
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
@@ -101,9 +101,10 @@ def validation_mae(model: CNMP, data: DemoTensors, spec: ModelSpec, condition_at
     was_training = model.training
     model.eval()
     J, L = data.t.shape
-    phases = torch.as_tensor(condition_at, dtype=torch.float32, device=data.device)  # (K,)
-    last = (data.lengths - 1).unsqueeze(1).float()  # (J, 1)
-    index = torch.round(phases.unsqueeze(0) * last).long()  # (J, K): the samples at those fractions
+    lengths = data.lengths.tolist()
+    index = torch.tensor(  # (J, K): the samples at those fractions
+        [[sample_index(f, n) for f in condition_at] for n in lengths], device=data.device
+    )
     rows = torch.arange(J, device=data.device)
     obs_y = data.sm[rows.unsqueeze(1), index]  # (J, K, D)
     mu, _ = model(
@@ -423,8 +424,8 @@ def training_batch(data: DemoTensors, gen: torch.Generator, tr: TrainerConfig) -
         tr.n_min,
         tr.obs_noise,
         tr.bend_noise,
-        tr.bend_nearest,
-        tr.bend_width,
+        bend_nearest=tr.bend_nearest,
+        bend_width=tr.bend_width,
     )
 
 

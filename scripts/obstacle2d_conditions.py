@@ -58,6 +58,8 @@ def main(data_path: str, sweeps: list[str]) -> None:
     gap = [between_modes(tc, xy[1], paths, sides, t) for tc, xy in conditions]
     gap_scan = []  # as the report's scan across the gap between the modes at t = 0 and at t = 1
     for tc in (0.0, 1.0):
+        if mode_gap(tc, paths, sides, t) is None:  # one mode only there, as the report skips it
+            continue
         low, high = mode_gap(tc, paths, sides, t)
         x = np.array([np.mean([np.interp(tc, t, p[:, 0]) for p in paths])])
         gap_scan += [

@@ -202,7 +202,11 @@ def test_predict_split_reports_each_demo_s_error_as_training_measured_it(trained
     assert f"mean of {len(valid)}" in done.stdout
     demos = load_demos(Run(trained_run.run_dir).dataset).split("valid")
     both_ends = held_out_errors(Predictor.load(trained_run.run_dir), demos, [0.0, 1.0])
-    assert np.mean([e.overall for e in both_ends]) != pytest.approx(mean, rel=1e-3)  # --condition-at counts
+    assert np.mean([e.overall for e in both_ends]) != pytest.approx(mean, rel=1e-3)  # the fractions count
+    again = run_cli("predict", str(trained_run.run_dir), "--split", "valid", "--condition-at", "0,1")
+    assert again.returncode == 0, again.stderr
+    overall = np.mean([e.overall for e in both_ends])
+    assert "conditioned at 0, 1" in again.stdout and f"{overall:.4g}" in again.stdout
 
 
 @pytest.mark.parametrize(
@@ -218,6 +222,10 @@ def test_predict_split_reports_each_demo_s_error_as_training_measured_it(trained
             r"--condition-at 0,2: expected fractions in \[0, 1\]",
         ),
         (["--condition-at", "0"], "--condition-at: only with --split"),
+        (
+            ["--split", "valid", "--sigma-lw", "0.1"],
+            "--split valid: conditions each demo itself, expected no --sigma-lw",
+        ),
     ],
 )
 def test_predict_split_misuse_is_one_line_exit_2(trained_run, args, message):

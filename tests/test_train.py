@@ -289,12 +289,25 @@ def test_bend_nearest_bends_the_demo_nearest_to_the_bent_observation(obstacle_fi
         return torch.round(phase * steps).long()
 
     start = data.sm[:, index(nearest.obs_t[:, 0, 0])].transpose(0, 1)  # (B, J, D): each demo there
-    chosen = (((start - nearest.obs_y[:, None, 0]) ** 2) * shown[:, None].float()).sum(-1).argmin(dim=1)
-    on_chosen = data.sm[chosen[:, None], index(nearest.query_t[..., 0])]  # (B, n_targets, D)
+    gaps = (((start - nearest.obs_y[:, None, 0]) ** 2) * shown[:, None].float()).sum(-1)  # (B, J)
+    two = gaps.topk(2, dim=1, largest=False).values
+    unique = two[:, 1] - two[:, 0] > 1e-6  # one demo strictly nearest
+    on_chosen = data.sm[gaps.argmin(dim=1)[:, None], index(nearest.query_t[..., 0])]  # (B, n_targets, D)
     far = torch.exp(-0.5 * ((nearest.query_t - nearest.obs_t[:, :1]) / BEND_WIDTH) ** 2)[..., 0] < 1e-3
-    assert far.any() and torch.allclose(nearest.target_y[far], on_chosen[far], atol=1e-3)
+    far_unique = far & unique[:, None]
+    assert far_unique.any() and torch.allclose(nearest.target_y[far_unique], on_chosen[far_unique], atol=1e-3)
+    # a tie (x only: every obstacle2d demo has x = t) keeps the sample's own demo, not the first one
+    tied = ~unique
+    assert tied.any() and torch.allclose(nearest.target_y[tied], own.target_y[tied], atol=1e-5)
     moved = (nearest.target_y - own.target_y).abs().amax(dim=(1, 2)) > 1e-3
-    assert 0 < int(moved.sum()) < len(moved)  # some samples changed demo, most kept their own
+    assert 0 < int(moved.sum()) < len(moved)  # some samples changed demo, not all
+    noisy, noisy_nearest = (
+        _seeded_batch(obstacle_file, obs_noise=0.1, bend_noise=0.3, bend_nearest=n) for n in (False, True)
+    )
+    seen = noisy.obs_dim_mask[:, 0].bool()  # with observation noise: the same noisy bent observation
+    assert torch.allclose(noisy.obs_y[:, 0][seen], noisy_nearest.obs_y[:, 0][seen], atol=1e-5)
+    kept = (noisy_nearest.target_y - noisy.target_y).abs().amax(dim=(1, 2)) < 1e-5
+    assert kept.any() and torch.allclose(noisy_nearest.obs_y[kept], noisy.obs_y[kept], atol=1e-5)
     with pytest.raises(CnmpError, match="bend_nearest"):
         compose_config(["trainer.bend_nearest=maybe"])
 

@@ -93,6 +93,10 @@ class Demo:
     def num_samples(self) -> int:
         return len(self.t)
 
+    def index_at(self, fraction: float) -> int:
+        """The sample nearest to ``fraction`` in [0, 1] of the demo's length (float64, half to even)."""
+        return sample_index(fraction, self.num_samples)
+
     def phase(self) -> np.ndarray:
         """Time scaled to [0, 1] (the thesis's time invariance), (N,)."""
         return (self.t - self.t[0]) / (self.t[-1] - self.t[0])
@@ -139,6 +143,12 @@ class DemoSet:
             return list(self.demos)
         names = set(self.masks[key])
         return [d for d in self.demos if d.name in names]
+
+
+def sample_index(fraction: float, length: int) -> int:
+    """The sample nearest to ``fraction`` in [0, 1] of ``length`` samples: what val_mae and ``cnmp predict
+    --split`` condition on."""
+    return round(float(fraction) * (length - 1))
 
 
 def _demo_sort_key(name: str) -> tuple[int, str]:

@@ -8,14 +8,16 @@ F/T sensor. Units: metres, radians, seconds, newtons.
 
 from __future__ import annotations
 
-import getpass
+import atexit
 import hashlib
 import importlib.metadata
 import math
 import os
+import shutil
+import stat
 import tempfile
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -94,9 +96,11 @@ def ur10_share_dir() -> Path:
 
 @cache
 def robot_urdf() -> Path:
-    """The UR10 URDF with our gripper appended, in a temporary folder named after the user and the text's
-    hash: every process, parallel workers and killed ones included, shares one file per version instead of
-    leaving a folder each. A file there that differs from the text is written again (atomically)."""
+    """The UR10 URDF with our gripper appended, in a private temporary folder (mode 0700) named after the
+    user id and the text's hash: every process, parallel workers and killed ones included, shares one
+    file per version instead of leaving a folder each. A file there that differs from the text is
+    written again, atomically; a folder there that is not this user's own private one is never used (a
+    fresh folder of this process's, removed at exit, instead)."""
     share = ur10_share_dir()
     text = (share / "example-robot-data/robots/ur_description/urdf/ur10_robot.urdf").read_text()
     text = text.replace("package://", f"{share}/")  # meshes by absolute path: the URDF is written elsewhere
@@ -106,12 +110,23 @@ def robot_urdf() -> Path:
     )
     text = text.replace("</robot>", GRIPPER_URDF.format(fingers=fingers) + "\n</robot>")
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    path = Path(tempfile.gettempdir()) / f"cnmp-urdf-{getpass.getuser()}-{digest}" / "ur10_gripper.urdf"
+    folder = Path(tempfile.gettempdir()) / f"cnmp-urdf-{os.getuid()}-{digest}"
+    with suppress(FileExistsError):
+        folder.mkdir(mode=0o700)
+    info = os.lstat(folder)
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or info.st_mode & 0o077:
+        folder = Path(tempfile.mkdtemp(prefix="cnmp-urdf-"))
+        owner = os.getpid()
+        atexit.register(lambda: os.getpid() == owner and shutil.rmtree(folder, ignore_errors=True))
+    path = folder / "ur10_gripper.urdf"
     if not path.is_file() or path.read_text() != text:
-        path.parent.mkdir(exist_ok=True)
-        partial = path.with_name(f".{os.getpid()}.partial")
-        partial.write_text(text)
-        os.replace(partial, path)
+        handle, partial = tempfile.mkstemp(dir=folder, suffix=".partial")
+        try:
+            with os.fdopen(handle, "w") as fh:
+                fh.write(text)
+            os.replace(partial, path)
+        finally:
+            Path(partial).unlink(missing_ok=True)
     return path
 
 

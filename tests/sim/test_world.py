@@ -125,6 +125,10 @@ def test_every_process_shares_one_urdf_file_and_a_changed_one_is_written_again(t
     assert paths[1] == urdf and urdf.name == "ur10_gripper.urdf" and "<robot" in urdf.read_text()
     assert [f.name for f in urdf.parent.iterdir()] == [urdf.name]  # no partial file left behind
     good = urdf.read_text()
-    assert urdf.parent.parent == tmp_path
+    assert urdf.parent.parent == tmp_path and urdf.parent.stat().st_mode & 0o777 == 0o700
     urdf.write_text("<robot name='tampered'/>")
     assert urdf_of_a_new_process() == urdf and urdf.read_text() == good
+    urdf.parent.chmod(0o777)  # a folder that others may write is never used: a private one of its own
+    other = urdf_of_a_new_process()
+    assert other.parent.parent == tmp_path and other.parent != urdf.parent  # its own, removed at its exit
+    assert other.parent.name.startswith("cnmp-urdf-") and not other.parent.exists()
