@@ -209,6 +209,18 @@ def test_predict_split_reports_each_demo_s_error_as_training_measured_it(trained
     assert "conditioned at 0, 1" in again.stdout and f"{overall:.4g}" in again.stdout
 
 
+def test_predict_split_with_members_reports_the_ensemble_s_error(trained_run):
+    run = str(trained_run.run_dir)
+    alone = run_cli("predict", run, "--split", "valid")
+    twice = run_cli("predict", run, "--member", run, "--split", "valid")  # an ensemble of one run twice
+    assert alone.returncode == 0 and twice.returncode == 0, twice.stderr
+    demos = load_demos(Run(run).dataset).split("valid")
+    ensemble = held_out_errors(load_predictor(run, [run]), demos)
+    single = held_out_errors(Predictor.load(run), demos)
+    assert [e.overall for e in ensemble] == pytest.approx([e.overall for e in single], rel=1e-5)
+    assert f"{np.mean([e.overall for e in ensemble]):.4g}" in twice.stdout
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
