@@ -73,8 +73,7 @@ class DemoTensors:
         shares, and samples that show nothing keep their own)."""
         J = len(self)
         every = torch.arange(J, device=self.device)
-        at = torch.searchsorted(self.t, phase.unsqueeze(0).expand(J, -1).contiguous())  # (J, B)
-        at = torch.minimum(at, (self.lengths - 1).unsqueeze(1))
+        at = self.index_at(every, phase.unsqueeze(0).expand(J, -1))  # (J, B)
         sm = self.sm[every.unsqueeze(1), at].transpose(0, 1)  # (B, J, D): each demo at each phase
         distance = (((sm - value[:, None]) ** 2) * shows[:, None]).sum(-1)  # (B, J)
         if self.params is not None:

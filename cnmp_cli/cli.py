@@ -22,6 +22,7 @@ app = typer.Typer(
 )
 console = Console()
 MAX_STEPS = 1_000_000  # query points of one prediction
+PREDICT_STEPS = 200  # cnmp predict's default query points (--split predicts at each demo's own phases)
 err_console = Console(stderr=True)
 
 
@@ -248,7 +249,9 @@ def predict(
     params: str | None = typer.Option(None, "--params", help="task parameters, e.g. h_o=3,h_w=3"),
     demo: str | None = typer.Option(None, "--demo", help="take image/params from this demo (and plot it)"),
     data: Path | None = typer.Option(None, "--data", help="demonstration file (default: the run's dataset)"),
-    steps: int = typer.Option(200, "--steps", min=2, max=MAX_STEPS, help="query points over t in [0, 1]"),
+    steps: int = typer.Option(
+        PREDICT_STEPS, "--steps", min=2, max=MAX_STEPS, help="query points over t in [0, 1]"
+    ),
     sigma_lw: float | None = typer.Option(
         None, "--sigma-lw", help="LW aggregation width (> 0); 'inf' = plain mean"
     ),
@@ -270,7 +273,10 @@ def predict(
 
     if split is not None:
         given = {"--cond": cond, "--cond-file": cond_file, "--params": params, "--demo": demo, "--plot": plot}
-        given |= {"--sigma-lw": sigma_lw is not None, "--steps": steps != 200}  # each demo at its own phases
+        given |= {
+            "--sigma-lw": sigma_lw is not None,
+            "--steps": steps != PREDICT_STEPS,
+        }  # each demo at its own phases
         clash = [name for name, value in given.items() if value]
         if clash:
             raise CnmpError(f"--split {split}: conditions each demo itself, expected no {', '.join(clash)}")

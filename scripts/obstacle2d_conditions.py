@@ -22,7 +22,7 @@ from pick_place_fit import sweep_groups  # beside this script
 
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.experiments.metrics import avoids_obstacle
-from cnmp_cli.experiments.obstacle2d import GAP_POINTS, between_modes, mode_gap, random_conditions
+from cnmp_cli.experiments.obstacle2d import between_modes, gap_scan, random_conditions
 from cnmp_cli.predict import Observation
 from cnmp_cli.run import Run
 
@@ -30,11 +30,11 @@ VALIDATION_SEED = 1000
 N_CONDITIONS = 100
 
 
-def seed_figures(run_dir: str, conditions, gap, t, gap_scan) -> tuple[int, int, float, int]:
-    """(avoided, avoided between the modes, median distance from the condition, colliding of ``gap_scan``)
+def seed_figures(run_dir: str, conditions, gap, t, scan) -> tuple[int, int, float, int]:
+    """(avoided, avoided between the modes, median distance from the condition, colliding of ``scan``)
     of one run."""
     predictor = Run(run_dir).best()
-    colliding = sum(not avoids_obstacle(predictor.predict([o], t).mean) for o in gap_scan)
+    colliding = sum(not avoids_obstacle(predictor.predict([o], t).mean) for o in scan)
     avoided = avoided_gap = 0
     misses = []
     for (tc, xy), between in zip(conditions, gap, strict=True):
@@ -56,16 +56,11 @@ def main(data_path: str, sweeps: list[str]) -> None:
     sides = [d.scene.get("side") for d in train]
     conditions, _ = random_conditions(paths, t, N_CONDITIONS, VALIDATION_SEED)
     gap = [between_modes(tc, xy[1], paths, sides, t) for tc, xy in conditions]
-    gap_scan = []  # as the report's scan across the gap between the modes at t = 0 and at t = 1
+    scan = []  # the report's scan across the gap between the modes at t = 0 and at t = 1
     for tc in (0.0, 1.0):
-        if mode_gap(tc, paths, sides, t) is None:  # one mode only there, as the report skips it
-            continue
-        low, high = mode_gap(tc, paths, sides, t)
-        x = np.array([np.mean([np.interp(tc, t, p[:, 0]) for p in paths])])
-        gap_scan += [
-            Observation(tc, {"x": x, "y": np.array([y])})
-            for y in np.linspace(low, high, GAP_POINTS + 2)[1:-1]
-        ]
+        if (found := gap_scan(tc, paths, sides, t)) is not None:  # None: one mode only there
+            _, _, x, ys = found
+            scan += [Observation(tc, {"x": np.array([x]), "y": np.array([y])}) for y in ys]
     val_mae = {}
     for path in sweeps:
         with open(path, newline="") as fh:
@@ -75,11 +70,11 @@ def main(data_path: str, sweeps: list[str]) -> None:
     )
     print(
         "| setting | avoided | between the modes | distance from the condition "
-        f"| colliding across the gap, of {len(gap_scan)} | best val_mae |"
+        f"| colliding across the gap, of {len(scan)} | best val_mae |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
     for setting, runs in sweep_groups(sweeps).items():
-        figures = np.array([seed_figures(r, conditions, gap, t, gap_scan) for r in runs])
+        figures = np.array([seed_figures(r, conditions, gap, t, scan) for r in runs])
         maes = [val_mae[r] for r in runs]
 
         cells = [

@@ -163,12 +163,10 @@ def _obstacle2d(ctx: Context) -> None:
     )
     gap_rows, gap_stats = [], {}
     for tc in (0.0, 1.0):
-        gap = mode_gap(tc, demo_paths, sides, t)
-        if gap is None:  # one mode only there
+        scan = gap_scan(tc, demo_paths, sides, t)
+        if scan is None:  # one mode only there
             continue
-        low, high = gap
-        ys = np.linspace(low, high, GAP_POINTS + 2)[1:-1]
-        x = float(np.mean([np.interp(tc, t, d[:, 0]) for d in demo_paths]))
+        low, high, x, ys = scan
         gap_stats[f"t={tc:g}"] = {"low": low, "high": high, "n": GAP_POINTS}
         for model in models:
             colliding = [float(y) for y in ys if not avoids_obstacle(predict(model, tc, np.array([x, y]))[0])]
@@ -266,6 +264,19 @@ def mode_gap(
     if not below or not above or max(below) >= min(above):
         return None
     return float(max(below)), float(min(above))
+
+
+def gap_scan(
+    tc: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray
+) -> tuple[float, float, float, np.ndarray] | None:
+    """``GAP_POINTS`` conditions evenly spaced in y strictly inside the gap between the modes at ``tc``:
+    (low, high, x, ys (GAP_POINTS,)), x the demo paths' (each (len(t), 2)) mean x there; None when
+    ``mode_gap`` is."""
+    gap = mode_gap(tc, demo_paths, sides, t)
+    if gap is None:
+        return None
+    x = float(np.mean([np.interp(tc, t, d[:, 0]) for d in demo_paths]))
+    return gap[0], gap[1], x, np.linspace(gap[0], gap[1], GAP_POINTS + 2)[1:-1]
 
 
 def between_modes(tc: float, y: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray) -> bool:
