@@ -41,6 +41,13 @@ class ModelConfig(BaseModel):
         description="std of the first layers' initial weights on t, each unit's kink placed uniformly in "
         "[0, 1]; 0: PyTorch's default (which leaves the fit coarse in t)",
     )
+    value_init: float = Field(
+        0.0,
+        ge=0,
+        description="std of the encoder's first-layer initial weights on the observed SM values (normalized "
+        "units), each unit's kink passing through a point drawn from N(0, 1) in every dim, so that units can "
+        "switch sharply with an observed value; 0: PyTorch's default",
+    )
     param_trend: bool = Field(
         True,
         strict=True,
@@ -172,6 +179,16 @@ def spread_time_kinks(layer: nn.Linear, std: float) -> None:
         layer.bias.copy_(-w * torch.rand(layer.out_features))
 
 
+def spread_value_kinks(layer: nn.Linear, columns: slice, std: float) -> None:
+    """Re-initialize the weights of ``layer`` on the inputs ``columns`` (observed values, standardized):
+    w ~ N(0, std^2), and the bias shifted by -w u with u ~ N(0, 1) per unit and column, so that each unit's
+    kink passes through a point where the values lie. Like ``spread_time_kinks``, only the start changes."""
+    with torch.no_grad():
+        w = torch.randn(layer.out_features, columns.stop - columns.start) * std
+        layer.weight[:, columns] = w
+        layer.bias.sub_((w * torch.randn_like(w)).sum(1))
+
+
 class ImageEncoder(nn.Module):
     """§7.2: conv layers (8/16/32/64 channels), each followed by 2x2 max-pooling, then a linear map.
 
@@ -218,6 +235,8 @@ class CNMP(nn.Module):
         if c.time_init:
             for first in (self.encoder[0], self.query[0]):
                 spread_time_kinks(first, c.time_init)
+        if c.value_init:
+            spread_value_kinks(self.encoder[0], slice(1, 1 + c.sm_dim), c.value_init)
 
     def context(self, batch: int, params: torch.Tensor | None, image: torch.Tensor | None) -> torch.Tensor:
         """gamma (B, P) and image (B, H, W[, C]) -> context (B, P + image_features)."""

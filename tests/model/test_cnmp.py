@@ -180,6 +180,26 @@ def test_time_init_bends_every_first_layer_unit_inside_the_phase_range():
                 assert inside < 0.5
 
 
+def test_value_init_gives_every_encoder_unit_a_steep_kink_where_the_values_lie():
+    """With model.value_init the first encoder layer's units switch within the standardized values: each
+    unit's pre-activation changes sign over values drawn from N(0, 1), and its slope in the values is
+    steep; the default (0) leaves PyTorch's shallow weights on the values and the time kinks as they were."""
+    g = torch.Generator().manual_seed(2)
+    values = torch.randn(2000, 3, generator=g)
+    row = torch.cat([torch.rand(2000, 1, generator=g), values, torch.ones(2000, 3), torch.zeros(2000, 2)], 1)
+    steep, default = model(value_init=10.0).encoder[0], model().encoder[0]
+    for layer, expect_steep in ((steep, True), (default, False)):
+        with torch.no_grad():
+            pre = row @ layer.weight.T + layer.bias
+        switching = ((pre > 0).any(0) & (pre < 0).any(0)).float().mean()
+        slope = layer.weight.detach()[:, 1:4].abs().median()
+        if expect_steep:
+            assert switching > 0.95 and slope > 3.0
+        else:
+            assert slope < 0.5
+    torch.testing.assert_close(steep.weight[:, 0], default.weight[:, 0])  # the time kinks: the same draw
+
+
 def _fit_error(time_init: float, steps: int = 300) -> float:
     """Mean absolute error of a CNMP fitted by MSE to one trajectory with a fast segment (a step of
     width 0.02 in phase on a slow sine), conditioned on its start."""
