@@ -608,6 +608,7 @@ def export(
 
     claim(out.with_suffix(".json"), EXPORT, force)
     predictor = Run(run).best()
+    claim(out.with_suffix(".json"), EXPORT, force, remove=True)
     path = export_program(predictor.model, predictor.spec, out)
     console.print(f"wrote [bold]{path}[/bold] and {out.with_suffix('.json')}")
 

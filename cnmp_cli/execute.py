@@ -125,7 +125,7 @@ class Rollout:
     def save(self, path: str | Path, force: bool = False) -> Path:
         path = Path(path)
         check_output(path, (".h5", ".hdf5"), "--out")
-        claim(path, ROLLOUT, force)
+        claim(path, ROLLOUT, force, remove=True)
         path.parent.mkdir(parents=True, exist_ok=True)
         with h5py.File(path, "w") as f:
             f.attrs["format"] = ROLLOUT

@@ -57,9 +57,10 @@ def kind_of(path: Path) -> str | None:
     return None
 
 
-def claim(path: Path, kind: str, force: bool = False) -> None:
+def claim(path: Path, kind: str, force: bool = False, *, remove: bool = False) -> None:
     """Make sure writing ``path`` as ``kind`` replaces nothing else: an existing file of another kind is an
-    error unless ``force`` (then it is removed now)."""
+    error unless ``force``. With ``remove`` (right before writing, once every other check has passed) such
+    a file or folder is then removed; without it nothing is touched, so that a later error keeps it."""
     path = Path(path)
     if not path.exists() or (path.is_dir() and not any(path.iterdir())):
         return
@@ -69,6 +70,8 @@ def claim(path: Path, kind: str, force: bool = False) -> None:
     if not force:
         what = f"a {found} file" if found else "not a file this command writes"
         raise CnmpError(f"{path}: exists and is {what}; choose another path or pass --force to replace it")
+    if not remove:
+        return
     if path.is_dir():
         shutil.rmtree(path)
     else:

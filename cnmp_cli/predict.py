@@ -77,7 +77,7 @@ class Prediction:
         suffix = path.suffix.lower()
         if suffix not in (".h5", ".hdf5", ".csv", ".npz"):
             raise CnmpError(f"--out {path}: unknown suffix {path.suffix!r}, expected .h5, .csv or .npz")
-        claim(path, PREDICTION, force)
+        claim(path, PREDICTION, force, remove=True)
         path.parent.mkdir(parents=True, exist_ok=True)
         if suffix in (".h5", ".hdf5"):
             with h5py.File(path, "w") as f:

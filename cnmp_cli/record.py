@@ -126,6 +126,7 @@ def record(
             raise CnmpError(f"--n-test {n_test}: lever-up splits its shapes itself (cnmp lever-up)")
         from cnmp_cli.leverup import record_lever_up
 
+        claim(Path(out), LEVER_UP_FILE, force, remove=True)
         path, seconds = record_lever_up(out, n_shapes, seed, on_demo)
         return RecordReport(path, n_shapes, n_shapes, n_shapes, seconds, unit="shapes")
     if n_demos is not None and n_demos < (0 if n_test else 1):
@@ -153,6 +154,7 @@ def record(
         "steps": steps,
         "seed": seed,
     } | ({"n_test": n_test} if n_test else {})  # files recorded without test demos keep their settings
+    claim(Path(out), DEMOS, force, remove=True)
     if _complete(Path(out), task, settings, total):
         return RecordReport(Path(out), 0, 0, 0, 0.0)  # read only: a second reader takes no writer's lock
     task_key = tuple(sorted(task.kwargs.items()))

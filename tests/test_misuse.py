@@ -110,6 +110,14 @@ CASES = [
     (["inspect", "nothere.h5"], "nothere.h5: no such file"),
     (["inspect", "binary.csv"], "binary.csv: not a readable HDF5 file"),
     (["bench", "gpu"], "unknown suite"),
+    # --force replaces another kind's file only once every check has passed: a later error keeps it
+    (["record", "tanh-blend", "--arg", "k=abc", "--out", "notes", "--force"], "expects a finite"),
+    (
+        ["predict", "run", "--cond", "t=0,x=0", "--sigma-lw", "-1", "--out", "binary.csv", "--force"],
+        "--sigma-lw",
+    ),
+    (["execute", "run", "--out", "demos.h5", "--force"], "not a simulated task"),
+    (["export", "notes", "--out", "other.onnx", "--force"], "no trained model here"),
     (["lever-up", "nothere.h5"], "nothere.h5: cannot read as HDF5"),
 ]
 
@@ -126,6 +134,13 @@ def test_misuse_is_one_line_exit_2_and_leaves_everything_as_it_was(
     assert len(lines) == 1 and "Traceback" not in err, err
     assert fragment in lines[0], lines[0]
     assert _snapshot(workspace) == before  # nothing written, nothing changed
+
+
+def test_force_replaces_another_kind_of_file_when_the_command_runs(workspace, monkeypatch):
+    assert _main(monkeypatch, ["record", "tanh-blend", "--out", "notes", "--force"]) == 0
+    assert (workspace / "notes").is_file() and len(load_demos(workspace / "notes").demos) == 2
+    assert _main(monkeypatch, ["predict", "run", "--cond", "t=0,x=0", "--out", "binary.csv", "--force"]) == 0
+    assert (workspace / "binary.csv").read_text().startswith("t,x_mean,")
 
 
 def test_a_second_recorder_on_the_same_file_is_refused_and_the_first_one_finishes(tmp_path):

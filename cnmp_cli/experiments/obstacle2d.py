@@ -12,6 +12,7 @@ from cnmp_cli.predict import Observation
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
 GAP_POINTS = 99  # conditions across the gap between the modes, at the start and at the end
+QUICK_GAP_POINTS = 19  # with --quick (the DMPs' rollouts make most of the scan's time)
 
 
 @experiment("obstacle2d", "§7.1", "§7.1 Multiple modes of one skill: obstacle avoidance, CNMP against ProMP")
@@ -162,27 +163,28 @@ def _obstacle2d(ctx: Context) -> None:
         random_rows,
     )
     gap_rows, gap_stats = [], {}
+    n_scan = QUICK_GAP_POINTS if ctx.quick else GAP_POINTS
     for tc in (0.0, 1.0):
-        scan = gap_scan(tc, demo_paths, sides, t)
+        scan = gap_scan(tc, demo_paths, sides, t, n_scan)
         if scan is None:  # one mode only there
             continue
         low, high, x, ys = scan
-        gap_stats[f"t={tc:g}"] = {"low": low, "high": high, "n": GAP_POINTS}
+        gap_stats[f"t={tc:g}"] = {"low": low, "high": high, "n": n_scan}
         for model in models:
             colliding = [float(y) for y in ys if not avoids_obstacle(predict(model, tc, np.array([x, y]))[0])]
             gap_stats[f"t={tc:g}"][model] = {
                 "colliding": len(colliding),
-                "fraction": len(colliding) / GAP_POINTS,
+                "fraction": len(colliding) / n_scan,
                 "from": min(colliding, default=None),
                 "to": max(colliding, default=None),
             }
             band = f"y {min(colliding):.3f} to {max(colliding):.3f}" if colliding else "none"
             gap_rows.append(
-                [f"t={tc:g}", f"{low:.3f} to {high:.3f}", model, pct(len(colliding) / GAP_POINTS), band]
+                [f"t={tc:g}", f"{low:.3f} to {high:.3f}", model, pct(len(colliding) / n_scan), band]
             )
     ctx.text(
         "## Across the gap between the modes, at the start and at the end",
-        f"{GAP_POINTS} conditions evenly spaced in y strictly between the highest demo below the obstacle "
+        f"{n_scan} conditions evenly spaced in y strictly between the highest demo below the obstacle "
         "and the lowest above it, at t = 0 and at t = 1 (x as the demos have it). A model whose mean moves "
         "continuously with the condition goes from one mode to the other somewhere in this gap, and on the "
         "way its mean crosses the obstacle: the width of that band is what limits the random conditions "
@@ -267,16 +269,16 @@ def mode_gap(
 
 
 def gap_scan(
-    tc: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray
+    tc: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray, n: int = GAP_POINTS
 ) -> tuple[float, float, float, np.ndarray] | None:
-    """``GAP_POINTS`` conditions evenly spaced in y strictly inside the gap between the modes at ``tc``:
-    (low, high, x, ys (GAP_POINTS,)), x the demo paths' (each (len(t), 2)) mean x there; None when
+    """``n`` conditions evenly spaced in y strictly inside the gap between the modes at ``tc``:
+    (low, high, x, ys (n,)), x the demo paths' (each (len(t), 2)) mean x there; None when
     ``mode_gap`` is."""
     gap = mode_gap(tc, demo_paths, sides, t)
     if gap is None:
         return None
     x = float(np.mean([np.interp(tc, t, d[:, 0]) for d in demo_paths]))
-    return gap[0], gap[1], x, np.linspace(gap[0], gap[1], GAP_POINTS + 2)[1:-1]
+    return gap[0], gap[1], x, np.linspace(gap[0], gap[1], n + 2)[1:-1]
 
 
 def between_modes(tc: float, y: float, demo_paths: list[np.ndarray], sides: list[str], t: np.ndarray) -> bool:
