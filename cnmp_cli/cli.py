@@ -602,10 +602,11 @@ def export(
     force: bool = typer.Option(False, "--force", help="replace a .json beside it of another kind"),
 ) -> None:
     """Export a trained model to torch.export or ONNX (network units; the .json holds the normalization)."""
-    from cnmp_cli.model.export import export_program
+    from cnmp_cli.model.export import check_export_path, export_program
     from cnmp_cli.outputs import EXPORT, claim
     from cnmp_cli.run import Run
 
+    check_export_path(out)
     claim(out.with_suffix(".json"), EXPORT, force)
     predictor = Run(run).best()
     claim(out.with_suffix(".json"), EXPORT, force, remove=True)

@@ -31,6 +31,8 @@ import h5py
 import numpy as np
 
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.outputs import LEVER_UP as LEVER_UP_FILE
+from cnmp_cli.outputs import claim
 from cnmp_cli.sim.leverup import THICKNESS, TILT
 
 FORMAT = "cnmp-lever-up"
@@ -140,10 +142,13 @@ def record_lever_up(
     n_shapes: int = 100,
     seed: int = 0,
     on_shape: Callable[[int, int], None] | None = None,
+    force: bool = False,
 ) -> tuple[Path, float]:
     """Simulate ``n_shapes`` random shapes x 5 force points per edge and write them; (path, seconds).
-    Written to a temporary file and renamed when complete, so an interrupted run leaves no broken file."""
+    Written to a temporary file and renamed when complete, so an interrupted run leaves no broken file;
+    an existing ``path`` of another kind is replaced then, only with ``force``."""
     path = Path(path)
+    claim(path, LEVER_UP_FILE, force)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     from cnmp_cli.sim.leverup import LeverUpWorld
@@ -175,6 +180,7 @@ def record_lever_up(
                 g["labels"] = labels.astype(np.uint8)
                 if on_shape:
                     on_shape(i + 1, n_shapes)
+        claim(path, LEVER_UP_FILE, force, remove=True)
         os.replace(tmp, path)
     finally:
         world.close()

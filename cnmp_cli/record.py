@@ -110,7 +110,8 @@ def record(
     those of a serial run. ``on_demo(done, total)`` is called after each demo; complete demos reach the disk
     at least every ``commit_every_s`` seconds (0: after every demo). ``render`` writes a GIF of the first
     demo recorded now (simulated tasks). ``lever-up`` (thesis ch. 3) simulates ``n_shapes`` random prisms
-    instead. An existing ``out`` of another kind (not a demo file) is an error unless ``force``.
+    instead. An existing ``out`` of another kind (not a demo file) is an error unless ``force``; then it
+    is replaced once the arguments have been checked (lever-up: once its shapes are written).
     """
     if seed < 0:
         raise CnmpError(f"--seed {seed}: expected a seed >= 0")
@@ -126,8 +127,7 @@ def record(
             raise CnmpError(f"--n-test {n_test}: lever-up splits its shapes itself (cnmp lever-up)")
         from cnmp_cli.leverup import record_lever_up
 
-        claim(Path(out), LEVER_UP_FILE, force, remove=True)
-        path, seconds = record_lever_up(out, n_shapes, seed, on_demo)
+        path, seconds = record_lever_up(out, n_shapes, seed, on_demo, force)
         return RecordReport(path, n_shapes, n_shapes, n_shapes, seconds, unit="shapes")
     if n_demos is not None and n_demos < (0 if n_test else 1):
         raise CnmpError(f"--n-demos {n_demos}: expected at least 1 (0 only for a file of test demos)")

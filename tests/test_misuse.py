@@ -118,6 +118,8 @@ CASES = [
     ),
     (["execute", "run", "--out", "demos.h5", "--force"], "not a simulated task"),
     (["export", "notes", "--out", "other.onnx", "--force"], "no trained model here"),
+    (["export", "run", "--out", "other.tflite", "--force"], "other.tflite: expected a .pt2"),
+    (["record", "lever-up", "--workers", "2", "--out", "notes", "--force"], "in one process"),
     (["lever-up", "nothere.h5"], "nothere.h5: cannot read as HDF5"),
 ]
 

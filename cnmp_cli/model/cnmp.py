@@ -45,8 +45,9 @@ class ModelConfig(BaseModel):
         0.0,
         ge=0,
         description="std of the encoder's first-layer initial weights on the observed SM values (normalized "
-        "units), each unit's kink passing through a point drawn from N(0, 1) in every dim, so that units can "
-        "switch sharply with an observed value; 0: PyTorch's default",
+        "units), each unit's kink moved through a point drawn from N(0, 1) in every dim (approximately: the "
+        "other inputs shift it too), so that units can switch sharply with an observed value; 0: PyTorch's "
+        "default",
     )
     param_trend: bool = Field(
         True,
@@ -182,7 +183,8 @@ def spread_time_kinks(layer: nn.Linear, std: float) -> None:
 def spread_value_kinks(layer: nn.Linear, columns: slice, std: float) -> None:
     """Re-initialize the weights of ``layer`` on the inputs ``columns`` (observed values, standardized):
     w ~ N(0, std^2), and the bias shifted by -w u with u ~ N(0, 1) per unit and column, so that each unit's
-    kink passes through a point where the values lie. Like ``spread_time_kinks``, only the start changes."""
+    kink passes (where the other inputs add nothing) through a point where the values lie. Like
+    ``spread_time_kinks``, only the start changes."""
     with torch.no_grad():
         w = torch.randn(layer.out_features, columns.stop - columns.start) * std
         layer.weight[:, columns] = w

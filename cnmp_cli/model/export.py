@@ -56,6 +56,14 @@ def input_names(model: CNMP) -> list[str]:
     return names + ["image"] if model.config.image_shape else names
 
 
+def check_export_path(out: Path) -> None:
+    """A path ``export_program`` can write: a .pt2 or .onnx file name, not a folder."""
+    if out.suffix not in (".pt2", ".onnx"):
+        raise CnmpError(f"--out {out}: expected a .pt2 (torch.export) or .onnx file")
+    if out.is_dir():
+        raise CnmpError(f"--out {out}: is a folder, expected a .pt2 or .onnx file name")
+
+
 def export_program(model: CNMP, spec: ModelSpec, out: str | Path) -> Path:
     """Export ``model`` to ``out`` (.pt2 or .onnx) and write ``out`` with suffix .json beside it (the
     inputs, the channels and the normalization ``spec`` holds)."""
@@ -65,8 +73,7 @@ def export_program(model: CNMP, spec: ModelSpec, out: str | Path) -> Path:
 
     model = model.eval()
     out = Path(out)
-    if out.suffix not in (".pt2", ".onnx"):
-        raise CnmpError(f"--out {out}: expected a .pt2 (torch.export) or .onnx file")
+    check_export_path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     inputs = example_inputs(model, batch=2, n=3, m=5)
     batch, n, m = Dim("batch"), Dim("n_obs"), Dim("n_query")

@@ -182,22 +182,22 @@ def test_time_init_bends_every_first_layer_unit_inside_the_phase_range():
 
 def test_value_init_gives_every_encoder_unit_a_steep_kink_where_the_values_lie():
     """With model.value_init the first encoder layer's units switch within the standardized values: each
-    unit's pre-activation changes sign over values drawn from N(0, 1), and its slope in the values is
-    steep; the default (0) leaves PyTorch's shallow weights on the values and the time kinks as they were."""
+    unit's pre-activation changes sign over values drawn from N(0, 1), its slope in the values is steep,
+    and its kink is moved to a point u ~ N(0, 1) (the bias shifted by -w . u: the shift per unit of |w|
+    has std 1). The weights on t are those of the default model."""
     g = torch.Generator().manual_seed(2)
     values = torch.randn(2000, 3, generator=g)
     row = torch.cat([torch.rand(2000, 1, generator=g), values, torch.ones(2000, 3), torch.zeros(2000, 2)], 1)
     steep, default = model(value_init=10.0).encoder[0], model().encoder[0]
-    for layer, expect_steep in ((steep, True), (default, False)):
-        with torch.no_grad():
-            pre = row @ layer.weight.T + layer.bias
-        switching = ((pre > 0).any(0) & (pre < 0).any(0)).float().mean()
-        slope = layer.weight.detach()[:, 1:4].abs().median()
-        if expect_steep:
-            assert switching > 0.95 and slope > 3.0
-        else:
-            assert slope < 0.5
-    torch.testing.assert_close(steep.weight[:, 0], default.weight[:, 0])  # the time kinks: the same draw
+    with torch.no_grad():
+        pre = row @ steep.weight.T + steep.bias
+        w = steep.weight[:, 1:4]
+        shift = (steep.bias - default.bias) / w.norm(dim=1)
+    switching = ((pre > 0).any(0) & (pre < 0).any(0)).float().mean()
+    assert switching > 0.95 and w.abs().median() > 3.0
+    assert default.weight[:, 1:4].abs().max() < 0.5  # PyTorch's shallow init
+    assert 0.7 < float(shift.std()) < 1.3
+    torch.testing.assert_close(steep.weight[:, 0], default.weight[:, 0])
 
 
 def _fit_error(time_init: float, steps: int = 300) -> float:
