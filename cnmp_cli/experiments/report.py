@@ -251,6 +251,12 @@ def write_across_seeds(
     to the seeds' reports and the first seed's figures, and the protocol that the seeds share (a
     CnmpError if they do not). Returns the combined summary rows."""
     runs = [seed_results(folder / f"seed-{s}") for s in seeds]
+    unrecorded = [s for s, r in zip(seeds, runs, strict=True) if "protocol" not in r]
+    if unrecorded and len(unrecorded) < len(seeds):
+        raise CnmpError(
+            f"{folder}: seed(s) {', '.join(map(str, unrecorded))} record no protocol in results.json (run "
+            "by an older cnmp?): expected the seeds of one study, each recording the settings it ran with"
+        )
     protocol = runs[0].get("protocol")
     differ = [s for s, r in zip(seeds, runs, strict=True) if r.get("protocol") != protocol]
     if differ:

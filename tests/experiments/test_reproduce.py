@@ -177,6 +177,11 @@ def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_acr
     proc = run_cli("reproduce", "--summary", "--out", str(tmp_path))
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
     assert "seed(s) 5 ran under another protocol than seed 4" in proc.stderr and "tanh-blend" in proc.stderr
+    del edited["protocol"]  # a seed without one: said so, not "another protocol"
+    seed_file.write_text(json.dumps(edited))
+    proc = run_cli("reproduce", "--summary", "--out", str(tmp_path))
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0
+    assert "seed(s) 5 record no protocol in results.json" in proc.stderr
 
 
 def test_a_corrupt_summary_is_one_clear_error_before_any_work(tmp_path):
