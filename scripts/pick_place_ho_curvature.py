@@ -24,8 +24,9 @@ from cnmp_cli.experiments.metrics import joint_errors_deg
 from cnmp_cli.experiments.pick_place import INTERPOLATION
 from cnmp_cli.model.linear import resample
 from cnmp_cli.record import record
+from cnmp_cli.tasks.robot import PickPlace
 
-H_O_TRAINED = (2.0, 6.0)  # the thesis's training h_o
+H_O_TRAINED = tuple(sorted({float(h_o) for h_o, _ in PickPlace.TRAIN_SETTINGS}))  # the thesis's: 2 and 6
 
 
 def expert(folder: Path, name: str, settings: list[tuple[float, float]], seed: int) -> dict:
@@ -55,7 +56,8 @@ def main(folder: Path) -> None:
         )
         other = resample(again[(h_o, h_w)].phase(), again[(h_o, h_w)].obs["joints"], demo.phase())
         print(
-            f"({h_o:g}, {h_w:g}): the expert linear in h_o between (2, {h_w:g}) and (6, {h_w:g}) misses by "
+            f"({h_o:g}, {h_w:g}): the expert linear in h_o between ({H_O_TRAINED[0]:g}, {h_w:g}) and "
+            f"({H_O_TRAINED[1]:g}, {h_w:g}) misses by "
             f"{worst(line, demo):.3f} deg (worst joint); the expert from another seed: "
             f"{worst(other, demo):.3f} deg"
         )
