@@ -151,6 +151,7 @@ def bench_inference(repeats: int = 7, quick: bool = False) -> tuple[list[Figure]
         )
     )
     figures += predictor_ticks(repeats, inner * 5)
+    figures.append(image_context(repeats, inner))
     # 1000 trajectories: one batched frozen pass vs one eager call each
     B = 100 if quick else 1000
     bt = rng.random((B, 5)).astype(np.float32)
@@ -240,6 +241,24 @@ def predictor_ticks(repeats: int, inner: int, members: int = 3) -> list[Figure]:
             note="the ensemble's cost at inference (ratio below 1: slower)",
         ),
     ]
+
+
+def image_context(repeats: int, inner: int) -> Figure:
+    """One 32x32 RGB image into the context (``FrozenCNMP.context``, once per new image: ur10-visual's
+    size), with ``model.image_head=keypoints`` against the default ``flatten``."""
+    image = np.random.default_rng(2).integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    nets = {}
+    for head in ("keypoints", "flatten"):
+        torch.manual_seed(0)
+        nets[head] = FrozenCNMP(CNMP(CNMPConfig(sm_dim=4, image_shape=(32, 32, 3), image_head=head)).eval())
+    return Figure(
+        "image into the context (32x32 RGB), keypoint head",
+        "s",
+        timed(lambda: nets["keypoints"].context(None, image), repeats, inner),
+        "the flatten head",
+        timed(lambda: nets["flatten"].context(None, image), repeats, inner),
+        note="model.image_head=keypoints's cost per new image (ratio below 1: slower)",
+    )
 
 
 # --- training --------------------------------------------------------------------------------------------

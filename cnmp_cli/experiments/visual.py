@@ -8,6 +8,8 @@ the adapted run (the image re-rendered) is reported beside the blind one."""
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from cnmp_cli.execute import Episode, Perturbation
@@ -26,6 +28,8 @@ THESIS_DEMOS = 500  # one per scene (§7.3)
 VISUAL_PATHS_PER_SCENE = 3
 CASE_SCENES = 10_000  # scenes a test case may draw before one has a fair move that blocks its path
 MOVED = 0  # the index of the moved obstacle in the scene's watched bodies (the floor-side wall)
+# cases for choosing settings (scripts/visual_moved_validation.py), a stream apart from the test's
+VALID_STREAM = 3_000_017
 
 
 def moved_room(room, shift_y: float) -> list[float]:
@@ -52,12 +56,13 @@ def fair_moved_room(room) -> bool:
     return edges and gap >= FAIR_GAP
 
 
-def draw_case(seed: int, i: int) -> tuple[dict, list[float]]:
+def draw_case(seed: int, i: int, stream: int = TEST_SEED) -> tuple[dict, list[float]]:
     """Test case ``i``: a scene (from the test stream ``[TEST_SEED + seed, i]``, apart from the training
-    rooms) and an obstacle move [dx, dy] (m) along the path into the scene's heuristic path (the path of
-    the demos' strategy in the scene as it was runs into the moved obstacle) that leaves a fair room
-    (``fair_moved_room``) with a heuristic path from the scene's start and end that clears both walls."""
-    rng = np.random.default_rng([TEST_SEED + seed, i])
+    rooms; another ``stream``, e.g. ``VALID_STREAM``, draws cases of its own) and an obstacle move [dx, dy]
+    (m) along the path into the scene's heuristic path (the path of the demos' strategy in the scene as it
+    was runs into the moved obstacle) that leaves a fair room (``fair_moved_room``) with a heuristic path
+    from the scene's start and end that clears both walls."""
+    rng = np.random.default_rng([stream + seed, i])
     phase = np.linspace(0, 1, Visual.PATH_POINTS)
     for _ in range(CASE_SCENES):
         scene = Visual.draw_room(rng)
@@ -97,6 +102,48 @@ def touched_moved(rollout) -> bool:
     return tick is not None and moved_at is not None and tick > moved_at + ONTO_ARM_S * CONTROL_HZ
 
 
+def moved_cases(
+    run_episodes, seed: int, place_z: float, wanted: int, most: int, batch: int, stream: int = TEST_SEED
+) -> tuple[list[dict], list[int]]:
+    """§7.3's cases ``draw_case(seed, i, stream)`` in order, ``batch`` at a time: each runs *still* and
+    *blind* (``run_episodes(episodes) -> rollouts``, the model's closed loop); a case is kept when its blind
+    run touches the moved obstacle and the scripted expert solves the moved scene, until ``wanted`` are
+    kept or ``most`` drawn; the kept cases then run *adapted*. Every drawn case (a dict: case, scene, move,
+    still, blind[, expert_achieves_moved, adapted]) and the kept ones' indices."""
+
+    def episode(scene: dict, i: int, move: list[float] | None, seen: bool = True) -> Episode:
+        return visual_episode(scene, stream + seed + i, place_z, move, seen)
+
+    demonstrator = Visual()  # the scripted expert, run in a moved scene as a static one
+    cases, kept = [], []
+    try:
+        while len(kept) < wanted and len(cases) < most:
+            draws = [(len(cases) + j, *draw_case(seed, len(cases) + j, stream)) for j in range(batch)]
+            draws = draws[: most - len(cases)]
+            episodes = []
+            for i, scene, move in draws:  # still, then blind
+                episodes += [episode(scene, i, None), episode(scene, i, move, seen=False)]
+            rollouts = run_episodes(episodes)
+            for k, (i, scene, move) in enumerate(draws):
+                still, blind = rollouts[2 * k], rollouts[2 * k + 1]
+                case = {"case": i, "scene": scene, "move": move, "still": still, "blind": blind}
+                # a blind touch: the move demands re-planning; can the demonstrator solve the moved scene?
+                if touched_moved(blind):
+                    moved = dict(scene, room=moved_room(scene["room"], move[1]))
+                    case["expert_achieves_moved"] = demonstrator.run_expert(moved)[0]
+                    if case["expert_achieves_moved"]:
+                        kept.append(i)
+                cases.append(case)
+                if len(kept) == wanted:  # the cases drawn are those up to the last one kept
+                    break
+    finally:
+        demonstrator.close()
+    adapted = run_episodes([episode(cases[i]["scene"], i, cases[i]["move"]) for i in kept])
+    for i, rollout in zip(kept, adapted, strict=True):
+        cases[i]["adapted"] = rollout
+    return cases, kept
+
+
 @experiment(
     "ur10-visual", "§7.3", "§7.3 Dynamic visual conditioning: the UR10 avoids obstacles moved mid-run"
 )
@@ -113,40 +160,9 @@ def _visual(ctx: Context) -> None:
     wanted, most = (1, 4) if ctx.quick else (10, 60)
     batch = 2 if ctx.quick else 10
 
-    def episode(scene: dict, i: int, move: list[float] | None, seen: bool = True) -> Episode:
-        return visual_episode(scene, TEST_SEED + ctx.seed + i, place_z, move, seen)
-
-    demonstrator = Visual()  # the scripted expert, run in a moved scene as a static one
-
-    def expert_achieves(scene: dict, move: list[float]) -> bool:
-        return demonstrator.run_expert(dict(scene, room=moved_room(scene["room"], move[1])))[0]
-
-    cases, kept = [], []  # every drawn case; the kept ones' indices
-    while len(kept) < wanted and len(cases) < most:
-        draws = [(len(cases) + j, *draw_case(ctx.seed, len(cases) + j)) for j in range(batch)]
-        draws = draws[: most - len(cases)]
-        episodes = []
-        for i, scene, move in draws:  # still, then blind
-            episodes += [episode(scene, i, None), episode(scene, i, move, seen=False)]
-        rollouts = ctx.evaluate(predictor, "ur10-visual", episodes)
-        for k, (i, scene, move) in enumerate(draws):
-            still, blind = rollouts[2 * k], rollouts[2 * k + 1]
-            case = {"case": i, "scene": scene, "move": move, "still": still, "blind": blind}
-            # a blind touch: the move demands re-planning; can the demonstrator solve the moved scene?
-            if touched_moved(blind):
-                case["expert_achieves_moved"] = expert_achieves(scene, move)
-                if case["expert_achieves_moved"]:
-                    kept.append(i)
-            cases.append(case)
-            if len(kept) == wanted:  # the cases drawn are those up to the last one kept
-                break
-    demonstrator.close()
+    run_episodes = partial(ctx.evaluate, predictor, "ur10-visual")
+    cases, kept = moved_cases(run_episodes, ctx.seed, place_z, wanted, most, batch)
     infeasible = sum(c.get("expert_achieves_moved") is False for c in cases)
-    adapted = ctx.evaluate(
-        predictor, "ur10-visual", [episode(cases[i]["scene"], i, cases[i]["move"]) for i in kept]
-    )
-    for i, rollout in zip(kept, adapted, strict=True):
-        cases[i]["adapted"] = rollout
     rows = []
     for i in kept:
         case = cases[i]

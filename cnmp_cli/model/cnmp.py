@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -35,6 +36,12 @@ class ModelConfig(BaseModel):
         default_factory=lambda: [8, 16, 32, 64], min_length=1, description="conv layers for images (§7.2)"
     )
     image_features: int = Field(32, strict=True, ge=1, description="image features after the conv layers")
+    image_head: Literal["flatten", "keypoints"] = Field(
+        "flatten",
+        description="how the conv maps become image features: 'flatten' (§7.2: every conv layer pooled, the "
+        "maps flattened into a linear map) or 'keypoints' (pooling stops at an 8x8 map, whose every channel "
+        "gives the expected image position of its softmax, a spatial soft-argmax, into the linear map)",
+    )
     time_init: float = Field(
         10.0,
         ge=0,
@@ -192,28 +199,47 @@ def spread_value_kinks(layer: nn.Linear, columns: slice, std: float) -> None:
 
 
 class ImageEncoder(nn.Module):
-    """§7.2: conv layers (8/16/32/64 channels), each followed by 2x2 max-pooling, then a linear map.
+    """§7.2: conv layers (8/16/32/64 channels), each followed by 2x2 max-pooling, then a linear map
+    (``head='flatten'``); with ``head='keypoints'`` the pooling stops once the map is 8x8 (``KEYPOINT_MAP``)
+    and each channel of the last map gives the (x, y) of its spatial softmax (Levine et al. 2016's
+    spatial soft-argmax, in [-1, 1]), which the linear map reads instead.
 
     (B, H, W[, C]) uint8 -> (B, image_features).
     """
 
-    def __init__(self, image_shape: tuple[int, ...], channels: list[int], features: int) -> None:
+    KEYPOINT_MAP = 8
+
+    def __init__(self, image_shape: tuple[int, ...], channels: list[int], features: int, head: str) -> None:
         super().__init__()
         in_channels = image_shape[2] if len(image_shape) == 3 else 1
+        h, w = image_shape[0], image_shape[1]
         convs: list[nn.Module] = []
         for out_channels in channels:
-            convs += [nn.Conv2d(in_channels, out_channels, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2)]
+            convs += [nn.Conv2d(in_channels, out_channels, 3, padding=1), nn.ReLU()]
+            if head == "flatten" or min(h, w) // 2 >= self.KEYPOINT_MAP:
+                convs.append(nn.MaxPool2d(2))
+                h, w = h // 2, w // 2
             in_channels = out_channels
         self.convs = nn.Sequential(*convs)
-        h, w = image_shape[0] >> len(channels), image_shape[1] >> len(channels)
         if h < 1 or w < 1:
             raise ValueError(f"image {image_shape[:2]} is too small for {len(channels)} pooling layers")
-        self.head = nn.Linear(in_channels * h * w, features)
+        self.keypoints = head == "keypoints"
+        if self.keypoints and isinstance(self.convs[-1], nn.ReLU):
+            self.convs.pop(-1)  # the soft-argmax reads the last conv's raw scores, not their ReLU
+        if self.keypoints:
+            ys, xs = torch.meshgrid(torch.linspace(-1, 1, h), torch.linspace(-1, 1, w), indexing="ij")
+            self.register_buffer("grid", torch.stack([xs.flatten(), ys.flatten()], dim=1))  # (h*w, 2)
+            self.head = nn.Linear(2 * in_channels, features)
+        else:
+            self.head = nn.Linear(in_channels * h * w, features)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         x = image.float() / 255.0
         x = x.unsqueeze(1) if x.dim() == 3 else x.permute(0, 3, 1, 2)
-        return self.head(self.convs(x).flatten(1))
+        maps = self.convs(x)
+        if self.keypoints:  # (B, K, h, w) -> (B, K, 2): each channel's expected (x, y) under its softmax
+            maps = torch.softmax(maps.flatten(2), dim=-1) @ self.grid
+        return self.head(maps.flatten(1))
 
 
 class CNMP(nn.Module):
@@ -229,7 +255,9 @@ class CNMP(nn.Module):
         self.config = config
         c = config
         self.image_encoder = (
-            ImageEncoder(c.image_shape, c.conv_channels, c.image_features) if c.image_shape else None
+            ImageEncoder(c.image_shape, c.conv_channels, c.image_features, c.image_head)
+            if c.image_shape
+            else None
         )
         self.context_dim = c.param_dim + (c.image_features if c.image_shape else 0)
         self.encoder = mlp([1 + 2 * c.sm_dim + self.context_dim] + [c.hidden] * c.encoder_layers + [c.latent])

@@ -69,7 +69,7 @@ def test_the_obstacle2d_cnmp_avoids_the_obstacle_at_both_figure_7_2_conditions(t
 
 
 def test_visual_test_cases_move_an_obstacle_into_the_way_ahead_leaving_a_way_through():
-    from cnmp_cli.experiments.visual import MOVE_M, draw_case, fair_moved_room, moved_room
+    from cnmp_cli.experiments.visual import MOVE_M, VALID_STREAM, draw_case, fair_moved_room, moved_room
     from cnmp_cli.tasks import geometry
     from cnmp_cli.tasks.robot import Visual
 
@@ -85,6 +85,8 @@ def test_visual_test_cases_move_an_obstacle_into_the_way_ahead_leaving_a_way_thr
         path = geometry.room_path(room, scene["y_start"], scene["y_end"], phase)
         assert geometry.room_clearance(path, room) >= geometry.ROOM_CLEARANCE  # a path around it exists
     assert draw_case(0, 3) == draw_case(0, 3) and draw_case(0, 3) != draw_case(1, 3)  # a fixed sequence
+    # validation cases (for choosing settings) are a sequence of their own
+    assert all(draw_case(s, 3, VALID_STREAM) != draw_case(k, 3) for s in range(3) for k in range(3))
     rng = np.random.default_rng(0)  # every training room is a fair one: the rule is no stricter
     assert all(fair_moved_room(geometry.draw_room(rng)) for _ in range(200))
 

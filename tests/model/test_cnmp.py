@@ -129,6 +129,31 @@ def test_image_features_join_encoder_and_query():
     assert (run(net, **x, image=blank)[0] - run(net, **x, image=wall)[0]).abs().max() > 1e-4
 
 
+def test_keypoints_pool_to_an_8x8_map_of_raw_scores():
+    encoder = CNMP(CNMPConfig(sm_dim=2, image_shape=(32, 32, 3), image_head="keypoints")).image_encoder
+    assert encoder.convs(torch.zeros(1, 3, 32, 32)).shape == (1, 64, 8, 8)
+    assert not isinstance(encoder.convs[-1], torch.nn.ReLU)  # the soft-argmax reads raw scores
+    assert encoder.head.in_features == 2 * 64
+
+
+def test_a_keypoint_reports_the_image_position_of_its_channels_peak():
+    config = CNMPConfig(
+        sm_dim=2, image_shape=(8, 8), conv_channels=[1], image_features=2, image_head="keypoints"
+    )
+    encoder = CNMP(config).image_encoder
+    with torch.no_grad():  # the conv passes the image through, scaled; the head passes (x, y) through
+        encoder.convs[0].weight.zero_()
+        encoder.convs[0].weight[0, 0, 1, 1] = 100.0
+        encoder.convs[0].bias.zero_()
+        encoder.head.weight.copy_(torch.eye(2))
+        encoder.head.bias.zero_()
+    image = torch.zeros(1, 8, 8, dtype=torch.uint8)
+    image[0, 6, 1] = 255  # row 6 (y), column 1 (x)
+    with torch.no_grad():
+        xy = encoder(image)[0]
+    assert torch.allclose(xy, torch.tensor([-1 + 2 / 7, -1 + 12 / 7]), atol=1e-3)
+
+
 def test_too_small_an_image_for_the_pooling_layers_is_refused():
     with pytest.raises(ValueError, match="too small"):
         CNMP(CNMPConfig(sm_dim=2, image_shape=(8, 8)))

@@ -30,6 +30,13 @@ def _random_case(config: CNMPConfig, n: int, m: int, seed: int = 0):
         CNMPConfig(sm_dim=2),
         CNMPConfig(sm_dim=7, param_dim=2, hidden=64, latent=32, query_layers=3),
         CNMPConfig(sm_dim=3, image_shape=(16, 16, 3), conv_channels=[4, 8], image_features=8),
+        CNMPConfig(
+            sm_dim=3,
+            image_shape=(32, 32, 3),
+            conv_channels=[4, 8, 8],
+            image_features=8,
+            image_head="keypoints",
+        ),
         CNMPConfig(sm_dim=1, sigma_lw=0.1),
     ],
 )
