@@ -8,8 +8,8 @@ checkpoint (with ``--ensemble``, the runs' best checkpoints as one ``Ensemble``)
 expert solves the moved scene, the kept cases run adapted) on cases drawn from ``VALID_STREAM``, a stream
 apart from the training scenes and from §7.3's test cases, so that settings can be chosen on them. Prints
 a markdown table: per run, the cases kept of those drawn, the still, blind and adapted successes in the
-kept cases (placed within 3 cm, nothing touched), how many adapted runs touched the moved obstacle, and
-the still successes over every drawn case. No test case enters.
+kept cases (placed within 3 cm, upright, nothing touched), how many adapted runs touched the moved
+obstacle, and the still successes over every drawn case. No test case enters.
 """
 
 import argparse

@@ -39,8 +39,9 @@ class ModelConfig(BaseModel):
     image_head: Literal["flatten", "keypoints"] = Field(
         "flatten",
         description="how the conv maps become image features: 'flatten' (§7.2: every conv layer pooled, the "
-        "maps flattened into a linear map) or 'keypoints' (pooling stops at an 8x8 map, whose every channel "
-        "gives the expected image position of its softmax, a spatial soft-argmax, into the linear map)",
+        "maps flattened into a linear map) or 'keypoints' (layers pooled only while the map stays at least "
+        "8 wide, never the last; each channel of the last gives the expected image position of its "
+        "softmax, a spatial soft-argmax, into the linear map)",
     )
     time_init: float = Field(
         10.0,
@@ -200,9 +201,11 @@ def spread_value_kinks(layer: nn.Linear, columns: slice, std: float) -> None:
 
 class ImageEncoder(nn.Module):
     """§7.2: conv layers (8/16/32/64 channels), each followed by 2x2 max-pooling, then a linear map
-    (``head='flatten'``); with ``head='keypoints'`` the pooling stops once the map is 8x8 (``KEYPOINT_MAP``)
-    and each channel of the last map gives the (x, y) of its spatial softmax (Levine et al. 2016's
-    spatial soft-argmax, in [-1, 1]), which the linear map reads instead.
+    (``head='flatten'``). With ``head='keypoints'`` a layer is pooled only while the map stays at least
+    ``KEYPOINT_MAP`` (8) wide and never after the last conv layer (a 32x32 image with 4 layers ends at
+    8x8), the last conv layer has no ReLU, and each of its channels gives the (x, y) of its spatial
+    softmax over the map (Levine et al. 2016's spatial soft-argmax, in [-1, 1]), which the linear map
+    reads instead.
 
     (B, H, W[, C]) uint8 -> (B, image_features).
     """
@@ -213,19 +216,20 @@ class ImageEncoder(nn.Module):
         super().__init__()
         in_channels = image_shape[2] if len(image_shape) == 3 else 1
         h, w = image_shape[0], image_shape[1]
+        self.keypoints = head == "keypoints"
         convs: list[nn.Module] = []
-        for out_channels in channels:
-            convs += [nn.Conv2d(in_channels, out_channels, 3, padding=1), nn.ReLU()]
-            if head == "flatten" or min(h, w) // 2 >= self.KEYPOINT_MAP:
+        for k, out_channels in enumerate(channels):
+            convs.append(nn.Conv2d(in_channels, out_channels, 3, padding=1))
+            in_channels = out_channels
+            if self.keypoints and k == len(channels) - 1:
+                break  # the soft-argmax reads the last conv's raw scores at its full size
+            convs.append(nn.ReLU())
+            if not self.keypoints or min(h, w) // 2 >= self.KEYPOINT_MAP:
                 convs.append(nn.MaxPool2d(2))
                 h, w = h // 2, w // 2
-            in_channels = out_channels
         self.convs = nn.Sequential(*convs)
         if h < 1 or w < 1:
             raise ValueError(f"image {image_shape[:2]} is too small for {len(channels)} pooling layers")
-        self.keypoints = head == "keypoints"
-        if self.keypoints and isinstance(self.convs[-1], nn.ReLU):
-            self.convs.pop(-1)  # the soft-argmax reads the last conv's raw scores, not their ReLU
         if self.keypoints:
             ys, xs = torch.meshgrid(torch.linspace(-1, 1, h), torch.linspace(-1, 1, w), indexing="ij")
             self.register_buffer("grid", torch.stack([xs.flatten(), ys.flatten()], dim=1))  # (h*w, 2)

@@ -134,6 +134,12 @@ def test_keypoints_pool_to_an_8x8_map_of_raw_scores():
     assert encoder.convs(torch.zeros(1, 3, 32, 32)).shape == (1, 64, 8, 8)
     assert not isinstance(encoder.convs[-1], torch.nn.ReLU)  # the soft-argmax reads raw scores
     assert encoder.head.in_features == 2 * 64
+    names = [type(m).__name__ for m in encoder.convs]
+    assert names == ["Conv2d", "ReLU", "MaxPool2d"] * 2 + ["Conv2d", "ReLU", "Conv2d"]
+    # two layers: the first pooled (16x16 stays at least 8 wide), never the last, which has no ReLU
+    two = CNMP(CNMPConfig(sm_dim=2, image_shape=(32, 32, 3), conv_channels=[8, 16], image_head="keypoints"))
+    assert [type(m).__name__ for m in two.image_encoder.convs] == ["Conv2d", "ReLU", "MaxPool2d", "Conv2d"]
+    assert two.image_encoder.grid.shape == (16 * 16, 2)
 
 
 def test_a_keypoint_reports_the_image_position_of_its_channels_peak():
