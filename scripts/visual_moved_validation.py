@@ -1,6 +1,6 @@
 """§7.3's moved-obstacle protocol on validation cases: how often a ur10-visual model adapts.
 
-    python scripts/visual_moved_validation.py RUN [RUN ...] [--wanted 10] [--most 40] [--jobs 2] > OUT.md
+    python scripts/visual_moved_validation.py RUN [RUN ...] [--wanted 10] [--most 40] [--jobs 2] [--ensemble]
 
 RUN: run folders of ``cnmp train task=ur10-visual`` (each reads its own recording). Each model's best
 checkpoint (with ``--ensemble``, the runs' best checkpoints as one ``Ensemble``) runs §7.3's protocol

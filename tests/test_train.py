@@ -121,12 +121,19 @@ def test_resume_of_a_folder_that_is_no_run_is_refused(obstacle_file, tmp_path):
         (["trainer.device=tpu"], "trainer.device='tpu'"),
         (["task=nosuchtask"], "nosuchtask"),
         (["+trainer.extra=1"], "unknown key 'trainer.extra', expected one of trainer.steps"),
+        (["model.image_head=kp"], "model.image_head='kp': Input should be 'flatten' or 'keypoints'"),
     ],
 )
 def test_a_bad_config_key_or_value_is_named_with_what_is_allowed(override, message):
     with pytest.raises(CnmpError) as err:
         compose_config(override)
     assert message in str(err.value)
+
+
+def test_ur10_visual_takes_the_keypoint_image_head_and_the_default_stays_flatten():
+    """docs/sweeps/visual-keypoints.md: the task config sets it; rooms (§7.2, images too) keeps §7.2's."""
+    assert compose_config(["task=ur10-visual"])[0].model.image_head == "keypoints"
+    assert compose_config(["task=rooms"])[0].model.image_head == "flatten"
 
 
 def test_dataset_of_another_task_is_refused(obstacle_file, tmp_path):
