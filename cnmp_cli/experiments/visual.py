@@ -43,14 +43,16 @@ def moved_room(room, shift_y: float) -> list[float]:
 # a moved room's walls keep their edges where a random room's lie (0.15-0.85 along the path) ...
 HALF_WIDEST = geometry.WALL_WIDTH[1] / 2
 FAIR_EDGES = (geometry.WALL_X[0] - HALF_WIDEST, geometry.WALL_X[1] + HALF_WIDEST)
-FAIR_GAP = 2 * geometry.ROOM_MARGIN  # ... and this gap between them at least (a random room's: WALL_GAP)
+FAIR_GAP = Visual.GAPS[0]  # ... and this gap between them at least (a random room's: WALL_GAP) ...
+VISUAL_WALL_GAP = FAIR_GAP  # ... so the demos' rooms keep this gap at least: they cover every moved room
 
 
 def fair_moved_room(room) -> bool:
     """Whether a moved ``room`` (6,) is a fair test: its walls' edges lie within ``FAIR_EDGES`` along the
     path, as a random room's do (clear of the start and the target, and ahead of the gripper at the move),
-    and the heuristic path's margins fit between them. The gap may be narrower (``FAIR_GAP``) than any
-    training room's (``WALL_GAP``): moving a wall into the path squeezes it."""
+    and the heuristic path's margins fit between them. The gap may be narrower (``FAIR_GAP``) than a
+    random room's (``WALL_GAP``): moving a wall into the path squeezes it (§7.3 records its demos with
+    gaps down to ``VISUAL_WALL_GAP``, so that its demos cover such rooms)."""
     gap = abs(room[0] - room[3]) - (room[1] + room[4]) / 2
     edges = all(FAIR_EDGES[0] <= u0 and u1 <= FAIR_EDGES[1] for u0, u1, _, _ in geometry.room_walls(room))
     return edges and gap >= FAIR_GAP
@@ -103,13 +105,22 @@ def touched_moved(rollout) -> bool:
 
 
 def moved_cases(
-    run_episodes, seed: int, place_z: float, wanted: int, most: int, batch: int, stream: int = TEST_SEED
+    run_episodes,
+    seed: int,
+    place_z: float,
+    wanted: int,
+    most: int,
+    batch: int,
+    stream: int = TEST_SEED,
+    adapt_all: bool = False,
 ) -> tuple[list[dict], list[int]]:
     """§7.3's cases ``draw_case(seed, i, stream)`` in order, ``batch`` at a time: each runs *still* and
     *blind* (``run_episodes(episodes) -> rollouts``, the model's closed loop); a case is kept when its blind
     run touches the moved obstacle and the scripted expert solves the moved scene, until ``wanted`` are
-    kept or ``most`` drawn; the kept cases then run *adapted*. Every drawn case (a dict: case, scene, move,
-    still, blind[, expert_achieves_moved, adapted]) and the kept ones' indices."""
+    kept or ``most`` drawn; the kept cases then run *adapted* (with ``adapt_all``, every drawn case, each
+    with the expert's verdict on its moved scene: a measure that does not depend on the model's blind run).
+    Every drawn case (a dict: case, scene, move, still, blind[, expert_achieves_moved, adapted]) and the kept
+    ones' indices."""
 
     def episode(scene: dict, i: int, move: list[float] | None, seen: bool = True) -> Episode:
         return visual_episode(scene, stream + seed + i, place_z, move, seen)
@@ -128,18 +139,19 @@ def moved_cases(
                 still, blind = rollouts[2 * k], rollouts[2 * k + 1]
                 case = {"case": i, "scene": scene, "move": move, "still": still, "blind": blind}
                 # a blind touch: the move demands re-planning; can the demonstrator solve the moved scene?
-                if touched_moved(blind):
+                if touched_moved(blind) or adapt_all:
                     moved = dict(scene, room=moved_room(scene["room"], move[1]))
                     case["expert_achieves_moved"] = demonstrator.run_expert(moved)[0]
-                    if case["expert_achieves_moved"]:
+                    if case["expert_achieves_moved"] and touched_moved(blind):
                         kept.append(i)
                 cases.append(case)
                 if len(kept) == wanted:  # the cases drawn are those up to the last one kept
                     break
     finally:
         demonstrator.close()
-    adapted = run_episodes([episode(cases[i]["scene"], i, cases[i]["move"]) for i in kept])
-    for i, rollout in zip(kept, adapted, strict=True):
+    adapting = range(len(cases)) if adapt_all else kept
+    adapted = run_episodes([episode(cases[i]["scene"], i, cases[i]["move"]) for i in adapting])
+    for i, rollout in zip(adapting, adapted, strict=True):
         cases[i]["adapted"] = rollout
     return cases, kept
 
@@ -152,12 +164,13 @@ def _visual(ctx: Context) -> None:
     demos = ctx.record(
         "ur10-visual",
         *((12, 2) if ctx.quick else (VISUAL_DEMOS, None)),
-        task_args={"paths_per_scene": VISUAL_PATHS_PER_SCENE},
+        task_args={"paths_per_scene": VISUAL_PATHS_PER_SCENE, "wall_gap": VISUAL_WALL_GAP},
     )
     predictor = ctx.train(demos, quick_steps(ctx, 300))
     n_train = len(demos.split("train"))
     place_z = place_height(demos)
-    wanted, most = (1, 4) if ctx.quick else (10, 60)
+    # few of these models' blind runs touch the moved obstacle: docs/sweeps/visual-moved-rooms.md
+    wanted, most = (1, 4) if ctx.quick else (10, 120)
     batch = 2 if ctx.quick else 10
 
     run_episodes = partial(ctx.evaluate, predictor, "ur10-visual")
@@ -200,20 +213,21 @@ def _visual(ctx: Context) -> None:
     n = len(kept)
     ctx.text(
         f"{n_train} demos (`cnmp record ur10-visual --n-demos {n_train} --arg "
-        f"paths_per_scene={VISUAL_PATHS_PER_SCENE}`: two red obstacles per scene, a fixed top-down camera, "
-        f"{VISUAL_PATHS_PER_SCENE} paths with other start and end points per scene; the thesis recorded "
-        f"{THESIS_DEMOS} demos, one per scene). The CNMP drives the simulated UR10 with `cnmp execute`, "
-        "conditioned on "
-        "the measured start and on the scene's place target at t = 1 (its x is drawn per scene, "
-        "independently of the obstacles, so no image tells it).",
+        f"paths_per_scene={VISUAL_PATHS_PER_SCENE} --arg wall_gap={VISUAL_WALL_GAP:g}`: two red obstacles "
+        f"per scene, a fixed top-down camera, {VISUAL_PATHS_PER_SCENE} paths with other start and end "
+        f"points per scene, the walls at least {VISUAL_WALL_GAP:g} of the path apart, where a random room "
+        f"keeps {geometry.WALL_GAP:g}, so that the demos cover the rooms a move squeezes; the thesis "
+        f"recorded {THESIS_DEMOS} demos, one per scene). The CNMP drives the simulated UR10 with "
+        "`cnmp execute`, conditioned on the measured start and on the scene's place target at t = 1 (its "
+        "x is drawn per scene, independently of the obstacles, so no image tells it).",
         "Test cases are drawn in order from a stream apart from the training scenes (scene and seed "
         f"{TEST_SEED + ctx.seed}, case i): a scene and a move of the floor-side obstacle along the path by "
         f"{MOVE_M[0]:g} to {MOVE_M[1]:g} m either way at phase {MOVE_AT:g} (the gripper has just lifted "
         "the object), into the scene's heuristic path (the demos' strategy in the scene as it was runs into "
         f"the moved obstacle), such that the walls' edges stay within {FAIR_EDGES[0]:g}-{FAIR_EDGES[1]:g} "
         "of the path as a training room's do (clear of the start and the target, and so ahead of the "
-        "gripper) and a heuristic path clears them; the gap between the walls may be narrower than in any "
-        f"training room (at least {FAIR_GAP:g} of the path, where a training room keeps "
+        "gripper) and a heuristic path clears them; the gap between the walls may be narrower than in the "
+        f"scene as it was (at least {FAIR_GAP:g} of the path, where a test scene keeps "
         f"{geometry.WALL_GAP:g}), as moving a wall into the path squeezes it. Each case runs "
         "*still* (no move) and *blind* (the obstacle moved, the camera image not re-rendered: the path the "
         "model takes without seeing the move). A case is kept when the blind run touches the moved obstacle "
@@ -268,6 +282,7 @@ def _visual(ctx: Context) -> None:
     ctx.results["protocol"] = {
         "train_demos": n_train,
         "paths_per_scene": VISUAL_PATHS_PER_SCENE,
+        "wall_gap": VISUAL_WALL_GAP,
         "move_m": MOVE_M,
         "move_at": MOVE_AT,
         "fair_edges": FAIR_EDGES,

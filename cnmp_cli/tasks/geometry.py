@@ -58,13 +58,14 @@ WALL_HEIGHT = (0.25, 0.55)  # ... and how high they are ...
 WALL_GAP = 0.2  # ... and the least free length between them
 
 
-def draw_room(rng: np.random.Generator) -> np.ndarray:
-    """A random room (6,): two walls 0.08-0.2 wide and 0.25-0.55 high, far enough apart to pass between."""
+def draw_room(rng: np.random.Generator, gap: float = WALL_GAP) -> np.ndarray:
+    """A random room (6,): two walls 0.08-0.2 wide and 0.25-0.55 high, at least ``gap`` apart (free
+    length along the path) to pass between."""
     while True:
         wa, wb = rng.uniform(*WALL_WIDTH, size=2)
         ha, hb = rng.uniform(*WALL_HEIGHT, size=2)
         xa, xb = rng.uniform(*WALL_X, size=2)
-        if abs(xa - xb) >= (wa + wb) / 2 + WALL_GAP:
+        if abs(xa - xb) >= (wa + wb) / 2 + gap:
             return np.array([xa, wa, ha, xb, wb, hb])
 
 
@@ -83,11 +84,11 @@ def room_path(room, y_start: float, y_end: float, phase: np.ndarray) -> np.ndarr
     return np.stack([phase, y0 + (y1 - y0) * min_jerk((phase - x0) / (x1 - x0))], axis=1)
 
 
-def draw_room_scene(rng: np.random.Generator, phase: np.ndarray, room=None) -> dict:
+def draw_room_scene(rng: np.random.Generator, phase: np.ndarray, room=None, gap: float = WALL_GAP) -> dict:
     """A scene {room (6,), y_start, y_end} whose heuristic path at ``phase`` clears both walls; a random
-    room unless ``room`` is given (then a random path across it)."""
+    room (walls at least ``gap`` apart) unless ``room`` is given (then a random path across it)."""
     while True:
-        drawn = draw_room(rng) if room is None else np.asarray(room, dtype=float)
+        drawn = draw_room(rng, gap) if room is None else np.asarray(room, dtype=float)
         y_start, y_end = rng.uniform(0.1, 0.9, size=2)
         if room_clearance(room_path(drawn, y_start, y_end, phase), drawn) >= ROOM_CLEARANCE:
             return {"room": drawn.tolist(), "y_start": float(y_start), "y_end": float(y_end)}

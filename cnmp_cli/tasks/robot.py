@@ -379,14 +379,27 @@ class Visual(RobotTask):
     PLACE_Z = 0.035
     OBSTACLE_HEIGHT = 0.1
 
-    @classmethod
-    def arguments(cls):
-        return {"image_every_step": False, "paths_per_scene": 1}
+    GAPS = (2 * geometry.ROOM_MARGIN, 0.4)  # wall_gap: the heuristic path passes between; a room fits
 
     @classmethod
-    def draw_room(cls, rng: np.random.Generator, room=None) -> dict:
-        """A random scene (``room`` if given, with a random path across it)."""
-        return geometry.draw_room_scene(rng, np.linspace(0, 1, cls.PATH_POINTS), room)
+    def arguments(cls):
+        return {"image_every_step": False, "paths_per_scene": 1, "wall_gap": geometry.WALL_GAP}
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        gap = float(self.arg("wall_gap"))
+        if not self.GAPS[0] - 1e-9 <= gap <= self.GAPS[1]:
+            raise CnmpError(
+                f"task {self.name}: --arg wall_gap={gap:g}: expected {self.GAPS[0]:g} to {self.GAPS[1]:g} "
+                "(room units; narrower, the heuristic path cannot pass between the walls; wider, no room "
+                "fits)"
+            )
+
+    @classmethod
+    def draw_room(cls, rng: np.random.Generator, room=None, gap: float = geometry.WALL_GAP) -> dict:
+        """A random scene (``room`` if given, with a random path across it; else walls at least ``gap``
+        apart along the path)."""
+        return geometry.draw_room_scene(rng, np.linspace(0, 1, cls.PATH_POINTS), room, gap)
 
     @classmethod
     def path(cls, scene: dict) -> np.ndarray:
@@ -413,13 +426,13 @@ class Visual(RobotTask):
     def draw_scene(self, index, split, rng, n_train, seed, n_valid=0):
         """With ``paths_per_scene`` k > 1, k consecutive demos of a split share one room (drawn from the
         recording's seed and the scene's number) and differ in their start and end, so that no image tells
-        the end."""
-        k = int(self.arg("paths_per_scene"))
+        the end. ``wall_gap``: the least free length between a demo room's walls along the path."""
+        k, gap = int(self.arg("paths_per_scene")), float(self.arg("wall_gap"))
         if k <= 1:
-            return self.draw_room(rng)
+            return self.draw_room(rng, gap=gap)
         stream = {"train": 0, "valid": 1}.get(split, 2)  # test scenes: a stream of their own
         shared = np.random.default_rng([seed, SCENE_STREAM, stream, index // k])
-        return self.draw_room(rng, room=self.draw_room(shared)["room"])
+        return self.draw_room(rng, room=self.draw_room(shared, gap=gap)["room"])
 
     def episode_scene(self, rng, params, args):
         self.check_args(args)

@@ -147,3 +147,26 @@ def test_an_unseen_obstacle_move_keeps_the_camera_image_and_a_seen_one_renders_i
         assert env.touched and str(MOVED) in env.outcome()["touched_watch"]
     finally:
         task.close()
+
+
+def test_moved_cases_adapt_all_runs_every_drawn_case_adapted_with_the_experts_verdict(tmp_path):
+    """scripts/visual_moved_validation.py --adapt-all: every drawn case runs adapted, each with the
+    expert's verdict on its moved scene, and the kept cases are still those whose blind run touched."""
+    from functools import partial
+
+    from cnmp_cli import compose_config, record, train
+    from cnmp_cli.execute import evaluate
+    from cnmp_cli.experiments.visual import VALID_STREAM, moved_cases, place_height, touched_moved
+    from cnmp_cli.predict import Predictor
+
+    path = record("ur10-visual", tmp_path / "v.h5", 6, 1, seed=0, task_args={"wall_gap": 0.12}).path
+    overrides = [f"task.dataset={path}", f"run_dir={tmp_path / 'runs'}", "trainer.steps=100"]
+    cfg, raw = compose_config(["task=ur10-visual", *overrides])
+    predictor = Predictor.load(train(cfg, raw, overrides).run_dir)
+    run_episodes = partial(evaluate, predictor, "ur10-visual")
+    place_z = place_height(load_demos(path))
+    cases, kept = moved_cases(run_episodes, 0, place_z, 5, 2, 2, VALID_STREAM, adapt_all=True)
+    assert [c["case"] for c in cases] == [0, 1]  # fewer kept than wanted: every case up to most is drawn
+    assert all("adapted" in c and isinstance(c["expert_achieves_moved"], bool) for c in cases)
+    assert kept == [c["case"] for c in cases if touched_moved(c["blind"]) and c["expert_achieves_moved"]]
+    assert all(c["adapted"].perturbations[0].seen and not c["blind"].perturbations[0].seen for c in cases)

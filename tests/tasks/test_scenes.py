@@ -65,6 +65,20 @@ def test_test_demos_draw_settings_and_rooms_of_their_own():
     assert not set(rooms["test"]) & (set(rooms["train"]) | set(rooms["valid"]))
 
 
+def test_visual_wall_gap_sets_the_least_gap_of_the_demos_rooms():
+    from cnmp_cli.tasks import geometry, get_task
+
+    def gaps(task) -> np.ndarray:
+        rooms = [
+            task.draw_scene(i, "train", np.random.default_rng([1, i]), 200, 0)["room"] for i in range(200)
+        ]
+        return np.array([abs(r[0] - r[3]) - (r[1] + r[4]) / 2 for r in rooms])
+
+    default, narrow = gaps(get_task("ur10-visual")), gaps(get_task("ur10-visual", wall_gap=0.12))
+    assert default.min() >= geometry.WALL_GAP - 1e-9 and narrow.min() >= 0.12 - 1e-9
+    assert (narrow < geometry.WALL_GAP).mean() > 0.1  # the narrower rooms are drawn, not only allowed
+
+
 def test_given_test_settings_are_cycled_after_the_training_and_validation_demos():
     from cnmp_cli.errors import CnmpError
     from cnmp_cli.tasks import get_task
