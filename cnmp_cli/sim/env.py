@@ -39,8 +39,9 @@ LIFT_M = 0.01  # an object held this far above its resting height has left the t
 @dataclass
 class Layout:
     """What ``build`` put in the world for one scene: the object to move, where it must end (x, y), the
-    bodies that must not be touched, those a perturbation may move, gamma (P,) if the task has it, and the
-    scene it was built from."""
+    bodies that must not be touched, those a perturbation may move, gamma (P,) if the task has it, the
+    scene it was built from, and the bodies a camera draws where they stood when the scene was built
+    ((body, position (3,), orientation (4,)), as every demo's image saw them)."""
 
     obj: Body
     target: np.ndarray
@@ -48,6 +49,7 @@ class Layout:
     movable: list[Body] = field(default_factory=list)
     params: np.ndarray | None = None
     scene: dict = field(default_factory=dict)
+    staged: list = field(default_factory=list)
 
 
 @dataclass
@@ -100,7 +102,7 @@ class RobotEnv:
         self.layout = self.task.build(self.world, scene)
         if settle:
             self.world.step(self.task.start_settle_steps)
-        self.image = self.task.camera(self.world) if self.task.image_channel else None
+        self.image = self.task.camera(self.world, self.layout) if self.task.image_channel else None
         self._rest_z = float(self.world.pose(self.layout.obj)[0][2])
         self.touched = False
         self.touched_watch = {}
@@ -159,7 +161,7 @@ class RobotEnv:
                 raise CnmpError(f"--perturb {pert}: task {self.task.name} has no obstacle to move")
             w.move_body(layout.movable[0], pert.value)
             if self.image is not None and pert.seen:
-                self.image = self.task.camera(w)
+                self.image = self.task.camera(w, layout)
         else:
             raise CnmpError(f"--perturb {pert}: unknown kind {pert.kind!r}")
 

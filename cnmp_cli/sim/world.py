@@ -533,17 +533,33 @@ class World:
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3]
 
-    def top_down_image_arm_home(self, size: int, center=(0.75, 0.0), extent: float = 1.0) -> np.ndarray:
-        """``top_down_image`` with the arm drawn at HOME, as the demos' images saw it; the arm's joint
-        states are put back right after (no physics step runs in between)."""
+    def top_down_image_staged(
+        self, size: int, center=(0.75, 0.0), extent: float = 1.0, staged: list | None = None
+    ) -> np.ndarray:
+        """``top_down_image`` with the arm drawn at HOME and each (body, position (3,), orientation (4,))
+        of ``staged`` drawn at that pose, as the demos' images saw them; the arm's joint states and the
+        bodies' poses and velocities are put back right after (no physics step runs in between)."""
         states = p.getJointStates(self.robot, self.arm, physicsClientId=self.client)
+        kept = [
+            (
+                body,
+                *p.getBasePositionAndOrientation(body.id, physicsClientId=self.client),
+                *p.getBaseVelocity(body.id, physicsClientId=self.client),
+            )
+            for body, _, _ in staged or []
+        ]
         for j, angle in zip(self.arm, HOME, strict=True):
             p.resetJointState(self.robot, j, float(angle), 0.0, physicsClientId=self.client)
+        for body, position, orientation in staged or []:
+            p.resetBasePositionAndOrientation(body.id, position, orientation, physicsClientId=self.client)
         try:
             return self.top_down_image(size, center, extent)
         finally:
             for j, (angle, velocity, *_) in zip(self.arm, states, strict=True):
                 p.resetJointState(self.robot, j, angle, velocity, physicsClientId=self.client)
+            for body, position, orientation, linear, angular in kept:
+                p.resetBasePositionAndOrientation(body.id, position, orientation, physicsClientId=self.client)
+                p.resetBaseVelocity(body.id, linear, angular, physicsClientId=self.client)
 
     def perspective_image(self, width: int, height: int) -> np.ndarray:
         """An RGB view (height, width, 3) uint8 of the workcell from the front left, for GIFs."""

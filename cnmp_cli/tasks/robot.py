@@ -83,7 +83,7 @@ class RobotTask(Task):
         """Where the object must end now, (x, y)."""
         return layout.target
 
-    def camera(self, world: World) -> np.ndarray:
+    def camera(self, world: World, layout: Layout) -> np.ndarray:
         raise CnmpError(f"task {self.name} has no camera")
 
     # --- shared ------------------------------------------------------------------------------------------
@@ -456,20 +456,23 @@ class Visual(RobotTask):
         obj = world.add_box((0.04, 0.04, 0.06), 0.2, (*path[0], TABLE_TOP + 0.03), color=(0.1, 0.6, 0.2, 1))
         world.step(20)
         world.reset_arm(world.ik([*path[0], TABLE_TOP + self.PLACE_Z]))  # open around the object
-        return Layout(obj, path[-1], watch=obstacles, movable=obstacles, scene=scene)
+        staged = [(obj, *world.pose(obj))]  # the camera draws the object here, as the demos' images saw it
+        return Layout(obj, path[-1], watch=obstacles, movable=obstacles, scene=scene, staged=staged)
 
-    def camera(self, world):
-        """The top-down image (IMAGE, IMAGE, 3) of the obstacles, the arm drawn at HOME as in every demo's
-        image (so that an image re-rendered mid-run, when an obstacle moves, is one the model knows)."""
+    def camera(self, world, layout):
+        """The top-down image (IMAGE, IMAGE, 3) of the obstacles, the rest of the workcell drawn as every
+        demo's image saw it: the arm at HOME and the object where it stood when the scene was built
+        (``layout.staged``), so that an image re-rendered mid-run, when an obstacle moves, shows only what
+        moved, as an image the model knows."""
         center = (np.mean(self.REGION_X), np.mean(self.REGION_Y))
-        return world.top_down_image_arm_home(self.IMAGE, center, extent=1.0)
+        return world.top_down_image_staged(self.IMAGE, center, 1.0, layout.staged)
 
     def expert(self, env, scene, rec):
         w, obj = env.world, env.layout.obj
         path = self.path(scene)
         self._frames: list[np.ndarray] = []  # the image of every tick, with image_every_step
         if self.arg("image_every_step"):
-            rec.hooks.append(lambda world, tick: self._frames.append(self.camera(world)))
+            rec.hooks.append(lambda world, tick: self._frames.append(self.camera(world, env.layout)))
         q_start = w.q_command.copy()
         move(w, q_start, rec, 0.5, fingers=0.0, hold_for=obj)
         if w.held is not obj:

@@ -74,19 +74,29 @@ def test_an_expert_that_fails_in_the_simulator_is_never_written():
         task.close()
 
 
-def test_the_visual_camera_draws_the_arm_at_home_and_leaves_the_arm_where_it_was():
+def test_the_visual_camera_draws_the_arm_at_home_and_the_object_at_its_start_and_leaves_both():
+    """Mid-run (the arm over the table, the object carried) the camera still sees what the demos' images
+    saw, but for what moved: the obstacles."""
+    from cnmp_cli.experiments.visual import draw_case
+
     task = get_task("ur10-visual")
     try:
-        w = task.env.world
-        w.clear()
-        w.add_box((0.1, 0.1, 0.1), 0.0, (0.7, 0.0, 0.05), color=(0.9, 0.1, 0.1, 1))
-        at_home = task.camera(w)
+        env, w = task.env, task.env.world
+        scene, move = draw_case(0, 0)
+        env.reset(scene)
+        at_start = task.camera(w, env.layout)
+        obj = env.layout.obj
         over_table = w.ik([0.75, 0.0, 0.3])
         w.reset_arm(over_table)
+        w.move_body(obj, [0.75 - w.pose(obj)[0][0], -w.pose(obj)[0][1]])  # as if carried to the middle
+        carried = w.pose(obj)[0]
         seen = w.top_down_image(task.IMAGE, (0.75, 0.0))
-        assert np.abs(seen.astype(int) - w.top_down_image_arm_home(task.IMAGE, (0.75, 0.0))).sum() > 0
-        np.testing.assert_array_equal(task.camera(w), at_home)  # the image the demos saw
+        assert np.abs(seen.astype(int) - at_start.astype(int)).sum() > 0  # the plain view sees both move
+        np.testing.assert_array_equal(task.camera(w, env.layout), at_start)  # the image the demos saw
         np.testing.assert_allclose(w.joint_positions(), over_table, atol=1e-9)
+        np.testing.assert_allclose(w.pose(obj)[0], carried, atol=1e-12)
+        w.move_body(env.layout.movable[0], move)  # what moved is what the camera sees change
+        assert np.abs(task.camera(w, env.layout).astype(int) - at_start.astype(int)).sum() > 0
     finally:
         task.close()
 
