@@ -12,10 +12,10 @@ a markdown table: per run, the cases kept of those drawn, the still, blind and a
 kept cases (placed within 3 cm, upright, nothing touched), how many adapted runs touched the moved
 obstacle, and the still successes over every drawn case. No test case enters. With ``--cases``, the table
 is followed by one line per run's kept case (with ``--adapt-all``, per drawn case): the moved room's
-gap between the walls, and the least
-clearance to the moved room's walls (room units, negative inside a wall) after the move of the adapted
-run's executed path, of its plan (the point it commanded at each tick) and of the expert's path in the
-moved scene, so that a touch can be told apart as the plan's or the tracking's. With ``--adapt-all``,
+gap between the walls, and the least clearance to the moved room's walls (room units, negative inside a
+wall) of the adapted run's executed path and of its plan (the point it commanded at each tick), both
+after the move, and of the expert's whole path in the moved scene, so that a touch can be told apart as
+the plan's or the tracking's. With ``--adapt-all``,
 every drawn case runs adapted and the expert is run in every moved scene: the last column gives the
 adapted successes over the drawn cases whose moved scene the expert solves, the same cases for every
 model (with ``--wanted`` above ``--most``, every model draws all ``--most``), a measure that does not
@@ -35,15 +35,15 @@ from cnmp_cli.tasks.robot import Visual
 
 
 def case_line(case: dict) -> str:
-    """One kept case: the moved room's gap and the least clearance after the move of the adapted run's
-    executed path, its plan and the expert's path in the moved scene."""
+    """One case run adapted: the moved room's gap, the adapted run's verdict, and the least clearance of
+    its executed path and of its plan after the move and of the expert's path in the moved scene."""
     room = moved_room(case["scene"]["room"], case["move"][1])
     rollout = case["adapted"]
     after = rollout.perturbations[0].applied_at_tick
     xy = {"executed": rollout.measured[after:, :2], "plan": rollout.predicted[after:, :2]}
     xy["expert"] = Visual.path(dict(case["scene"], room=room))
     clearance = {k: geometry.room_clearance(Visual.to_room(v), room) for k, v in xy.items()}
-    gap = abs(room[0] - room[3]) - (room[1] + room[4]) / 2
+    gap = geometry.room_gap(room)
     outcome = rollout.outcome
     if outcome["success"]:
         verdict = "succeeds"
@@ -86,7 +86,7 @@ def main() -> None:
     print("| " + " | ".join(header) + " |")
     print("| " + " | ".join("---" for _ in header) + " |")
     groups = [args.runs] if args.ensemble else [[path] for path in args.runs]
-    details = []  # with --cases, a line per kept case
+    details = []  # with --cases, a line per case run adapted
     for paths in groups:
         run, path = Run(paths[0]), " + ".join(paths)
         predictor = Ensemble([Run(p).best() for p in paths]) if args.ensemble else run.best()

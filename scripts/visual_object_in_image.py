@@ -3,8 +3,9 @@
 For validation cases of §7.3 (``draw_case(0, i, VALID_STREAM)``), in the moved scene: the model conditioned
 on the start and the place target with the camera's image (the arm drawn at HOME and the object at its
 start, as every demo's image saw them), and again with the same image but the object drawn where the
-gripper carries it at the move (the heuristic path's point at ``MOVE_AT``, lifted); for each, how far the
-planned end lies from the target it was given (cm), and the median over the cases.
+scripted expert's gripper holds it at the move (its TCP at phase ``MOVE_AT`` of its run in the moved
+scene); for each, how far the planned end lies from the target it was given (cm), and the median over the
+cases.
 
     python scripts/visual_object_in_image.py RUN_DIR 0,1,2,3
 """
@@ -18,7 +19,6 @@ import numpy as np
 from cnmp_cli.experiments.visual import MOVE_AT, VALID_STREAM, draw_case, moved_room
 from cnmp_cli.predict import Observation
 from cnmp_cli.run import Run
-from cnmp_cli.sim.world import TABLE_TOP
 from cnmp_cli.tasks.robot import Visual
 
 
@@ -32,15 +32,16 @@ def main(run: str, cases: list[int]) -> None:
         for i in cases:
             scene, move = draw_case(0, i, VALID_STREAM)
             moved = dict(scene, room=moved_room(scene["room"], move[1]))
+            tcp = task.run_expert(moved)[1].channel("tcp")  # (N, 3): the expert's run in the moved scene
+            held = tcp[int(round(MOVE_AT * (len(tcp) - 1)))]
             env = task.env
             start = env.reset(moved, settle=True)
             path = Visual.path(moved)
-            carried = path[int(round(MOVE_AT * (len(path) - 1)))]
             obj, orientation = env.layout.obj, env.world.pose(env.layout.obj)[1]
             images = {
                 "at its start": env.image,
-                "carried": env.world.top_down_image_staged(
-                    Visual.IMAGE, center, 1.0, [(obj, [*carried, TABLE_TOP + Visual.CARRY_Z], orientation)]
+                "held at the move": env.world.top_down_image_staged(
+                    Visual.IMAGE, center, 1.0, [(obj, held, orientation)]
                 ),
             }
             conditions = [

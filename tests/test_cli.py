@@ -112,7 +112,7 @@ def test_predict_from_a_demo_conditions_on_its_first_point(workspace):
         (["record", "tanh-blend", "--arg", "q=1", "--out", "x.h5"], ["unknown argument 'q'", "k"]),
         (
             ["record", "ur10-visual", "--arg", "wall_gap=0.05", "--out", "x.h5"],
-            ["wall_gap=0.05", "expected 0.12 to 0.4"],
+            ["wall_gap=0.05", "expected 0.12 to 0.3"],
         ),
     ],
 )

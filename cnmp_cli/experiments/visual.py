@@ -53,7 +53,7 @@ def fair_moved_room(room) -> bool:
     and the heuristic path's margins fit between them. The gap may be narrower (``FAIR_GAP``) than a
     random room's (``WALL_GAP``): moving a wall into the path squeezes it (§7.3 records its demos with
     gaps down to ``VISUAL_WALL_GAP``, so that its demos cover such rooms)."""
-    gap = abs(room[0] - room[3]) - (room[1] + room[4]) / 2
+    gap = geometry.room_gap(room)
     edges = all(FAIR_EDGES[0] <= u0 and u1 <= FAIR_EDGES[1] for u0, u1, _, _ in geometry.room_walls(room))
     return edges and gap >= FAIR_GAP
 

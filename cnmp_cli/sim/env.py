@@ -49,7 +49,7 @@ class Layout:
     movable: list[Body] = field(default_factory=list)
     params: np.ndarray | None = None
     scene: dict = field(default_factory=dict)
-    staged: list = field(default_factory=list)
+    staged: list[tuple[Body, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 @dataclass

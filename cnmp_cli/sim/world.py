@@ -534,13 +534,17 @@ class World:
         return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3]
 
     def top_down_image_staged(
-        self, size: int, center=(0.75, 0.0), extent: float = 1.0, staged: list | None = None
+        self,
+        size: int,
+        center=(0.75, 0.0),
+        extent: float = 1.0,
+        staged: list[tuple[Body, np.ndarray, np.ndarray]] | None = None,
     ) -> np.ndarray:
         """``top_down_image`` with the arm drawn at HOME and each (body, position (3,), orientation (4,))
         of ``staged`` drawn at that pose, as the demos' images saw them; the arm's joint states and the
         bodies' poses and velocities are put back right after (no physics step runs in between)."""
         states = p.getJointStates(self.robot, self.arm, physicsClientId=self.client)
-        kept = [
+        saved = [
             (
                 body,
                 *p.getBasePositionAndOrientation(body.id, physicsClientId=self.client),
@@ -557,7 +561,7 @@ class World:
         finally:
             for j, (angle, velocity, *_) in zip(self.arm, states, strict=True):
                 p.resetJointState(self.robot, j, angle, velocity, physicsClientId=self.client)
-            for body, position, orientation, linear, angular in kept:
+            for body, position, orientation, linear, angular in saved:
                 p.resetBasePositionAndOrientation(body.id, position, orientation, physicsClientId=self.client)
                 p.resetBaseVelocity(body.id, linear, angular, physicsClientId=self.client)
 

@@ -24,6 +24,11 @@ def circle_clearance(xy: np.ndarray, center: tuple[float, float], radius: float)
     return float(np.min(np.hypot(xy[:, 0] - center[0], xy[:, 1] - center[1])) - radius)
 
 
+def room_gap(room) -> float:
+    """The free length along the path between the two walls of ``room`` (6,) (negative: they overlap)."""
+    return abs(room[0] - room[3]) - (room[1] + room[4]) / 2
+
+
 def room_walls(room) -> list[tuple[float, float, float, float]]:
     """(x_min, x_max, y_min, y_max) of the floor wall and the ceiling wall of ``room`` (6,)."""
     xa, wa, ha, xb, wb, hb = room

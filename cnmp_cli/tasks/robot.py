@@ -379,7 +379,7 @@ class Visual(RobotTask):
     PLACE_Z = 0.035
     OBSTACLE_HEIGHT = 0.1
 
-    GAPS = (2 * geometry.ROOM_MARGIN, 0.4)  # wall_gap: the heuristic path passes between; a room fits
+    GAPS = (2 * geometry.ROOM_MARGIN, 0.3)  # wall_gap: the heuristic path passes between; rooms are drawn
 
     @classmethod
     def arguments(cls):
@@ -391,8 +391,8 @@ class Visual(RobotTask):
         if not self.GAPS[0] - 1e-9 <= gap <= self.GAPS[1]:
             raise CnmpError(
                 f"task {self.name}: --arg wall_gap={gap:g}: expected {self.GAPS[0]:g} to {self.GAPS[1]:g} "
-                "(room units; narrower, the heuristic path cannot pass between the walls; wider, no room "
-                "fits)"
+                "(room units; narrower, the heuristic path cannot pass between the walls; wider, hardly a "
+                "random room fits)"
             )
 
     @classmethod

@@ -101,6 +101,18 @@ def test_the_visual_camera_draws_the_arm_at_home_and_the_object_at_its_start_and
         task.close()
 
 
+def test_the_visual_camera_at_a_scenes_start_is_the_recorded_demos_image(tmp_path):
+    """``cnmp execute`` starts a run (the arm settled) with the very image its demos were recorded with."""
+    out = record("ur10-visual", tmp_path / "v.h5", 2, 1, seed=5, task_args={"wall_gap": 0.12}).path
+    task = get_task("ur10-visual")
+    try:
+        for demo in load_demos(out).demos:
+            task.env.reset(demo.scene, settle=True)
+            np.testing.assert_array_equal(task.env.image, demo.obs["image"][0].reshape(task.env.image.shape))
+    finally:
+        task.close()
+
+
 def test_visual_paths_per_scene_share_the_obstacles_and_differ_in_the_end(tmp_path):
     out = record("ur10-visual", tmp_path / "v.h5", 4, 2, seed=3, task_args={"paths_per_scene": 2}).path
     demos = load_demos(out)

@@ -72,7 +72,7 @@ def test_visual_wall_gap_sets_the_least_gap_of_the_demos_rooms():
         rooms = [
             task.draw_scene(i, "train", np.random.default_rng([1, i]), 200, 0)["room"] for i in range(200)
         ]
-        return np.array([abs(r[0] - r[3]) - (r[1] + r[4]) / 2 for r in rooms])
+        return np.array([geometry.room_gap(r) for r in rooms])
 
     default, narrow = gaps(get_task("ur10-visual")), gaps(get_task("ur10-visual", wall_gap=0.12))
     assert default.min() >= geometry.WALL_GAP - 1e-9 and narrow.min() >= 0.12 - 1e-9
