@@ -110,8 +110,11 @@ def main() -> None:
         solved = sum(bool(c["adapted"].outcome["success"]) for c in solvable)
         cells.append(f"{solved}/{len(solvable)}" if args.adapt_all else "–")
         print(f"| {path} | {setting} | " + " | ".join(cells) + " |", flush=True)
-        shown = range(len(cases)) if args.adapt_all else kept
-        details += [f"- {path}:"] + [case_line(cases[i]) + (" (kept)" if i in kept else "") for i in shown]
+        if args.cases:
+            shown = range(len(cases)) if args.adapt_all else kept
+            details += [f"- {path}:"] + [
+                case_line(cases[i]) + (" (kept)" if i in kept else "") for i in shown
+            ]
     if args.cases:
         print("\n" + "\n".join(details))
 

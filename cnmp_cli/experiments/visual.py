@@ -139,10 +139,11 @@ def moved_cases(
                 still, blind = rollouts[2 * k], rollouts[2 * k + 1]
                 case = {"case": i, "scene": scene, "move": move, "still": still, "blind": blind}
                 # a blind touch: the move demands re-planning; can the demonstrator solve the moved scene?
-                if touched_moved(blind) or adapt_all:
+                touched = touched_moved(blind)
+                if touched or adapt_all:
                     moved = dict(scene, room=moved_room(scene["room"], move[1]))
                     case["expert_achieves_moved"] = demonstrator.run_expert(moved)[0]
-                    if case["expert_achieves_moved"] and touched_moved(blind):
+                    if case["expert_achieves_moved"] and touched:
                         kept.append(i)
                 cases.append(case)
                 if len(kept) == wanted:  # the cases drawn are those up to the last one kept

@@ -58,7 +58,8 @@ class Task:
             )
         settings_like = next((d for d in defaults.values() if isinstance(d, list) and d), [])
         for key, value in kwargs.items():  # an empty list of settings by default is checked like the others
-            _check_argument(self.name, key, value, defaults[key] or settings_like)
+            default = defaults[key]
+            _check_argument(self.name, key, value, settings_like if default == [] else default)
         self.kwargs = kwargs  # as given (the recording's settings store them)
         self.attempts = 0  # expert runs, retries included
         self.successes = 0  # expert runs that achieved the task

@@ -10,6 +10,7 @@ shows the task achieved; otherwise the expert retries with a new draw.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import ClassVar
 
 import numpy as np
@@ -471,8 +472,9 @@ class Visual(RobotTask):
         w, obj = env.world, env.layout.obj
         path = self.path(scene)
         self._frames: list[np.ndarray] = []  # the image of every tick, with image_every_step
-        if self.arg("image_every_step"):
-            rec.hooks.append(lambda world, tick: self._frames.append(self.camera(world, env.layout)))
+        if self.arg("image_every_step"):  # the object drawn where it is: the frames follow the carry
+            as_it_is = replace(env.layout, staged=[])
+            rec.hooks.append(lambda world, tick: self._frames.append(self.camera(world, as_it_is)))
         q_start = w.q_command.copy()
         move(w, q_start, rec, 0.5, fingers=0.0, hold_for=obj)
         if w.held is not obj:

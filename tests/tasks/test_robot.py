@@ -113,6 +113,12 @@ def test_the_visual_camera_at_a_scenes_start_is_the_recorded_demos_image(tmp_pat
         task.close()
 
 
+def test_visual_image_every_step_frames_follow_the_carried_object(tmp_path):
+    out = record("ur10-visual", tmp_path / "v.h5", 1, 0, seed=5, task_args={"image_every_step": True}).path
+    frames = load_demos(out).demos[0].obs["image"].astype(int)
+    assert np.abs(frames[-1] - frames[0]).sum() > 0  # placed at the target, not at its start
+
+
 def test_visual_paths_per_scene_share_the_obstacles_and_differ_in_the_end(tmp_path):
     out = record("ur10-visual", tmp_path / "v.h5", 4, 2, seed=3, task_args={"paths_per_scene": 2}).path
     demos = load_demos(out)
