@@ -10,7 +10,8 @@ expert solves the moved scene, the kept cases run adapted) on cases drawn from `
 apart from the training scenes and from §7.3's test cases, so that settings can be chosen on them. Prints
 a markdown table: per run, the cases kept of those drawn, the still, blind and adapted successes in the
 kept cases (placed within 3 cm, upright, nothing touched), how many adapted runs touched the moved
-obstacle, and the still successes over every drawn case. No test case enters. With ``--cases``, the table
+obstacle, the still successes over every drawn case, and the median and 90th percentile of the placement
+errors. No test case enters. With ``--cases``, the table
 is followed by one line per run's kept case (with ``--adapt-all``, per drawn case): the moved room's
 gap between the walls, and the least clearance to the moved room's walls (room units, negative inside a
 wall) of the adapted run's executed path and of its plan (the point it commanded at each tick), both
@@ -24,6 +25,8 @@ depend on its blind runs.
 
 import argparse
 from functools import partial
+
+import numpy as np
 
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.execute import evaluate
@@ -62,6 +65,12 @@ def case_line(case: dict) -> str:
     )
 
 
+def placed_off(rollouts: list) -> str:
+    """The median and 90th percentile of the rollouts' placement errors, in cm."""
+    off = 100 * np.array([r.outcome["placement_error_m"] for r in rollouts])
+    return f"{np.median(off):.2f} / {np.percentile(off, 90):.2f}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+")
@@ -82,6 +91,7 @@ def main() -> None:
         "adapted touched",
         "still, all",
         "adapted, all the expert solves",
+        "placed off (cm), median / 90th percentile: still, all; adapted, all the expert solves",
     ]
     print("| " + " | ".join(header) + " |")
     print("| " + " | ".join("---" for _ in header) + " |")
@@ -109,6 +119,9 @@ def main() -> None:
         solvable = [c for c in cases if c.get("expert_achieves_moved")]
         solved = sum(bool(c["adapted"].outcome["success"]) for c in solvable)
         cells.append(f"{solved}/{len(solvable)}" if args.adapt_all else "–")
+        still_off = placed_off([c["still"] for c in cases])
+        adapted_off = placed_off([c["adapted"] for c in solvable]) if args.adapt_all else "–"
+        cells.append(f"{still_off}; {adapted_off}")
         print(f"| {path} | {setting} | " + " | ".join(cells) + " |", flush=True)
         if args.cases:
             shown = range(len(cases)) if args.adapt_all else kept

@@ -26,6 +26,7 @@ ONTO_ARM_S = 0.1  # a touch this soon after the move is the obstacle put onto th
 VISUAL_DEMOS = 1500  # in scenes of 3 paths: see the report's text for why not the thesis's 500
 THESIS_DEMOS = 500  # one per scene (§7.3)
 VISUAL_PATHS_PER_SCENE = 3
+VISUAL_MEMBERS = 3  # the CNMP: an ensemble of this many training seeds (docs/sweeps/visual-moved-rooms.md)
 CASE_SCENES = 10_000  # scenes a test case may draw before one has a fair move that blocks its path
 MOVED = 0  # the index of the moved obstacle in the scene's watched bodies (the floor-side wall)
 # cases for choosing settings (scripts/visual_moved_validation.py), a stream apart from the test's
@@ -167,11 +168,12 @@ def _visual(ctx: Context) -> None:
         *((12, 2) if ctx.quick else (VISUAL_DEMOS, None)),
         task_args={"paths_per_scene": VISUAL_PATHS_PER_SCENE, "wall_gap": VISUAL_WALL_GAP},
     )
-    predictor = ctx.train(demos, quick_steps(ctx, 300))
+    members = 2 if ctx.quick else VISUAL_MEMBERS
+    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 300), members)
     n_train = len(demos.split("train"))
     place_z = place_height(demos)
     # few of these models' blind runs touch the moved obstacle: docs/sweeps/visual-moved-rooms.md
-    wanted, most = (1, 4) if ctx.quick else (10, 120)
+    wanted, most = (1, 4) if ctx.quick else (10, 200)
     batch = 2 if ctx.quick else 10
 
     run_episodes = partial(ctx.evaluate, predictor, "ur10-visual")
@@ -218,7 +220,9 @@ def _visual(ctx: Context) -> None:
         f"per scene, a fixed top-down camera, {VISUAL_PATHS_PER_SCENE} paths with other start and end "
         f"points per scene, the walls at least {VISUAL_WALL_GAP:g} of the path apart, where a random room "
         f"keeps {geometry.WALL_GAP:g}, so that the demos cover the rooms a move squeezes; the thesis "
-        f"recorded {THESIS_DEMOS} demos, one per scene). The CNMP drives the simulated UR10 with "
+        f"recorded {THESIS_DEMOS} demos, one per scene). The CNMP, an ensemble of {members} CNMPs (this "
+        "training seed s and s + 1000, s + 2000, ..., predicting the moment-matched Gaussian of their "
+        "mixture; docs/sweeps/visual-moved-rooms.md), drives the simulated UR10 with "
         "`cnmp execute`, conditioned on the measured start and on the scene's place target at t = 1 (its "
         "x is drawn per scene, independently of the obstacles, so no image tells it).",
         "Test cases are drawn in order from a stream apart from the training scenes (scene and seed "
