@@ -61,6 +61,11 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
     assert all(c["expert_achieves_moved"] for c in kept)  # the expert solves a kept case's moved scene
     assert all(c["expert_achieves_moved"] is None for c in cases if not c["blind"]["touched_watch"])
     assert all("adapted" not in c for c in cases if not c["kept"])
+    # §7.3 and §7.4: the CNMP is an ensemble, member k trained with the training seed + 1000 k
+    for name in ("ur10-visual", "ur10-pick-place"):
+        training = read_results(tmp_path, name)["training"]
+        assert {"cnmp", "cnmp-member-1"} <= set(training), name
+        assert "trainer.seed=1000" in training["cnmp-member-1"]["overrides"], name
     # ch. 3: shape contexts learn (far above chance for a whole-shape label), the report quotes the thesis
     lever = read_results(tmp_path, "lever-up")
     best = {
