@@ -6,7 +6,7 @@ SEED_RESULTS: the ``results.json`` of a §7.3 seed (``cnmp reproduce ur10-visual
 seed-K/results.json``). Every seed draws its cases from the same sequence, so case i is the same scene and
 move in every seed. Prints, per seed, the median and 90th percentile of the still runs' placement errors
 over its drawn cases, and, over the cases every seed drew, the correlation of those errors between each
-pair of seeds (numbered in the order given): near 1, the error belongs to the scene (the same for any
+pair of training seeds: near 1, the error belongs to the scene (the same for any
 model); near 0, to the model.
 """
 
@@ -18,27 +18,31 @@ from pathlib import Path
 import numpy as np
 
 
-def still_errors(path: str) -> dict[int, float]:
-    """Case index -> the still run's placement error (cm) of one seed's ``results.json``."""
-    cases = json.loads(Path(path).read_text())["cases"]
-    return {c["case"]: 100 * c["still"]["placement_error_m"] for c in cases}
+def still_errors(results: dict) -> dict[int, float]:
+    """Case index -> the still run's placement error (cm) of one seed's ``results``."""
+    return {c["case"]: 100 * c["still"]["placement_error_m"] for c in results["cases"]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", nargs="+")
     args = parser.parse_args()
-    errors = [still_errors(p) for p in args.results]
-    for path, seed in zip(args.results, errors, strict=True):
-        off = np.array(list(seed.values()))
+    seeds = {path: json.loads(Path(path).read_text()) for path in args.results}
+    if len({json.dumps(r["protocol"], sort_keys=True) for r in seeds.values()}) > 1:
+        raise SystemExit("the seeds' results.json were run under different protocols: expected one study")
+    errors = {r["train_seed"]: still_errors(r) for r in seeds.values()}
+    for path, results in seeds.items():
+        off = np.array(list(still_errors(results).values()))
         print(
-            f"{path}: {len(off)} cases, still placed off median {np.median(off):.2f} cm, "
-            f"90th percentile {np.percentile(off, 90):.2f} cm"
+            f"{path} (training seed {results['train_seed']}): {len(off)} cases, still placed off median "
+            f"{np.median(off):.2f} cm, 90th percentile {np.percentile(off, 90):.2f} cm"
         )
-    common = sorted(set.intersection(*(set(e) for e in errors)))
-    for (i, a), (j, b) in combinations(enumerate(errors), 2):
+    common = sorted(set.intersection(*(set(e) for e in errors.values())))
+    if len(common) < 3:
+        raise SystemExit(f"{len(common)} cases every seed drew: expected at least 3 to correlate")
+    for (i, a), (j, b) in combinations(errors.items(), 2):
         r = np.corrcoef([a[c] for c in common], [b[c] for c in common])[0, 1]
-        print(f"seeds {i} and {j} ({len(common)} cases every seed drew): correlation {r:.2f}")
+        print(f"training seeds {i} and {j} ({len(common)} cases every seed drew): correlation {r:.2f}")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from cnmp_cli.baselines import (
 )
 from cnmp_cli.execute import Episode
 from cnmp_cli.experiments.metrics import joint_errors_deg
-from cnmp_cli.experiments.report import TEST_SEED, Context, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.report import TEST_SEED, Context, cnmp_words, experiment, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count, Mean
 from cnmp_cli.predict import Observation
 
@@ -59,8 +59,7 @@ def _pick_place(ctx: Context) -> None:
         file="ground-truth",
         n_test=len(settings),
     )
-    members = 2 if ctx.quick else MEMBERS
-    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 1500), members)
+    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 1500), 2 if ctx.quick else MEMBERS)
     channels = demos.sm_channels
     train_demos = demos.split("train")
     phases = [d.phase() for d in train_demos]
@@ -129,8 +128,7 @@ def _pick_place(ctx: Context) -> None:
         f"(the test set: {len(truth.split('test'))} demos under /mask/test of `data/{truth.path.name}`, "
         "recorded with `--arg test_settings=... --n-test N`), every model conditioned on gamma = (h_o, h_w) "
         "and the start pose. "
-        f"CNMP: an ensemble of {members} CNMPs, this training seed s and s + 1000, s + 2000, ..., "
-        "predicting the moment-matched Gaussian of their mixture (docs/sweeps/pick-place-training.md); "
+        f"CNMP: {cnmp_words(predictor, 'docs/sweeps/pick-place-training.md')}; "
         "each predicts what the per-phase linear fit of the training demos on [1, gamma] leaves over "
         "(`model.param_trend`, the default with task parameters). Errors are "
         "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "

@@ -366,6 +366,17 @@ def pct(x: float) -> str:
     return f"{100 * x:.0f} %"
 
 
+def cnmp_words(predictor: Predictor | Ensemble, sweep: str) -> str:
+    """The CNMP as a report names it: ``train_ensemble``'s ensemble (chosen on the sweep page ``sweep``),
+    or the one model of a given run (``--run``)."""
+    if isinstance(predictor, Ensemble):
+        return (
+            f"an ensemble of {len(predictor.members)} CNMPs (this training seed s and s + 1000, s + 2000, "
+            f"..., predicting the moment-matched Gaussian of their mixture; {sweep})"
+        )
+    return "the given run's model (one CNMP, not the ensemble the experiment trains)"
+
+
 def quick_steps(ctx: Context, steps: int) -> list[str]:
     """``trainer.steps`` for --quick runs; the task config's otherwise."""
     return [f"trainer.steps={steps}"] if ctx.quick else []

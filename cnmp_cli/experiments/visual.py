@@ -13,7 +13,7 @@ from functools import partial
 import numpy as np
 
 from cnmp_cli.execute import Episode, Perturbation
-from cnmp_cli.experiments.report import TEST_SEED, Context, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.report import TEST_SEED, Context, cnmp_words, experiment, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count
 from cnmp_cli.predict import Observation
 from cnmp_cli.sim.expert import CONTROL_HZ
@@ -168,8 +168,7 @@ def _visual(ctx: Context) -> None:
         *((12, 2) if ctx.quick else (VISUAL_DEMOS, None)),
         task_args={"paths_per_scene": VISUAL_PATHS_PER_SCENE, "wall_gap": VISUAL_WALL_GAP},
     )
-    members = 2 if ctx.quick else VISUAL_MEMBERS
-    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 300), members)
+    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 300), 2 if ctx.quick else VISUAL_MEMBERS)
     n_train = len(demos.split("train"))
     place_z = place_height(demos)
     # few of these models' blind runs touch the moved obstacle: docs/sweeps/visual-moved-rooms.md
@@ -220,9 +219,8 @@ def _visual(ctx: Context) -> None:
         f"per scene, a fixed top-down camera, {VISUAL_PATHS_PER_SCENE} paths with other start and end "
         f"points per scene, the walls at least {VISUAL_WALL_GAP:g} of the path apart, where a random room "
         f"keeps {geometry.WALL_GAP:g}, so that the demos cover the rooms a move squeezes; the thesis "
-        f"recorded {THESIS_DEMOS} demos, one per scene). The CNMP, an ensemble of {members} CNMPs (this "
-        "training seed s and s + 1000, s + 2000, ..., predicting the moment-matched Gaussian of their "
-        "mixture; docs/sweeps/visual-moved-rooms.md), drives the simulated UR10 with "
+        f"recorded {THESIS_DEMOS} demos, one per scene). The CNMP, "
+        f"{cnmp_words(predictor, 'docs/sweeps/visual-moved-rooms.md')}, drives the simulated UR10 with "
         "`cnmp execute`, conditioned on the measured start and on the scene's place target at t = 1 (its "
         "x is drawn per scene, independently of the obstacles, so no image tells it).",
         "Test cases are drawn in order from a stream apart from the training scenes (scene and seed "

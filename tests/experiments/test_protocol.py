@@ -7,6 +7,8 @@ import pytest
 
 from cnmp_cli import load_demos
 from cnmp_cli.experiments.obstacle2d import between_modes, mode_gap, random_conditions
+from cnmp_cli.experiments.report import cnmp_words
+from cnmp_cli.predict import Ensemble, Predictor
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
 
@@ -170,3 +172,10 @@ def test_moved_cases_adapt_all_runs_every_drawn_case_adapted_with_the_experts_ve
     assert all("adapted" in c and isinstance(c["expert_achieves_moved"], bool) for c in cases)
     assert kept == [c["case"] for c in cases if touched_moved(c["blind"]) and c["expert_achieves_moved"]]
     assert all(c["adapted"].perturbations[0].seen and not c["blind"].perturbations[0].seen for c in cases)
+
+
+def test_a_report_names_the_cnmp_it_ran_an_ensemble_or_a_given_runs_one_model(trained_run):
+    one = Predictor.load(trained_run.run_dir)
+    words = cnmp_words(Ensemble([one, one]), "docs/sweeps/page.md")
+    assert words.startswith("an ensemble of 2 CNMPs") and "docs/sweeps/page.md" in words
+    assert cnmp_words(one, "docs/sweeps/page.md").startswith("the given run's model (one CNMP")
