@@ -70,8 +70,9 @@ def draw_room(rng: np.random.Generator, gap: float = WALL_GAP) -> np.ndarray:
         wa, wb = rng.uniform(*WALL_WIDTH, size=2)
         ha, hb = rng.uniform(*WALL_HEIGHT, size=2)
         xa, xb = rng.uniform(*WALL_X, size=2)
-        if abs(xa - xb) >= (wa + wb) / 2 + gap:
-            return np.array([xa, wa, ha, xb, wb, hb])
+        room = np.array([xa, wa, ha, xb, wb, hb])
+        if room_gap(room) >= gap:
+            return room
 
 
 def room_path(room, y_start: float, y_end: float, phase: np.ndarray) -> np.ndarray:

@@ -179,3 +179,30 @@ def test_a_report_names_the_cnmp_it_ran_an_ensemble_or_a_given_runs_one_model(tr
     words = cnmp_words(Ensemble([one, one]), "docs/sweeps/page.md")
     assert words.startswith("an ensemble of 2 CNMPs") and "docs/sweeps/page.md" in words
     assert cnmp_words(one, "docs/sweeps/page.md").startswith("the given run's model (one CNMP")
+
+
+def test_visual_placement_agreement_correlates_the_seeds_still_errors_and_refuses_mixed_studies(tmp_path):
+    """scripts/visual_placement_agreement.py: per seed the median still placement error; per pair of
+    training seeds the correlation over the cases both drew; other protocols are one line, exit code 2."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parents[2] / "scripts" / "visual_placement_agreement.py"
+    off = {0: [0.01, 0.02, 0.03, 0.04], 1: [0.02, 0.04, 0.06, 0.08, 0.5], 2: [0.04, 0.03, 0.02, 0.01]}
+    paths = []
+    for seed, errors in off.items():
+        cases = [{"case": i, "still": {"placement_error_m": e}} for i, e in enumerate(errors)]
+        path = tmp_path / f"seed-{seed}.json"
+        path.write_text(json.dumps({"train_seed": seed, "protocol": {"most": 200}, "cases": cases}))
+        paths.append(str(path))
+    proc = subprocess.run([sys.executable, script, *paths], capture_output=True, text=True, check=True)
+    assert "(training seed 1): 5 cases, still placed off median 6.00 cm" in proc.stdout
+    assert "training seeds 0 and 1 (4 cases every seed drew): correlation 1.00" in proc.stdout
+    assert "training seeds 0 and 2 (4 cases every seed drew): correlation -1.00" in proc.stdout
+    other = json.loads(Path(paths[2]).read_text()) | {"protocol": {"most": 120}}
+    Path(paths[2]).write_text(json.dumps(other))
+    proc = subprocess.run([sys.executable, script, *paths], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0
+    assert "different protocols" in proc.stderr
