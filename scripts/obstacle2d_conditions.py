@@ -9,13 +9,17 @@ report's evenly spaced conditions across the gap between the modes at t = 0 and 
 band where the mean goes from one mode to the other), and the best val_mae; each the median over the
 setting's seeds, with every seed's value.
 
-    python scripts/obstacle2d_conditions.py DATA.h5 --sweep SWEEP.csv [SWEEP.csv ...]
+    python scripts/obstacle2d_conditions.py DATA.h5 [--conditions N] [--misses] --sweep SWEEP.csv [...]
+
+``--conditions N`` draws N conditions (default 100) from the same stream: the first 100 are the default's.
+``--misses`` lists, per run, every condition whose mean collides: its t, y, whether it lies between the
+modes, and its clearance from the obstacle's edge.
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
-import sys
 
 import numpy as np
 from pick_place_fit import sweep_groups  # beside this script
@@ -25,28 +29,35 @@ from cnmp_cli.experiments.metrics import avoids_obstacle
 from cnmp_cli.experiments.obstacle2d import between_modes, gap_scan, random_conditions
 from cnmp_cli.predict import Observation
 from cnmp_cli.run import Run
+from cnmp_cli.tasks.synthetic import Obstacle2D
 
 VALIDATION_SEED = 1000
 N_CONDITIONS = 100
 
 
-def seed_figures(run_dir: str, conditions, gap, t, scan) -> tuple[int, int, float, int]:
+def seed_figures(run_dir: str, conditions, gap, t, scan) -> tuple[tuple[int, int, float, int], list[str]]:
     """(avoided, avoided between the modes, median distance from the condition, colliding of ``scan``)
-    of one run."""
+    of one run, and a line for each condition whose mean collides."""
     predictor = Run(run_dir).best()
     colliding = sum(not avoids_obstacle(predictor.predict([o], t).mean) for o in scan)
     avoided = avoided_gap = 0
-    misses = []
+    misses, collided = [], []
     for (tc, xy), between in zip(conditions, gap, strict=True):
         mean = predictor.predict([Observation(tc, {"x": xy[:1], "y": xy[1:]})], t).mean
         ok = avoids_obstacle(mean)
         avoided += ok
         avoided_gap += ok and between
         misses.append(abs(np.interp(tc, t, mean[:, 1]) - xy[1]))
-    return avoided, avoided_gap, float(np.median(misses)), colliding
+        if not ok:
+            where = "between the modes" if between else "among the demos"
+            clearance = Obstacle2D.clearance(xy[None])
+            collided.append(f"t {tc:.2f}, y {xy[1]:.3f}, {where}, clearance {clearance:.3f}")
+    return (avoided, avoided_gap, float(np.median(misses)), colliding), collided
 
 
-def main(data_path: str, sweeps: list[str]) -> None:
+def main(
+    data_path: str, sweeps: list[str], n_conditions: int = N_CONDITIONS, list_misses: bool = False
+) -> None:
     demos = load_demos(data_path)
     train = demos.split("train")
     t = np.linspace(0.0, 1.0, 300)
@@ -54,7 +65,7 @@ def main(data_path: str, sweeps: list[str]) -> None:
         np.stack([np.interp(t, d.phase(), d.sm(demos.sm_channels)[:, k]) for k in range(2)], 1) for d in train
     ]
     sides = [d.scene.get("side") for d in train]
-    conditions, _ = random_conditions(paths, t, N_CONDITIONS, VALIDATION_SEED)
+    conditions, _ = random_conditions(paths, t, n_conditions, VALIDATION_SEED)
     gap = [between_modes(tc, xy[1], paths, sides, t) for tc, xy in conditions]
     scan = []  # the report's scan across the gap between the modes at t = 0 and at t = 1
     for tc in (0.0, 1.0):
@@ -66,15 +77,18 @@ def main(data_path: str, sweeps: list[str]) -> None:
         with open(path, newline="") as fh:
             val_mae |= {row["run_dir"]: float(row["best_val_mae"]) for row in csv.DictReader(fh)}
     print(
-        f"{N_CONDITIONS} conditions drawn with seed {VALIDATION_SEED}, {sum(gap)} of them between the modes"
+        f"{n_conditions} conditions drawn with seed {VALIDATION_SEED}, {sum(gap)} of them between the modes"
     )
     print(
         "| setting | avoided | between the modes | distance from the condition "
         f"| colliding across the gap, of {len(scan)} | best val_mae |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
+    listed = []
     for setting, runs in sweep_groups(sweeps).items():
-        figures = np.array([seed_figures(r, conditions, gap, t, scan) for r in runs])
+        results = [seed_figures(r, conditions, gap, t, scan) for r in runs]
+        figures = np.array([figures for figures, _ in results])
+        listed += [(r, collided) for r, (_, collided) in zip(runs, results, strict=True)]
         maes = [val_mae[r] for r in runs]
 
         cells = [
@@ -85,6 +99,10 @@ def main(data_path: str, sweeps: list[str]) -> None:
             cell(maes, "{:.4f}"),
         ]
         print(f"| `{setting}` ({len(runs)} seeds) | " + " | ".join(cells) + " |")
+    for run, collided in listed if list_misses else []:
+        print(f"\n{run}: {len(collided)} of {n_conditions} collide")
+        for line in collided:
+            print(f"- {line}")
 
 
 def cell(values, fmt: str) -> str:
@@ -92,7 +110,20 @@ def cell(values, fmt: str) -> str:
     return fmt.format(np.median(values)) + " (" + ", ".join(fmt.format(v) for v in values) + ")"
 
 
+def positive(text: str) -> int:
+    """``--conditions``: a whole number >= 1."""
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of conditions >= 1")
+    return int(text)
+
+
 if __name__ == "__main__":
-    if len(sys.argv) < 4 or sys.argv[2] != "--sweep":
-        sys.exit(__doc__)
-    main(sys.argv[1], sys.argv[3:])
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("data", help="the §7.1 recording the sweeps trained on")
+    parser.add_argument("--conditions", type=positive, default=N_CONDITIONS)
+    parser.add_argument("--misses", action="store_true", help="list every condition whose mean collides")
+    parser.add_argument("--sweep", nargs="+", required=True, help="sweep.csv files of cnmp train -m")
+    args = parser.parse_args()
+    main(args.data, args.sweep, args.conditions, args.misses)

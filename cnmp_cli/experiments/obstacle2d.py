@@ -9,6 +9,7 @@ from cnmp_cli.experiments.metrics import avoids_obstacle, distance_to_nearest_de
 from cnmp_cli.experiments.report import Context, experiment, pct, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count
 from cnmp_cli.predict import Observation
+from cnmp_cli.run import Run
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
 GAP_POINTS = 99  # conditions across the gap between the modes, at the start and at the end
@@ -81,6 +82,8 @@ def _obstacle2d(ctx: Context) -> None:
             + [" / ".join(thesis.get(model, ("-",) * 3))]
         )
     config = predictor.spec.config
+    trainer = Run(ctx.results["training"]["cnmp"]["run"]).config["trainer"]
+    bend, obs = trainer.get("bend_noise", 0.0), trainer.get("obs_noise", 0.0)
     ctx.results["protocol"] = {
         "train_demos": len(train_demos),
         "encoder_layers": config.encoder_layers,
@@ -89,16 +92,24 @@ def _obstacle2d(ctx: Context) -> None:
         "promp_basis": PROMP_BASIS,
         "promp_sigma": PROMP_SIGMA,
         "gmr_components": gmr.n_components,
+        "steps": trainer["steps"],
+        "bend_noise": bend,
+        "bend_nearest": bool(trainer.get("bend_nearest")),
+        "obs_noise": obs,
+        "value_init": config.value_init,
     }
+    nearest = " on the demo nearest to the bent observation (`trainer.bend_nearest`)"
+    nearest = nearest if trainer.get("bend_nearest") else ""
+    steep = f", first-layer units steep on the observed values (`model.value_init` {config.value_init:g})"
+    steep = steep if config.value_init else ""
     ctx.text(
         f"{len(train_demos)} training demonstrations (above and below the obstacle, "
         f"`cnmp record obstacle2d`) train the CNMP (encoder {config.encoder_layers} x {config.hidden}, "
         "query network "
-        f"{config.query_layers} x {config.hidden}; trained with bend noise "
-        f"{ctx.results['training']['cnmp']['bend_noise']:g} and observation noise "
-        f"{ctx.results['training']['cnmp']['obs_noise']:g}: `trainer.bend_noise` and `trainer.obs_noise` of "
-        "the training's config, `conf/task/obstacle2d.yaml` over the defaults, chosen on validation "
-        "conditions in `docs/sweeps/obstacle2d-noise.md`), "
+        f"{config.query_layers} x {config.hidden}; trained {trainer['steps']} steps with bend noise "
+        f"{bend:g}{nearest} and observation noise {obs:g}{steep}: the training's config, "
+        "`conf/task/obstacle2d.yaml` over the defaults, chosen on validation conditions in "
+        "`docs/sweeps/obstacle2d-noise.md`), "
         f"a ProMP ({PROMP_BASIS} basis functions, sigma "
         f"{PROMP_SIGMA:g}), a GMR ({gmr.n_components}-component "
         "mixture over whole demos) and DMPs (start/goal conditioning only: the DMP of the demo that "

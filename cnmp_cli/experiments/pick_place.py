@@ -13,7 +13,15 @@ from cnmp_cli.baselines import (
 )
 from cnmp_cli.execute import Episode
 from cnmp_cli.experiments.metrics import joint_errors_deg
-from cnmp_cli.experiments.report import TEST_SEED, Context, cnmp_words, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.report import (
+    TEST_SEED,
+    Context,
+    cnmp_words,
+    experiment,
+    member_count,
+    pyplot,
+    quick_steps,
+)
 from cnmp_cli.experiments.stats import Count, Mean
 from cnmp_cli.predict import Observation
 
@@ -59,7 +67,7 @@ def _pick_place(ctx: Context) -> None:
         file="ground-truth",
         n_test=len(settings),
     )
-    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 1500), 2 if ctx.quick else MEMBERS)
+    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 1500), MEMBERS)
     channels = demos.sm_channels
     train_demos = demos.split("train")
     phases = [d.phase() for d in train_demos]
@@ -214,6 +222,7 @@ def _pick_place(ctx: Context) -> None:
         "inside_settings": [list(x) for x in inside],
         "inside_test_seed": TEST_SEED + ctx.seed,
         "inside_settings_count": len(inside),
+        "cnmp_members": member_count(predictor),
     }
     ctx.results["joint_errors_deg"] = {m: {str(s): e for s, e in v.items()} for m, v in errs.items()}
     ctx.results["inside_worst_joint_deg"] = inside_errs

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from cnmp_cli.execute import LoopPolicy
 
 TEST_SEED = 1_000_003  # test recordings draw from (TEST_SEED + seed, i), apart from (seed, i)
+QUICK_MEMBERS = 2  # an ensemble's members with --quick (Context.train_ensemble)
 
 
 @dataclass
@@ -147,9 +148,10 @@ class Context:
         return Predictor.load(result.run_dir)
 
     def train_ensemble(self, demos: DemoSet, overrides: list[str], members: int) -> Predictor | Ensemble:
-        """``members`` CNMPs trained on ``demos`` as ``train`` trains one, the first with this reproduction's
-        training seed and member k with that seed + 1000 k (never another seed's), as one ``Ensemble``;
-        one member (or a given run): ``train``'s model."""
+        """``members`` CNMPs (``QUICK_MEMBERS`` with --quick) trained on ``demos`` as ``train`` trains one,
+        the first with this reproduction's training seed and member k with that seed + 1000 k (never
+        another seed's), as one ``Ensemble``; one member (or a given run): ``train``'s model."""
+        members = min(members, QUICK_MEMBERS) if self.quick else members
         first = self.train(demos, overrides)
         if members == 1 or self.run is not None:
             return first
@@ -366,13 +368,19 @@ def pct(x: float) -> str:
     return f"{100 * x:.0f} %"
 
 
+def member_count(predictor: Predictor | Ensemble) -> int:
+    """How many CNMPs ``predictor`` averages: an ``Ensemble``'s members, or 1 (recorded in a protocol)."""
+    return len(predictor.members) if isinstance(predictor, Ensemble) else 1
+
+
 def cnmp_words(predictor: Predictor | Ensemble, sweep: str) -> str:
     """The CNMP as a report names it: ``train_ensemble``'s ensemble (chosen on the sweep page ``sweep``),
     or the one model of a given run (``--run``)."""
     if isinstance(predictor, Ensemble):
+        others = ", ".join(f"s + {1000 * k}" for k in range(1, member_count(predictor)))
         return (
-            f"an ensemble of {len(predictor.members)} CNMPs (this training seed s and s + 1000, s + 2000, "
-            f"..., predicting the moment-matched Gaussian of their mixture; {sweep})"
+            f"an ensemble of {member_count(predictor)} CNMPs (this training seed s and {others}, predicting "
+            f"the moment-matched Gaussian of their mixture; {sweep})"
         )
     return "the given run's model (one CNMP, not the ensemble the experiment trains)"
 

@@ -13,7 +13,15 @@ from functools import partial
 import numpy as np
 
 from cnmp_cli.execute import Episode, Perturbation
-from cnmp_cli.experiments.report import TEST_SEED, Context, cnmp_words, experiment, pyplot, quick_steps
+from cnmp_cli.experiments.report import (
+    TEST_SEED,
+    Context,
+    cnmp_words,
+    experiment,
+    member_count,
+    pyplot,
+    quick_steps,
+)
 from cnmp_cli.experiments.stats import Count
 from cnmp_cli.predict import Observation
 from cnmp_cli.sim.expert import CONTROL_HZ
@@ -168,7 +176,7 @@ def _visual(ctx: Context) -> None:
         *((12, 2) if ctx.quick else (VISUAL_DEMOS, None)),
         task_args={"paths_per_scene": VISUAL_PATHS_PER_SCENE, "wall_gap": VISUAL_WALL_GAP},
     )
-    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 300), 2 if ctx.quick else VISUAL_MEMBERS)
+    predictor = ctx.train_ensemble(demos, quick_steps(ctx, 300), VISUAL_MEMBERS)
     n_train = len(demos.split("train"))
     place_z = place_height(demos)
     # few of these models' blind runs touch the moved obstacle: docs/sweeps/visual-moved-rooms.md
@@ -294,6 +302,7 @@ def _visual(ctx: Context) -> None:
         "cases_wanted": wanted,
         "cases_at_most": most,
         "test_seed": TEST_SEED + ctx.seed,
+        "cnmp_members": member_count(predictor),
     }
     ctx.compare(
         "success (placed within 3 cm, nothing touched) in the cases whose blind run touches the moved "

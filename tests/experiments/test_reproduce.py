@@ -12,6 +12,7 @@ import pytest
 
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments import EXPERIMENTS, reproduce
+from cnmp_cli.experiments.report import QUICK_MEMBERS
 from cnmp_cli.experiments.stats import combine_rows
 from cnmp_cli.experiments.visual import MOVED
 from tests.conftest import run_cli
@@ -66,6 +67,10 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
         training = read_results(tmp_path, name)["training"]
         assert {"cnmp", "cnmp-member-1"} <= set(training), name
         assert "trainer.seed=1000" in training["cnmp-member-1"]["overrides"], name
+        # --quick trains QUICK_MEMBERS of them; the protocol and the report say how many
+        assert read_results(tmp_path, name)["protocol"]["cnmp_members"] == len(training) == QUICK_MEMBERS
+        report = (tmp_path / name / "seed-0" / "report.md").read_text()
+        assert f"ensemble of {QUICK_MEMBERS} CNMPs (this training seed s and s + 1000, predicting" in report
     # ch. 3: shape contexts learn (far above chance for a whole-shape label), the report quotes the thesis
     lever = read_results(tmp_path, "lever-up")
     best = {
