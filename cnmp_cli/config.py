@@ -162,7 +162,8 @@ def user_config_dir(config_dir: Path | None = None) -> Path | None:
 
 
 def expand_data(overrides: list[str]) -> list[str]:
-    """``data=FILE`` trains on any demo file without a task config: it stands for ``task.dataset=FILE`` and
+    """``data=FILE`` trains on any demo file without a task config: it stands for ``task=file`` (the packaged
+    defaults, none of a built-in task's overrides; unless ``task=`` is given too), ``task.dataset=FILE`` and
     ``task.name=`` the task the file was recorded or imported as (its stem when it names none)."""
     out = []
     for item in overrides:
@@ -171,6 +172,8 @@ def expand_data(overrides: list[str]) -> list[str]:
             continue
         path = Path(item.removeprefix("data="))
         out += [f"task.dataset={path}", f"task.name={recorded_task(path)}"]
+    if len(out) > len(overrides) and not any(item.startswith("task=") for item in overrides):
+        out.insert(0, "task=file")
     return out
 
 
@@ -219,7 +222,7 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
         )
         with open_dict(cfg):
             del cfg["hydra"]  # Hydra's own settings (sweep folders): the multirun app reads them
-        raw = OmegaConf.to_container(cfg, resolve=True)
+        raw = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     except (HydraException, OmegaConfBaseException) as exc:
         raise CnmpError(f"config: {_explain(exc, user)}") from exc
     finally:
@@ -250,6 +253,9 @@ def _explain(exc: Exception, user: Path | None) -> str:
         except (KeyError, AttributeError):
             allowed = ", ".join(Config.model_fields)
         return f"unknown key {key!r}, expected one of {allowed}"
+    missing = text.startswith("Missing mandatory value")  # a ??? left: task=file without data=FILE
+    if missing and (match := re.search(r"full_key: ([\w.]+)", str(exc))):
+        return f"{match.group(1)} is not set, expected data=FILE (the demo file to train on)"
     if match := re.search(r"Could not find '([^'/]+)/([^']+)'", text):
         group = match.group(1)
         folders = [CONF_DIR / group] + ([user / group] if user is not None else [])

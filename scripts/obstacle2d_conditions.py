@@ -2,12 +2,12 @@
 
 For the runs of each setting of ``cnmp train -m`` sweeps (their ``sweep.csv``, run folders relative to the
 working directory; grouped by the overrides less ``trainer.seed``): conditioned on one point drawn as §7.1
-draws its random conditions, but from another seed (``VALIDATION_SEED``: never §7.1's test draw), the
-number of the 100 predicted means that avoid the obstacle, of them those between the modes, the median
-distance of the mean from the condition at its t (how closely it passes through it), how many of the
-report's evenly spaced conditions across the gap between the modes at t = 0 and at t = 1 collide (the
-band where the mean goes from one mode to the other), and the best val_mae; each the median over the
-setting's seeds, with every seed's value.
+draws its random conditions, but from another seed (``VALIDATION_SEED``: never §7.1's test draw), the number
+of the 100 (``--conditions``) predicted means that avoid the obstacle, of them those between the modes, the
+median distance of the mean from the condition at its t (how closely it passes through it), how many of the
+report's evenly spaced conditions across the gap between the modes at t = 0 and at t = 1 collide (the band
+where the mean goes from one mode to the other), and the best val_mae; each the median over the setting's
+seeds, with every seed's value.
 
     python scripts/obstacle2d_conditions.py DATA.h5 [--conditions N] [--misses] --sweep SWEEP.csv [...]
 

@@ -72,6 +72,7 @@ CASES = [
     (["train", "trainer.steps=true", "task.dataset=demos.h5"], "trainer.steps=True: Input should be a valid"),
     (["train", "trainer.lr_min=1", "task.dataset=demos.h5"], "trainer.lr_min=1.0 is above trainer.lr"),
     (["train", "model.hiden=3"], "unknown key 'model.hiden'"),
+    (["train", "task=file"], "task.dataset is not set, expected data=FILE"),
     (["train", "--nproc", "0"], "--nproc"),
     (["train", "trainer.resume=run", "model.hidden=64"], "model.hidden was 128, cannot become 64 on resume"),
     (["train", "trainer.resume=run", "trainer.steps=10"], "trainer.steps=10 is below the run's 10000"),

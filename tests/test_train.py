@@ -136,6 +136,20 @@ def test_ur10_visual_takes_the_keypoint_image_head_and_the_default_stays_flatten
     assert compose_config(["task=rooms"])[0].model.image_head == "flatten"
 
 
+def test_data_file_trains_with_the_packaged_defaults_not_the_default_tasks_overrides(obstacle_file):
+    """``data=FILE`` (a user's own file) takes none of conf/task/obstacle2d.yaml's tuning, which is the
+    task group's default; ``task=NAME`` beside it keeps that task's."""
+    from cnmp_cli.config import TrainerConfig
+    from cnmp_cli.model.cnmp import ModelConfig
+
+    own, _ = compose_config([f"data={obstacle_file}"])
+    assert own.task.name == "obstacle2d" and own.task.dataset == str(obstacle_file)  # as the file records
+    assert own.trainer.bend_noise == TrainerConfig().bend_noise and not own.trainer.bend_nearest
+    assert own.model.time_init == ModelConfig().time_init and own.model.value_init == ModelConfig().value_init
+    tuned, _ = compose_config(["task=obstacle2d", f"data={obstacle_file}"])
+    assert tuned.trainer.bend_nearest and tuned.model.value_init != ModelConfig().value_init
+
+
 def test_dataset_of_another_task_is_refused(obstacle_file, tmp_path):
     cfg, raw, overrides = small(obstacle_file, tmp_path, "task.name=rooms")
     with pytest.raises(CnmpError, match="recorded for task 'obstacle2d', but task.name is 'rooms'"):
@@ -420,8 +434,7 @@ def test_with_the_param_trend_a_cnmp_extrapolates_in_gamma_and_without_it_it_doe
 
     path = _gain_file(tmp_path / "gain.h5")
     overrides = [
-        f"task.dataset={path}",
-        "task.name=gain",
+        f"data={path}",  # the file records the task name gain; the packaged defaults
         f"run_dir={tmp_path / 'runs'}",
         "trainer.steps=800",
         "trainer.beta_nll=1.0",

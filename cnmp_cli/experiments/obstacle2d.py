@@ -82,7 +82,8 @@ def _obstacle2d(ctx: Context) -> None:
             + [" / ".join(thesis.get(model, ("-",) * 3))]
         )
     config = predictor.spec.config
-    trainer = Run(ctx.results["training"]["cnmp"]["run"]).config["trainer"]
+    training = ctx.results["training"]["cnmp"]
+    trainer = Run(training["run"]).config.get("trainer", {})
     bend, obs = trainer.get("bend_noise", 0.0), trainer.get("obs_noise", 0.0)
     ctx.results["protocol"] = {
         "train_demos": len(train_demos),
@@ -92,7 +93,7 @@ def _obstacle2d(ctx: Context) -> None:
         "promp_basis": PROMP_BASIS,
         "promp_sigma": PROMP_SIGMA,
         "gmr_components": gmr.n_components,
-        "steps": trainer["steps"],
+        "steps": trainer.get("steps"),
         "bend_noise": bend,
         "bend_nearest": bool(trainer.get("bend_nearest")),
         "obs_noise": obs,
@@ -102,14 +103,18 @@ def _obstacle2d(ctx: Context) -> None:
     nearest = nearest if trainer.get("bend_nearest") else ""
     steep = f", first-layer units steep on the observed values (`model.value_init` {config.value_init:g})"
     steep = steep if config.value_init else ""
+    source = (
+        "the given run's config"
+        if training.get("given")
+        else "the training's config, `conf/task/obstacle2d.yaml` over the defaults, chosen on validation "
+        "conditions in `docs/sweeps/obstacle2d-noise.md`"
+    )
     ctx.text(
         f"{len(train_demos)} training demonstrations (above and below the obstacle, "
         f"`cnmp record obstacle2d`) train the CNMP (encoder {config.encoder_layers} x {config.hidden}, "
         "query network "
-        f"{config.query_layers} x {config.hidden}; trained {trainer['steps']} steps with bend noise "
-        f"{bend:g}{nearest} and observation noise {obs:g}{steep}: the training's config, "
-        "`conf/task/obstacle2d.yaml` over the defaults, chosen on validation conditions in "
-        "`docs/sweeps/obstacle2d-noise.md`), "
+        f"{config.query_layers} x {config.hidden}; trained {trainer.get('steps')} steps with bend noise "
+        f"{bend:g}{nearest} and observation noise {obs:g}{steep}: {source}), "
         f"a ProMP ({PROMP_BASIS} basis functions, sigma "
         f"{PROMP_SIGMA:g}), a GMR ({gmr.n_components}-component "
         "mixture over whole demos) and DMPs (start/goal conditioning only: the DMP of the demo that "
