@@ -116,7 +116,7 @@ def test_resume_of_a_folder_that_is_no_run_is_refused(obstacle_file, tmp_path):
     "override, message",
     [
         (["model.hiden=3"], "unknown key 'model.hiden', expected one of model.hidden"),
-        (["task=nosuch"], "task=nosuch does not exist, expected one of obstacle2d"),
+        (["task=nosuch"], "task=nosuch does not exist, expected one of file, obstacle2d"),
         (["trainer.lr=-1"], "trainer.lr=-1: Input should be greater than 0"),
         (["trainer.device=tpu"], "trainer.device='tpu'"),
         (["task=nosuchtask"], "nosuchtask"),
