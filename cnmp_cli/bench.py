@@ -295,16 +295,18 @@ def _recorded(root: Path, n_demos: int | None = None, task: str = "obstacle2d"):
     return load_demos(record(task, root / f"{task}-{n_demos}.h5", seed=0, **kwargs).path)
 
 
+WITHOUT_NOISE = ["trainer.obs_noise=0", "trainer.bend_noise=0", "model.value_init=0"]  # a task config may set
+
+
 def _batched_training(dataset: Path, task: str, root: Path, steps: int, extra: list[str] = ()):
-    """The default trainer on ``dataset``, without observation or bend noise (the original scheme has none;
-    a task config may set them); returns [(step, elapsed_s, val_mae)] from its metrics."""
+    """The default trainer on ``dataset``, without observation or bend noise or steep value units (the
+    original scheme has none; a task config may set them); returns [(step, elapsed_s, val_mae)] from its
+    metrics."""
     from cnmp_cli.run import Run
 
     return [
         (int(r["step"]), r["elapsed_s"], r["val_mae"])
-        for r in Run(
-            _train_run(dataset, task, root, steps, ["trainer.obs_noise=0", "trainer.bend_noise=0", *extra])
-        ).metrics()
+        for r in Run(_train_run(dataset, task, root, steps, [*WITHOUT_NOISE, *extra])).metrics()
     ]
 
 
