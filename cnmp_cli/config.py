@@ -172,7 +172,8 @@ def expand_data(overrides: list[str]) -> list[str]:
             continue
         path = Path(item.removeprefix("data="))
         out += [f"task.dataset={path}", f"task.name={recorded_task(path)}"]
-    if len(out) > len(overrides) and not any(item.startswith("task=") for item in overrides):
+    own_file = any(item.startswith("data=") for item in overrides)
+    if own_file and not any(item.startswith("task=") for item in overrides):
         out.insert(0, "task=file")
     return out
 

@@ -87,7 +87,7 @@ def main(
     listed = []
     for setting, runs in sweep_groups(sweeps).items():
         results = [seed_figures(r, conditions, gap, t, scan) for r in runs]
-        figures = np.array([figures for figures, _ in results])
+        figures = np.array([seed for seed, _ in results])
         listed += [(r, collided) for r, (_, collided) in zip(runs, results, strict=True)]
         maes = [val_mae[r] for r in runs]
 

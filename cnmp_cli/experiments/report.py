@@ -114,7 +114,6 @@ class Context:
             self.results.setdefault("training", {})[label] = {
                 "run": str(run.path),
                 "given": True,
-                **{k: run.config.get("trainer", {}).get(k, 0.0) for k in ("obs_noise", "bend_noise")},
             }
             return run.best()
         task = demos.task["name"]
@@ -142,8 +141,6 @@ class Context:
             "best_val_mae": result.best_val_mae,
             "wall_s": result.wall_s,
             "overrides": overrides,
-            "obs_noise": cfg.trainer.obs_noise,
-            "bend_noise": cfg.trainer.bend_noise,
         }
         return Predictor.load(result.run_dir)
 

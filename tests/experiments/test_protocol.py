@@ -206,3 +206,29 @@ def test_visual_placement_agreement_correlates_the_seeds_still_errors_and_refuse
     proc = subprocess.run([sys.executable, script, *paths], capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0
     assert "different protocols" in proc.stderr
+
+
+def test_obstacle2d_conditions_draws_n_validation_conditions_lists_the_misses_and_refuses_a_bad_n(
+    trained_run, obstacle_file, tmp_path
+):
+    """scripts/obstacle2d_conditions.py: --conditions N draws N from the validation stream, --misses lists
+    each run's colliding conditions (as many as the table's avoided count leaves), a bad N is one line."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = str(Path(__file__).resolve().parents[2] / "scripts" / "obstacle2d_conditions.py")
+    sweep = tmp_path / "sweep.csv"
+    sweep.write_text(
+        "job,overrides,best_val_mae,best_step,wall_s,run_dir\n"
+        f"0,task=obstacle2d trainer.seed=0,{trained_run.best_val_mae},1,1.0,{trained_run.run_dir}\n"
+    )
+    head = [sys.executable, script, str(obstacle_file)]
+    args = [*head, "--conditions", "40", "--misses", "--sweep", str(sweep)]
+    out = subprocess.run(args, capture_output=True, text=True, check=True).stdout
+    assert out.startswith("40 conditions drawn with seed 1000")
+    avoided = int(out.split("| `(task defaults)` (1 seeds) | ")[1].split(" ")[0])
+    listed = [line for line in out.splitlines() if line.startswith("- t ")]
+    assert f"{trained_run.run_dir}: {40 - avoided} of 40 collide" in out and len(listed) == 40 - avoided
+    bad = subprocess.run([*head, "--conditions", "0", "--sweep", str(sweep)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--conditions: '0': expected a number of conditions >= 1" in bad.stderr
