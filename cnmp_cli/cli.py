@@ -191,7 +191,7 @@ def train(
     ),
 ) -> None:
     """Train a CNMP; writes runs/<task>/<stamp>/ with config, metrics and checkpoints."""
-    from cnmp_cli.config import compose_config
+    from cnmp_cli.config import compose_config, expand_data, user_config_dir
     from cnmp_cli.train import TrainingInterrupted
     from cnmp_cli.train import train as train_model
 
@@ -201,6 +201,7 @@ def train(
 
         from cnmp_cli.sweep import check_sweep
 
+        overrides = expand_data(overrides, user_config_dir(config_dir))  # the sweep app has no data= key
         console.print(f"sweep of {check_sweep(overrides, config_dir)} trainings")
         command = [sys.executable, "-m", "cnmp_cli.sweep", "-m"]
         command += ["--config-path", str(config_dir.resolve())] if config_dir else []

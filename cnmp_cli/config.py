@@ -161,10 +161,14 @@ def user_config_dir(config_dir: Path | None = None) -> Path | None:
     return local.resolve() if local.is_dir() else None
 
 
-def expand_data(overrides: list[str]) -> list[str]:
+def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
     """``data=FILE`` trains on any demo file without a task config: it stands for ``task=file`` (the packaged
     defaults, none of a built-in task's overrides; unless ``task=`` is given too), ``task.dataset=FILE`` and
-    ``task.name=`` the task the file was recorded or imported as (its stem when it names none)."""
+    ``task.name=`` the task the file was recorded or imported as (its stem when it names none).
+
+    ``task.dataset=FILE`` without ``task=`` takes the config of the task the file records where there is one
+    (packaged, or in ``user``'s ``task/``), else it is read as ``data=FILE``: never the default task's
+    tuning for another task's file."""
     out = []
     for item in overrides:
         if not item.startswith("data="):
@@ -172,30 +176,50 @@ def expand_data(overrides: list[str]) -> list[str]:
             continue
         path = Path(item.removeprefix("data="))
         out += [f"task.dataset={path}", f"task.name={recorded_task(path)}"]
-    own_file = any(item.startswith("data=") for item in overrides)
-    if own_file and not any(item.startswith("task=") for item in overrides):
-        out.insert(0, "task=file")
-    return out
+    if any(item.startswith("task=") for item in overrides):
+        return out
+    if any(item.startswith("data=") for item in overrides):
+        return ["task=file", *out]
+    dataset = next((i.removeprefix("task.dataset=") for i in out if i.startswith("task.dataset=")), None)
+    if dataset is None or not Path(dataset).is_file():
+        return out  # the default task; a missing file is train's one error line
+    name = _recorded_name(Path(dataset), "task.dataset")
+    if name is not None and name in config_options("task", user):
+        return [f"task={name}", *out]
+    named = any(item.startswith("task.name=") for item in out)
+    return ["task=file", *out, *([] if named else [f"task.name={name or Path(dataset).stem}"])]
+
+
+def config_options(group: str, user: Path | None = None) -> list[str]:
+    """The choices of a config group (``task``): the packaged configs and those in ``user``'s folder."""
+    folders = [CONF_DIR / group] + ([user / group] if user is not None else [])
+    return sorted({p.stem for folder in folders for p in folder.glob("*.yaml")})
 
 
 def recorded_task(path: Path) -> str:
     """The task name a demo file records in ``/data``'s ``task`` attribute (its stem when none)."""
+    if not path.exists():
+        raise CnmpError(f"data={path}: no such file, expected an HDF5 demonstration file")
+    return _recorded_name(path, "data") or path.stem
+
+
+def _recorded_name(path: Path, key: str) -> str | None:
+    """The task name ``path``'s ``/data`` records, None when it records none; a CnmpError naming ``key``
+    when the file is not HDF5."""
     import json
 
     import h5py
 
-    if not path.exists():
-        raise CnmpError(f"data={path}: no such file, expected an HDF5 demonstration file")
     try:
         with h5py.File(path, "r") as f:
             raw = f["data"].attrs.get("task") if "data" in f else None
     except OSError as exc:
-        raise CnmpError(f"data={path}: not a readable HDF5 file ({exc})") from None
+        raise CnmpError(f"{key}={path}: not a readable HDF5 file ({exc})") from None
     try:
         name = json.loads(raw).get("name") if raw is not None else None
     except (json.JSONDecodeError, AttributeError):
         name = None
-    return str(name or path.stem)
+    return str(name) if name else None
 
 
 def compose_config(overrides: list[str], config_dir: Path | None = None) -> tuple[Config, dict]:
@@ -203,7 +227,8 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
 
     The packaged configs, with ``config_dir`` (or ``./conf``) layered over them; ``data=FILE`` is
     ``expand_data``'s."""
-    overrides = expand_data(list(overrides))
+    user = user_config_dir(config_dir)
+    overrides = expand_data(list(overrides), user)
     from hydra._internal.hydra import Hydra
     from hydra._internal.utils import create_config_search_path
     from hydra.core.global_hydra import GlobalHydra
@@ -211,7 +236,6 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
     from hydra.types import RunMode
     from omegaconf.errors import OmegaConfBaseException
 
-    user = user_config_dir(config_dir)
     search = create_config_search_path(PACKAGE_CONFIGS)
     if user is not None:
         search.prepend("user", f"file://{user}")
@@ -259,8 +283,7 @@ def _explain(exc: Exception, user: Path | None) -> str:
         return f"{match.group(1)} is not set, expected data=FILE (the demo file to train on)"
     if match := re.search(r"Could not find '([^'/]+)/([^']+)'", text):
         group = match.group(1)
-        folders = [CONF_DIR / group] + ([user / group] if user is not None else [])
-        options = sorted({p.stem for folder in folders for p in folder.glob("*.yaml")})
+        options = config_options(group, user)
         return f"{group}={match.group(2)} does not exist, expected one of {', '.join(options)}"
     return f"{text} (groups and keys are in {CONF_DIR}{' and ' + str(user) if user else ''})"
 

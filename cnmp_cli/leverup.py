@@ -12,6 +12,9 @@ one of its edges, predicted from the force point alone (ForcePose) or with shape
   sibling of the demonstration format, ``format="cnmp-lever-up"``); ``fit_and_score`` trains an MLP (50
   sigmoid units, cross-entropy) and an SVM on both feature sets (the shape context scaled as one block:
   ``BlockScaler``) and reports corner- and shape-level accuracy.
+- ``MIRROR``: a lever-up is mirror symmetric, so the learners train on the training shapes and their
+  mirror images (``mirrored``), and a corner's score is the mean of its scores in the shape and in the
+  shape's mirror image, where it is seen from its other neighbour.
 
 Shapes: K corners, F force points (5 per edge), 200 shape-context features.
 """
@@ -137,6 +140,19 @@ class Shape:
         return shape_context(self.corners)
 
 
+def mirrored(shape: Shape) -> Shape:
+    """The mirror image of ``shape`` (x -> -x), its corners reversed so that they stay counter-clockwise:
+    corner j of the image is corner K-1-j of the shape, and so are the labels' columns."""
+    flip = np.array([-1.0, 1.0])
+    k = len(shape.corners)
+    return Shape(
+        (shape.corners * flip)[::-1].copy(),
+        shape.force_points * flip,
+        (k - 2 - shape.force_edges) % k,  # edge i -> i+1 of the image is edge K-2-i of the shape
+        shape.labels[:, ::-1].copy(),
+    )
+
+
 def record_lever_up(
     path: str | Path,
     n_shapes: int = 100,
@@ -242,6 +258,7 @@ MLP = {"hidden_layer_sizes": (50,), "max_iter": 200}  # sklearn MLPClassifier se
 QUICK_MLP = {"max_iter": 40}  # --quick: a smoke run of the report, not its figures
 SVM_C = 10.0
 SCALING = "block"  # the shape context standardized as one block ("per-feature": each bin on its own)
+MIRROR = True  # train on the shapes and their mirror images, score a corner in both (``Supports``)
 
 
 class BlockScaler:
@@ -301,26 +318,58 @@ def classifiers(seed: int = 0, mlp: dict | None = None, scaling: str | None = No
 SVM_MAX_ROWS = 4000  # an RBF SVM is quadratic in its training rows: it trains on a seeded subsample
 
 
-def _fit(name: str, model, x: np.ndarray, y: np.ndarray, seed: int):
-    if name == "SVM" and len(y) > SVM_MAX_ROWS:
-        keep = np.random.default_rng(seed).choice(len(y), SVM_MAX_ROWS, replace=False)
-        x, y = x[keep], y[keep]
-    return model.fit(x, y)
+class Supports:
+    """One learner on one feature set: ``fit`` on training shapes, ``predict`` (N,) 0/1 per corner row of
+    ``features(shapes)``; with ``mirror``, as ``MIRROR`` says. A learner given one class predicts it."""
+
+    def __init__(self, name: str, model, with_shape_context: bool, seed: int, mirror: bool | None = None):
+        self.name, self.model, self.with_sc, self.seed = name, model, with_shape_context, seed
+        self.mirror = MIRROR if mirror is None else mirror
+
+    def fit(self, shapes: list[Shape]) -> Supports:
+        x, y, _ = features(shapes + [mirrored(s) for s in shapes] if self.mirror else shapes, self.with_sc)
+        self.constant = int(y[0]) if len(np.unique(y)) < 2 else None
+        if self.constant is None:
+            if self.name == "SVM" and len(y) > SVM_MAX_ROWS:
+                keep = np.random.default_rng(self.seed).choice(len(y), SVM_MAX_ROWS, replace=False)
+                x, y = x[keep], y[keep]
+            self.model.fit(x, y)
+        return self
+
+    def _score(self, shapes: list[Shape]) -> np.ndarray:
+        """(N,) > 0 where a corner is predicted to support: the MLP's probability less 0.5, the SVM's
+        decision function."""
+        x, _, _ = features(shapes, self.with_sc)
+        if hasattr(self.model, "decision_function"):  # the SVM's; a pipeline has it where its model does
+            return self.model.decision_function(x)
+        return self.model.predict_proba(x)[:, 1] - 0.5
+
+    def predict(self, shapes: list[Shape]) -> np.ndarray:
+        n = sum(s.labels.size for s in shapes)
+        if self.constant is not None:
+            return np.full(n, self.constant)
+        score = self._score(shapes)
+        if self.mirror:  # each case's corners come reversed in the image: turn them back
+            image = self._score([mirrored(s) for s in shapes])
+            sizes = [len(s.corners) for s in shapes for _ in s.force_points]
+            score = (score + np.concatenate([c[::-1] for c in np.split(image, np.cumsum(sizes)[:-1])])) / 2
+        return (score > 0).astype(int)
 
 
 def fit_and_score(
-    train: list[Shape], test: list[Shape], seed: int = 0, mlp: dict | None = None, scaling: str | None = None
+    train: list[Shape],
+    test: list[Shape],
+    seed: int = 0,
+    mlp: dict | None = None,
+    scaling: str | None = None,
+    mirror: bool | None = None,
 ) -> dict:
     """{(learner, features): (corner accuracy, shape accuracy)} on ``test`` after training on ``train``."""
     out = {}
     for feats, with_sc in (("ForcePose", False), ("ShapeCon", True)):
-        x_tr, y_tr, _ = features(train, with_sc)
-        x_te, y_te, g_te = features(test, with_sc)
+        _, y_te, g_te = features(test, with_sc)
         for name, model in classifiers(seed, mlp, scaling).items():
-            if len(np.unique(y_tr)) < 2:
-                pred = np.full_like(y_te, y_tr[0])
-            else:
-                pred = _fit(name, model, x_tr, y_tr, seed).predict(x_te)
+            pred = Supports(name, model, with_sc, seed, mirror).fit(train).predict(test)
             out[(name, feats)] = (float((pred == y_te).mean()), shape_accuracy(pred, y_te, g_te))
     return out
 
@@ -339,6 +388,7 @@ def learning_curve(
     split_seed: int | None = None,
     mlp: dict | None = None,
     scaling: str | None = None,
+    mirror: bool | None = None,
 ) -> list[dict]:
     """Shape-level and corner-level accuracy on held-out shapes, training on each fraction of shapes
     (the split drawn from ``split_seed``, default ``seed``; the learners from ``seed``)."""
@@ -349,7 +399,8 @@ def learning_curve(
         n_train = max(1, min(len(shapes) - 1, int(round(frac * len(shapes)))))
         train = [shapes[i] for i in order[:n_train]]
         test = [shapes[i] for i in order[n_train:]]
-        for (learner, feats), (corner, shape) in fit_and_score(train, test, seed, mlp, scaling).items():
+        scores = fit_and_score(train, test, seed, mlp, scaling, mirror)
+        for (learner, feats), (corner, shape) in scores.items():
             rows.append(
                 {
                     "fraction": frac,
@@ -383,23 +434,20 @@ def type_matrix(
     split_seed: int | None = None,
     mlp: dict | None = None,
     scaling: str | None = None,
+    mirror: bool | None = None,
 ) -> dict:
     """Train on the training half of one polygon type, test on the remaining polygons of each type (the
     held-out half of the same type, every shape of another): {features: (types, (T, T))} shape-level
     accuracies (NaN where a type has no held-out shape); ``mlp`` and ``scaling`` as ``classifiers`` takes
-    them."""
+    them, ``mirror`` as ``Supports``."""
     halves = type_halves(shapes, seed if split_seed is None else split_seed)
     types = list(halves)
     out = {}
     for feats, with_sc in (("ForcePose", False), ("ShapeCon", True)):
         matrix = np.full((len(types), len(types)), np.nan)
         for i, k_train in enumerate(types):
-            train = halves[k_train][0]
-            x_tr, y_tr, _ = features(train, with_sc)
             model = classifiers(seed, mlp, scaling)[learner]
-            constant = len(np.unique(y_tr)) < 2
-            if not constant:
-                _fit(learner, model, x_tr, y_tr, seed)
+            supports = Supports(learner, model, with_sc, seed, mirror).fit(halves[k_train][0])
             for j, k_test in enumerate(types):
                 test = (
                     halves[k_test][1]
@@ -408,9 +456,8 @@ def type_matrix(
                 )
                 if not test:
                     continue
-                x_te, y_te, g_te = features(test, with_sc)
-                pred = np.full_like(y_te, y_tr[0]) if constant else model.predict(x_te)
-                matrix[i, j] = shape_accuracy(pred, y_te, g_te)
+                _, y_te, g_te = features(test, with_sc)
+                matrix[i, j] = shape_accuracy(supports.predict(test), y_te, g_te)
         out[feats] = (types, matrix)
     return out
 
@@ -507,6 +554,12 @@ def write_report(
             if SCALING == "block"
             else "every column standardized."
         )
+        + (
+            " The learners train on the training shapes and their mirror images, and a corner's score is"
+            " the mean of its scores in the shape and in its mirror image (`MIRROR`)."
+            if MIRROR
+            else ""
+        )
         + " Shapes are split into training and test shapes at random (seeded).",
         "",
         "## Learning curve (Figures 3.10, 3.11): shape-level accuracy on held-out shapes",
@@ -588,6 +641,7 @@ def write_report(
                     "svm_c": SVM_C,
                     "svm_max_rows": SVM_MAX_ROWS,
                     "scaling": SCALING,
+                    "mirror": MIRROR,
                 },
                 "thesis": THESIS,
             },

@@ -11,11 +11,15 @@ import pytest
 from cnmp_cli import CnmpError
 from cnmp_cli.leverup import (
     BlockScaler,
+    Shape,
+    Supports,
     centroid,
     classifiers,
+    features,
     force_points,
     force_pose,
     load_lever_up,
+    mirrored,
     random_polygon,
     record_lever_up,
     shape_accuracy,
@@ -152,3 +156,43 @@ def test_record_lever_up_on_the_cli_writes_the_file_and_a_missing_file_is_one_er
     missing = run_cli("lever-up", str(tmp_path / "nope.h5"), "--out", str(tmp_path / "r"))
     assert missing.returncode == 2 and "nope.h5: cannot read as HDF5" in missing.stderr
     assert "Traceback" not in missing.stderr
+
+
+def test_the_mirror_image_of_a_lever_up_is_the_lever_up_of_the_mirror_image():
+    rng = np.random.default_rng([7, 1])
+    corners = random_polygon(rng, n_corners=6)
+    points, edges = force_points(rng, corners)
+    world = LeverUpWorld()
+    try:
+        world.set_shape(corners, centroid(corners))
+        labels = np.stack([world.lever_up(pt) for pt in points[::3]])
+        image = mirrored(Shape(corners, points[::3], edges[::3], labels))
+        world.set_shape(image.corners, centroid(image.corners))
+        simulated = np.stack([world.lever_up(pt) for pt in image.force_points])
+    finally:
+        world.close()
+    assert np.array_equal(simulated, image.labels)  # the simulator is mirror symmetric here
+    x, y = image.corners[:, 0], image.corners[:, 1]
+    assert (x * np.roll(y, -1) - np.roll(x, -1) * y).sum() > 0  # still counter-clockwise
+    a, b = image.corners[image.force_edges], image.corners[(image.force_edges + 1) % len(corners)]
+    cross = (b - a)[:, 0] * (image.force_points - a)[:, 1] - (b - a)[:, 1] * (image.force_points - a)[:, 0]
+    assert np.allclose(cross, 0, atol=1e-12)  # each force point lies on the edge the image names
+    twice = mirrored(image)
+    assert np.array_equal(twice.corners, corners) and np.array_equal(twice.labels, labels)
+
+
+def test_mirrored_scoring_predicts_a_shape_and_its_mirror_image_alike_and_off_is_the_plain_learner(tmp_path):
+    path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=6, seed=2)
+    shapes = load_lever_up(path)
+    train, test = shapes[:4], shapes[4:]
+    for name in ("MLP", "SVM"):
+        model = classifiers(0, {"max_iter": 30})[name]
+        both = Supports(name, model, True, 0, mirror=True).fit(train)
+        direct = both.predict(test)
+        image = both.predict([mirrored(s) for s in test])
+        sizes = np.cumsum([len(s.corners) for s in test for _ in s.force_points])[:-1]
+        assert np.array_equal(direct, np.concatenate([c[::-1] for c in np.split(image, sizes)]))
+        plain = Supports(name, classifiers(0, {"max_iter": 30})[name], True, 0, mirror=False).fit(train)
+        x_te, _, _ = features(test, True)
+        assert np.array_equal(plain.predict(test), plain.model.predict(x_te))
+        assert both.model[-1].n_features_in_ == plain.model[-1].n_features_in_ == 202

@@ -150,6 +150,35 @@ def test_data_file_trains_with_the_packaged_defaults_not_the_default_tasks_overr
     assert tuned.trainer.bend_nearest and tuned.model.value_init != ModelConfig().value_init
 
 
+def test_a_task_dataset_without_task_takes_the_config_of_the_task_the_file_records(obstacle_file, tmp_path):
+    """``task.dataset=FILE`` alone: the recorded task's config where there is one, else ``data=FILE``'s
+    packaged defaults, never the default task's (obstacle2d's) tuning for another task's file."""
+    import h5py
+
+    from cnmp_cli.model.cnmp import ModelConfig
+
+    def recording_task(name: str | None) -> Path:
+        path = tmp_path / f"{name or 'unnamed'}.h5"
+        with h5py.File(path, "w") as f:
+            group = f.create_group("data")
+            if name:
+                group.attrs["task"] = json.dumps({"name": name})
+        return path
+
+    pick = compose_config([f"task.dataset={recording_task('ur10-pick-place')}"])[0]
+    assert pick.task.name == "ur10-pick-place" and pick.trainer.steps == 30000  # conf/task/ur10-pick-place
+    assert pick.model.value_init == ModelConfig().value_init
+    for name in ("my-arm", None):
+        own = compose_config([f"task.dataset={recording_task(name)}"])[0]
+        assert own.task.name == (name or "unnamed") and own.model.value_init == ModelConfig().value_init
+        assert not own.trainer.bend_nearest and own.model.time_init == ModelConfig().time_init
+    assert compose_config([f"task.dataset={recording_task('x')}", "task.name=y"])[0].task.name == "y"
+    assert compose_config([f"task.dataset={obstacle_file}"])[0].trainer.bend_nearest  # obstacle2d's own
+    with pytest.raises(CnmpError, match=r"task.dataset=.*not.h5: not a readable HDF5 file"):
+        (tmp_path / "not.h5").write_text("a,b\n1,2\n")
+        compose_config([f"task.dataset={tmp_path / 'not.h5'}"])
+
+
 def test_dataset_of_another_task_is_refused(obstacle_file, tmp_path):
     cfg, raw, overrides = small(obstacle_file, tmp_path, "task.name=rooms")
     with pytest.raises(CnmpError, match="recorded for task 'obstacle2d', but task.name is 'rooms'"):
@@ -185,7 +214,7 @@ def test_a_hydra_multirun_sweep_trains_each_point_in_parallel_with_joblib(obstac
     proc = run_cli(
         "train",
         "-m",
-        f"task.dataset={obstacle_file}",
+        f"data={obstacle_file}",  # a sweep on a file of one's own: data= as in a single run
         "trainer.steps=40",
         "trainer.val_every=20",
         "model.hidden=16,32",
@@ -197,7 +226,9 @@ def test_a_hydra_multirun_sweep_trains_each_point_in_parallel_with_joblib(obstac
     (table,) = (tmp_path / "sweeps").glob("*/sweep.csv")
     with table.open() as fh:
         rows = list(csv.DictReader(fh))
-    assert sorted(r["overrides"].split()[3] for r in rows) == ["model.hidden=16", "model.hidden=32"]
+    swept = [[o for o in r["overrides"].split() if o.startswith("model.hidden")] for r in rows]
+    assert sorted(swept) == [["model.hidden=16"], ["model.hidden=32"]]
+    assert all(r["overrides"].startswith("task=file ") for r in rows)  # the packaged defaults, as data=
     hidden = sorted(
         json.loads((Path(r["run_dir"]) / "model.json").read_text())["model"]["hidden"] for r in rows
     )
