@@ -180,7 +180,8 @@ def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
         return out
     if any(item.startswith("data=") for item in overrides):
         return ["task=file", *out]
-    dataset = next((i.removeprefix("task.dataset=") for i in out if i.startswith("task.dataset=")), None)
+    given = [i.removeprefix("task.dataset=") for i in out if i.startswith("task.dataset=")]
+    dataset = given[-1] if given else None  # the last one, as Hydra takes it
     if dataset is None or not Path(dataset).is_file():
         return out  # the default task; a missing file is train's one error line
     name = _recorded_name(Path(dataset), "task.dataset")

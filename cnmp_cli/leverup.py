@@ -139,6 +139,11 @@ class Shape:
         """The shape context of every corner (K, 200), computed once per shape."""
         return shape_context(self.corners)
 
+    @cached_property
+    def image(self) -> Shape:
+        """``mirrored(self)``, made once per shape (with its shape context)."""
+        return mirrored(self)
+
 
 def mirrored(shape: Shape) -> Shape:
     """The mirror image of ``shape`` (x -> -x), its corners reversed so that they stay counter-clockwise:
@@ -327,7 +332,7 @@ class Supports:
         self.mirror = MIRROR if mirror is None else mirror
 
     def fit(self, shapes: list[Shape]) -> Supports:
-        x, y, _ = features(shapes + [mirrored(s) for s in shapes] if self.mirror else shapes, self.with_sc)
+        x, y, _ = features(shapes + [s.image for s in shapes] if self.mirror else shapes, self.with_sc)
         self.constant = int(y[0]) if len(np.unique(y)) < 2 else None
         if self.constant is None:
             if self.name == "SVM" and len(y) > SVM_MAX_ROWS:
@@ -350,7 +355,7 @@ class Supports:
             return np.full(n, self.constant)
         score = self._score(shapes)
         if self.mirror:  # each case's corners come reversed in the image: turn them back
-            image = self._score([mirrored(s) for s in shapes])
+            image = self._score([s.image for s in shapes])
             sizes = [len(s.corners) for s in shapes for _ in s.force_points]
             score = (score + np.concatenate([c[::-1] for c in np.split(image, np.cumsum(sizes)[:-1])])) / 2
         return (score > 0).astype(int)

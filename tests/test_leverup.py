@@ -186,13 +186,17 @@ def test_mirrored_scoring_predicts_a_shape_and_its_mirror_image_alike_and_off_is
     shapes = load_lever_up(path)
     train, test = shapes[:4], shapes[4:]
     for name in ("MLP", "SVM"):
-        model = classifiers(0, {"max_iter": 30})[name]
+        model = classifiers(0)[name]
         both = Supports(name, model, True, 0, mirror=True).fit(train)
         direct = both.predict(test)
+        assert set(direct.tolist()) == {0, 1}  # not a constant, which any reversal would leave alike
         image = both.predict([mirrored(s) for s in test])
         sizes = np.cumsum([len(s.corners) for s in test for _ in s.force_points])[:-1]
         assert np.array_equal(direct, np.concatenate([c[::-1] for c in np.split(image, sizes)]))
-        plain = Supports(name, classifiers(0, {"max_iter": 30})[name], True, 0, mirror=False).fit(train)
+        plain = Supports(name, classifiers(0)[name], True, 0, mirror=False).fit(train)
         x_te, _, _ = features(test, True)
         assert np.array_equal(plain.predict(test), plain.model.predict(x_te))
-        assert both.model[-1].n_features_in_ == plain.model[-1].n_features_in_ == 202
+        if name == "MLP":  # the solver saw t_ = epochs x rows: the mirror images double the rows
+            rows = len(features(train, True)[1])
+            assert both.model[-1].t_ == 2 * rows * both.model[-1].n_iter_
+            assert plain.model[-1].t_ == rows * plain.model[-1].n_iter_

@@ -77,6 +77,8 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
         (r["learner"], r["features"]): r["shape_acc"] for r in lever["learning_curve"] if r["fraction"] == 0.9
     }
     assert best[("MLP", "ShapeCon")] > 0.5
+    assert lever["protocol"]["mirror"] is True  # the learners' mirror images (MIRROR), as the report says
+    assert "their mirror images" in (tmp_path / "lever-up" / "seed-0" / "report.md").read_text()
     assert "Thesis: ForcePose 76 %" in (tmp_path / "lever-up" / "seed-0" / "report.md").read_text()
     # §7.2: the test rooms are not the validation rooms
     rooms = tmp_path / "rooms" / "data"
