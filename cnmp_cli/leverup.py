@@ -251,12 +251,17 @@ def features(shapes: list[Shape], with_shape_context: bool):
     return np.vstack(rows), np.concatenate(labels).astype(int), np.concatenate(groups)
 
 
-def shape_accuracy(pred: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> float:
-    """The fraction of (shape, force point) cases whose every corner is classified right."""
+def cases_right(pred: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """(cases,) bool per (shape, force point) case present in ``groups``, in group order: every corner of
+    the case is classified right."""
     wrong = np.zeros(groups.max() + 1, dtype=bool)
     np.logical_or.at(wrong, groups, pred != truth)
-    present = np.unique(groups)
-    return float(1.0 - wrong[present].mean())
+    return ~wrong[np.unique(groups)]
+
+
+def shape_accuracy(pred: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> float:
+    """The fraction of (shape, force point) cases whose every corner is classified right."""
+    return float(cases_right(pred, truth, groups).mean())
 
 
 MLP = {"hidden_layer_sizes": (50,), "max_iter": 200}  # sklearn MLPClassifier settings beside the thesis's
@@ -386,6 +391,14 @@ THESIS = {
 }
 
 
+def split_shapes(shapes: list[Shape], fraction: float, split_seed: int) -> tuple[list[Shape], list[Shape]]:
+    """(training, held-out) shapes: ``fraction`` of them drawn at random from ``split_seed`` (at least one
+    on each side); every fraction of one seed shares one order, so a larger one adds shapes."""
+    order = np.random.default_rng(split_seed).permutation(len(shapes))
+    n_train = max(1, min(len(shapes) - 1, int(round(fraction * len(shapes)))))
+    return [shapes[i] for i in order[:n_train]], [shapes[i] for i in order[n_train:]]
+
+
 def learning_curve(
     shapes: list[Shape],
     fractions,
@@ -397,13 +410,10 @@ def learning_curve(
 ) -> list[dict]:
     """Shape-level and corner-level accuracy on held-out shapes, training on each fraction of shapes
     (the split drawn from ``split_seed``, default ``seed``; the learners from ``seed``)."""
-    rng = np.random.default_rng(seed if split_seed is None else split_seed)
-    order = rng.permutation(len(shapes))
     rows = []
     for frac in fractions:
-        n_train = max(1, min(len(shapes) - 1, int(round(frac * len(shapes)))))
-        train = [shapes[i] for i in order[:n_train]]
-        test = [shapes[i] for i in order[n_train:]]
+        train, test = split_shapes(shapes, frac, seed if split_seed is None else split_seed)
+        n_train = len(train)
         scores = fit_and_score(train, test, seed, mlp, scaling, mirror)
         for (learner, feats), (corner, shape) in scores.items():
             rows.append(

@@ -22,7 +22,16 @@ from collections import Counter
 
 import numpy as np
 
-from cnmp_cli.leverup import Shape, Supports, centroid, classifiers, features, load_lever_up
+from cnmp_cli.leverup import (
+    Shape,
+    Supports,
+    cases_right,
+    centroid,
+    classifiers,
+    features,
+    load_lever_up,
+    split_shapes,
+)
 
 
 def pivot_supports(corners: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -55,15 +64,12 @@ def rule_agrees(shapes: list[Shape]) -> np.ndarray:
 
 def learner_by_rule(shapes: list[Shape], split: int, fraction: float = 0.9) -> str:
     """The MLP ShapeCon's shape-level accuracy on held-out lever-ups the rule explains, and on the others."""
-    order = np.random.default_rng(split).permutation(len(shapes))
-    n_train = int(round(fraction * len(shapes)))
-    train, test = [shapes[i] for i in order[:n_train]], [shapes[i] for i in order[n_train:]]
+    train, test = split_shapes(shapes, fraction, split)  # as learning_curve splits them
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         pred = Supports("MLP", classifiers(split)["MLP"], True, split).fit(train).predict(test)
     _, truth, groups = features(test, True)
-    right = np.ones(groups.max() + 1, dtype=bool)
-    np.logical_and.at(right, groups, pred == truth)
+    right = cases_right(pred, truth, groups)
     agree = rule_agrees(test)
     return (
         f"split {split}: MLP ShapeCon right in {right[agree].sum()}/{agree.sum()} lever-ups the rule gives"
@@ -82,12 +88,8 @@ def main() -> None:
     args = parser.parse_args()
     shapes = load_lever_up(args.data)
     agree = rule_agrees(shapes)
-    differ = Counter(
-        int(labels.sum())
-        for s in shapes
-        for point, labels in zip(s.force_points, s.labels, strict=True)
-        if not np.array_equal(pivot_supports(s.corners, point), labels)
-    )
+    labels = [case for s in shapes for case in s.labels]  # in rule_agrees' order
+    differ = Counter(int(case.sum()) for case, agrees in zip(labels, agree, strict=True) if not agrees)
     total = len(agree)
     print(f"{args.data}: {len(shapes)} shapes, {total} lever-ups")
     print(

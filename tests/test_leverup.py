@@ -13,6 +13,7 @@ from cnmp_cli.leverup import (
     BlockScaler,
     Shape,
     Supports,
+    cases_right,
     centroid,
     classifiers,
     features,
@@ -134,6 +135,7 @@ def test_shape_level_accuracy_needs_every_corner_of_a_case_right():
     pred = np.array([1, 1, 0, 0, 0, 0])
     groups = np.array([0, 0, 0, 1, 1, 1])
     assert shape_accuracy(pred, truth, groups) == 0.5
+    assert cases_right(pred, truth, groups).tolist() == [True, False]
 
 
 def test_the_type_matrix_tests_on_the_remaining_polygons_never_on_its_training_shapes(tmp_path):
