@@ -3,7 +3,8 @@ one of its edges, predicted from the force point alone (ForcePose) or with shape
 
 - ``random_polygon``: 3-10 corners on a circle of radius 20 cm, scaled by a factor in [1, 3], ordered by
   angle (§3.1.4); ``lever_up``: the prism lies flat on a plane in PyBullet, an upward force at the point
-  grows until the prism has tilted by ``TILT`` rad, and the corners still on the ground are the labels.
+  grows slowly (``RAMP_S``) until the prism has tilted by ``TILT`` rad, and the corners still on the ground
+  are the labels; ``pivot_supports``: the quasi-static rule those labels follow but for near ties.
 - ``shape_context``: per corner a log-polar histogram (10 rings x 20 wedges, the first wedge along the edge
   to the next corner) of contour points sampled uniformly along the edges, the shape scaled to fit a 1x1
   window by its diameter, normalized to sum to one (200 features); ``force_pose``: the force point in
@@ -12,9 +13,11 @@ one of its edges, predicted from the force point alone (ForcePose) or with shape
   sibling of the demonstration format, ``format="cnmp-lever-up"``); ``fit_and_score`` trains an MLP (50
   sigmoid units, cross-entropy) and an SVM on both feature sets (the shape context scaled as one block:
   ``BlockScaler``) and reports corner- and shape-level accuracy.
-- ``MIRROR``: a lever-up is mirror symmetric, so the learners train on the training shapes and their
-  mirror images (``mirrored``), and a corner's score is the mean of its scores in the shape and in the
-  shape's mirror image, where it is seen from its other neighbour.
+- ``MIRROR`` (off by default): a lever-up is mirror symmetric, so the learners may train on the training
+  shapes and their mirror images (``mirrored``), a corner's score the mean of its scores in the shape and in
+  the shape's mirror image, where it is seen from its other neighbour.
+- ``DECODE``: a lever-up rests on an edge, so a case's supports are the two corners of the edge whose
+  scores sum highest ("edge"); the thesis classifies each corner on its own ("corner").
 
 Shapes: K corners, F force points (5 per edge), 200 shape-context features.
 """
@@ -36,7 +39,7 @@ import numpy as np
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.outputs import LEVER_UP as LEVER_UP_FILE
 from cnmp_cli.outputs import claim
-from cnmp_cli.sim.leverup import THICKNESS, TILT
+from cnmp_cli.sim.leverup import RAMP_S, THICKNESS, TILT
 
 FORMAT = "cnmp-lever-up"
 RADIUS = 0.2  # m, the circle the corners are picked on (before scaling)
@@ -66,6 +69,14 @@ def force_points(rng: np.random.Generator, corners: np.ndarray) -> tuple[np.ndar
     return a + s[:, None] * (b - a), edges
 
 
+def draw_shape(seed: int, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shape ``index`` of a recording with ``seed``: corners (K, 2), force points (F, 2), their edges (F,)."""
+    rng = np.random.default_rng([seed, index])
+    corners = random_polygon(rng)
+    points, edges = force_points(rng, corners)
+    return corners, points, edges
+
+
 def centroid(corners: np.ndarray) -> np.ndarray:
     """Area centroid (2,) of a simple polygon."""
     x, y = corners[:, 0], corners[:, 1]
@@ -73,6 +84,38 @@ def centroid(corners: np.ndarray) -> np.ndarray:
     cross = x * yn - xn * y
     area = cross.sum() / 2
     return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6 * area)
+
+
+def pivot_ratios(corners: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """The quasi-static lift about each edge (K,), edge i = i -> i+1: the force, in units of the prism's
+    weight, that turns it about that edge when applied at ``point`` (2,) of its rim, d(C, L) / d(P, L) for
+    the centroid C and the edge's line L; inf for the edge the point lies on."""
+    c, k = centroid(corners), len(corners)
+    ratios = np.full(k, np.inf)
+    for i in range(k):
+        a, b = corners[i], corners[(i + 1) % k]
+        normal = np.array([a[1] - b[1], b[0] - a[0]]) / np.linalg.norm(b - a)
+        lever = abs(normal @ (point - a))
+        if lever > 1e-9:
+            ratios[i] = abs(normal @ (c - a)) / lever
+    return ratios
+
+
+NEAR_TIE = 0.05  # a rule's margin below this: the two edges need about the same force
+
+
+def pivot_supports(corners: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, float]:
+    """The quasi-static rule: a flat convex prism lifted slowly at ``point`` (2,) starts to turn about the
+    support line that needs the least force, and over the lines through one corner that force is monotone
+    in the line's angle, so the least lies on an edge. Returns the two corners of that edge (K,) bool and
+    the rule's margin: how much more force the next edge needs, relative (0: a tie, where the prism may
+    turn about their common corner)."""
+    ratios = pivot_ratios(corners, point)
+    first, second = np.sort(ratios)[:2]
+    edge = int(np.argmin(ratios))
+    out = np.zeros(len(corners), dtype=bool)
+    out[[edge, (edge + 1) % len(corners)]] = True
+    return out, float(second / first - 1)
 
 
 # --- features --------------------------------------------------------------------------------------------
@@ -186,14 +229,13 @@ def record_lever_up(
                     "radius_m": RADIUS,
                     "thickness_m": THICKNESS,
                     "tilt_rad": TILT,
+                    "ramp_s": RAMP_S,
                     "points_per_edge": POINTS_PER_EDGE,
                 }
             )
             group = f.create_group("shapes")
             for i in range(n_shapes):
-                rng = np.random.default_rng([seed, i])
-                corners = random_polygon(rng)
-                points, edges = force_points(rng, corners)
+                corners, points, edges = draw_shape(seed, i)
                 world.set_shape(corners, centroid(corners))
                 labels = np.stack([world.lever_up(pt) for pt in points])
                 g = group.create_group(f"shape_{i}")
@@ -207,6 +249,19 @@ def record_lever_up(
         world.close()
         tmp.unlink(missing_ok=True)
     return path, time.perf_counter() - t0
+
+
+def recorded_lift(path: str | Path) -> dict:
+    """The lift a lever-up file was recorded with: {"ramp_s": s or None (files before the setting: 2 s),
+    "tilt_rad": rad}."""
+    with h5py.File(path, "r") as f:
+        settings = json.loads(f.attrs.get("settings", "{}"))
+    return {"ramp_s": settings.get("ramp_s"), "tilt_rad": settings.get("tilt_rad")}
+
+
+def records_this_lift(path: str | Path) -> bool:
+    """Whether ``path`` was recorded with the lift in use (``RAMP_S``, ``TILT``)."""
+    return recorded_lift(path) == {"ramp_s": RAMP_S, "tilt_rad": TILT}
 
 
 def load_lever_up(path: str | Path) -> list[Shape]:
@@ -268,7 +323,11 @@ MLP = {"hidden_layer_sizes": (50,), "max_iter": 200}  # sklearn MLPClassifier se
 QUICK_MLP = {"max_iter": 40}  # --quick: a smoke run of the report, not its figures
 SVM_C = 10.0
 SCALING = "block"  # the shape context standardized as one block ("per-feature": each bin on its own)
-MIRROR = True  # train on the shapes and their mirror images, score a corner in both (``Supports``)
+MIRROR = False  # True: train on the shapes and their mirror images, score a corner in both (``Supports``)
+# how a case's corner scores become its supports: "corner", each corner on its own (the thesis's), or
+# "edge", the two corners of the edge whose scores sum highest (a lever-up rests on an edge)
+DECODE = "edge"
+DECODES = ("corner", "edge")
 
 
 class BlockScaler:
@@ -330,11 +389,23 @@ SVM_MAX_ROWS = 4000  # an RBF SVM is quadratic in its training rows: it trains o
 
 class Supports:
     """One learner on one feature set: ``fit`` on training shapes, ``predict`` (N,) 0/1 per corner row of
-    ``features(shapes)``; with ``mirror``, as ``MIRROR`` says. A learner given one class predicts it."""
+    ``features(shapes)``; with ``mirror``, as ``MIRROR`` says, and decoded as ``decode`` (``DECODE``). A
+    learner given one class predicts it."""
 
-    def __init__(self, name: str, model, with_shape_context: bool, seed: int, mirror: bool | None = None):
+    def __init__(
+        self,
+        name: str,
+        model,
+        with_shape_context: bool,
+        seed: int,
+        mirror: bool | None = None,
+        decode: str | None = None,
+    ):
         self.name, self.model, self.with_sc, self.seed = name, model, with_shape_context, seed
         self.mirror = MIRROR if mirror is None else mirror
+        self.decode = DECODE if decode is None else decode
+        if self.decode not in DECODES:
+            raise CnmpError(f"decode {self.decode!r}: expected one of {', '.join(DECODES)}")
 
     def fit(self, shapes: list[Shape]) -> Supports:
         x, y, _ = features(shapes + [s.image for s in shapes] if self.mirror else shapes, self.with_sc)
@@ -354,16 +425,38 @@ class Supports:
             return self.model.decision_function(x)
         return self.model.predict_proba(x)[:, 1] - 0.5
 
-    def predict(self, shapes: list[Shape]) -> np.ndarray:
-        n = sum(s.labels.size for s in shapes)
-        if self.constant is not None:
-            return np.full(n, self.constant)
+    def score(self, shapes: list[Shape]) -> np.ndarray:
+        """(N,) per corner row of ``features(shapes)``, > 0 where it is predicted to support; with mirror
+        images, the mean of the corner's scores in the shape and in the shape's image."""
         score = self._score(shapes)
         if self.mirror:  # each case's corners come reversed in the image: turn them back
             image = self._score([s.image for s in shapes])
-            sizes = [len(s.corners) for s in shapes for _ in s.force_points]
-            score = (score + np.concatenate([c[::-1] for c in np.split(image, np.cumsum(sizes)[:-1])])) / 2
-        return (score > 0).astype(int)
+            score = (score + np.concatenate([c[::-1] for c in np.split(image, _case_starts(shapes))])) / 2
+        return score
+
+    def predict(self, shapes: list[Shape], decode: str | None = None) -> np.ndarray:
+        """(N,) 0/1 per corner row, decoded as ``decode`` (default this learner's); a learner that saw one
+        class predicts it for every corner, whatever the decoding."""
+        decode = decode or self.decode
+        if decode not in DECODES:
+            raise CnmpError(f"decode {decode!r}: expected one of {', '.join(DECODES)}")
+        if self.constant is not None:
+            return np.full(sum(s.labels.size for s in shapes), self.constant)
+        score = self.score(shapes)
+        if decode == "corner":
+            return (score > 0).astype(int)
+        out = []
+        for case in np.split(score, _case_starts(shapes)):  # edge i joins corners i and i + 1
+            edge = int(np.argmax(case + np.roll(case, -1)))
+            supports = np.zeros(len(case), dtype=int)
+            supports[[edge, (edge + 1) % len(case)]] = 1
+            out.append(supports)
+        return np.concatenate(out)
+
+
+def _case_starts(shapes: list[Shape]) -> np.ndarray:
+    """Where each (shape, force point) case after the first starts among ``features(shapes)``' rows."""
+    return np.cumsum([len(s.corners) for s in shapes for _ in s.force_points])[:-1]
 
 
 def fit_and_score(
@@ -373,14 +466,21 @@ def fit_and_score(
     mlp: dict | None = None,
     scaling: str | None = None,
     mirror: bool | None = None,
+    decode: str | None = None,
 ) -> dict:
-    """{(learner, features): (corner accuracy, shape accuracy)} on ``test`` after training on ``train``."""
+    """{(learner, features): (corner accuracy, shape accuracy, shape accuracy decoded per corner)} on
+    ``test`` after training on ``train``; the first two decoded as ``decode`` (``Supports``)."""
     out = {}
     for feats, with_sc in (("ForcePose", False), ("ShapeCon", True)):
         _, y_te, g_te = features(test, with_sc)
         for name, model in classifiers(seed, mlp, scaling).items():
-            pred = Supports(name, model, with_sc, seed, mirror).fit(train).predict(test)
-            out[(name, feats)] = (float((pred == y_te).mean()), shape_accuracy(pred, y_te, g_te))
+            supports = Supports(name, model, with_sc, seed, mirror, decode).fit(train)
+            pred, per_corner = supports.predict(test), supports.predict(test, "corner")
+            out[(name, feats)] = (
+                float((pred == y_te).mean()),
+                shape_accuracy(pred, y_te, g_te),
+                shape_accuracy(per_corner, y_te, g_te),
+            )
     return out
 
 
@@ -407,15 +507,17 @@ def learning_curve(
     mlp: dict | None = None,
     scaling: str | None = None,
     mirror: bool | None = None,
+    decode: str | None = None,
 ) -> list[dict]:
     """Shape-level and corner-level accuracy on held-out shapes, training on each fraction of shapes
-    (the split drawn from ``split_seed``, default ``seed``; the learners from ``seed``)."""
+    (the split drawn from ``split_seed``, default ``seed``; the learners from ``seed``); ``shape_acc``
+    decoded as ``decode``, ``shape_acc_per_corner`` each corner on its own (the thesis's decision)."""
     rows = []
     for frac in fractions:
         train, test = split_shapes(shapes, frac, seed if split_seed is None else split_seed)
         n_train = len(train)
-        scores = fit_and_score(train, test, seed, mlp, scaling, mirror)
-        for (learner, feats), (corner, shape) in scores.items():
+        scores = fit_and_score(train, test, seed, mlp, scaling, mirror, decode)
+        for (learner, feats), (corner, shape, per_corner) in scores.items():
             rows.append(
                 {
                     "fraction": frac,
@@ -423,6 +525,7 @@ def learning_curve(
                     "features": feats,
                     "corner_acc": corner,
                     "shape_acc": shape,
+                    "shape_acc_per_corner": per_corner,
                     "n_train": n_train,
                     "n_test": len(test),
                 }
@@ -450,11 +553,12 @@ def type_matrix(
     mlp: dict | None = None,
     scaling: str | None = None,
     mirror: bool | None = None,
+    decode: str | None = None,
 ) -> dict:
     """Train on the training half of one polygon type, test on the remaining polygons of each type (the
     held-out half of the same type, every shape of another): {features: (types, (T, T))} shape-level
     accuracies (NaN where a type has no held-out shape); ``mlp`` and ``scaling`` as ``classifiers`` takes
-    them, ``mirror`` as ``Supports``."""
+    them, ``mirror`` and ``decode`` as ``Supports``."""
     halves = type_halves(shapes, seed if split_seed is None else split_seed)
     types = list(halves)
     out = {}
@@ -462,7 +566,7 @@ def type_matrix(
         matrix = np.full((len(types), len(types)), np.nan)
         for i, k_train in enumerate(types):
             model = classifiers(seed, mlp, scaling)[learner]
-            supports = Supports(learner, model, with_sc, seed, mirror).fit(halves[k_train][0])
+            supports = Supports(learner, model, with_sc, seed, mirror, decode).fit(halves[k_train][0])
             for j, k_test in enumerate(types):
                 test = (
                     halves[k_test][1]
@@ -575,11 +679,19 @@ def write_report(
             if MIRROR
             else ""
         )
+        + (
+            " A case's supports are the two corners of the edge whose corner scores sum highest (`DECODE`:"
+            " a lever-up rests on an edge); the thesis decides each corner on its own, and the table gives"
+            " that decision's accuracy too, from the same learners."
+            if DECODE == "edge"
+            else ""
+        )
         + " Shapes are split into training and test shapes at random (seeded).",
         "",
         "## Learning curve (Figures 3.10, 3.11): shape-level accuracy on held-out shapes",
         "",
-        "A case counts as right only when every corner of the shape is classified right.",
+        "A case counts as right only when every corner of the shape is classified right."
+        + (" In brackets: each corner decided on its own (the thesis's)." if DECODE == "edge" else ""),
         "",
         "| fraction | train / test shapes | MLP ForcePose | MLP ShapeCon | SVM ForcePose | SVM ShapeCon |",
         "| --- | --- | --- | --- | --- | --- |",
@@ -591,6 +703,7 @@ def write_report(
             f"| {frac:.0%} | {any_row['n_train']} / {any_row['n_test']} | "
             + " | ".join(
                 f"{cell[(lr, ft)]['shape_acc']:.1%}"
+                + (f" ({cell[(lr, ft)]['shape_acc_per_corner']:.1%})" if DECODE == "edge" else "")
                 for lr in ("MLP", "SVM")
                 for ft in ("ForcePose", "ShapeCon")
             )
@@ -657,6 +770,8 @@ def write_report(
                     "svm_max_rows": SVM_MAX_ROWS,
                     "scaling": SCALING,
                     "mirror": MIRROR,
+                    "decode": DECODE,
+                    "lift": recorded_lift(data),
                 },
                 "thesis": THESIS,
             },

@@ -5,7 +5,8 @@
 DATA: a lever-up file recorded apart from the study's (``cnmp record lever-up --seed 1 --out DATA``; the
 study records its shapes with ``--seed`` 0), so no shape of the study's test split enters. For each
 setting (sklearn ``MLPClassifier`` arguments over ``cnmp_cli.leverup.MLP``, ``"scaling"``: the inputs'
-scaling over ``cnmp_cli.leverup.SCALING``, or ``"mirror"`` over ``cnmp_cli.leverup.MIRROR``) and each split
+scaling over ``cnmp_cli.leverup.SCALING``, ``"mirror"`` over ``cnmp_cli.leverup.MIRROR``, or ``"decode"``
+over ``cnmp_cli.leverup.DECODE``) and each split
 seed, the
 shape-level accuracy of MLP ShapeCon and ForcePose trained on 90 % of DATA's shapes and scored on the
 rest (``learning_curve``). Prints a markdown table: each split's value and the median over the splits.
@@ -16,11 +17,12 @@ import json
 
 import numpy as np
 
-from cnmp_cli.leverup import MIRROR, MLP, SCALING, learning_curve, load_lever_up
+from cnmp_cli.leverup import DECODE, MIRROR, MLP, SCALING, learning_curve, load_lever_up
 
-SETTINGS = [  # MLPClassifier arguments; "scaling" and "mirror": cnmp_cli.leverup.SCALING and MIRROR
+SETTINGS = [  # MLPClassifier arguments; "scaling", "mirror", "decode": cnmp_cli.leverup's SCALING, ...
     {},
-    {"mirror": False},
+    {"decode": "corner"},
+    {"mirror": True},
     {"scaling": "per-feature"},
     {"max_iter": 1000},
     {"early_stopping": True},
@@ -43,7 +45,7 @@ def main() -> None:
     seeds = args.split_seeds
     print(f"Validation shapes: `{args.data}` ({len(shapes)} shapes); MLP trained on {FRACTION:.0%} of them,")
     print(f"scored on the rest; split seeds {', '.join(map(str, seeds))}; the defaults: `{json.dumps(MLP)}`,")
-    print(f"inputs scaled `{SCALING}`, mirror images {'on' if MIRROR else 'off'}.")
+    print(f"inputs scaled `{SCALING}`, mirror images {'on' if MIRROR else 'off'}, decoded per {DECODE}.")
     print()
     head = [f"ShapeCon split {s}" for s in seeds] + [
         "ShapeCon median",
@@ -55,9 +57,10 @@ def main() -> None:
     for setting in args.settings or SETTINGS:
         acc = {"ShapeCon": [], "ForcePose": [], "SVM": []}
         for split in seeds:
-            mlp = {k: v for k, v in setting.items() if k not in ("scaling", "mirror")}
+            mlp = {k: v for k, v in setting.items() if k not in ("scaling", "mirror", "decode")}
             scaling, mirror = setting.get("scaling", SCALING), setting.get("mirror", MIRROR)
-            rows = learning_curve(shapes, [FRACTION], split, split, mlp, scaling, mirror)
+            decode = setting.get("decode", DECODE)
+            rows = learning_curve(shapes, [FRACTION], split, split, mlp, scaling, mirror, decode)
             for r in rows:
                 if r["learner"] == "MLP":
                     acc[r["features"]].append(r["shape_acc"])

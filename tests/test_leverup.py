@@ -10,6 +10,7 @@ import pytest
 
 from cnmp_cli import CnmpError
 from cnmp_cli.leverup import (
+    NEAR_TIE,
     BlockScaler,
     Shape,
     Supports,
@@ -21,6 +22,7 @@ from cnmp_cli.leverup import (
     force_pose,
     load_lever_up,
     mirrored,
+    pivot_supports,
     random_polygon,
     record_lever_up,
     shape_accuracy,
@@ -61,6 +63,27 @@ def test_a_square_levered_at_the_middle_of_an_edge_rests_on_the_opposite_edge():
         assert world.lever_up(np.array([-0.2, 0.0])).tolist() == [True, False, False, True]
     finally:
         world.close()
+
+
+def test_a_slow_lift_turns_the_prism_about_the_edge_that_needs_the_least_force():
+    rng = np.random.default_rng([5, 11])  # a pentagon that a fast lift (2 s ramp) tips off the rule 6 times
+    corners = random_polygon(rng, n_corners=5)
+    points, _ = force_points(rng, corners)
+    rule = [pivot_supports(corners, point) for point in points]
+    clear = [margin >= NEAR_TIE for _, margin in rule]  # not a near tie: the next edge needs 5 % more force
+    world = LeverUpWorld()
+    try:
+        world.set_shape(corners, centroid(corners))
+        slow = [np.array_equal(world.lever_up(pt), edge) for pt, (edge, _) in zip(points, rule, strict=True)]
+        fast = [np.array_equal(world.lever_up(pt, 2.0), e) for pt, (e, _) in zip(points, rule, strict=True)]
+    finally:
+        world.close()
+    assert sum(clear) >= 20
+    assert all(agrees for agrees, c in zip(slow, clear, strict=True) if c)  # quasi-static: the rule's edge
+    assert sum(not a for a, c in zip(fast, clear, strict=True) if c) >= 3  # the slow ramp is what does it
+    square = np.array([[0.2, 0.2], [-0.2, 0.2], [-0.2, -0.2], [0.2, -0.2]])
+    edge, margin = pivot_supports(square, np.array([0.0, 0.2]))
+    assert edge.tolist() == [False, False, True, True] and margin == pytest.approx(1.0)  # 1/2 against 1/1
 
 
 def test_a_lever_up_gives_the_same_supports_whatever_lever_ups_came_before_it():
@@ -190,15 +213,35 @@ def test_mirrored_scoring_predicts_a_shape_and_its_mirror_image_alike_and_off_is
     for name in ("MLP", "SVM"):
         model = classifiers(0)[name]
         both = Supports(name, model, True, 0, mirror=True).fit(train)
-        direct = both.predict(test)
+        direct = both.predict(test, "corner")
         assert set(direct.tolist()) == {0, 1}  # not a constant, which any reversal would leave alike
-        image = both.predict([mirrored(s) for s in test])
+        image = both.predict([mirrored(s) for s in test], "corner")
         sizes = np.cumsum([len(s.corners) for s in test for _ in s.force_points])[:-1]
         assert np.array_equal(direct, np.concatenate([c[::-1] for c in np.split(image, sizes)]))
         plain = Supports(name, classifiers(0)[name], True, 0, mirror=False).fit(train)
         x_te, _, _ = features(test, True)
-        assert np.array_equal(plain.predict(test), plain.model.predict(x_te))
+        assert np.array_equal(plain.predict(test, "corner"), plain.model.predict(x_te))
         if name == "MLP":  # the solver saw t_ = epochs x rows: the mirror images double the rows
             rows = len(features(train, True)[1])
             assert both.model[-1].t_ == 2 * rows * both.model[-1].n_iter_
             assert plain.model[-1].t_ == rows * plain.model[-1].n_iter_
+
+
+def test_edge_decoding_gives_each_case_the_two_corners_of_the_edge_whose_scores_sum_highest(tmp_path):
+    path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=6, seed=2)
+    shapes = load_lever_up(path)
+    supports = Supports("MLP", classifiers(0, {"max_iter": 30})["MLP"], True, 0).fit(shapes[:4])
+    assert supports.decode == "edge"  # the default (DECODE)
+    test = shapes[4:]
+    score, edges = supports.score(test), supports.predict(test)
+    starts = np.cumsum([len(s.corners) for s in test for _ in s.force_points])[:-1]
+    per_corner = supports.predict(test, "corner")
+    assert np.array_equal(per_corner, (score > 0).astype(int))
+    for case, chosen in zip(np.split(score, starts), np.split(edges, starts), strict=True):
+        pairs = case + np.roll(case, -1)  # pair i: corners i and i + 1
+        first = int(np.flatnonzero(chosen)[0])
+        edge = len(case) - 1 if chosen[0] and chosen[-1] else first
+        assert chosen.sum() == 2 and chosen[(edge + 1) % len(case)] and pairs[edge] == pairs.max()
+    assert not np.array_equal(per_corner, edges)  # the two decisions differ somewhere
+    with pytest.raises(CnmpError, match="decode 'pairs'"):
+        Supports("MLP", classifiers(0)["MLP"], True, 0, decode="pairs")

@@ -10,26 +10,31 @@ from cnmp_cli.experiments.stats import Mean
 
 @experiment("lever-up", "ch. 3", "Chapter 3: shape contexts for lever-up support prediction")
 def _lever_up(ctx: Context) -> None:
-    from cnmp_cli.leverup import record_lever_up, write_report
+    from cnmp_cli.leverup import DECODE, record_lever_up, records_this_lift, write_report
 
     data = ctx.folder / "data" / f"lever-up{'-quick' if ctx.quick else ''}.h5"
-    if not data.exists():
+    if not data.exists() or not records_this_lift(data):  # a recording of another lift is made again
         record_lever_up(data, n_shapes=40 if ctx.quick else 100, seed=ctx.seed)
     write_report(data, ctx.out, ctx.quick, seed=ctx.train_seed, split_seed=ctx.seed)
     curve = json.loads((ctx.out / "results.json").read_text())["learning_curve"]
     last = max(r["fraction"] for r in curve)
-    best = {(r["learner"], r["features"]): r["shape_acc"] for r in curve if r["fraction"] == last}
-    ctx.compare(
-        f"shape-level accuracy, MLP ShapeCon / ForcePose ({pct(last)} training shapes)",
-        (Mean(100 * best[("MLP", "ShapeCon")], 0, " %"), Mean(100 * best[("MLP", "ForcePose")], 0, " %")),
-        "ShapeCon 90 % at 90 % of the data (Fig. 3.11), about 35 points above ForcePose (Fig. 3.10)",
-        {
-            "SVM": (
-                Mean(100 * best[("SVM", "ShapeCon")], 0, " %"),
-                Mean(100 * best[("SVM", "ForcePose")], 0, " %"),
-            )
-        },
-    )
+    thesis = "ShapeCon 90 % at 90 % of the data (Fig. 3.11), about 35 points above ForcePose (Fig. 3.10)"
+    decisions = {"shape_acc": (f"decided as {DECODE!r} (`DECODE`)", thesis)}
+    if DECODE != "corner":  # the thesis's decision beside, from the same learners
+        decisions["shape_acc"] = (decisions["shape_acc"][0], "the thesis decides per corner (next row)")
+        decisions["shape_acc_per_corner"] = ("each corner decided on its own (the thesis's decision)", thesis)
+    for key, (how, reported) in decisions.items():
+        best = {(r["learner"], r["features"]): r[key] for r in curve if r["fraction"] == last}
+        pair = {
+            lr: tuple(Mean(100 * best[(lr, f)], 0, " %") for f in ("ShapeCon", "ForcePose"))
+            for lr in ("MLP", "SVM")
+        }
+        ctx.compare(
+            f"shape-level accuracy, MLP ShapeCon / ForcePose ({pct(last)} training shapes), {how}",
+            pair["MLP"],
+            reported,
+            {"SVM": pair["SVM"]},
+        )
     # the chapter-3 report writes its own report.md and results.json; the summary rows join the latter
     results = json.loads((ctx.out / "results.json").read_text())
     (ctx.out / "results.json").write_text(json.dumps({**results, "summary": ctx.summary}, indent=1))

@@ -1,6 +1,6 @@
 """The lever-up world of the thesis's chapter 3: a plane and one flat prism at a time, in a headless
-PyBullet client; a point of an edge is pushed up until the prism tilts, and the corners still on the ground
-are read."""
+PyBullet client; a point of an edge is pushed up, slowly, until the prism tilts, and the corners still on
+the ground are read."""
 
 from __future__ import annotations
 
@@ -13,9 +13,12 @@ import pybullet_data
 from cnmp_cli.sim import pybullet as p
 
 THICKNESS = 0.02  # m
-TILT = 0.1  # rad of tilt at which the supports are read
+TILT = 0.2  # rad of tilt at which the supports are read: a corner 2 cm off the turning edge has risen 4 mm
 SUPPORT_Z = 0.004  # m: a corner this close to the ground supports the lever-up
-RAMP_S = 2.0  # s for the lifting force to ramp to twice the prism's weight
+# s for the lifting force to ramp to twice the prism's weight: slow enough for a quasi-static lift, the
+# prism turning about the edge that needs the least force wherever the next edge needs 5 % more
+# (`python scripts/leverup_pivot_rule.py`, docs/sweeps/lever-up-mlp.md, "A slow lift")
+RAMP_S = 32.0
 
 
 class LeverUpWorld:
@@ -51,26 +54,27 @@ class LeverUpWorld:
         self.body = p.createMultiBody(1.0, self.shape, basePosition=[0, 0, THICKNESS / 2], physicsClientId=c)
         p.changeDynamics(self.body, -1, lateralFriction=1.0, physicsClientId=c)
 
-    def lever_up(self, point: np.ndarray, max_s: float = RAMP_S) -> np.ndarray:
-        """Lift at ``point`` (2,) (shape coordinates) until the prism tilts by TILT, the force ramping to
-        twice the weight over ``max_s``; supports (K,) bool. Each lever-up starts from a new body, so its
-        labels do not depend on the lever-ups before it."""
+    def lever_up(self, point: np.ndarray, ramp_s: float = RAMP_S, tilt: float = TILT) -> np.ndarray:
+        """Lift at ``point`` (2,) (shape coordinates), the upward force ramping to twice the prism's weight
+        over ``ramp_s``, until the prism tilts by ``tilt`` rad; supports (K,) bool. Each lever-up starts
+        from a new body, so its labels do not depend on the lever-ups before it."""
         p, c = self.p, self.client
         self._new_body()
         for _ in range(10):
             p.stepSimulation(physicsClientId=c)
-        at = np.append(point - self.offset, 0.0)  # in the body frame, at mid-thickness
-        steps = int(max_s * 240)
+        ax, ay = (float(v) for v in np.asarray(point) - self.offset)  # body frame, at mid-thickness
+        cos_tilt, steps = math.cos(tilt), int(ramp_s * 240)
         for i in range(steps):
-            pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
-            rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-            if math.acos(min(1.0, rot[2, 2])) >= TILT:
+            (px, py, pz), (qx, qy, qz, qw) = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
+            if 1 - 2 * (qx * qx + qy * qy) <= cos_tilt:  # the body's z axis against the world's
                 break
+            world_at = [  # the point's rotation by the quaternion, plus the position
+                px + (1 - 2 * (qy * qy + qz * qz)) * ax + 2 * (qx * qy - qz * qw) * ay,
+                py + 2 * (qx * qy + qz * qw) * ax + (1 - 2 * (qx * qx + qz * qz)) * ay,
+                pz + 2 * (qx * qz - qy * qw) * ax + 2 * (qy * qz + qx * qw) * ay,
+            ]
             force = 9.81 * 2.0 * (i + 1) / steps  # ramps to twice the weight
-            world_at = np.asarray(pos) + rot @ at
-            p.applyExternalForce(
-                self.body, -1, [0, 0, force], world_at.tolist(), p.WORLD_FRAME, physicsClientId=c
-            )
+            p.applyExternalForce(self.body, -1, [0, 0, force], world_at, p.WORLD_FRAME, physicsClientId=c)
             p.stepSimulation(physicsClientId=c)
         pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
         rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)

@@ -15,6 +15,8 @@ from cnmp_cli.experiments import EXPERIMENTS, reproduce
 from cnmp_cli.experiments.report import QUICK_MEMBERS
 from cnmp_cli.experiments.stats import combine_rows
 from cnmp_cli.experiments.visual import MOVED
+from cnmp_cli.leverup import DECODE, MIRROR
+from cnmp_cli.sim.leverup import RAMP_S, TILT
 from tests.conftest import run_cli
 
 
@@ -77,9 +79,16 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
         (r["learner"], r["features"]): r["shape_acc"] for r in lever["learning_curve"] if r["fraction"] == 0.9
     }
     assert best[("MLP", "ShapeCon")] > 0.5
-    assert lever["protocol"]["mirror"] is True  # the learners' mirror images (MIRROR), as the report says
-    assert "their mirror images" in (tmp_path / "lever-up" / "seed-0" / "report.md").read_text()
-    assert "Thesis: ForcePose 76 %" in (tmp_path / "lever-up" / "seed-0" / "report.md").read_text()
+    report = (tmp_path / "lever-up" / "seed-0" / "report.md").read_text()
+    assert lever["protocol"]["mirror"] is MIRROR  # the learners' mirror images, as the report says
+    assert ("their mirror images" in report) is MIRROR
+    assert lever["protocol"]["decode"] == DECODE == "edge"  # decoded as an edge, the thesis's decision beside
+    assert lever["protocol"]["lift"] == {"ramp_s": RAMP_S, "tilt_rad": TILT}  # the recording's slow lift
+    metrics = {row["metric"] for row in lever["summary"]}
+    assert any("decided as 'edge'" in m for m in metrics) and any("on its own" in m for m in metrics), metrics
+    assert all(0 <= r["shape_acc_per_corner"] <= 1 for r in lever["learning_curve"])
+    assert "each corner decided on its own (the thesis's)" in report
+    assert "Thesis: ForcePose 76 %" in report
     # §7.2: the test rooms are not the validation rooms
     rooms = tmp_path / "rooms" / "data"
     from cnmp_cli import load_demos
