@@ -7,6 +7,8 @@ import json
 from cnmp_cli.experiments.report import Context, experiment, pct
 from cnmp_cli.experiments.stats import Mean
 
+QUICK_SHAPES = 20  # --quick: a smoke run (the slow lift takes about 1.5 s a shape)
+
 
 @experiment("lever-up", "ch. 3", "Chapter 3: shape contexts for lever-up support prediction")
 def _lever_up(ctx: Context) -> None:
@@ -14,7 +16,7 @@ def _lever_up(ctx: Context) -> None:
 
     data = ctx.folder / "data" / f"lever-up{'-quick' if ctx.quick else ''}.h5"
     if not data.exists() or not records_this_lift(data):  # a recording of another lift is made again
-        record_lever_up(data, n_shapes=40 if ctx.quick else 100, seed=ctx.seed)
+        record_lever_up(data, n_shapes=QUICK_SHAPES if ctx.quick else 100, seed=ctx.seed)
     write_report(data, ctx.out, ctx.quick, seed=ctx.train_seed, split_seed=ctx.seed)
     curve = json.loads((ctx.out / "results.json").read_text())["learning_curve"]
     last = max(r["fraction"] for r in curve)
