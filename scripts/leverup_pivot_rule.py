@@ -8,10 +8,9 @@ pivot_supports``) predicts the two corners of the edge with the least d(C, L) / 
 The file's labels come from PyBullet, where the force ramps up (``cnmp_cli.sim.leverup.RAMP_S``, slowly
 since 2026-12-24) and the prism moves dynamically. Prints the fraction of lever-ups whose every corner's
 label the rule gives (a shape-level case right), the support counts of the others, and how many of those
-are near ties. With
-``--splits``, also the default MLP ShapeCon's shape-level accuracy (``cnmp_cli.leverup.Supports``,
-trained on 90 % of the shapes, split as ``learning_curve`` splits them) on the held-out lever-ups whose
-labels the rule gives and on the others.
+are near ties. With ``--splits``, also the default MLP ShapeCon's shape-level accuracy
+(``cnmp_cli.leverup.Supports``, trained on 90 % of the shapes, split as ``learning_curve`` splits them) on
+the held-out lever-ups whose labels the rule gives and on the others.
 
     python scripts/leverup_pivot_rule.py DATA.h5 [--splits 0 1 2]
 """

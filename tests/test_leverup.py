@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import h5py
@@ -25,6 +26,7 @@ from cnmp_cli.leverup import (
     pivot_supports,
     random_polygon,
     record_lever_up,
+    records_this_lift,
     shape_accuracy,
     shape_context,
     type_halves,
@@ -245,3 +247,13 @@ def test_edge_decoding_gives_each_case_the_two_corners_of_the_edge_whose_scores_
     assert not np.array_equal(per_corner, edges)  # the two decisions differ somewhere
     with pytest.raises(CnmpError, match="decode 'pairs'"):
         Supports("MLP", classifiers(0)["MLP"], True, 0, decode="pairs")
+
+
+def test_a_recording_of_another_lift_is_told_apart_from_one_of_the_lift_in_use(tmp_path):
+    path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=1, seed=4)
+    assert records_this_lift(path)
+    with h5py.File(path, "a") as f:  # a file of before: no ramp_s, read at 0.1 rad
+        settings = json.loads(f.attrs["settings"])
+        del settings["ramp_s"]
+        f.attrs["settings"] = json.dumps(settings | {"tilt_rad": 0.1})
+    assert not records_this_lift(path)

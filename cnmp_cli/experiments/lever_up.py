@@ -21,10 +21,14 @@ def _lever_up(ctx: Context) -> None:
     curve = json.loads((ctx.out / "results.json").read_text())["learning_curve"]
     last = max(r["fraction"] for r in curve)
     thesis = "ShapeCon 90 % at 90 % of the data (Fig. 3.11), about 35 points above ForcePose (Fig. 3.10)"
-    decisions = {"shape_acc": (f"decided as {DECODE!r} (`DECODE`)", thesis)}
-    if DECODE != "corner":  # the thesis's decision beside, from the same learners
-        decisions["shape_acc"] = (decisions["shape_acc"][0], "the thesis decides per corner (next row)")
-        decisions["shape_acc_per_corner"] = ("each corner decided on its own (the thesis's decision)", thesis)
+    decided = f"decided as {DECODE!r} (`DECODE`)"
+    if DECODE == "corner":
+        decisions = {"shape_acc": (decided, thesis)}
+    else:  # the thesis's decision beside, from the same learners
+        decisions = {
+            "shape_acc": (decided, "the thesis decides per corner (next row)"),
+            "shape_acc_per_corner": ("each corner decided on its own (the thesis's decision)", thesis),
+        }
     for key, (how, reported) in decisions.items():
         best = {(r["learner"], r["features"]): r[key] for r in curve if r["fraction"] == last}
         pair = {
