@@ -191,7 +191,7 @@ def train(
     ),
 ) -> None:
     """Train a CNMP; writes runs/<task>/<stamp>/ with config, metrics and checkpoints."""
-    from cnmp_cli.config import compose_config, expand_data, user_config_dir
+    from cnmp_cli.config import compose_config, user_config_dir
     from cnmp_cli.train import TrainingInterrupted
     from cnmp_cli.train import train as train_model
 
@@ -199,12 +199,13 @@ def train(
     if multirun:
         import subprocess
 
-        from cnmp_cli.sweep import check_sweep
+        from cnmp_cli.sweep import DATA, check_sweep
 
-        overrides = expand_data(overrides, user_config_dir(config_dir))  # the sweep app has no data= key
         console.print(f"sweep of {check_sweep(overrides, config_dir)} trainings")
+        user = user_config_dir(config_dir)  # each job composes as cnmp train does (sweep.main)
         command = [sys.executable, "-m", "cnmp_cli.sweep", "-m"]
-        command += ["--config-path", str(config_dir.resolve())] if config_dir else []
+        command += ["--config-dir", str(user)] if user else []
+        overrides = [DATA + o.removeprefix("data=") if o.startswith("data=") else o for o in overrides]
         raise typer.Exit(subprocess.run(command + overrides).returncode)
     if nproc > 1:
         import subprocess

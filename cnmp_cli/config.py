@@ -168,19 +168,24 @@ def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
 
     ``task.dataset=FILE`` without ``task=`` takes the config of the task the file records where there is one
     (packaged, or in ``user``'s ``task/``), else it is read as ``data=FILE``: never the default task's
-    tuning for another task's file."""
+    tuning for another task's file. A file name with characters of Hydra's grammar (``,``, ``[``, spaces)
+    may be given quoted (``data='a,b.h5'``) or, when the file exists, as it is."""
     out = []
     for item in overrides:
-        if not item.startswith("data="):
+        key = item.split("=", 1)[0]
+        if key not in ("data", "task.dataset"):
             out.append(item)
             continue
-        path = Path(item.removeprefix("data="))
-        out += [f"task.dataset={path}", f"task.name={recorded_task(path)}"]
+        path = Path(_file_value(item))
+        if key == "task.dataset":
+            out.append(f"task.dataset={hydra_string(str(path))}" if path.is_file() else item)
+            continue
+        out += [f"task.dataset={hydra_string(str(path))}", f"task.name={hydra_string(recorded_task(path))}"]
     if any(item.startswith("task=") for item in overrides):
         return out
     if any(item.startswith("data=") for item in overrides):
         return ["task=file", *out]
-    given = [i.removeprefix("task.dataset=") for i in out if i.startswith("task.dataset=")]
+    given = [_file_value(i) for i in out if i.startswith("task.dataset=")]
     dataset = given[-1] if given else None  # the last one, as Hydra takes it
     if dataset is None or not Path(dataset).is_file():
         return out  # the default task; a missing file is train's one error line
@@ -188,7 +193,36 @@ def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
     if name is not None and name in config_options("task", user):
         return [f"task={name}", *out]
     named = any(item.startswith("task.name=") for item in out)
-    return ["task=file", *out, *([] if named else [f"task.name={name or Path(dataset).stem}"])]
+    stem = hydra_string(name or Path(dataset).stem)
+    return ["task=file", *out, *([] if named else [f"task.name={stem}"])]
+
+
+def _file_value(item: str) -> str:
+    """The value of ``key=value`` as Hydra reads it (quotes removed); the text as typed where Hydra reads
+    no single string there (``a,b.h5`` is a sweep to it, ``x[1].h5`` an error): it may name a file."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    text = item.split("=", 1)[1]
+    try:
+        value = OverridesParser.create().parse_override(item).value()
+    except Exception:  # Hydra's grammar errors
+        return text
+    return value if isinstance(value, str) else text
+
+
+def hydra_string(value: str) -> str:
+    """``value`` written so that Hydra's override grammar reads it back unchanged: as it is where it can,
+    else single-quoted; a CnmpError when neither reads back (a backslash before a quote)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    for written in (value, "'" + value.replace("'", "\\'") + "'"):
+        try:
+            if parser.parse_override(f"k={written}").value() == value:
+                return written
+        except Exception:  # Hydra's grammar errors
+            continue
+    raise CnmpError(f"{value}: a name Hydra's override grammar cannot read back; rename it")
 
 
 def config_options(group: str, user: Path | None = None) -> list[str]:
@@ -240,7 +274,9 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
     search = create_config_search_path(PACKAGE_CONFIGS)
     if user is not None:
         search.prepend("user", f"file://{user}")
-    GlobalHydra.instance().clear()
+    running = GlobalHydra.instance()
+    outer = running.hydra if running.is_initialized() else None  # a sweep's job composes inside Hydra's app
+    running.clear()
     try:
         hydra = Hydra.create_main_hydra2(task_name="cnmp", config_search_path=search)
         cfg = hydra.compose_config(
@@ -252,7 +288,9 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
     except (HydraException, OmegaConfBaseException) as exc:
         raise CnmpError(f"config: {_explain(exc, user)}") from exc
     finally:
-        GlobalHydra.instance().clear()
+        running.clear()
+        if outer is not None:
+            running.initialize(outer)
     return validate(raw, "config"), raw  # type: ignore[arg-type]
 
 

@@ -4,9 +4,12 @@
     cnmp train -m model.hidden=64,128 hydra/launcher=joblib hydra.launcher.n_jobs=2   # parallel processes
     cnmp train -m model.hidden=64,128,256 hydra/launcher=cnmp_slurm          # SLURM, with submitit
 
-(``cnmp train -m ...`` runs ``python -m cnmp_cli.sweep -m ...``, a ``@hydra.main`` app on ``conf/``.)
-Each job writes its run folder as ``cnmp train`` does; Hydra's own logs and a ``sweep.csv`` of every
-job's overrides and best validation error go to ``runs/sweeps/<stamp>/``.
+(``cnmp train -m ...`` runs ``python -m cnmp_cli.sweep -m ...``, a ``@hydra.main`` app on the packaged
+``conf/`` and the user's folder, given to it as ``--config-dir``.) Hydra expands the sweep and launches the
+jobs; each job composes its own overrides as ``cnmp train OVERRIDES`` would (``compose_config``: the user's
+files over the packaged ones, ``data=FILE`` and a file's recorded task), so a sweep over files trains each
+with its own task's config. Each job writes its run folder as ``cnmp train`` does; Hydra's own logs and a
+``sweep.csv`` of every job's overrides and best validation error go to ``runs/sweeps/<stamp>/``.
 """
 
 from __future__ import annotations
@@ -17,10 +20,13 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from cnmp_cli.config import CONF_DIR, validate
+from cnmp_cli.config import CONF_DIR, compose_config
 from cnmp_cli.errors import CnmpError
+
+USER_DIR = "command-line"  # the provider Hydra names the folder given with --config-dir
+DATA = "+data="  # data=FILE reaches the sweep app as +data=FILE: a key its own config lacks
 
 
 def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
@@ -33,7 +39,8 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
     try:
         parsed = OverridesParser.create().parse_overrides(overrides)
     except Exception as exc:  # Hydra's grammar errors
-        raise CnmpError(f"-m {' '.join(overrides)}: {str(exc).splitlines()[0]}") from None
+        hint = "quote a value that holds , [ ] or = (key='a,b.h5')"
+        raise CnmpError(f"-m {' '.join(overrides)}: {str(exc).splitlines()[0]}; {hint}") from None
     own = [o for o in parsed if not o.key_or_group.startswith("hydra")]
     choices = [list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.input_line] for o in own]
     keys = [o.get_key_element() for o in own]
@@ -53,17 +60,20 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def main(cfg: DictConfig) -> float:
-    """One job of the sweep: validate, train, append to sweep.csv; returns the best val_mae."""
+    """One job of the sweep: compose its overrides as ``cnmp train`` does, train, append to sweep.csv;
+    returns the best val_mae. (``cfg``, Hydra's composition, gives only the sweep's folders.)"""
     from cnmp_cli.train import train
 
-    raw = OmegaConf.to_container(cfg, resolve=True)
     hc = HydraConfig.get()
-    overrides = list(hc.overrides.task)
+    table = Path(hc.sweep.dir) / "sweep.csv"
+    job = hc.job.num
+    user = [s.path.removeprefix("file://") for s in hc.runtime.config_sources if s.provider == USER_DIR]
+    overrides = [o.replace(DATA, "data=", 1) if o.startswith(DATA) else o for o in hc.overrides.task]
     try:
-        result = train(validate(raw, "config"), raw, overrides)
+        checked, raw = compose_config(overrides, Path(user[0]) if user else None)
+        result = train(checked, raw, overrides)
     except CnmpError as exc:
         raise SystemExit(f"error: {exc}") from None
-    table = Path(hc.sweep.dir) / "sweep.csv"
     with table.open("a", newline="") as fh:  # jobs may run in parallel: one locked append each
         fcntl.flock(fh, fcntl.LOCK_EX)
         writer = csv.writer(fh)
@@ -71,7 +81,7 @@ def main(cfg: DictConfig) -> float:
             writer.writerow(["job", "overrides", "best_val_mae", "best_step", "wall_s", "run_dir"])
         writer.writerow(
             [
-                hc.job.num,
+                job,
                 " ".join(overrides),
                 f"{result.best_val_mae:.6g}",
                 result.best_step,

@@ -11,10 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 from safetensors.torch import load_file
 
 from cnmp_cli import CNMP, CnmpError, compose_config, load_demos, record, train
 from cnmp_cli.batching import DemoTensors
+from cnmp_cli.config import hydra_string
 from cnmp_cli.train import TrainingInterrupted, build_spec, validation_mae
 
 from .conftest import SMALL_TRAINING, run_cli
@@ -228,11 +230,51 @@ def test_a_hydra_multirun_sweep_trains_each_point_in_parallel_with_joblib(obstac
         rows = list(csv.DictReader(fh))
     swept = [[o for o in r["overrides"].split() if o.startswith("model.hidden")] for r in rows]
     assert sorted(swept) == [["model.hidden=16"], ["model.hidden=32"]]
-    assert all(r["overrides"].startswith("task=file ") for r in rows)  # the packaged defaults, as data=
+    assert all(r["overrides"].startswith(f"data={obstacle_file} ") for r in rows)  # as given
     hidden = sorted(
         json.loads((Path(r["run_dir"]) / "model.json").read_text())["model"]["hidden"] for r in rows
     )
     assert hidden == [16, 32]
+    for r in rows:  # data=: the packaged defaults, none of conf/task/obstacle2d.yaml's tuning
+        saved = yaml.safe_load((Path(r["run_dir"]) / "config.yaml").read_text())
+        assert saved["task"]["name"] == "obstacle2d" and saved["trainer"]["bend_noise"] == 0.0
+
+
+def test_a_sweep_over_files_trains_each_as_cnmp_train_would_with_its_own_task_and_a_users_task(
+    obstacle_file, tmp_path
+):
+    """Each job composes its overrides as ``cnmp train`` does: a sweep over two files of different tasks
+    (one with a name Hydra must read quoted) takes each file's task config, and a user's ``conf/task``
+    option is found by the sweep's jobs."""
+    from cnmp_cli import record
+
+    odd = record("tanh-blend", tmp_path / "tanh,blend [1].h5", n_demos=4, n_valid=1, steps=30).path
+    (tmp_path / "conf" / "task").mkdir(parents=True)
+    mine = {"task": {"name": "tanh-blend", "dataset": str(odd)}, "trainer": {"n_max": 3}}
+    (tmp_path / "conf" / "task" / "mine.yaml").write_text("# @package _global_\n" + yaml.safe_dump(mine))
+    short = ["trainer.steps=20", "trainer.val_every=10", f"run_dir={tmp_path / 'runs'}"]
+    files = run_cli("train", "-m", f"task.dataset={obstacle_file},'{odd}'", *short, cwd=tmp_path)
+    assert files.returncode == 0, files.stderr
+    users = run_cli("train", "-m", "task=mine", "model.hidden=16,32", *short, cwd=tmp_path)
+    assert users.returncode == 0, users.stderr
+    saved = {}  # a job's overrides: its run's config
+    for table in (tmp_path / "runs" / "sweeps").glob("*/sweep.csv"):
+        with table.open() as fh:
+            for r in csv.DictReader(fh):
+                saved[r["overrides"]] = yaml.safe_load((Path(r["run_dir"]) / "config.yaml").read_text())
+    assert len(saved) == 4, sorted(saved)
+    for dataset in (obstacle_file, odd):
+        written = f"task.dataset={hydra_string(str(dataset))}"
+        _, single = compose_config([written, *short])
+        for section in ("task", "model", "trainer"):
+            assert saved[" ".join([written, *short])][section] == single[section], (dataset, section)
+    assert single["trainer"]["n_max"] == 2  # the tanh-blend file: conf/task/tanh-blend.yaml
+    for typed in (f"data={odd}", f"task.dataset={odd}"):  # a single run takes the odd name unquoted too
+        assert compose_config([typed])[1]["task"] == single["task"], typed
+    for hidden in (16, 32):
+        theirs = saved[" ".join(["task=mine", f"model.hidden={hidden}", *short])]
+        assert theirs["trainer"]["n_max"] == 3 and theirs["task"]["dataset"] == str(odd)
+        assert theirs["model"]["hidden"] == hidden
 
 
 def test_a_bad_key_in_a_sweep_is_one_error_before_any_job_starts(tmp_path):
