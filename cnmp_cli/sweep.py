@@ -5,11 +5,12 @@
     cnmp train -m model.hidden=64,128,256 hydra/launcher=cnmp_slurm          # SLURM, with submitit
 
 (``cnmp train -m ...`` runs ``python -m cnmp_cli.sweep -m ...``, a ``@hydra.main`` app on the packaged
-``conf/`` and the user's folder, given to it as ``--config-dir``.) Hydra expands the sweep and launches the
-jobs; each job composes its own overrides as ``cnmp train OVERRIDES`` would (``compose_config``: the user's
-files over the packaged ones, ``data=FILE`` and a file's recorded task), so a sweep over files trains each
-with its own task's config. Each job writes its run folder as ``cnmp train`` does; Hydra's own logs and a
-``sweep.csv`` of every job's overrides and best validation error go to ``runs/sweeps/<stamp>/``.
+``conf/``, or on the user's folder with the packaged one behind it: ``sweep_app_folders``.) Hydra expands
+the sweep and launches the jobs; each job composes its own overrides as ``cnmp train OVERRIDES`` would
+(``compose_config``: the user's files over the packaged ones, ``data=FILE`` and a file's recorded task), so
+a sweep over files trains each with its own task's config. Each job writes its run folder as ``cnmp train``
+does; Hydra's own logs and a ``sweep.csv`` of every job's overrides and best validation error go to
+``runs/sweeps/<stamp>/`` (``run_dir``).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from omegaconf import DictConfig
 from cnmp_cli.config import CONF_DIR, compose_config
 from cnmp_cli.errors import CnmpError
 
-USER_DIR = "command-line"  # the provider Hydra names the folder given with --config-dir
+PRIMARY = "main"  # the provider Hydra names the app's own folder (--config-path)
 DATA = "+data="  # data=FILE reaches the sweep app as +data=FILE: a key its own config lacks
 
 
@@ -58,6 +59,13 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
     return jobs
 
 
+def sweep_app_folders(user: Path | None) -> list[str]:
+    """The sweep app's arguments that layer ``user``'s config folder over the packaged one, as
+    ``compose_config`` does: the user's is the app's own (its ``config.yaml`` wins, so do Hydra's settings in
+    it: ``run_dir``), the packaged one joins the search path behind it."""
+    return [] if user is None else ["--config-path", str(user), "--config-dir", str(CONF_DIR)]
+
+
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def main(cfg: DictConfig) -> float:
     """One job of the sweep: compose its overrides as ``cnmp train`` does, train, append to sweep.csv;
@@ -67,7 +75,11 @@ def main(cfg: DictConfig) -> float:
     hc = HydraConfig.get()
     table = Path(hc.sweep.dir) / "sweep.csv"
     job = hc.job.num
-    user = [s.path.removeprefix("file://") for s in hc.runtime.config_sources if s.provider == USER_DIR]
+    user = [
+        s.path.removeprefix("file://")
+        for s in hc.runtime.config_sources
+        if s.provider == PRIMARY and s.path.removeprefix("file://") != str(CONF_DIR)
+    ]
     overrides = [o.replace(DATA, "data=", 1) if o.startswith(DATA) else o for o in hc.overrides.task]
     try:
         checked, raw = compose_config(overrides, Path(user[0]) if user else None)

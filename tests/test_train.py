@@ -244,33 +244,42 @@ def test_a_sweep_over_files_trains_each_as_cnmp_train_would_with_its_own_task_an
     obstacle_file, tmp_path
 ):
     """Each job composes its overrides as ``cnmp train`` does: a sweep over two files of different tasks
-    (one with a name Hydra must read quoted) takes each file's task config, and a user's ``conf/task``
-    option is found by the sweep's jobs."""
+    (one with a name Hydra must read quoted) takes each file's task config, and a user's ``conf/`` reaches
+    the sweep's jobs: its ``task/`` option and its ``config.yaml`` (whose ``run_dir`` the sweep's own
+    folder follows too)."""
     from cnmp_cli import record
+    from cnmp_cli.config import CONF_DIR
 
     odd = record("tanh-blend", tmp_path / "tanh,blend [1].h5", n_demos=4, n_valid=1, steps=30).path
-    (tmp_path / "conf" / "task").mkdir(parents=True)
+    conf = tmp_path / "conf"
+    (conf / "task").mkdir(parents=True)
     mine = {"task": {"name": "tanh-blend", "dataset": str(odd)}, "trainer": {"n_max": 3}}
-    (tmp_path / "conf" / "task" / "mine.yaml").write_text("# @package _global_\n" + yaml.safe_dump(mine))
-    short = ["trainer.steps=20", "trainer.val_every=10", f"run_dir={tmp_path / 'runs'}"]
+    (conf / "task" / "mine.yaml").write_text("# @package _global_\n" + yaml.safe_dump(mine))
+    packaged = (CONF_DIR / "config.yaml").read_text()
+    assert "\nrun_dir: runs\n" in packaged
+    (conf / "config.yaml").write_text(
+        packaged.replace("\nrun_dir: runs\n", f"\nrun_dir: {tmp_path / 'mine'}\n")
+    )
+    short = ["trainer.steps=20", "trainer.val_every=10"]
     files = run_cli("train", "-m", f"task.dataset={obstacle_file},'{odd}'", *short, cwd=tmp_path)
     assert files.returncode == 0, files.stderr
     users = run_cli("train", "-m", "task=mine", "model.hidden=16,32", *short, cwd=tmp_path)
     assert users.returncode == 0, users.stderr
+    assert not (tmp_path / "runs").exists()  # the packaged run_dir: not used
     saved = {}  # a job's overrides: its run's config
-    for table in (tmp_path / "runs" / "sweeps").glob("*/sweep.csv"):
+    for table in (tmp_path / "mine" / "sweeps").glob("*/sweep.csv"):
         with table.open() as fh:
             for r in csv.DictReader(fh):
-                saved[r["overrides"]] = yaml.safe_load((Path(r["run_dir"]) / "config.yaml").read_text())
+                saved[r["overrides"]] = yaml.safe_load((tmp_path / r["run_dir"] / "config.yaml").read_text())
     assert len(saved) == 4, sorted(saved)
     for dataset in (obstacle_file, odd):
         written = f"task.dataset={hydra_string(str(dataset))}"
-        _, single = compose_config([written, *short])
-        for section in ("task", "model", "trainer"):
+        _, single = compose_config([written, *short], conf)
+        for section in ("task", "model", "trainer", "run_dir"):
             assert saved[" ".join([written, *short])][section] == single[section], (dataset, section)
     assert single["trainer"]["n_max"] == 2  # the tanh-blend file: conf/task/tanh-blend.yaml
     for typed in (f"data={odd}", f"task.dataset={odd}"):  # a single run takes the odd name unquoted too
-        assert compose_config([typed])[1]["task"] == single["task"], typed
+        assert compose_config([typed], conf)[1]["task"] == single["task"], typed
     for hidden in (16, 32):
         theirs = saved[" ".join(["task=mine", f"model.hidden={hidden}", *short])]
         assert theirs["trainer"]["n_max"] == 3 and theirs["task"]["dataset"] == str(odd)
