@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import fcntl
+import math
 from pathlib import Path
 
 import hydra
@@ -32,10 +33,11 @@ DATA = "+data="  # data=FILE reaches the sweep app as +data=FILE: a key its own 
 
 def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
     """Validate every value of every swept key (the others at their first value) before launching, so
-    that a bad key or value is one clear error, not one per job; returns the number of jobs."""
+    that a bad key or value, or a missing demo file, is one clear error, not one per job; returns the
+    number of jobs."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from cnmp_cli.config import compose_config
+    from cnmp_cli.data.format import require_file
 
     try:
         parsed = OverridesParser.create().parse_overrides(overrides)
@@ -50,13 +52,14 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
         return value if not own[k].is_sweep_override() else f"{keys[k]}={value}"
 
     first = [line(k, c[0]) for k, c in enumerate(choices)]
-    compose_config(first, config_dir)
-    jobs = 1
-    for k, values in enumerate(choices):
-        jobs *= len(values)
-        for value in values[1:]:
-            compose_config(first[:k] + [line(k, value)] + first[k + 1 :], config_dir)
-    return jobs
+    points = [first] + [
+        first[:k] + [line(k, value)] + first[k + 1 :]
+        for k, values in enumerate(choices)
+        for value in values[1:]
+    ]
+    for dataset in dict.fromkeys(compose_config(point, config_dir)[0].task.dataset for point in points):
+        require_file(dataset)
+    return math.prod(len(values) for values in choices)
 
 
 def sweep_app_folders(user: Path | None) -> list[str]:

@@ -286,10 +286,13 @@ def test_a_sweep_over_files_trains_each_as_cnmp_train_would_with_its_own_task_an
         assert theirs["model"]["hidden"] == hidden
 
 
-def test_a_bad_key_in_a_sweep_is_one_error_before_any_job_starts(tmp_path):
+def test_a_bad_key_or_a_missing_file_in_a_sweep_is_one_error_before_any_job_starts(obstacle_file, tmp_path):
     proc = run_cli("train", "-m", "model.hidden=16,32", "trainer.stepz=3", f"run_dir={tmp_path}")
     assert proc.returncode == 2 and "unknown key 'trainer.stepz'" in proc.stderr
-    assert not (tmp_path / "sweeps").exists()
+    missing = tmp_path / "none.h5"  # the second of two files: each job's file is looked for first
+    files = run_cli("train", "-m", f"task.dataset={obstacle_file},{missing}", f"run_dir={tmp_path}")
+    assert files.returncode == 2 and f"{missing}: no such file" in files.stderr
+    assert "Traceback" not in proc.stderr + files.stderr and not (tmp_path / "sweeps").exists()
 
 
 def test_a_bad_ddp_request_is_one_error_before_any_process_starts(tmp_path):

@@ -282,16 +282,22 @@ def _committed(path: Path, wait_s: float = 30.0):
         yield f
 
 
-def load_demos(path: str | os.PathLike) -> DemoSet:
-    """Read and validate a demonstration file (this tool's format or plain robomimic).
-
-    Raises ``CnmpError`` naming the file, the demo and the channel on anything malformed.
-    """
+def require_file(path: str | os.PathLike) -> Path:
+    """``path``, or the one error line a missing demonstration file gives."""
     path = Path(path)
     if not path.exists():
         raise CnmpError(
             f"{path}: no such file, expected an HDF5 demonstration file (make one with cnmp record)"
         )
+    return path
+
+
+def load_demos(path: str | os.PathLike) -> DemoSet:
+    """Read and validate a demonstration file (this tool's format or plain robomimic).
+
+    Raises ``CnmpError`` naming the file, the demo and the channel on anything malformed.
+    """
+    path = require_file(path)
     with _committed(path) as f:
         if "data" not in f:
             raise CnmpError(f"{path}: missing group /data, expected /data/demo_<i> groups")
