@@ -167,8 +167,9 @@ def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
     ``task.name=`` the task the file was recorded or imported as (its stem when it names none).
 
     ``task.dataset=FILE`` without ``task=`` takes the config of the task the file records where there is one
-    (packaged, or in ``user``'s ``task/``), else it is read as ``data=FILE``: never the default task's
-    tuning for another task's file. A file name with characters of Hydra's grammar (``,``, ``[``, spaces)
+    (a ``task/`` option, packaged or in ``user``'s folder, whose ``task.name`` is the recorded one:
+    ``_task_option``), else it is read as ``data=FILE``: never the default task's tuning for another task's
+    file. A file name with characters of Hydra's grammar (``,``, ``[``, spaces)
     may be given quoted (``data='a,b.h5'``) or, when the file exists, as it is."""
     out = []
     for item in overrides:
@@ -190,8 +191,8 @@ def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
     if dataset is None or not Path(dataset).is_file():
         return out  # the default task; a missing file is train's one error line
     name = _recorded_name(Path(dataset), "task.dataset")
-    if name is not None and name in config_options("task", user):
-        return [f"task={name}", *out]
+    if name is not None and (option := _task_option(name, user, dataset)) is not None:
+        return [f"task={option}", *out]
     named = any(item.startswith("task.name=") for item in out)
     stem = hydra_string(name or Path(dataset).stem)
     return ["task=file", *out, *([] if named else [f"task.name={stem}"])]
@@ -223,6 +224,47 @@ def hydra_string(value: str) -> str:
         except Exception:  # Hydra's grammar errors
             continue
     raise CnmpError(f"{value}: a name Hydra's override grammar cannot read back; rename it")
+
+
+def _task_option(name: str, user: Path | None, dataset: str) -> str | None:
+    """The ``task/`` option that trains files recorded as task ``name``: among the options whose
+    ``task.name`` is ``name``, the config's default task (``user``'s ``config.yaml`` may pick its own), else
+    the one called ``name``, else the only one; None when there is none, a CnmpError when several could."""
+    import yaml
+
+    folders = [CONF_DIR / "task"] + ([user / "task"] if user is not None else [])
+    files = {p.stem: p for folder in folders for p in sorted(folder.glob("*.yaml"))}  # the user's win
+    named = []
+    for option, path in sorted(files.items()):
+        try:
+            task = (yaml.safe_load(path.read_text()) or {}).get("task", {})
+        except (yaml.YAMLError, AttributeError):
+            continue  # not a plain task file: Hydra reports it if it is chosen
+        if isinstance(task, dict) and task.get("name") == name:
+            named.append(option)
+    for choice in (_default_task(user), name):
+        if choice in named:
+            return choice
+    if len(named) > 1:
+        raise CnmpError(
+            f"task.dataset={dataset}: records task {name!r}, which the task options {', '.join(named)} all "
+            "train; expected task=OPTION to choose one"
+        )
+    return named[0] if named else None
+
+
+def _default_task(user: Path | None) -> str | None:
+    """The ``task`` option that ``config.yaml``'s defaults list picks (``user``'s where it has one)."""
+    import yaml
+
+    path = user / "config.yaml" if user is not None and (user / "config.yaml").is_file() else None
+    try:
+        config = yaml.safe_load((path or CONF_DIR / "config.yaml").read_text()) or {}
+    except yaml.YAMLError:
+        return None  # Hydra reports a broken config.yaml
+    defaults = config.get("defaults", []) if isinstance(config, dict) else []
+    picked = [d["task"] for d in defaults if isinstance(d, dict) and "task" in d]
+    return str(picked[-1]) if picked else None
 
 
 def config_options(group: str, user: Path | None = None) -> list[str]:

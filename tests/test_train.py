@@ -157,6 +157,7 @@ def test_a_task_dataset_without_task_takes_the_config_of_the_task_the_file_recor
     packaged defaults, never the default task's (obstacle2d's) tuning for another task's file."""
     import h5py
 
+    from cnmp_cli.config import CONF_DIR
     from cnmp_cli.model.cnmp import ModelConfig
 
     def recording_task(name: str | None) -> Path:
@@ -179,6 +180,23 @@ def test_a_task_dataset_without_task_takes_the_config_of_the_task_the_file_recor
     with pytest.raises(CnmpError, match=r"task.dataset=.*not.h5: not a readable HDF5 file"):
         (tmp_path / "not.h5").write_text("a,b\n1,2\n")
         compose_config([f"task.dataset={tmp_path / 'not.h5'}"])
+    # a user's task option whose task.name is the recorded one, whatever the option is called
+    gain, user = recording_task("gain"), tmp_path / "conf"
+    (user / "task").mkdir(parents=True)
+    for option, n_max in (("mine", 3), ("theirs", 4)):
+        mine = {"task": {"name": "gain", "dataset": "x.h5"}, "trainer": {"n_max": n_max}}
+        (user / "task" / f"{option}.yaml").write_text("# @package _global_\n" + yaml.safe_dump(mine))
+        if option == "mine":
+            assert compose_config([f"task.dataset={gain}"], user)[0].trainer.n_max == 3
+    with pytest.raises(
+        CnmpError, match=r"records task 'gain', which the task options mine, theirs all train"
+    ):
+        compose_config([f"task.dataset={gain}"], user)
+    packaged = (CONF_DIR / "config.yaml").read_text()
+    assert "  - task: obstacle2d" in packaged
+    (user / "config.yaml").write_text(packaged.replace("  - task: obstacle2d", "  - task: theirs"))
+    assert compose_config([f"task.dataset={gain}"], user)[0].trainer.n_max == 4  # their config's default
+    assert compose_config([f"task.dataset={obstacle_file}"], user)[0].trainer.bend_nearest  # obstacle2d's
 
 
 def test_dataset_of_another_task_is_refused(obstacle_file, tmp_path):
