@@ -199,11 +199,11 @@ def train(
     if multirun:
         import subprocess
 
-        from cnmp_cli.sweep import DATA, check_sweep, sweep_app_folders
+        from cnmp_cli.sweep import DATA, check_sweep, sweep_app_arguments
 
         console.print(f"sweep of {check_sweep(overrides, config_dir)} trainings")
         user = user_config_dir(config_dir)  # each job composes as cnmp train does (sweep.main)
-        command = [sys.executable, "-m", "cnmp_cli.sweep", "-m", *sweep_app_folders(user)]
+        command = [sys.executable, "-m", "cnmp_cli.sweep", "-m", *sweep_app_arguments(user, overrides)]
         overrides = [DATA + o.removeprefix("data=") if o.startswith("data=") else o for o in overrides]
         raise typer.Exit(subprocess.run(command + overrides).returncode)
     if nproc > 1:

@@ -212,12 +212,14 @@ def _file_value(item: str) -> str:
 
 
 def hydra_string(value: str) -> str:
-    """``value`` written so that Hydra's override grammar reads it back unchanged: as it is where it can,
-    else single-quoted; a CnmpError when neither reads back (a backslash before a quote)."""
+    """``value`` written so that Hydra's override grammar reads it back unchanged: as it is where it can
+    and it holds no space, else single-quoted; a CnmpError when neither reads back (a backslash before a
+    quote)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     parser = OverridesParser.create()
-    for written in (value, "'" + value.replace("'", "\\'") + "'"):
+    quoted = "'" + value.replace("'", "\\'") + "'"
+    for written in (quoted,) if any(c.isspace() for c in value) else (value, quoted):
         try:
             if parser.parse_override(f"k={written}").value() == value:
                 return written
@@ -229,7 +231,8 @@ def hydra_string(value: str) -> str:
 def _task_option(name: str, user: Path | None, dataset: str) -> str | None:
     """The ``task/`` option that trains files recorded as task ``name``: among the options whose
     ``task.name`` is ``name``, the config's default task (``user``'s ``config.yaml`` may pick its own), else
-    the one called ``name``, else the only one; None when there is none, a CnmpError when several could."""
+    the one called ``name``, else the only one; None when there is none, a CnmpError when several could.
+    (Each option's ``task.name`` is read as its file writes it, not through defaults lists.)"""
     import yaml
 
     folders = [CONF_DIR / "task"] + ([user / "task"] if user is not None else [])

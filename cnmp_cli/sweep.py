@@ -5,7 +5,7 @@
     cnmp train -m model.hidden=64,128,256 hydra/launcher=cnmp_slurm          # SLURM, with submitit
 
 (``cnmp train -m ...`` runs ``python -m cnmp_cli.sweep -m ...``, a ``@hydra.main`` app on the packaged
-``conf/``, or on the user's folder with the packaged one behind it: ``sweep_app_folders``.) Hydra expands
+``conf/``, or on the user's folder with the packaged one behind it: ``sweep_app_arguments``.) Hydra expands
 the sweep and launches the jobs; each job composes its own overrides as ``cnmp train OVERRIDES`` would
 (``compose_config``: the user's files over the packaged ones, ``data=FILE`` and a file's recorded task), so
 a sweep over files trains each with its own task's config. Each job writes its run folder as ``cnmp train``
@@ -21,10 +21,11 @@ import math
 from pathlib import Path
 
 import hydra
+import yaml
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from cnmp_cli.config import CONF_DIR, compose_config
+from cnmp_cli.config import CONF_DIR, _first_line, compose_config, hydra_string
 from cnmp_cli.errors import CnmpError
 
 PRIMARY = "main"  # the provider Hydra names the app's own folder (--config-path)
@@ -36,6 +37,7 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
     that a bad key or value, or a missing demo file, is one clear error, not one per job; returns the
     number of jobs."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
 
     from cnmp_cli.data.format import require_file
 
@@ -45,7 +47,10 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
         hint = "quote a value that holds , [ ] or = (key='a,b.h5')"
         raise CnmpError(f"-m {' '.join(overrides)}: {str(exc).splitlines()[0]}; {hint}") from None
     own = [o for o in parsed if not o.key_or_group.startswith("hydra")]
-    choices = [list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.input_line] for o in own]
+    try:
+        choices = [list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.input_line] for o in own]
+    except HydraException as exc:  # glob(...) reads the config groups, which are not loaded here
+        raise CnmpError(f"-m {' '.join(overrides)}: {_first_line(exc)}; expected the values listed") from None
     keys = [o.get_key_element() for o in own]
 
     def line(k: int, value: str) -> str:
@@ -62,11 +67,26 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
     return math.prod(len(values) for values in choices)
 
 
-def sweep_app_folders(user: Path | None) -> list[str]:
-    """The sweep app's arguments that layer ``user``'s config folder over the packaged one, as
-    ``compose_config`` does: the user's is the app's own (its ``config.yaml`` wins, so do Hydra's settings in
-    it: ``run_dir``), the packaged one joins the search path behind it."""
-    return [] if user is None else ["--config-path", str(user), "--config-dir", str(CONF_DIR)]
+def sweep_app_arguments(user: Path | None, overrides: list[str]) -> list[str]:
+    """The sweep app's arguments before ``overrides`` that layer ``user``'s config folder over the packaged
+    one, as ``compose_config`` does: the user's is the app's own (its ``config.yaml`` wins, and so do Hydra's
+    settings in it), the packaged one joins the search path behind it. Where the user's ``config.yaml`` has
+    no ``hydra:`` settings, the packaged ones are given (logs and ``sweep.csv`` under
+    ``${run_dir}/sweeps/``), less those that ``overrides`` set."""
+    if user is None:
+        return []
+    folders = ["--config-path", str(user), "--config-dir", str(CONF_DIR)]
+    theirs = user / "config.yaml"
+    if not theirs.is_file() or "hydra" in (yaml.safe_load(theirs.read_text()) or {}):
+        return folders
+    packaged = yaml.safe_load((CONF_DIR / "config.yaml").read_text())["hydra"]  # as written: ${run_dir}
+    settings = [
+        f"hydra.{group}.{key}={hydra_string(str(value).lower() if isinstance(value, bool) else str(value))}"
+        for group, values in packaged.items()
+        for key, value in values.items()
+        if not any(o.lstrip("+").startswith(f"hydra.{group}.{key}=") for o in overrides)
+    ]
+    return folders + settings
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")

@@ -65,7 +65,7 @@ def sweep_groups(sweeps: list[str]) -> dict[str, list[str]]:
                 keep = [
                     o
                     for o in row["overrides"].split()
-                    if not o.startswith(("trainer.seed=", "task", "run_dir"))
+                    if not o.startswith(("trainer.seed=", "task", "data=", "run_dir"))
                 ]
                 groups[" ".join(keep) or "(task defaults)"].append(row["run_dir"])
     return groups

@@ -192,10 +192,13 @@ def test_a_task_dataset_without_task_takes_the_config_of_the_task_the_file_recor
         CnmpError, match=r"records task 'gain', which the task options mine, theirs all train"
     ):
         compose_config([f"task.dataset={gain}"], user)
+    named = {"task": {"name": "gain", "dataset": "x.h5"}, "trainer": {"n_max": 2}}
+    (user / "task" / "gain.yaml").write_text("# @package _global_\n" + yaml.safe_dump(named))
+    assert compose_config([f"task.dataset={gain}"], user)[0].trainer.n_max == 2  # the one named after it
     packaged = (CONF_DIR / "config.yaml").read_text()
     assert "  - task: obstacle2d" in packaged
     (user / "config.yaml").write_text(packaged.replace("  - task: obstacle2d", "  - task: theirs"))
-    assert compose_config([f"task.dataset={gain}"], user)[0].trainer.n_max == 4  # their config's default
+    assert compose_config([f"task.dataset={gain}"], user)[0].trainer.n_max == 4  # their default, first
     assert compose_config([f"task.dataset={obstacle_file}"], user)[0].trainer.bend_nearest  # obstacle2d's
 
 
@@ -263,8 +266,8 @@ def test_a_sweep_over_files_trains_each_as_cnmp_train_would_with_its_own_task_an
 ):
     """Each job composes its overrides as ``cnmp train`` does: a sweep over two files of different tasks
     (one with a name Hydra must read quoted) takes each file's task config, and a user's ``conf/`` reaches
-    the sweep's jobs: its ``task/`` option and its ``config.yaml`` (whose ``run_dir`` the sweep's own
-    folder follows too)."""
+    the sweep's jobs, as ``./conf`` or ``--config-dir``: its ``task/`` option and its ``config.yaml``
+    (whose ``run_dir`` the sweep's own folder follows too, though it has no ``hydra:`` settings)."""
     from cnmp_cli import record
     from cnmp_cli.config import CONF_DIR
 
@@ -273,17 +276,21 @@ def test_a_sweep_over_files_trains_each_as_cnmp_train_would_with_its_own_task_an
     (conf / "task").mkdir(parents=True)
     mine = {"task": {"name": "tanh-blend", "dataset": str(odd)}, "trainer": {"n_max": 3}}
     (conf / "task" / "mine.yaml").write_text("# @package _global_\n" + yaml.safe_dump(mine))
-    packaged = (CONF_DIR / "config.yaml").read_text()
-    assert "\nrun_dir: runs\n" in packaged
+    defaults = yaml.safe_load((CONF_DIR / "config.yaml").read_text())["defaults"]  # no hydra: settings
     (conf / "config.yaml").write_text(
-        packaged.replace("\nrun_dir: runs\n", f"\nrun_dir: {tmp_path / 'mine'}\n")
+        yaml.safe_dump({"defaults": defaults, "run_dir": str(tmp_path / "mine")})
     )
     short = ["trainer.steps=20", "trainer.val_every=10"]
-    files = run_cli("train", "-m", f"task.dataset={obstacle_file},'{odd}'", *short, cwd=tmp_path)
+    files = run_cli("train", "-m", f"task.dataset={obstacle_file},'{odd}'", *short, cwd=tmp_path)  # ./conf
     assert files.returncode == 0, files.stderr
-    users = run_cli("train", "-m", "task=mine", "model.hidden=16,32", *short, cwd=tmp_path)
+    (tmp_path / "elsewhere").mkdir()
+    given = ["--config-dir", str(conf), "-m", "task=mine", "model.hidden=16,32", *short]
+    users = run_cli("train", *given, cwd=tmp_path / "elsewhere")
     assert users.returncode == 0, users.stderr
-    assert not (tmp_path / "runs").exists()  # the packaged run_dir: not used
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "multirun").exists()  # their run_dir only
+    assert (
+        not (tmp_path / "elsewhere" / "runs").exists() and not (tmp_path / "elsewhere" / "multirun").exists()
+    )
     saved = {}  # a job's overrides: its run's config
     for table in (tmp_path / "mine" / "sweeps").glob("*/sweep.csv"):
         with table.open() as fh:
