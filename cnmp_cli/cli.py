@@ -561,6 +561,8 @@ def import_data(
     console.print(table)
     for line in report.skipped:
         console.print(f"skipped: {line}")
+    for line in report.notes:
+        err_console.print(f"note: {line}", markup=False, highlight=False, soft_wrap=True)
     console.print(
         f"wrote [bold]{report.path}[/bold]: {report.num_demos} demos ({report.num_valid} valid, "
         f"{report.num_test} test)"

@@ -245,6 +245,7 @@ ARM_TOPICS = {
 def test_bag_streams_at_different_rates_land_on_one_clock_over_their_overlap(tmp_path, out_dir, storage):
     bag = write_bag(tmp_path / ("arm.bag" if storage == "ros1" else "arm"), storage, ARM_TOPICS)
     report = import_demos("rosbag", bag, out_dir / "demos.h5", params=["/goal"], rate_hz=30.0)
+    assert report.notes == []  # topics at 40 to 100 Hz, none silent
     assert report.rows == [
         ("/ee_pose", "ee_pose", "motor", 7),
         ("/ft_sensor", "ft_sensor", "sensor", 6),
@@ -283,6 +284,16 @@ def test_bag_with_gaps_splits_into_demos_and_maps_topics(tmp_path, out_dir):
         np.testing.assert_allclose(demo.obs["q"][:, 0], start + demo.t, atol=1e-5)
         np.testing.assert_allclose(demo.obs["u"][:, 0], 5 * (start + demo.t), atol=1e-5)
     assert_masks_hold_a_valid_demo(report.path)
+    assert report.notes == []
+    whole = import_demos("rosbag", bag, out_dir / "whole.h5", mapping=mapping, rate_hz=20.0)  # no split
+    assert (
+        whole.num_demos == 1 and len(whole.notes) == 2
+    )  # each topic's silence, told, not interpolated silently
+    for note, topic in zip(sorted(whole.notes), ["/cmd", "/joint_states"], strict=True):
+        assert (
+            note.startswith(f"topic '{topic}' has no message for 1.00 s from 1.00 s")
+            and "--split-gap" in note
+        )
 
 
 def test_a_topic_published_once_is_left_out_unless_it_is_a_param_that_holds(tmp_path, out_dir):
@@ -308,6 +319,9 @@ def test_bag_errors_name_the_topic_the_type_or_the_file(tmp_path, out_dir):
     )
     (tmp_path / "nobag").mkdir()
     assert_fails_cleanly(out_dir, r"nobag: cannot be read as a ROS bag", "rosbag", tmp_path / "nobag")
+    chatter = write_bag(tmp_path / "chatter", "mcap", {"/chatter": ARM_TOPICS["/chatter"]})
+    only = r"chatter: no topic to resample; supported .* \(skipped: /chatter \(std_msgs/msg/String"
+    assert_fails_cleanly(out_dir, only, "rosbag", chatter)
 
 
 # ---------------------------------------------------------------------------------------------- LeRobot

@@ -68,7 +68,8 @@ class Source:
 
     ``word`` names a source key in messages ("column", "topic", "feature"); ``role_hints`` defaults the
     importer knows better than names (a message type, a source file's own roles); ``actions_key`` is the
-    stream stored as ``Demo.actions``; ``skipped`` lists what was left out and why, for the report.
+    stream stored as ``Demo.actions``; ``skipped`` lists what was left out and why, ``notes`` what the
+    user should know of what was kept (a gap interpolated across), for the report.
     """
 
     path: Path
@@ -80,6 +81,7 @@ class Source:
     role_hints: dict[str, Role] = field(default_factory=dict)
     actions_key: str | None = None
     skipped: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -92,6 +94,7 @@ class ImportReport:
     rows: list[tuple[str, str, str, int]]
     skipped: list[str] = field(default_factory=list)
     num_test: int = 0
+    notes: list[str] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------------------------- naming
@@ -481,4 +484,4 @@ def _write(
     if source.actions_key is not None and first.streams.get(source.actions_key) is not None:
         actions = first.streams[source.actions_key]
         rows.append((source.actions_key, "actions", "actions", int(np.prod(actions.shape[1:]))))
-    return ImportReport(out, count, num_valid, rows, list(source.skipped), num_test)
+    return ImportReport(out, count, num_valid, rows, list(source.skipped), num_test, list(source.notes))

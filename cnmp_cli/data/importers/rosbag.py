@@ -78,6 +78,7 @@ def open_rosbag(path: Path, options: ReadOptions) -> Source:
             f"{path}: the topics share no stretch of two samples at {options.rate_hz} Hz ({spans})"
             + (hint if any(len(stamps) < 2 for stamps, _ in streams.values()) else "")
         )
+    notes = [] if options.split_gap_s is not None else silences(streams, segments, options.rate_hz)
     demos = []
     for i, (start, t, values) in enumerate(segments):
         label = str(path) if len(segments) == 1 else f"{path} segment {i} ({start:.3f}-{start + t[-1]:.3f} s)"
@@ -93,7 +94,35 @@ def open_rosbag(path: Path, options: ReadOptions) -> Source:
         task={"name": f"rosbag:{path.stem}", "source": str(path), "rate_hz": options.rate_hz},
         role_hints={name: EXTRACTORS[t][1] for name, t in msgtypes.items() if EXTRACTORS[t][1]},
         skipped=skipped,
+        notes=notes,
     )
+
+
+SILENCE_PERIODS = 10  # a topic silent for this many of its median periods (and 2 resampled ones) is a gap
+
+
+def silences(streams: dict[str, Stream], segments: list, rate_hz: float) -> list[str]:
+    """One note per topic that falls silent inside a demo, which the resampling then interpolates across
+    (a take's end and the next one's start, when a bag holds several): where and for how long."""
+    notes = []
+    for name, (stamps, _) in streams.items():
+        steps = np.diff(stamps)
+        if not len(steps):
+            continue
+        limit = max(SILENCE_PERIODS * float(np.median(steps)), 2.0 / rate_hz)
+        inside = [
+            k
+            for k in np.flatnonzero(steps > limit)
+            if any(start <= stamps[k] and stamps[k + 1] <= start + t[-1] for start, t, _ in segments)
+        ]
+        if inside:
+            k = max(inside, key=lambda j: steps[j])
+            notes.append(
+                f"topic {name!r} has no message for {steps[k]:.2f} s from {stamps[k]:.2f} s "
+                f"({len(inside)} such gap{'s' if len(inside) > 1 else ''}); the demo interpolates across "
+                "it; --split-gap SECONDS starts a new demo at each"
+            )
+    return notes
 
 
 def read_topics(
@@ -123,7 +152,7 @@ def read_topics(
             stamps: dict[str, list[int]] = {name: [] for name in chosen}
             values: dict[str, list[list[float]]] = {name: [] for name in chosen}
             connections = [c for c in reader.connections if c.topic in chosen]
-            for connection, stamp, raw in reader.messages(connections=connections):
+            for connection, stamp, raw in reader.messages(connections=connections) if connections else ():
                 message = reader.deserialize(raw, connection.msgtype)
                 stamps[connection.topic].append(stamp)
                 values[connection.topic].append(EXTRACTORS[connection.msgtype][0](message))
