@@ -8,6 +8,7 @@ where both have one, and its new groups and options join the package's.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
@@ -331,7 +332,8 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
             del cfg["hydra"]  # Hydra's own settings (sweep folders): the multirun app reads them
         raw = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     except (HydraException, OmegaConfBaseException) as exc:
-        raise CnmpError(f"config: {_explain(exc, user)}") from exc
+        options = hydra.config_loader.get_group_options if "hydra" in locals() else None
+        raise CnmpError(f"config: {_explain(exc, user, options)}") from exc
     finally:
         running.clear()
         if outer is not None:
@@ -351,8 +353,9 @@ def merge_overrides(raw: dict, overrides: list[str], where: str) -> tuple[Config
     return validate(plain, where), plain  # type: ignore[arg-type]
 
 
-def _explain(exc: Exception, user: Path | None) -> str:
-    """Hydra's complaint, with what is allowed instead."""
+def _explain(exc: Exception, user: Path | None, options: Callable[[str], list[str]] | None = None) -> str:
+    """Hydra's complaint, with what is allowed instead (a group's choices: ``options``, Hydra's own list,
+    which knows its plugins' groups, ``hydra/launcher``; else the config folders')."""
     text = _first_line(exc)
     if match := re.search(r"Could not override '([^']+)'", text):
         key = match.group(1)
@@ -365,10 +368,10 @@ def _explain(exc: Exception, user: Path | None) -> str:
     missing = text.startswith("Missing mandatory value")  # a ??? left: task=file without data=FILE
     if missing and (match := re.search(r"full_key: ([\w.]+)", str(exc))):
         return f"{match.group(1)} is not set, expected data=FILE (the demo file to train on)"
-    if match := re.search(r"Could not find '([^'/]+)/([^']+)'", text):
+    if match := re.search(r"Could not find '([^']+)/([^'/]+)'", text):
         group = match.group(1)
-        options = config_options(group, user)
-        return f"{group}={match.group(2)} does not exist, expected one of {', '.join(options)}"
+        choices = options(group) if options is not None else config_options(group, user)
+        return f"{group}={match.group(2)} does not exist, expected one of {', '.join(sorted(choices))}"
     return f"{text} (groups and keys are in {CONF_DIR}{' and ' + str(user) if user else ''})"
 
 

@@ -62,6 +62,10 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
         for k, values in enumerate(choices)
         for value in values[1:]
     ]
+    settings = [
+        o.input_line for o in parsed if o.key_or_group.startswith("hydra") and not o.is_sweep_override()
+    ]
+    compose_config(first + settings, config_dir)  # a launcher that does not exist: hydra/launcher=...
     for dataset in dict.fromkeys(compose_config(point, config_dir)[0].task.dataset for point in points):
         require_file(dataset)
     return math.prod(len(values) for values in choices)

@@ -317,6 +317,12 @@ def test_a_bad_key_or_a_missing_file_in_a_sweep_is_one_error_before_any_job_star
     missing = tmp_path / "none.h5"  # the second of two files: each job's file is looked for first
     files = run_cli("train", "-m", f"task.dataset={obstacle_file},{missing}", f"run_dir={tmp_path}")
     assert files.returncode == 2 and f"{missing}: no such file" in files.stderr
+    typo = run_cli("train", "-m", "model.hidden=16,32", "hydra/launcher=jobib", f"run_dir={tmp_path}")
+    assert typo.returncode == 2 and len(typo.stderr.strip().splitlines()) == 1, typo.stderr
+    assert (
+        "hydra/launcher=jobib does not exist, expected one of basic" in typo.stderr
+        and "joblib" in typo.stderr
+    )
     assert "Traceback" not in proc.stderr + files.stderr and not (tmp_path / "sweeps").exists()
 
 
