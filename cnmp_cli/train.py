@@ -330,7 +330,8 @@ def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path, 
         )
     raw = yaml.safe_load(saved.read_text())
     rest = [o for o in overrides if not o.lstrip("+").startswith("trainer.resume=")]
-    cfg, merged = merge_overrides(raw, rest, f"{saved} with overrides")
+    given = [f"task.dataset={o.split('=', 1)[1]}" if o.startswith("data=") else o for o in rest]  # its file
+    cfg, merged = merge_overrides(raw, given, f"{saved} with overrides")
     before, after = _flat(raw), _flat(merged)
     for key in sorted(set(before) | set(after)):
         old, new = before.get(key), after.get(key)

@@ -109,6 +109,21 @@ def test_interrupted_training_saves_its_step_and_resumes_exactly_where_it_stoppe
     assert rows(full.run_dir) == rows(half_dir)
 
 
+def test_a_resume_given_data_keeps_its_own_file_and_refuses_another(obstacle_file, tmp_path):
+    """``data=FILE`` beside ``trainer.resume=`` is the run's ``task.dataset``: the same file resumes, another
+    is the one line a changed key gives (not OmegaConf's "Key 'data' is not in struct")."""
+    import shutil
+
+    first = train(*small(obstacle_file, tmp_path / "runs", "trainer.steps=40", "trainer.val_every=20"))
+    again = [f"trainer.resume={first.run_dir}", f"data={obstacle_file}", "trainer.steps=60"]
+    assert train(*compose_config(again), again).run_dir == first.run_dir
+    other = tmp_path / "other.h5"
+    shutil.copy(obstacle_file, other)
+    moved = [f"trainer.resume={first.run_dir}", f"data={other}", "trainer.steps=80"]
+    with pytest.raises(CnmpError, match=r"task.dataset was .*, cannot become .*other.h5"):
+        train(*compose_config(moved), moved)
+
+
 def test_resume_of_a_folder_that_is_no_run_is_refused(obstacle_file, tmp_path):
     with pytest.raises(CnmpError, match="expected a run folder"):
         train(*small(obstacle_file, tmp_path, f"trainer.resume={tmp_path}"))
