@@ -318,19 +318,7 @@ def predict(
         conditions = conditions or [Observation.start_of(truth, spec.sm_channels)]
     image = truth.obs[spec.image_channel.name][0] if truth is not None and spec.image_channel else None
     prediction = predictor.predict(conditions, steps, gamma, image, sigma_lw)
-    table = Table(title=f"prediction of {predictor.run_dir}")
-    table.add_column("t")
-    for c in spec.sm_channels:
-        table.add_column(f"{c.name} mean ± std")
-    for i in np.linspace(0, steps - 1, 6).astype(int):
-        cells = []
-        for c in spec.sm_channels:
-            m, s = prediction.channel(c.name)
-            cells.append(", ".join(f"{a:.3f}±{b:.3f}" for a, b in zip(m[i], s[i], strict=True)))
-        table.add_row(f"{prediction.t[i]:.2f}", *cells)
-    console.print(table)
-    if out:
-        console.print(f"wrote [bold]{prediction.save(out, force)}[/bold]")
+    written = [prediction.save(out, force)] if out else []  # the files first: a closed pipe loses none
     if plot:
         from cnmp_cli.plot import plot_predictions
 
@@ -345,7 +333,20 @@ def predict(
             truth,
             title=f"{spec.task}: " + "; ".join(cond) if cond else spec.task,
         )
-        console.print(f"wrote [bold]{plot}[/bold]")
+        written.append(plot)
+    table = Table(title=f"prediction of {predictor.run_dir}")
+    table.add_column("t")
+    for c in spec.sm_channels:
+        table.add_column(f"{c.name} mean ± std")
+    for i in np.linspace(0, steps - 1, 6).astype(int):
+        cells = []
+        for c in spec.sm_channels:
+            m, s = prediction.channel(c.name)
+            cells.append(", ".join(f"{a:.3f}±{b:.3f}" for a, b in zip(m[i], s[i], strict=True)))
+        table.add_row(f"{prediction.t[i]:.2f}", *cells)
+    console.print(table)
+    for path in written:
+        console.print(f"wrote [bold]{path}[/bold]")
 
 
 def _predict_split(

@@ -80,6 +80,28 @@ def test_predict_with_a_member_run_predicts_as_their_ensemble(workspace):
     assert a.shape == b.shape and np.allclose(a, b, atol=1e-5)
 
 
+def test_predict_writes_its_files_before_its_table_so_a_closed_pipe_loses_none(workspace):
+    """``cnmp predict ... | head -1``: the reader is gone before the table is printed; the files are kept."""
+    import subprocess
+    import sys
+
+    out, png = workspace / "piped.csv", workspace / "piped.png"
+    args = [
+        "predict",
+        str(workspace / "runs"),
+        "--cond",
+        "t=0,x=0,y=0.1",
+        "--out",
+        str(out),
+        "--plot",
+        str(png),
+    ]
+    proc = subprocess.Popen([sys.executable, "-m", "cnmp_cli.cli", *args], stdout=subprocess.PIPE)
+    proc.stdout.close()  # nothing read: the first print meets a closed pipe
+    proc.wait(timeout=300)
+    assert out.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_predict_from_a_demo_conditions_on_its_first_point(workspace):
     proc = run_cli(
         "predict", str(workspace / "runs"), "--demo", "demo_7", "--plot", str(workspace / "d7.png")
