@@ -540,7 +540,9 @@ def import_data(
 ) -> None:
     """Import your own demonstrations (LeRobot, ROS bags / MCAP, CSV, robomimic) into a demo file."""
     from cnmp_cli.data.importers import import_demos, parse_mapping
+    from cnmp_cli.outputs import check_output
 
+    check_output(out, (".h5", ".hdf5"), "--out")  # the demo file is HDF5, whatever the source was
     report = import_demos(
         kind,
         source,

@@ -148,7 +148,8 @@ def _allowed_keys(section: str) -> list[str]:
     model: type[BaseModel] = Config
     for part in filter(None, section.split(".")):
         model = model.model_fields[part].annotation  # type: ignore[assignment]
-    return [f"{section}.{k}" if section else k for k in model.model_fields]
+    keys = [f"{section}.{k}" if section else k for k in model.model_fields]
+    return keys if section else [*keys, "data"]  # data=FILE: expand_data's, no key of the config
 
 
 def user_config_dir(config_dir: Path | None = None) -> Path | None:

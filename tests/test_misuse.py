@@ -95,6 +95,10 @@ CASES = [
     (["execute", "run", "--halt-threshold", "motor=-1"], "expected a threshold >= 0"),
     (["execute", "run", "--out", "demos.h5"], "demos.h5: exists and is a cnmp-demos file"),
     (["execute", "run"], "not a simulated task"),
+    (
+        ["import", "csv", "notes", "--out", "demos.csv"],
+        "--out demos.csv: unknown suffix '.csv', expected .h5",
+    ),
     (["export", "run", "--out", "m.tflite"], "m.tflite: expected a .pt2 (torch.export) or .onnx file"),
     (["export", "run", "--out", "other.onnx"], "other.json: exists and is not a file this command writes"),
     (["reproduce", "obstacle2d", "--quick", "--seed", "-1"], "--seed -1: expected a seed >= 0"),
