@@ -22,6 +22,7 @@ CHANNELS = [
     Channel("q", 3, "motor"),
     Channel("force", 1, "sensor"),
     Channel("cam", SIDE * SIDE * 3, "image", (SIDE, SIDE, 3)),
+    Channel("depth", SIDE * SIDE, "image", (SIDE, SIDE)),  # grayscale: written as RGB, read back gray
     Channel("goal", 2, "param"),
 ]
 SPLITS = ["train", "valid", "train"]
@@ -38,6 +39,7 @@ def make_demo(t: np.ndarray, k: int, rng: np.random.Generator) -> Demo:
             "q": q.astype(np.float32),
             "force": (0.5 * t[:, None] + k).astype(np.float32),
             "cam": rng.integers(0, 256, (len(t), SIDE, SIDE, 3), dtype=np.uint8),
+            "depth": rng.integers(0, 256, (len(t), SIDE, SIDE), dtype=np.uint8),
         },
         params=np.array([k, -0.25 * k], dtype=np.float32),
         actions=np.stack([3 * t, t - k], axis=1).astype(np.float32),
@@ -58,7 +60,7 @@ def regular(n: int) -> np.ndarray:
 
 
 def test_export_then_import_gives_back_the_arrays_params_and_masks(tmp_path):
-    source = write_demos(tmp_path / "demos.h5", [regular(6), regular(9), regular(7)])
+    source = write_demos(tmp_path / "demos.h5", [regular(6), 1e3 + regular(9), regular(7)])  # one starts late
     (tmp_path / "lerobot").mkdir()  # an empty folder is fine
     folder = export_lerobot(source, tmp_path / "lerobot")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demos.h5", "lerobot"]  # no temporary left
@@ -86,12 +88,13 @@ def test_export_then_import_gives_back_the_arrays_params_and_masks(tmp_path):
     assert [c.to_json() for c in back.channels] == [c.to_json() for c in original.channels]
     for a, b in zip(original.demos, back.demos, strict=True):
         np.testing.assert_allclose(b.t, a.t, atol=1e-6)  # timestamps are float32 in LeRobot
-        for name in ("q", "force", "cam"):
+        for name in ("q", "force", "cam", "depth"):
             np.testing.assert_array_equal(b.obs[name], a.obs[name])  # the video too: lossless
-        assert b.obs["cam"].dtype == np.uint8
+        assert b.obs["cam"].dtype == b.obs["depth"].dtype == np.uint8
         np.testing.assert_array_equal(b.params, a.params)
         np.testing.assert_array_equal(b.actions, a.actions)
     assert back.masks == original.masks  # the importer reads the split back from info.json
+    assert back.task["name"] == original.task["name"] == "push"  # and the task: its config applies
     again = load_demos(import_demos("lerobot", folder, tmp_path / "plain.h5").path)  # with no options
     assert [c.to_json() for c in again.channels] == [c.to_json() for c in original.channels]
     assert again.masks == original.masks

@@ -68,7 +68,8 @@ def open_lerobot(path: Path, options: ReadOptions) -> Source:
         word="feature",
         count=len(episodes),
         demos=read_episode_demos(path, info, episodes, (numeric, images, videos), options.image_size),
-        task={"name": f"lerobot:{path.name}", "source": str(path), "fps": info.get("fps")},
+        task={"name": f"lerobot:{path.name}", **info.get("cnmp", {}).get("task", {}), "source": str(path)}
+        | {"fps": info.get("fps")},  # a folder cnmp exported keeps its task's name (and so its config)
         env_args={"robot_type": info.get("robot_type")},
         actions_key=ACTION_KEY if ACTION_KEY in numeric else None,
         skipped=skipped,
@@ -148,10 +149,13 @@ def read_episode_demos(
     video_template = info.get("video_path") or VIDEO_PATH
     columns = ["episode_index", "frame_index", "timestamp", *numeric, *images]
     loaded: dict[Path, pa.Table] = {}  # the last data file read: episodes come in file order
-    exported = info.get("cnmp", {}).get("masks", {})  # a folder cnmp exported keeps its train/valid split
+    ours = info.get("cnmp", {})  # a folder cnmp exported: its split, first times and image shapes
+    exported = ours.get("masks", {})
     split_of = {
         int(i): key for key, indices in exported.items() if key in ("train", "valid") for i in indices
     }
+    first_times = [float(d.get("t0", 0.0)) for d in ours.get("demos", [])]
+    shapes = {c["key"]: tuple(c["shape"]) for c in ours.get("channels", []) if c.get("role") == "image"}
     for episode in episodes:
         index = int(episode["episode_index"])
         data_file = path / data_template.format(
@@ -179,9 +183,12 @@ def read_episode_demos(
             start = float(episode[f"videos/{key}/from_timestamp"])
             fps = float(features[key].get("info", {}).get("video.fps") or info["fps"])
             streams[key] = read_video_frames(video, start + t, image_size, 0.5 / fps, f"episode {index}")
+        for key in (k for k in (*images, *videos) if shapes.get(k, (0, 0, 3))[2:] in ((), (1,))):
+            side = streams[key].shape[1:3]  # grayscale, written as RGB: one of its equal planes
+            streams[key] = streams[key][..., 0].reshape(len(t), *side, *shapes[key][2:])
         yield RawDemo(
             label=f"{path}: episode {index}",
-            t=t,
+            t=t + (first_times[index] if index < len(first_times) else 0.0),  # LeRobot's start at 0
             streams=streams,
             constants=episode_constants(episode),
             scene={"episode_index": index, "tasks": episode.get("tasks") or []},
