@@ -148,8 +148,7 @@ def _allowed_keys(section: str) -> list[str]:
     model: type[BaseModel] = Config
     for part in filter(None, section.split(".")):
         model = model.model_fields[part].annotation  # type: ignore[assignment]
-    keys = [f"{section}.{k}" if section else k for k in model.model_fields]
-    return keys if section else [*keys, "data"]  # data=FILE: expand_data's, no key of the config
+    return [f"{section}.{k}" if section else k for k in model.model_fields]
 
 
 def user_config_dir(config_dir: Path | None = None) -> Path | None:
@@ -324,6 +323,7 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
     running = GlobalHydra.instance()
     outer = running.hydra if running.is_initialized() else None  # a sweep's job composes inside Hydra's app
     running.clear()
+    hydra = None
     try:
         hydra = Hydra.create_main_hydra2(task_name="cnmp", config_search_path=search)
         cfg = hydra.compose_config(
@@ -333,7 +333,7 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
             del cfg["hydra"]  # Hydra's own settings (sweep folders): the multirun app reads them
         raw = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     except (HydraException, OmegaConfBaseException) as exc:
-        options = hydra.config_loader.get_group_options if "hydra" in locals() else None
+        options = hydra.config_loader.get_group_options if hydra is not None else None
         raise CnmpError(f"config: {_explain(exc, user, options)}") from exc
     finally:
         running.clear()
@@ -360,18 +360,33 @@ def _explain(exc: Exception, user: Path | None, options: Callable[[str], list[st
     text = _first_line(exc)
     if match := re.search(r"Could not override '([^']+)'", text):
         key = match.group(1)
+        if key.startswith("hydra."):  # a launcher's key, with another launcher (basic) chosen
+            return (
+                f"unknown key {key!r} in Hydra's settings; a launcher's keys need it chosen first "
+                "(hydra/launcher=joblib for hydra.launcher.n_jobs)"
+            )
         section = key.rsplit(".", 1)[0] if "." in key else ""
         try:
-            allowed = ", ".join(_allowed_keys(section))
+            allowed = _allowed_keys(section)
         except (KeyError, AttributeError):
-            allowed = ", ".join(Config.model_fields)
-        return f"unknown key {key!r}, expected one of {allowed}"
+            allowed = list(Config.model_fields)
+        allowed += [] if "." in key else ["data"]  # data=FILE on the command line: expand_data's
+        return f"unknown key {key!r}, expected one of {', '.join(allowed)}"
     missing = text.startswith("Missing mandatory value")  # a ??? left: task=file without data=FILE
     if missing and (match := re.search(r"full_key: ([\w.]+)", str(exc))):
         return f"{match.group(1)} is not set, expected data=FILE (the demo file to train on)"
+    needs = re.search(r"In '([^']+)': Could not (?:find|load) '([^']+)'", text)
+    if needs and needs.group(1) not in ("config", "hydra/config"):  # a chosen option's own defaults
+        extra = " (the slurm extra: pip install 'cnmp[slurm]')" if "submitit" in needs.group(2) else ""
+        return f"{needs.group(1)} needs {needs.group(2)}, which is not installed{extra}"
     if match := re.search(r"Could not find '([^']+)/([^'/]+)'", text):
         group = match.group(1)
         choices = options(group) if options is not None else config_options(group, user)
+        if not choices and "/" in group:  # task=sub/x: the group is the first part
+            group, rest = match.group(1).split("/", 1)
+            name = f"{rest}/{match.group(2)}"
+            choices = options(group) if options is not None else config_options(group, user)
+            return f"{group}={name} does not exist, expected one of {', '.join(sorted(choices))}"
         return f"{group}={match.group(2)} does not exist, expected one of {', '.join(sorted(choices))}"
     return f"{text} (groups and keys are in {CONF_DIR}{' and ' + str(user) if user else ''})"
 

@@ -179,32 +179,26 @@ def read_conditions(path: str | Path, channels: list[Channel]) -> list[Observati
         raise CnmpError(f"--cond-file {path}: no such file")
     try:
         with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
+            reader = csv.DictReader(fh)
+            rows, header = list(reader), reader.fieldnames or []
     except (UnicodeDecodeError, csv.Error) as exc:
         raise CnmpError(f"--cond-file {path}: not a CSV text file ({exc})") from None
+    columns = {c.name: [c.name] if c.dim == 1 else [f"{c.name}_{k}" for k in range(c.dim)] for c in channels}
+    known = {"t"} | {k for keys in columns.values() for k in keys}
+    unknown = [k for k in header if k not in known]  # the header first: a typo is named, not its channel
+    if unknown:
+        raise CnmpError(
+            f"{path}: unknown column {unknown[0]!r}, expected t and {', '.join(sorted(known - {'t'}))}"
+        )
     out = []
     for i, row in enumerate(rows, start=2):
         pairs = [f"t={row.get('t', '')}"]
-        for c in channels:
-            keys = [c.name] if c.dim == 1 else [f"{c.name}_{k}" for k in range(c.dim)]
+        for name, keys in columns.items():
             cells = [(row.get(k) or "").strip() for k in keys]
             if all(cells):
-                pairs.append(f"{c.name}=[{','.join(cells)}]")
+                pairs.append(f"{name}=[{','.join(cells)}]")
             elif any(cells):
-                raise CnmpError(
-                    f"{path}:{i}: channel {c.name} is partly given, expected all of {keys} or none"
-                )
-        unknown = (
-            set(row)
-            - {"t"}
-            - {
-                k
-                for c in channels
-                for k in ([c.name] if c.dim == 1 else [f"{c.name}_{j}" for j in range(c.dim)])
-            }
-        )
-        if unknown:
-            raise CnmpError(f"{path}: unknown column {sorted(unknown)[0]!r}")
+                raise CnmpError(f"{path}:{i}: channel {name} is partly given, expected all of {keys} or none")
         try:
             out.append(parse_condition(",".join(pairs), channels))
         except CnmpError as exc:

@@ -26,7 +26,7 @@ import yaml
 
 from cnmp_cli import run as run_folder
 from cnmp_cli.batching import DemoTensors
-from cnmp_cli.config import Config, TrainerConfig, merge_overrides
+from cnmp_cli.config import Config, TrainerConfig, _file_value, merge_overrides
 from cnmp_cli.data.format import DemoSet, load_demos, offsets, sample_index
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.loggers import RunLoggers, check_kinds
@@ -330,8 +330,15 @@ def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path, 
         )
     raw = yaml.safe_load(saved.read_text())
     rest = [o for o in overrides if not o.lstrip("+").startswith("trainer.resume=")]
-    given = [f"task.dataset={o.split('=', 1)[1]}" if o.startswith("data=") else o for o in rest]  # its file
-    cfg, merged = merge_overrides(raw, given, f"{saved} with overrides")
+    for given in (_file_value(o) for o in rest if o.startswith("data=")):  # data=: the run's own file only
+        if not _same_file(given, raw["task"]["dataset"]):
+            raise CnmpError(
+                f"trainer.resume={run}: data={given} is not the run's file {raw['task']['dataset']} "
+                "(a resumed run trains on the data it started with); start a new run instead"
+            )
+    cfg, merged = merge_overrides(
+        raw, [o for o in rest if not o.startswith("data=")], f"{saved} with overrides"
+    )
     before, after = _flat(raw), _flat(merged)
     for key in sorted(set(before) | set(after)):
         old, new = before.get(key), after.get(key)
@@ -347,6 +354,14 @@ def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path, 
                 f"trainer.resume={run}: trainer.steps={new} is below the run's {old}, expected >= {old}"
             )
     return cfg, raw, run_dir, rest
+
+
+def _same_file(a: str, b: str) -> bool:
+    """Whether paths ``a`` and ``b`` name one existing file (however each is written)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # either is missing
+        return False
 
 
 def _record_overrides(run_dir: Path, step: int, overrides: list[str]) -> None:

@@ -87,6 +87,11 @@ def test_condition_file_rows_become_conditions(predictor, tmp_path):
     path.write_text("t,x,q\n0,0,1\n")
     with pytest.raises(CnmpError, match="unknown column 'q'"):
         read_conditions(path, predictor.channels)
+    from cnmp_cli import Channel
+
+    path.write_text("t,pos_0,pso_1\n0,0.1,0.2\n")  # a typo in a column of a 2-d channel: the typo is named
+    with pytest.raises(CnmpError, match=r"unknown column 'pso_1', expected t and pos_0, pos_1"):
+        read_conditions(path, [Channel("pos", 2, "motor")])
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".h5", ".npz"])

@@ -110,8 +110,8 @@ def test_interrupted_training_saves_its_step_and_resumes_exactly_where_it_stoppe
 
 
 def test_a_resume_given_data_keeps_its_own_file_and_refuses_another(obstacle_file, tmp_path):
-    """``data=FILE`` beside ``trainer.resume=`` is the run's ``task.dataset``: the same file resumes, another
-    is the one line a changed key gives (not OmegaConf's "Key 'data' is not in struct")."""
+    """``data=FILE`` beside ``trainer.resume=`` must be the run's own file, however it is written: the same
+    file resumes, another is one line (not OmegaConf's "Key 'data' is not in struct")."""
     import shutil
 
     first = train(*small(obstacle_file, tmp_path / "runs", "trainer.steps=40", "trainer.val_every=20"))
@@ -120,8 +120,14 @@ def test_a_resume_given_data_keeps_its_own_file_and_refuses_another(obstacle_fil
     other = tmp_path / "other.h5"
     shutil.copy(obstacle_file, other)
     moved = [f"trainer.resume={first.run_dir}", f"data={other}", "trainer.steps=80"]
-    with pytest.raises(CnmpError, match=r"task.dataset was .*, cannot become .*other.h5"):
+    with pytest.raises(CnmpError, match=r"data=.*other.h5 is not the run's file .*obstacle"):
         train(*compose_config(moved), moved)
+    relative = [
+        f"trainer.resume={first.run_dir}",
+        f"data={os.path.relpath(obstacle_file)}",
+        "trainer.steps=70",
+    ]
+    assert train(*compose_config(relative), relative).run_dir == first.run_dir  # the same file, written apart
 
 
 def test_resume_of_a_folder_that_is_no_run_is_refused(obstacle_file, tmp_path):
@@ -134,6 +140,8 @@ def test_resume_of_a_folder_that_is_no_run_is_refused(obstacle_file, tmp_path):
     [
         (["model.hiden=3"], "unknown key 'model.hiden', expected one of model.hidden"),
         (["task=nosuch"], "task=nosuch does not exist, expected one of file, obstacle2d"),
+        (["task=sub/x"], "task=sub/x does not exist, expected one of file, obstacle2d"),
+        (["date=x.h5"], "unknown key 'date', expected one of task, model, trainer, run_dir, data"),
         (["trainer.lr=-1"], "trainer.lr=-1: Input should be greater than 0"),
         (["trainer.device=tpu"], "trainer.device='tpu'"),
         (["task=nosuchtask"], "nosuchtask"),
@@ -338,6 +346,8 @@ def test_a_bad_key_or_a_missing_file_in_a_sweep_is_one_error_before_any_job_star
         "hydra/launcher=jobib does not exist, expected one of basic" in typo.stderr
         and "joblib" in typo.stderr
     )
+    alone = run_cli("train", "-m", "model.hidden=16,32", "hydra.launcher.n_jobs=2", f"run_dir={tmp_path}")
+    assert alone.returncode == 2 and "'hydra.launcher.n_jobs' in Hydra's settings" in alone.stderr
     assert "Traceback" not in proc.stderr + files.stderr and not (tmp_path / "sweeps").exists()
 
 

@@ -8,7 +8,9 @@ the features) and ``videos/<key>/chunk-*/file-*.mp4`` (the episodes of a file on
 
 One episode -> one demo on the episode's own timestamps. ``action`` becomes ``Demo.actions``; the other
 numeric features are streams, a ``video`` (or ``image``) feature an (N, S, S, 3) uint8 stream with the frame
-nearest each timestamp, resized to ``image_size`` S. Episode metadata columns can be params.
+nearest each timestamp, resized to ``image_size`` S. Episode metadata columns can be params. A folder cnmp
+exported (``info["cnmp"]``) gets back its split, each demo's first time, its task's name, and its
+grayscale channels as (N, S, S) (written as RGB).
 """
 
 from __future__ import annotations
@@ -68,8 +70,12 @@ def open_lerobot(path: Path, options: ReadOptions) -> Source:
         word="feature",
         count=len(episodes),
         demos=read_episode_demos(path, info, episodes, (numeric, images, videos), options.image_size),
-        task={"name": f"lerobot:{path.name}", **info.get("cnmp", {}).get("task", {}), "source": str(path)}
-        | {"fps": info.get("fps")},  # a folder cnmp exported keeps its task's name (and so its config)
+        task={  # a folder cnmp exported keeps its task's name (and so its config)
+            "name": f"lerobot:{path.name}",
+            **info.get("cnmp", {}).get("task", {}),
+            "source": str(path),
+            "fps": info.get("fps"),
+        },
         env_args={"robot_type": info.get("robot_type")},
         actions_key=ACTION_KEY if ACTION_KEY in numeric else None,
         skipped=skipped,
@@ -155,7 +161,11 @@ def read_episode_demos(
         int(i): key for key, indices in exported.items() if key in ("train", "valid") for i in indices
     }
     first_times = [float(d.get("t0", 0.0)) for d in ours.get("demos", [])]
-    shapes = {c["key"]: tuple(c["shape"]) for c in ours.get("channels", []) if c.get("role") == "image"}
+    shapes = {
+        c["key"]: tuple(c["shape"])
+        for c in ours.get("channels", [])
+        if c.get("role") == "image" and c.get("shape")
+    }
     for episode in episodes:
         index = int(episode["episode_index"])
         data_file = path / data_template.format(

@@ -101,19 +101,24 @@ def open_rosbag(path: Path, options: ReadOptions) -> Source:
 SILENCE_PERIODS = 10  # a topic silent for this many of its median periods (and 2 resampled ones) is a gap
 
 
-def silences(streams: dict[str, Stream], segments: list, rate_hz: float) -> list[str]:
-    """One note per topic that falls silent inside a demo, which the resampling then interpolates across
-    (a take's end and the next one's start, when a bag holds several): where and for how long."""
+def silences(
+    streams: dict[str, Stream], segments: list[tuple[float, np.ndarray, dict]], rate_hz: float
+) -> list[str]:
+    """One note per topic that falls silent within a demo, which the resampling then interpolates across
+    (a take's end and the next one's start, when a bag holds several): where and for how long.
+    ``segments``: ``resample``'s [(start s, t (N,) s from start, values)]."""
     notes = []
     for name, (stamps, _) in streams.items():
         steps = np.diff(stamps)
         if not len(steps):
             continue
         limit = max(SILENCE_PERIODS * float(np.median(steps)), 2.0 / rate_hz)
-        inside = [
+        inside = [  # a silence that overlaps a demo by more than the limit
             k
             for k in np.flatnonzero(steps > limit)
-            if any(start <= stamps[k] and stamps[k + 1] <= start + t[-1] for start, t, _ in segments)
+            if any(
+                min(stamps[k + 1], start + t[-1]) - max(stamps[k], start) > limit for start, t, _ in segments
+            )
         ]
         if inside:
             k = max(inside, key=lambda j: steps[j])
