@@ -178,7 +178,7 @@ def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
         if key not in ("data", "task.dataset"):
             out.append(item)
             continue
-        path = Path(_file_value(item))
+        path = Path(override_value(item))
         if key == "task.dataset":
             out.append(f"task.dataset={hydra_string(str(path))}" if path.is_file() else item)
             continue
@@ -187,7 +187,7 @@ def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
         return out
     if any(item.startswith("data=") for item in overrides):
         return ["task=file", *out]
-    given = [_file_value(i) for i in out if i.startswith("task.dataset=")]
+    given = [override_value(i) for i in out if i.startswith("task.dataset=")]
     dataset = given[-1] if given else None  # the last one, as Hydra takes it
     if dataset is None or not Path(dataset).is_file():
         return out  # the default task; a missing file is train's one error line
@@ -199,7 +199,7 @@ def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:
     return ["task=file", *out, *([] if named else [f"task.name={stem}"])]
 
 
-def _file_value(item: str) -> str:
+def override_value(item: str) -> str:
     """The value of ``key=value`` as Hydra reads it (quotes removed); the text as typed where Hydra reads
     no single string there (``a,b.h5`` is a sweep to it, ``x[1].h5`` an error): it may name a file."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -349,7 +349,7 @@ def merge_overrides(raw: dict, overrides: list[str], where: str) -> tuple[Config
     try:
         merged = OmegaConf.merge(base, OmegaConf.from_dotlist([o.lstrip("+") for o in overrides]))
     except Exception as exc:  # omegaconf raises several types for bad keys
-        raise CnmpError(f"{where}: {_first_line(exc)}") from exc
+        raise CnmpError(f"{where}: {first_line(exc)}") from exc
     plain = OmegaConf.to_container(merged, resolve=True)
     return validate(plain, where), plain  # type: ignore[arg-type]
 
@@ -357,7 +357,7 @@ def merge_overrides(raw: dict, overrides: list[str], where: str) -> tuple[Config
 def _explain(exc: Exception, user: Path | None, options: Callable[[str], list[str]] | None = None) -> str:
     """Hydra's complaint, with what is allowed instead (a group's choices: ``options``, Hydra's own list,
     which knows its plugins' groups, ``hydra/launcher``; else the config folders')."""
-    text = _first_line(exc)
+    text = first_line(exc)
     if match := re.search(r"Could not override '([^']+)'", text):
         key = match.group(1)
         if key.startswith("hydra."):  # a launcher's key, with another launcher (basic) chosen
@@ -391,5 +391,5 @@ def _explain(exc: Exception, user: Path | None, options: Callable[[str], list[st
     return f"{text} (groups and keys are in {CONF_DIR}{' and ' + str(user) if user else ''})"
 
 
-def _first_line(exc: Exception) -> str:
+def first_line(exc: Exception) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

@@ -88,7 +88,7 @@ def ordered(fn: Callable, items: Iterable, workers: int = 1, backend: str = "lok
         raise WorkerLost(f"a worker process died ({how})") from None
     except Exception as exc:
         if type(exc).__module__.startswith("ray.") and "Died" in type(exc).__name__:
-            raise WorkerLost(f"a Ray worker died ({_first_line(exc)})") from None
+            raise WorkerLost(f"a Ray worker died ({first_line(exc)})") from None
         raise
 
 
@@ -123,7 +123,7 @@ def _start_ray() -> None:
     logging.getLogger("ray.util.multiprocessing.pool").setLevel(logging.ERROR)
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
 
@@ -157,5 +157,5 @@ def submitted(fn: Callable, args: tuple, launcher: str, folder: Path):
         return job.result()
     except submitit.core.utils.FailedJobError as exc:
         raise CnmpError(
-            f"--launcher {launcher}: the job failed; its log is under {folder} ({_first_line(exc)})"
+            f"--launcher {launcher}: the job failed; its log is under {folder} ({first_line(exc)})"
         ) from None

@@ -25,7 +25,7 @@ import yaml
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from cnmp_cli.config import CONF_DIR, _first_line, compose_config, hydra_string
+from cnmp_cli.config import CONF_DIR, compose_config, first_line, hydra_string
 from cnmp_cli.errors import CnmpError
 
 PRIMARY = "main"  # the provider Hydra names the app's own folder (--config-path)
@@ -50,22 +50,21 @@ def check_sweep(overrides: list[str], config_dir: Path | None = None) -> int:
     try:
         choices = [list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.input_line] for o in own]
     except HydraException as exc:  # glob(...) reads the config groups, which are not loaded here
-        raise CnmpError(f"-m {' '.join(overrides)}: {_first_line(exc)}; expected the values listed") from None
+        raise CnmpError(f"-m {' '.join(overrides)}: {first_line(exc)}; expected the values listed") from None
     keys = [o.get_key_element() for o in own]
 
     def line(k: int, value: str) -> str:
         return value if not own[k].is_sweep_override() else f"{keys[k]}={value}"
 
     first = [line(k, c[0]) for k, c in enumerate(choices)]
-    points = [first] + [
+    settings = [  # composed with the first point: a launcher that does not exist, hydra/launcher=...
+        o.input_line for o in parsed if o.key_or_group.startswith("hydra") and not o.is_sweep_override()
+    ]
+    points = [first + settings] + [
         first[:k] + [line(k, value)] + first[k + 1 :]
         for k, values in enumerate(choices)
         for value in values[1:]
     ]
-    settings = [
-        o.input_line for o in parsed if o.key_or_group.startswith("hydra") and not o.is_sweep_override()
-    ]
-    compose_config(first + settings, config_dir)  # a launcher that does not exist: hydra/launcher=...
     for dataset in dict.fromkeys(compose_config(point, config_dir)[0].task.dataset for point in points):
         require_file(dataset)
     return math.prod(len(values) for values in choices)
@@ -99,7 +98,7 @@ def main(cfg: DictConfig) -> float:
     returns the best val_mae. (``cfg``, Hydra's composition, gives only the sweep's folders.)"""
     from cnmp_cli.train import train
 
-    hc = HydraConfig.get()
+    hc = HydraConfig.get()  # read before compose_config, which builds and clears a Hydra of its own
     table = Path(hc.sweep.dir) / "sweep.csv"
     job = hc.job.num
     user = [

@@ -26,7 +26,7 @@ import yaml
 
 from cnmp_cli import run as run_folder
 from cnmp_cli.batching import DemoTensors
-from cnmp_cli.config import Config, TrainerConfig, _file_value, merge_overrides
+from cnmp_cli.config import Config, TrainerConfig, merge_overrides, override_value
 from cnmp_cli.data.format import DemoSet, load_demos, offsets, sample_index
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.loggers import RunLoggers, check_kinds
@@ -330,7 +330,7 @@ def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path, 
         )
     raw = yaml.safe_load(saved.read_text())
     rest = [o for o in overrides if not o.lstrip("+").startswith("trainer.resume=")]
-    for given in (_file_value(o) for o in rest if o.startswith("data=")):  # data=: the run's own file only
+    for given in (override_value(o) for o in rest if o.startswith("data=")):  # data=: the run's own file only
         if not _same_file(given, raw["task"]["dataset"]):
             raise CnmpError(
                 f"trainer.resume={run}: data={given} is not the run's file {raw['task']['dataset']} "
