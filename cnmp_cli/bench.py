@@ -3,7 +3,8 @@ median and min-max of several repeats, and written as a rich table, JSON and PNG
 
 - inference: the frozen predictor (``cnmp_cli.model.frozen``) against eager per-call torch of the same
   model (fp32, one thread, 128 wide): a 200-step trajectory from 5 observations, one control tick (add
-  the current observation, query the next step), 1000 trajectories batched vs one by one; and the time
+  the current observation, query the next step), 1000 trajectories batched vs one by one, a checkpoint
+  load with its SHA-256 check against one without; and the time
   against the number of observations (1-100) and of query points (10-10 000).
 - training: batched, masked training against the original scheme (one demo, one target per step, Adam
   1e-4), to the validation error the original reaches after its steps; one training step with the
@@ -152,6 +153,7 @@ def bench_inference(repeats: int = 7, quick: bool = False) -> tuple[list[Figure]
     )
     figures += predictor_ticks(repeats, inner * 5)
     figures.append(image_context(repeats, inner))
+    figures.append(checkpoint_load(repeats, max(1, inner // 10)))
     # 1000 trajectories: one batched frozen pass vs one eager call each
     B = 100 if quick else 1000
     bt = rng.random((B, 5)).astype(np.float32)
@@ -241,6 +243,36 @@ def predictor_ticks(repeats: int, inner: int, members: int = 3) -> list[Figure]:
             note="the ensemble's cost at inference (ratio below 1: slower)",
         ),
     ]
+
+
+def checkpoint_load(repeats: int, inner: int) -> Figure:
+    """Loading a checkpoint (``load_checkpoint``: model.json, the weights' SHA-256 and header shapes, the
+    weights) against the same load of a copy written before the hash (version 1: no SHA-256 to check)."""
+    from cnmp_cli.data.format import Channel
+    from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
+    from cnmp_cli.model.normalizer import Normalizer
+
+    model = _model()
+    sm = [Channel("joints", 6, "motor"), Channel("gripper", 1, "motor"), Channel("fingers", 2, "sensor")]
+    gamma = [Channel("h_o", 1, "param"), Channel("h_w", 1, "param")]
+    stats = [np.full(n, v, dtype=np.float32) for n, v in ((9, 0.0), (9, 1.0), (2, 0.0), (2, 1.0))]
+    with tempfile.TemporaryDirectory() as tmp:
+        hashed, unhashed = Path(tmp) / "model", Path(tmp) / "old" / "model"
+        save_checkpoint(hashed, model, ModelSpec(model.config, sm, gamma, None, Normalizer(*stats)), {})
+        unhashed.parent.mkdir()
+        unhashed.with_suffix(".safetensors").write_bytes(hashed.with_suffix(".safetensors").read_bytes())
+        meta = json.loads(hashed.with_suffix(".json").read_text())
+        del meta["weights_sha256"]
+        unhashed.with_suffix(".json").write_text(json.dumps(meta | {"version": 1}))
+        size_kb = hashed.with_suffix(".safetensors").stat().st_size / 1024
+        return Figure(
+            "checkpoint load with its SHA-256 check",
+            "s",
+            timed(lambda: load_checkpoint(hashed), repeats, inner),
+            "the same load without the check (a checkpoint written before it)",
+            timed(lambda: load_checkpoint(unhashed), repeats, inner),
+            note=f"the hash's cost on a {size_kb:.0f} KiB weights file (ratio below 1: slower)",
+        )
 
 
 def image_context(repeats: int, inner: int) -> Figure:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 from pathlib import Path
@@ -295,7 +296,14 @@ def predict(
     import numpy as np
 
     from cnmp_cli.data.format import load_demos
-    from cnmp_cli.predict import Observation, load_predictor, parse_condition, parse_params, read_conditions
+    from cnmp_cli.predict import (
+        Observation,
+        check_demos_fit,
+        load_predictor,
+        parse_condition,
+        parse_params,
+        read_conditions,
+    )
     from cnmp_cli.run import Run
     from cnmp_cli.tasks import get_task
 
@@ -309,6 +317,8 @@ def predict(
     _warn_outside_training(spec, gamma)
     dataset_path = data or the_run.dataset
     demos = load_demos(dataset_path) if (demo or plot or data) and dataset_path.exists() else None
+    if demos is not None:
+        check_demos_fit(demos, spec)
     truth = None
     if demo:
         if demos is None:
@@ -338,7 +348,7 @@ def predict(
     table.add_column("t")
     for c in spec.sm_channels:
         table.add_column(f"{c.name} mean ± std")
-    for i in np.linspace(0, steps - 1, 6).astype(int):
+    for i in np.unique(np.linspace(0, steps - 1, 6).round().astype(int)):  # 6 rows, fewer for fewer steps
         cells = []
         for c in spec.sm_channels:
             m, s = prediction.channel(c.name)
@@ -365,7 +375,7 @@ def _predict_split(
 
     from cnmp_cli.data.format import load_demos
     from cnmp_cli.outputs import ERRORS, check_output, claim
-    from cnmp_cli.predict import held_out_errors, load_predictor
+    from cnmp_cli.predict import check_demos_fit, held_out_errors, load_predictor
     from cnmp_cli.run import Run
 
     if out:
@@ -392,6 +402,7 @@ def _predict_split(
     if not chosen:
         raise CnmpError(f"--split {split}: {dataset_path} has no demo in that split")
     predictor = load_predictor(the_run.path, member)
+    check_demos_fit(demos, predictor.spec)
     errors = held_out_errors(predictor, chosen, fractions)
     names = [c.name for c in predictor.channels]
     console.print(
@@ -724,20 +735,31 @@ def reproduce(
     console.print(f"wrote [bold]{path}[/bold]")
 
 
-EXIT_OK, EXIT_NOT_ACHIEVED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 70
+EXIT_OK, EXIT_NOT_ACHIEVED, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_CLOSED_PIPE = 0, 1, 2, 70, 141
+# OS errors on a path the user gave: no permission, a read-only place, a folder where a file goes, no room
+USER_OS_ERRORS = {
+    errno.EACCES, errno.EPERM, errno.EROFS, errno.EISDIR, errno.ENOTDIR, errno.ENOSPC, errno.EDQUOT,
+    errno.ENAMETOOLONG,
+}
 
 
 def main() -> None:
     """Entry point. Exit codes: 0 success, 1 task not achieved (execute), 2 bad input (one line naming it),
     130 / 143 interrupted by SIGINT / SIGTERM, 70 an internal error (one line pointing to a log file that
-    holds the traceback), 75 a worker process died (what was complete is kept; rerun to resume)."""
+    holds the traceback), 75 a worker process died (what was complete is kept; rerun to resume), 141 the
+    reader of its output went away (``| head``), as for a program that SIGPIPE stopped."""
     import signal
 
     from typer._click.exceptions import NoArgsIsHelpError, UsageError  # typer's own copy of click's
+    from typer._click.utils import PacifyFlushWrapper
 
     signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        sys.exit(app(standalone_mode=False) or 0)
+        code = app(standalone_mode=False) or 0
+    except SystemExit as stop:  # rich and typer exit 1 on a closed pipe (stdout wrapped or sent to
+        # /dev/null first), and nothing else here raises SystemExit(1): tell it from "not achieved"
+        closed_pipe = stop.code == 1 and (isinstance(sys.stdout, PacifyFlushWrapper) or _stdout_is_devnull())
+        sys.exit(EXIT_CLOSED_PIPE if closed_pipe else stop.code)
     except NoArgsIsHelpError as exc:
         err_console.print(exc.format_message(), markup=False, highlight=False)
         sys.exit(EXIT_BAD_INPUT)
@@ -747,8 +769,9 @@ def main() -> None:
     except typer.Abort:
         err_console.print("interrupted", markup=False, highlight=False)
         sys.exit(130)
-    except CnmpError as exc:
-        err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+    except CnmpError as exc:  # one line, even where a library's message it quotes has several
+        message = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        err_console.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         err_console.print("interrupted", markup=False, highlight=False)
@@ -756,16 +779,38 @@ def main() -> None:
     except Terminated:
         err_console.print("terminated", markup=False, highlight=False)
         sys.exit(143)
+    except BrokenPipeError:  # `cnmp ... | head -1`: the reader left; what the command writes is written
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        sys.exit(EXIT_CLOSED_PIPE)
+    except OSError as exc:
+        if exc.errno not in USER_OS_ERRORS or not exc.filename:
+            _internal_error(exc)
+        # a folder or file the user named cannot be used as asked: theirs to fix, not a bug
+        err_console.print(f"error: {exc.filename}: {exc.strerror}", markup=False, highlight=False)
+        sys.exit(EXIT_BAD_INPUT)
     except Exception as exc:  # a bug: the traceback goes to a file, one line to the user
-        log = _write_traceback()
-        err_console.print(
-            f"internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''} "
-            f"(traceback in {log}; please report it)",
-            markup=False,
-            highlight=False,
-            soft_wrap=True,
-        )
-        sys.exit(EXIT_INTERNAL)
+        _internal_error(exc)
+    sys.exit(code)
+
+
+def _stdout_is_devnull() -> bool:
+    try:
+        out, null = os.fstat(sys.__stdout__.fileno()), os.stat(os.devnull)
+    except (OSError, ValueError, AttributeError):
+        return False
+    return (out.st_dev, out.st_ino) == (null.st_dev, null.st_ino)
+
+
+def _internal_error(exc: BaseException) -> None:
+    log = _write_traceback()
+    err_console.print(
+        f"internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''} "
+        f"(traceback in {log}; please report it)",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
+    sys.exit(EXIT_INTERNAL)
 
 
 class Terminated(Exception):

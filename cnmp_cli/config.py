@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
+import yaml
 from omegaconf import OmegaConf, open_dict
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -309,6 +310,9 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
     The packaged configs, with ``config_dir`` (or ``./conf``) layered over them; ``data=FILE`` is
     ``expand_data``'s."""
     user = user_config_dir(config_dir)
+    for item in overrides:
+        if "=" in item and not item.split("=", 1)[0].strip().lstrip("+~"):
+            raise CnmpError(f"{item}: an override without a key, expected KEY=VALUE (e.g. trainer.steps=10)")
     overrides = expand_data(list(overrides), user)
     from hydra._internal.hydra import Hydra
     from hydra._internal.utils import create_config_search_path
@@ -335,6 +339,8 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
     except (HydraException, OmegaConfBaseException) as exc:
         options = hydra.config_loader.get_group_options if hydra is not None else None
         raise CnmpError(f"config: {_explain(exc, user, options)}") from exc
+    except yaml.YAMLError as exc:  # a config file of the user's that is not YAML
+        raise CnmpError(f"config: {yaml_error(exc)}") from None
     finally:
         running.clear()
         if outer is not None:
@@ -389,6 +395,14 @@ def _explain(exc: Exception, user: Path | None, options: Callable[[str], list[st
             return f"{group}={name} does not exist, expected one of {', '.join(sorted(choices))}"
         return f"{group}={match.group(2)} does not exist, expected one of {', '.join(sorted(choices))}"
     return f"{text} (groups and keys are in {CONF_DIR}{' and ' + str(user) if user else ''})"
+
+
+def yaml_error(exc: yaml.YAMLError) -> str:
+    """One line for a YAML parse error: the file, the line and what was expected."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f"{mark.name}, line {mark.line + 1}" if mark is not None else "a config file"
+    problem = getattr(exc, "problem", None) or first_line(exc)
+    return f"{where}: not valid YAML ({getattr(exc, 'context', None) or 'parsing'}: {problem})"
 
 
 def first_line(exc: Exception) -> str:

@@ -233,6 +233,8 @@ def execute(
     follows any drift). A NaN or a sigma blow-up stops the arm, and the rollout so far is attached to the
     CnmpError raised (``exc.rollout``).
     """
+    if seed < 0:
+        raise CnmpError(f"--seed {seed}: expected a seed >= 0")
     predictor = predictor or Predictor.load(run)
     halt = halt or LoopPolicy()
     _check_policy(predictor, halt, condition_on)

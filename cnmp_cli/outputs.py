@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
+import tempfile
 from pathlib import Path
 
+from cnmp_cli.data.files import busy_message, writer_of
 from cnmp_cli.errors import CnmpError
 
 DEMOS = "cnmp-demos"
@@ -57,24 +58,32 @@ def kind_of(path: Path) -> str | None:
     return None
 
 
+FOLDER_KINDS = (REPORTS,)  # what a command writes as a folder; every other kind is one file
+
+
 def claim(path: Path, kind: str, force: bool = False, *, remove: bool = False) -> None:
     """Make sure writing ``path`` as ``kind`` replaces nothing else: an existing file of another kind is an
     error unless ``force``. With ``remove`` (right before writing, once every other check has passed) such
-    a file or folder is then removed; without it nothing is touched, so that a later error keeps it."""
+    a file is then removed; without it nothing is touched, so that a later error keeps it. A folder is
+    never replaced by a file, and a file that another process is writing is never replaced, with or
+    without ``force``: the error names the writer."""
     path = Path(path)
+    if path.is_dir() and kind not in FOLDER_KINDS:
+        raise CnmpError(f"{path}: is a folder, expected a file name (--force replaces files, never folders)")
     if not path.exists() or (path.is_dir() and not any(path.iterdir())):
         return
     found = kind_of(path)
     if found == kind:
-        return
+        return  # the command's own kind: it resumes, appends or refuses it itself
+    writer = writer_of(path)
+    if writer:
+        raise CnmpError(busy_message(path, writer))
     if not force:
         what = f"a {found} file" if found else "not a file this command writes"
         raise CnmpError(f"{path}: exists and is {what}; choose another path or pass --force to replace it")
-    if not remove:
-        return
     if path.is_dir():
-        shutil.rmtree(path)
-    else:
+        raise CnmpError(f"{path}: is a folder of other files; --force replaces files, never folders")
+    if remove:
         path.unlink()
 
 
@@ -88,8 +97,20 @@ def check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
         raise CnmpError(
             f"{option} {path}: is a folder, expected a file name ending in {' or '.join(suffixes)}"
         )
-    parent = path.parent
+    check_writable(path, option)
+
+
+def check_writable(path: Path, option: str) -> None:
+    """One error line unless a file can be made where ``path`` goes (in its nearest existing folder): tried
+    with a nameless temporary file, which also catches what permission bits do not (a root user, a
+    read-only mount, /proc)."""
+    parent = Path(os.path.abspath(path)).parent
     while not parent.exists():
         parent = parent.parent
-    if not os.access(parent, os.W_OK):
-        raise CnmpError(f"{option} {path}: cannot write in {parent}")
+    if not parent.is_dir():
+        raise CnmpError(f"{option} {path}: {parent} is a file, expected a folder")
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise CnmpError(f"{option} {path}: cannot write in {parent} ({exc.strerror})") from None

@@ -15,7 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from cnmp_cli.data.format import Channel, Demo
+from cnmp_cli.data.format import Channel, Demo, DemoSet
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint
 from cnmp_cli.model.cnmp import CNMP
@@ -177,6 +177,8 @@ def read_conditions(path: str | Path, channels: list[Channel]) -> list[Observati
     path = Path(path)
     if not path.exists():
         raise CnmpError(f"--cond-file {path}: no such file")
+    if path.is_dir():
+        raise CnmpError(f"--cond-file {path}: is a folder, expected a CSV file t,<channel>,...")
     try:
         with path.open(newline="", encoding="utf-8") as fh:
             reader = csv.DictReader(fh)
@@ -417,6 +419,23 @@ class DemoError:
     demo: str
     per_channel: dict[str, float]
     overall: float
+
+
+def check_demos_fit(demos: DemoSet, spec: ModelSpec) -> DemoSet:
+    """``demos``, after checking that they hold every channel the model reads, with its dim: one error line
+    naming the first that is missing (a file of another task)."""
+    have = {c.name: c for c in demos.channels}
+    needed = [*spec.sm_channels, *spec.param_channels, *([spec.image_channel] if spec.image_channel else [])]
+    for c in needed:
+        found = have.get(c.name)
+        if found is None or found.dim != c.dim:
+            what = "no channel" if found is None else f"channel {c.name!r} of dim {found.dim}, not"
+            task = demos.task.get("name", "another task")
+            raise CnmpError(
+                f"{demos.path}: has {what} {c.name!r} of dim {c.dim} that the model ({spec.task}) reads; "
+                f"expected a file of the run's task (this one is {task})"
+            )
+    return demos
 
 
 def held_out_errors(

@@ -45,8 +45,10 @@ class Run:
         file = self.path / CONFIG
         if not file.exists():
             raise CnmpError(f"{file}: missing, expected the config written by cnmp train")
+        from cnmp_cli.data.files import read_text
+
         try:
-            raw = yaml.safe_load(file.read_text())
+            raw = yaml.safe_load(read_text(file, "the config cnmp train writes"))
         except yaml.YAMLError as exc:
             raise CnmpError(f"{file}: not valid YAML ({str(exc).splitlines()[0]})") from exc
         if not isinstance(raw, dict) or "task" not in raw:
@@ -66,8 +68,11 @@ class Run:
         file = self.path / METRICS
         if not file.exists():
             return []
-        with file.open() as fh:
-            return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        try:
+            with file.open(encoding="utf-8") as fh:
+                return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        except (UnicodeDecodeError, ValueError, TypeError, csv.Error) as exc:
+            raise CnmpError(f"{file}: not the metrics.csv cnmp train writes ({exc})") from None
 
     def best(self, device: str = "cpu"):
         """The best model by validation, as a ``Predictor``."""

@@ -31,7 +31,7 @@ from cnmp_cli.data.format import DemoSet, load_demos, offsets, sample_index
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.loggers import RunLoggers, check_kinds
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
-from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig, gaussian_nll
+from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig, gaussian_nll, parameter_shapes
 from cnmp_cli.model.normalizer import Normalizer
 
 METRICS = ["step", "loss", "val_mae", "elapsed_s"]
@@ -283,9 +283,16 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _new_run_dir(cfg: Config) -> Path:
+def _new_run_dir(cfg: Config) -> tuple[Path, Path]:
+    """A new folder ``run_dir/<task>/<stamp>``, and the topmost folder this call made (what a failure
+    before the first checkpoint removes: nothing of it stays behind)."""
     stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     parent = Path(cfg.run_dir) / cfg.task.name
+    made = None
+    for folder in (parent, *parent.parents):
+        if folder.exists():
+            break
+        made = folder
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -294,10 +301,39 @@ def _new_run_dir(cfg: Config) -> Path:
         run_dir = parent / (stamp if suffix == 0 else f"{stamp}_{suffix}")
         try:
             run_dir.mkdir()
-            return run_dir
+            return run_dir, made or run_dir
         except FileExistsError:
             continue
     raise CnmpError(f"{parent}: could not create a new run folder")
+
+
+def _remove_new_run_dir(run_dir: Path, made: Path) -> None:
+    """Remove ``run_dir`` and the folders above it up to ``made`` that are still empty (another job may
+    have filed a run in one of them meanwhile: that one stays)."""
+    shutil.rmtree(run_dir, ignore_errors=True)
+    folder = run_dir.parent
+    while made != run_dir and folder.is_relative_to(made):
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+        if folder == made:
+            return
+        folder = folder.parent
+
+
+def check_fits_memory(config: CNMPConfig) -> None:
+    """One error line when a network of ``config`` could not be trained in this machine's memory (its
+    weights, gradients and Adam's two moments, float32), found before anything is allocated."""
+    count = sum(math.prod(shape) for shape in parameter_shapes(config).values())
+    need = 4 * 4 * count
+    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > have:
+        raise CnmpError(
+            f"model.hidden={config.hidden}, model.latent={config.latent}: the network would have {count:.3g} "
+            f"parameters ({need / 2**30:.3g} GiB to train), more than this machine's {have / 2**30:.3g} GiB "
+            "of memory"
+        )
 
 
 RESUMABLE = (
@@ -515,16 +551,17 @@ def train(
     gen = torch.Generator(device=device).manual_seed(tr.seed)
 
     if resume_dir is None:
-        run_dir = _new_run_dir(cfg) if dist.main else None
+        run_dir, made = _new_run_dir(cfg) if dist.main else (None, None)
         try:  # a failure before the first checkpoint leaves no folder behind
             train_demos, valid_demos = _splits(demos, tr.seed, run_dir, log if dist.main else lambda m: None)
             spec = build_spec(demos, cfg, train_demos)
+            check_fits_memory(spec.config)
             model = CNMP(spec.config).to(device)
             train_data = DemoTensors(train_demos, spec, device)
             valid_data = DemoTensors(valid_demos, spec, device)
         except BaseException:
             if run_dir is not None:
-                shutil.rmtree(run_dir, ignore_errors=True)
+                _remove_new_run_dir(run_dir, made)
             raise
         if dist.main:
             (run_dir / run_folder.CONFIG).write_text(yaml.safe_dump(raw, sort_keys=False))
@@ -565,6 +602,10 @@ def train(
             "best_val_mae": best,
             "best_step": best_step,
             "elapsed_s": elapsed0 + time.perf_counter() - t0,
+            # the loss summed since the last validation, and over how many steps: a resumed run logs that
+            # window's mean as an uninterrupted one does
+            "window_loss": float(running),
+            "window_steps": count,
         }
         save_checkpoint(
             run_dir / run_folder.LAST,
@@ -576,6 +617,8 @@ def train(
 
     metrics = _MetricsLog(run_dir / run_folder.METRICS if dist.main else None)
     running, count, val = 0.0, 0, float("nan")
+    if resume_dir is not None:
+        running, count = float(info.get("window_loss", 0.0)), int(info.get("window_steps", 0))
     try:
         loggers = RunLoggers(
             run_dir if dist.main else None,

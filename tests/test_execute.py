@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -92,12 +94,17 @@ def test_a_model_that_predicts_nan_stops_the_arm_and_keeps_the_rollout(tiny_pick
 
     from safetensors.torch import load_file, save_file
 
+    from cnmp_cli.model.checkpoint import file_sha256
+
     run = tmp_path / "nan-run"
     shutil.copytree(tiny_pick_place_run, run)
     weights = load_file(run / "model.safetensors")
     key = next(k for k in weights if k.endswith("query.0.bias"))
     weights[key] = weights[key] * float("nan")
     save_file(weights, run / "model.safetensors")
+    meta = json.loads((run / "model.json").read_text())  # a model trained to NaN: its own weights' hash
+    meta["weights_sha256"] = file_sha256(run / "model.safetensors")
+    (run / "model.json").write_text(json.dumps(meta))
     out = tmp_path / "stopped.h5"
     proc = run_cli(
         "execute", str(run), "--task", "ur10-pick-place", "--params", "h_o=2,h_w=2", "--out", str(out)

@@ -26,8 +26,46 @@ def workspace(tmp_path, obstacle_file, trained_run, monkeypatch):
     (tmp_path / "notes" / "todo.txt").write_text("mine")
     run = tmp_path / "run"
     shutil.copytree(trained_run.run_dir, run)
+    _hostile_files(tmp_path, run)
     monkeypatch.chdir(tmp_path)
     return tmp_path
+
+
+def _hostile_files(root: Path, run: Path) -> None:
+    """Files a careless or hostile source leaves: demo files with a channel that leads out of a folder or
+    of a newer format, run folders whose checkpoint is flipped, pickled or oversized, a folder named like a
+    CSV, a binary CSV, bags that are no bags and a config folder of broken YAML."""
+    import json
+    import pickle
+
+    for name, key, value in (
+        ("escape.h5", "channels", lambda d: d.attrs["channels"].replace('"x"', '"../esc"')),
+        ("newer.h5", "format_version", lambda d: 99),
+    ):
+        shutil.copy(root / "demos.h5", root / name)
+        with h5py.File(root / name, "a") as f:
+            f["data"].attrs[key] = value(f["data"])
+    record("tanh-blend", root / "other.h5")
+    record("obstacle2d", root / "testonly.h5", n_demos=0, n_valid=0, n_test=2)
+    for name in ("flipped", "pickled", "huge", "lastpickled"):
+        shutil.copytree(run, root / name)
+    weights = bytearray((root / "flipped/model.safetensors").read_bytes())
+    middle = len(weights) // 2
+    weights[middle : middle + 64] = bytes(b ^ 0xFF for b in weights[middle : middle + 64])
+    (root / "flipped/model.safetensors").write_bytes(bytes(weights))
+    (root / "pickled/model.json").write_bytes(pickle.dumps({"format": "cnmp-checkpoint"}))
+    (root / "lastpickled/last.json").write_bytes(pickle.dumps({"format": "cnmp-checkpoint"}))
+    meta = json.loads((root / "huge/model.json").read_text())
+    meta["model"]["hidden"] = 100_000
+    (root / "huge/model.json").write_text(json.dumps(meta))
+    (root / "csvs/sub.csv").mkdir(parents=True)
+    (root / "bincsvs").mkdir()
+    shutil.copy(root / "binary.csv", root / "bincsvs/a.csv")
+    (root / "junk.bag").write_bytes(bytes(range(256)) * 8)
+    (root / "badbag").mkdir()
+    (root / "badbag/metadata.yaml").write_text("rosbag2_bagfile_information: {version: 5\n")
+    (root / "badconf").mkdir()
+    (root / "badconf/config.yaml").write_text("task:\n  name: [unclosed\n")
 
 
 def _main(monkeypatch, args: list[str]) -> int:
@@ -42,8 +80,9 @@ def _main(monkeypatch, args: list[str]) -> int:
     return stopped.value.code
 
 
-def _snapshot(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+def _snapshot(root: Path) -> dict[str, bytes | None]:
+    """Every file's bytes and every folder (None), by path: a folder made and left empty shows too."""
+    return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else None for p in root.rglob("*")}
 
 
 CASES = [
@@ -116,7 +155,7 @@ CASES = [
     (["inspect", "binary.csv"], "binary.csv: not a readable HDF5 file"),
     (["bench", "gpu"], "unknown suite"),
     # --force replaces another kind's file only once every check has passed: a later error keeps it
-    (["record", "tanh-blend", "--arg", "k=abc", "--out", "notes", "--force"], "expects a finite"),
+    (["record", "tanh-blend", "--arg", "k=abc", "--out", "binary.csv", "--force"], "expects a finite"),
     (
         ["predict", "run", "--cond", "t=0,x=0", "--sigma-lw", "-1", "--out", "binary.csv", "--force"],
         "--sigma-lw",
@@ -124,8 +163,39 @@ CASES = [
     (["execute", "run", "--out", "demos.h5", "--force"], "not a simulated task"),
     (["export", "notes", "--out", "other.onnx", "--force"], "no trained model here"),
     (["export", "run", "--out", "other.tflite", "--force"], "other.tflite: expected a .pt2"),
-    (["record", "lever-up", "--workers", "2", "--out", "notes", "--force"], "in one process"),
+    (["record", "lever-up", "--workers", "2", "--out", "binary.csv", "--force"], "in one process"),
     (["lever-up", "nothere.h5"], "nothere.h5: cannot read as HDF5"),
+    # --force replaces a file, never a folder of the user's files
+    (["record", "tanh-blend", "--out", "notes", "--force"], "notes: is a folder, expected a file name"),
+    (["record", "obstacle2d", "--out", "taken.h5"], "taken.h5: is a folder"),
+    # a name from a file never becomes a path out of the output folder
+    (["export-data", "escape.h5", "--to", "lerobot", "a/b/c/out"], "channel '../esc': expected a plain"),
+    # a corrupt or hostile run folder is one line before anything is used or allocated
+    (["predict", "flipped", "--cond", "t=0,x=0"], "does not match the SHA-256 in model.json"),
+    (["predict", "pickled", "--cond", "t=0,x=0"], "pickled/model.json: not text (binary data)"),
+    (["predict", "huge", "--cond", "t=0,x=0"], "(128,) in the weights, (100000,) from the model"),
+    (["export", "flipped", "--out", "m.onnx"], "does not match the SHA-256"),
+    (["train", "trainer.resume=lastpickled"], "lastpickled/last.json: not text (binary data)"),
+    # malformed demo files
+    (["inspect", "newer.h5"], "newer.h5: written by a newer cnmp (format_version 99)"),
+    (["inspect", "escape.h5"], "expected a plain name"),
+    # the user's mistakes that were internal errors
+    (["inspect", "taken.h5"], "taken.h5: is a folder, expected an HDF5 demonstration file"),
+    (["train", "task.dataset=taken.h5"], "taken.h5: is a folder, expected an HDF5"),
+    (["predict", "run", "--cond-file", "notes"], "--cond-file notes: is a folder"),
+    (["import", "csv", "csvs", "--out", "x.h5"], "csvs: no .csv files"),
+    (["import", "csv", "bincsvs", "--out", "x.h5"], "a.csv: not a CSV text file"),
+    (["train", "--config-dir", "badconf", "task.dataset=demos.h5"], "config.yaml, line 3: not valid YAML"),
+    (["train", "=5"], "=5: an override without a key, expected KEY=VALUE"),
+    (["train", "task.dataset=demos.h5", "model.hidden=1000000"], "model.hidden=1000000, model.latent=128"),
+    (["execute", "run", "--seed", "-1"], "--seed -1: expected a seed >= 0"),
+    (["execute", "run", "--render", "/proc/x.gif"], "--render /proc/x.gif: cannot write in /proc"),
+    (["export-data", "demos.h5", "--to", "lerobot", "/proc/out"], "/proc/out: cannot write in /proc"),
+    (["predict", "run", "--data", "other.h5", "--split", "train"], "other.h5: has no channel 'x' of dim 1"),
+    (["train", "task.dataset=testonly.h5"], "holds no training demos (only test ones)"),
+    # lines that named the wrong thing or took several lines
+    (["import", "rosbag", "junk.bag", "--split-gap", "-1", "--out", "j.h5"], "--split-gap -1: expected a"),
+    (["import", "rosbag", "badbag", "--out", "j.h5"], "badbag: cannot be read as a ROS bag"),
 ]
 
 
@@ -144,8 +214,8 @@ def test_misuse_is_one_line_exit_2_and_leaves_everything_as_it_was(
 
 
 def test_force_replaces_another_kind_of_file_when_the_command_runs(workspace, monkeypatch):
-    assert _main(monkeypatch, ["record", "tanh-blend", "--out", "notes", "--force"]) == 0
-    assert (workspace / "notes").is_file() and len(load_demos(workspace / "notes").demos) == 2
+    assert _main(monkeypatch, ["record", "tanh-blend", "--out", "other.json", "--force"]) == 0
+    assert len(load_demos(workspace / "other.json").demos) == 2
     assert _main(monkeypatch, ["predict", "run", "--cond", "t=0,x=0", "--out", "binary.csv", "--force"]) == 0
     assert (workspace / "binary.csv").read_text().startswith("t,x_mean,")
 
@@ -165,20 +235,68 @@ def test_a_second_recorder_on_the_same_file_is_refused_and_the_first_one_finishe
     assert len(load_demos(out).demos) == 400 + 50
 
 
+@pytest.mark.parametrize("force", [False, True])
+def test_a_file_another_process_is_writing_is_never_replaced_and_the_refusal_names_the_writer(
+    tmp_path, monkeypatch, capsys, force
+):
+    """The file in the middle of a commit (not readable as a demo file then) while its writer holds the
+    lock: a second ``record`` names the writer, with or without --force, and the file stays as it was."""
+    from cnmp_cli.data.files import lock, release
+
+    out = tmp_path / "c.h5"
+    out.write_bytes(b"half-committed " * 100)
+    before = out.read_bytes()
+    handle = lock(out, "cnmp record (pid 4242)")
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = _main(monkeypatch, ["record", "obstacle2d", "--out", "c.h5", *(["--force"] if force else [])])
+    finally:
+        release(handle)
+    (line,) = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+    assert code == 2 and "cnmp record (pid 4242) (pid " in line and "is writing it" in line, line
+    assert out.read_bytes() == before
+
+
+def test_a_closed_pipe_exits_141_not_the_code_for_a_task_not_achieved(obstacle_file):
+    """``cnmp inspect FILE | head -1`` and ``cnmp --help | head -1``: the reader leaves before the output."""
+    for args in (["inspect", str(obstacle_file)], ["--help"]):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "cnmp_cli.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        )
+        proc.stdout.close()
+        assert proc.wait(timeout=120) == 141 and not proc.stderr.read(), args
+
+
+@pytest.mark.parametrize(
+    "scene", [{"h_o": float("nan"), "h_w": 3}, {"h_o": 3, "h_w": -5}, {"h_o": "a", "h_w": 1}]
+)
+def test_a_pick_place_scene_of_no_height_is_refused_naming_the_level(scene):
+    import numpy as np
+
+    from cnmp_cli.tasks import get_task
+
+    task = get_task("ur10-pick-place")
+    wrong = next(k for k, v in scene.items() if not (isinstance(v, int | float) and v >= 0))
+    with pytest.raises(CnmpError, match=f"--arg {wrong}=.*expected a height level >= 0"):
+        task.episode_scene(np.random.default_rng(0), None, scene)
+    with pytest.raises(CnmpError, match="--params h_w=-1.0: expected a height level"):
+        task.episode_scene(np.random.default_rng(0), np.array([2.0, -1.0]), {})
+
+
 def test_a_complete_file_is_reused_while_another_process_holds_its_lock(tmp_path):
     """What `reproduce --jobs` does: two seeds of one experiment read the recording that its first seed
     made; only a recording that still has demos to add needs the writer's lock."""
-    from cnmp_cli.data.format import _lock, _release
+    from cnmp_cli.data.files import lock, release
 
     out = record("obstacle2d", tmp_path / "o.h5", n_demos=4, n_valid=1).path
-    handle = _lock(out, "cnmp record (pid 1)")  # another writer, as far as record() can tell
+    handle = lock(out, "cnmp record (pid 1)")  # another writer, as far as record() can tell
     try:
         again = record("obstacle2d", out, n_demos=4, n_valid=1)
         assert again.recorded == 0 and len(load_demos(out).demos) == 5
         with pytest.raises(CnmpError, match="is writing it"):  # other settings: the writer's checks
             record("obstacle2d", out, n_demos=6, n_valid=1)
     finally:
-        _release(handle)
+        release(handle)
 
 
 def test_the_demo_file_grows_linearly_and_stays_near_the_size_of_its_arrays(tmp_path):

@@ -120,8 +120,37 @@ def test_a_checkpoint_is_never_unpickled(trained_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(trained_run.run_dir, run)
     (run / "model.safetensors").write_bytes(pickle.dumps({"weights": [1, 2, 3]}))
+    with pytest.raises(CnmpError, match="does not match the SHA-256 in model.json"):
+        Predictor.load(run)
+    meta = json.loads((run / "model.json").read_text())
+    del meta["weights_sha256"]
+    (run / "model.json").write_text(json.dumps(meta | {"version": 1}))  # as written before the hash
     with pytest.raises(CnmpError, match="not a readable safetensors file"):
         Predictor.load(run)
+
+
+@pytest.mark.parametrize("offset", [0.1, 0.5, 0.999])
+def test_a_checkpoint_with_one_flipped_byte_is_refused_and_one_written_before_the_hash_still_loads(
+    trained_run, tmp_path, offset
+):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run.run_dir, run)
+    start = [Observation(0.0, {"y": np.array([0.1])})]
+    expected = Predictor.load(run).predict(start, 20).mean
+    weights = bytearray((run / "model.safetensors").read_bytes())
+    at = int(offset * (len(weights) - 1))
+    weights[at] ^= 0x01
+    (run / "model.safetensors").write_bytes(bytes(weights))
+    with pytest.raises(CnmpError, match="does not match the SHA-256"):
+        Predictor.load(run)
+    weights[at] ^= 0x01
+    (run / "model.safetensors").write_bytes(bytes(weights))
+    meta = json.loads((run / "model.json").read_text())
+    del meta["weights_sha256"]
+    (run / "model.json").write_text(json.dumps(meta | {"version": 1}))
+    np.testing.assert_array_equal(Predictor.load(run).predict(start, 20).mean, expected)
 
 
 @pytest.mark.parametrize(

@@ -109,6 +109,38 @@ def test_interrupted_training_saves_its_step_and_resumes_exactly_where_it_stoppe
     assert rows(full.run_dir) == rows(half_dir)
 
 
+def test_a_run_stopped_between_validations_by_sigint_then_sigterm_resumes_to_the_same_weights_and_metrics(
+    obstacle_file, tmp_path
+):
+    """Stops at steps 300 and 650, each inside a validation window (every 250 steps): the resumed run logs
+    each window's mean loss over all of its steps, as the uninterrupted run does."""
+    full = train(*small(obstacle_file, tmp_path / "full", "trainer.steps=750"))
+
+    def stop_at(at: int, signum: int):
+        def on_progress(step, steps, loss, val):
+            if step == at:
+                os.kill(os.getpid(), signum)
+
+        return on_progress
+
+    with pytest.raises(TrainingInterrupted) as stopped:
+        cut = small(obstacle_file, tmp_path / "cut", "trainer.steps=750")
+        train(*cut, on_progress=stop_at(300, signal.SIGINT))
+    run = stopped.value.run_dir
+    resume = small(obstacle_file, tmp_path / "unused", f"trainer.resume={run}")
+    with pytest.raises(TrainingInterrupted) as stopped:
+        train(*resume, on_progress=stop_at(650, signal.SIGTERM))
+    assert (stopped.value.step, stopped.value.exit_code) == (650, 143)
+    train(*resume)
+
+    def rows(run):
+        return [(r["step"], r["loss"], r["val_mae"]) for r in csv.DictReader((run / "metrics.csv").open())]
+
+    assert rows(full.run_dir) == rows(run) and len(rows(run)) == 3
+    wf, wr = load_file(full.run_dir / "last.safetensors"), load_file(run / "last.safetensors")
+    assert all(torch.equal(wf[k], wr[k]) for k in wf)
+
+
 def test_a_resume_given_data_keeps_its_own_file_and_refuses_another(obstacle_file, tmp_path):
     """``data=FILE`` beside ``trainer.resume=`` must be the run's own file, however it is written: the same
     file resumes, another is one line (not OmegaConf's "Key 'data' is not in struct")."""

@@ -28,6 +28,7 @@ from typing import Literal
 import h5py
 import numpy as np
 
+from cnmp_cli.data.files import check_name, lock, release, try_lock
 from cnmp_cli.data.journal import JournaledFile, journal_path, recover, sync_dir
 from cnmp_cli.errors import CnmpError
 
@@ -47,6 +48,9 @@ class Channel:
     role: Role
     shape: tuple[int, ...] | None = None
 
+    def __post_init__(self) -> None:
+        check_name(self.name, "channel")  # it names obs/<channel>, a column, a video's folder
+
     def to_json(self) -> dict:
         out = {"name": self.name, "dim": self.dim, "role": self.role}
         if self.shape is not None:
@@ -56,17 +60,28 @@ class Channel:
     @staticmethod
     def from_json(item: dict, where: str) -> Channel:
         try:
-            name, dim, role = str(item["name"]), int(item["dim"]), str(item["role"])
+            name, dim, role = item["name"], int(item["dim"]), str(item["role"])
         except (KeyError, TypeError, ValueError) as exc:
             raise CnmpError(f"{where}: each channel needs name, dim and role, got {item!r}") from exc
+        check_name(name, f"{where}: channel")
         if role not in ROLES:
             raise CnmpError(
                 f"{where}: channel {name!r} has role {role!r}, expected one of {', '.join(ROLES)}"
             )
         if dim < 1:
             raise CnmpError(f"{where}: channel {name!r} has dim {dim}, expected >= 1")
-        shape = tuple(int(s) for s in item["shape"]) if item.get("shape") else None
-        return Channel(name, dim, role, shape)  # type: ignore[arg-type]
+        shape = item.get("shape")
+        if shape is not None:
+            try:
+                shape = tuple(int(s) for s in shape)
+            except (TypeError, ValueError):
+                shape = ()
+            if not shape or min(shape) < 1 or int(np.prod(shape)) != dim:
+                raise CnmpError(
+                    f"{where}: channel {name!r} has shape {item['shape']!r}, expected a list of sizes "
+                    f"whose product is its dim {dim}"
+                )
+        return Channel(name, dim, role, shape or None)  # type: ignore[arg-type]
 
 
 def offsets(channels: list[Channel]) -> np.ndarray:
@@ -175,29 +190,77 @@ def _infer_role(name: str, array: h5py.Dataset) -> Role:
 
 def _infer_channels(path: Path, data: h5py.Group, demo_names: list[str]) -> list[Channel]:
     """Channels of a plain robomimic file, from the first demo's ``obs/`` group."""
-    first = data[demo_names[0]]
-    if "obs" not in first:
-        raise CnmpError(f"{path}: {demo_names[0]} has no obs group, expected obs/<channel> datasets")
+    obs = _group(data[demo_names[0]], "obs", f"{path}: {demo_names[0]}", "obs/<channel> datasets")
     channels = []
-    for name, ds in first["obs"].items():
+    for name in obs:
+        ds = _dataset(obs, name, f"{path}: {demo_names[0]}/obs", "(N, dim) values")
         role = _infer_role(name, ds)
         shape = tuple(ds.shape[1:]) if role == "image" else None
+        check_name(name, f"{path}: {demo_names[0]}/obs: channel")
         channels.append(Channel(name, int(np.prod(ds.shape[1:], dtype=int)), role, shape))
     return channels
 
 
+def _member(parent: h5py.Group, key: str, where: str, expected: str, group: bool):
+    """``parent[key]`` as a group (or a dataset), or one error line saying what it should hold."""
+    item = parent.get(key)
+    word, other = ("group", "dataset") if group else ("dataset", "group")
+    if item is None:
+        raise CnmpError(f"{where}: missing {word} {key}, expected {expected}")
+    if not isinstance(item, h5py.Group if group else h5py.Dataset):
+        raise CnmpError(f"{where}/{key}: is a {other}, expected a {word} of {expected}")
+    return item
+
+
+def _group(parent: h5py.Group, key: str, where: str, expected: str) -> h5py.Group:
+    return _member(parent, key, where, expected, group=True)
+
+
+def _dataset(parent: h5py.Group, key: str, where: str, expected: str) -> h5py.Dataset:
+    """``parent[key]`` as a dataset of numbers, or one error line saying what it should hold."""
+    item = _member(parent, key, where, expected, group=False)
+    if item.dtype.kind not in "fiub" or item.shape is None:
+        raise CnmpError(f"{where}/{key}: holds {item.dtype} values, expected numbers: {expected}")
+    return item
+
+
+def _read(ds: h5py.Dataset, where: str, dtype=None) -> np.ndarray:
+    """The whole of ``ds`` (its shape checked by the caller first), or one error line."""
+    try:
+        return np.asarray(ds[()], dtype=dtype)
+    except MemoryError:
+        raise CnmpError(f"{where}: {ds.shape} values do not fit in memory") from None
+    except (OSError, ValueError, TypeError) as exc:
+        raise CnmpError(f"{where}: cannot be read ({str(exc).splitlines()[0]})") from exc
+
+
+def _int_attr(group: h5py.HLObject, key: str, where: str, default: int) -> int:
+    """The integer attribute ``key`` of ``group`` (``default`` when absent), or one error line."""
+    if key not in group.attrs:
+        return default
+    value = np.asarray(group.attrs[key])
+    if value.shape != () or value.dtype.kind not in "iuf" or value != np.floor(value):
+        raise CnmpError(f"{where}: attr {key!r} is {group.attrs[key]!r}, expected a whole number")
+    return int(value)
+
+
+def _check_samples(ds: h5py.Dataset, n: int, where: str) -> None:
+    if not ds.shape or ds.shape[0] != n:
+        raise CnmpError(f"{where}: {ds.shape[0] if ds.shape else 0} samples, expected {n} like t (ragged)")
+
+
 def _read_demo(path: Path, name: str, group: h5py.Group, channels: list[Channel], explicit_t: bool) -> Demo:
     where = f"{path}: {name}"
-    if "obs" not in group:
-        raise CnmpError(f"{where}: missing group obs, expected obs/<channel> datasets")
-    obs_group = group["obs"]
-    n = int(group.attrs.get("num_samples", -1))
+    obs_group = _group(group, "obs", where, "obs/<channel> datasets")
+    n = _int_attr(group, "num_samples", where, -1)
     if explicit_t:
-        if "t" not in group:
-            raise CnmpError(f"{where}: missing dataset t, expected (N,) times in seconds")
-        t = np.asarray(group["t"][()], dtype=np.float64).reshape(-1)
+        t_data = _dataset(group, "t", where, "(N,) times in seconds")
+        if t_data.ndim != 1 or (n >= 0 and t_data.shape[0] != n):
+            raise CnmpError(f"{where}/t: shape {t_data.shape}, expected ({max(n, 0) or 'N'},) times")
+        t = _read(t_data, f"{where}/t", np.float64)
     else:
-        length = n if n >= 0 else len(next(iter(obs_group.values())))
+        first = next(iter(obs_group.values()), None)
+        length = n if n >= 0 else len(first) if isinstance(first, h5py.Dataset) and first.shape else 0
         t = np.arange(length, dtype=np.float64)
     if n < 0:
         n = len(t)
@@ -216,39 +279,37 @@ def _read_demo(path: Path, name: str, group: h5py.Group, channels: list[Channel]
             continue
         if ch.name not in obs_group:
             raise CnmpError(f"{where}: missing channel obs/{ch.name}")
-        ds = obs_group[ch.name]
-        if ds.shape[0] != n:
-            raise CnmpError(f"{where}/obs/{ch.name}: {ds.shape[0]} samples, expected {n} like t (ragged)")
+        ds = _dataset(obs_group, ch.name, f"{where}/obs", f"({n}, {ch.dim}) values of channel {ch.name}")
+        at = f"{where}/obs/{ch.name}"
+        _check_samples(ds, n, at)
         if ch.role == "image":
-            array = np.asarray(ds[()])
-            if ch.shape is not None and tuple(array.shape[1:]) != tuple(ch.shape):
-                raise CnmpError(
-                    f"{where}/obs/{ch.name}: image shape {array.shape[1:]}, channels say {ch.shape}"
-                )
+            if ch.shape is not None and tuple(ds.shape[1:]) != tuple(ch.shape):
+                raise CnmpError(f"{at}: image shape {ds.shape[1:]}, channels say {ch.shape}")
+            array = _read(ds, at)
         else:
-            array = np.asarray(ds[()], dtype=np.float32).reshape(n, -1)
-            if array.shape[1] != ch.dim:
-                raise CnmpError(f"{where}/obs/{ch.name}: dim {array.shape[1]}, channels say {ch.dim}")
+            dim = int(np.prod(ds.shape[1:], dtype=np.int64))
+            if dim != ch.dim:  # checked before anything is read: a declared shape may be huge
+                raise CnmpError(f"{at}: dim {dim}, channels say {ch.dim}")
+            array = _read(ds, at, np.float32).reshape(n, ch.dim)
             finite = np.isfinite(array)
             if not finite.all():
                 row = int(np.flatnonzero(~finite.all(axis=1))[0])
-                raise CnmpError(f"{where}/obs/{ch.name}: contains NaN or Inf at sample {row}")
+                raise CnmpError(f"{at}: contains NaN or Inf at sample {row}")
         obs[ch.name] = array
     params = None
     param_dim = sum(c.dim for c in channels if c.role == "param")
     if param_dim:
-        if "params" not in group:
-            raise CnmpError(f"{where}: missing dataset params, expected ({param_dim},) task parameters")
-        params = np.asarray(group["params"][()], dtype=np.float32).reshape(-1)
-        if len(params) != param_dim:
-            raise CnmpError(f"{where}/params: {len(params)} values, channels say {param_dim}")
+        ds = _dataset(group, "params", where, f"({param_dim},) task parameters")
+        if ds.size != param_dim:
+            raise CnmpError(f"{where}/params: {ds.size} values, channels say {param_dim}")
+        params = _read(ds, f"{where}/params", np.float32).reshape(-1)
         if not np.all(np.isfinite(params)):
             raise CnmpError(f"{where}/params: contains NaN or Inf")
     actions = None
     if "actions" in group:
-        actions = np.asarray(group["actions"][()], dtype=np.float32)
-        if actions.shape[0] != n:
-            raise CnmpError(f"{where}/actions: {actions.shape[0]} samples, expected {n} like t (ragged)")
+        ds = _dataset(group, "actions", where, f"({n}, A) commanded actions")
+        _check_samples(ds, n, f"{where}/actions")
+        actions = _read(ds, f"{where}/actions", np.float32)
     scene = _json_attr(group, "scene", path, {})
     return Demo(name, t, obs, params, actions, scene)
 
@@ -260,8 +321,8 @@ def _committed(path: Path, wait_s: float = 30.0):
     deadline = time.monotonic() + wait_s
     while True:
         if journal_path(path).exists():
-            lock = _try_lock(path, "cnmp (rolling back a cut-short commit)")
-            if lock is None:  # a live writer is committing: wait for its journal to go
+            held = try_lock(path, "cnmp (rolling back a cut-short commit)")
+            if held is None:  # a live writer is committing: wait for its journal to go
                 if time.monotonic() > deadline:
                     raise CnmpError(f"{path}: a writer has been committing for {wait_s:g} s; try again")
                 time.sleep(0.02)
@@ -269,7 +330,7 @@ def _committed(path: Path, wait_s: float = 30.0):
             try:
                 recover(path)
             finally:
-                _release(lock)
+                release(held)
         try:
             handle = h5py.File(path, "r")
             break
@@ -289,6 +350,8 @@ def require_file(path: str | os.PathLike) -> Path:
         raise CnmpError(
             f"{path}: no such file, expected an HDF5 demonstration file (make one with cnmp record)"
         )
+    if path.is_dir():
+        raise CnmpError(f"{path}: is a folder, expected an HDF5 demonstration file")
     return path
 
 
@@ -301,8 +364,14 @@ def load_demos(path: str | os.PathLike) -> DemoSet:
     with _committed(path) as f:
         if "data" not in f:
             raise CnmpError(f"{path}: missing group /data, expected /data/demo_<i> groups")
-        data = f["data"]
-        demo_names = sorted((k for k in data if isinstance(data[k], h5py.Group)), key=_demo_sort_key)
+        data = _group(f, "data", str(path), "/data/demo_<i> groups")
+        version = _int_attr(data, "format_version", f"{path}: /data", FORMAT_VERSION)
+        if version > FORMAT_VERSION:
+            raise CnmpError(
+                f"{path}: written by a newer cnmp (format_version {version}); this cnmp reads format_version "
+                f"{FORMAT_VERSION} and older: upgrade cnmp to read it"
+            )
+        demo_names = sorted((k for k in data if isinstance(data.get(k), h5py.Group)), key=_demo_sort_key)
         explicit = "channels" in data.attrs
         if not demo_names and not explicit:
             raise CnmpError(f"{path}: /data holds no demo_<i> groups")
@@ -317,24 +386,31 @@ def load_demos(path: str | os.PathLike) -> DemoSet:
             raise CnmpError(f"{path}: /data attr channels names a channel twice")
         if not any(c.role in SM_ROLES for c in channels):
             raise CnmpError(f"{path}: no motor or sensor channel, expected at least one to predict")
+        task, env_args = (_json_attr(data, key, path, {}) for key in ("task", "env_args"))
+        for key, value in (("task", task), ("env_args", env_args)):
+            if not isinstance(value, dict):
+                raise CnmpError(f"{path}: /data attr {key!r} is {value!r}, expected a JSON object")
+        if "name" in task:
+            check_name(task["name"], f"{path}: /data attr task: name")  # runs/<task>/ is named after it
         demos = [_read_demo(path, name, data[name], channels, explicit) for name in demo_names]
-        masks = {}
-        if "mask" in f:
-            known = set(demo_names)
-            for key, ds in f["mask"].items():
-                names = [n.decode() if isinstance(n, bytes) else str(n) for n in ds[()]]
-                missing = [n for n in names if n not in known]
-                if missing:
-                    raise CnmpError(f"{path}: /mask/{key} names {missing[0]}, which is not in /data")
-                masks[key] = names
-        return DemoSet(
-            path=path,
-            channels=channels,
-            demos=demos,
-            masks=masks,
-            task=_json_attr(data, "task", path, {}),
-            env_args=_json_attr(data, "env_args", path, {}),
-        )
+        return DemoSet(path, channels, demos, _read_masks(path, f, set(demo_names)), task, env_args)
+
+
+def _read_masks(path: Path, f: h5py.File, known: set[str]) -> dict[str, list[str]]:
+    """The filter keys under ``/mask``: {key: demo names}, each name checked against ``known``."""
+    if "mask" not in f:
+        return {}
+    masks = {}
+    for key in _group(f, "mask", str(path), "filter keys (datasets of demo names)"):
+        ds = f["mask"].get(key)
+        if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "SOU" or ds.ndim != 1:
+            raise CnmpError(f"{path}: /mask/{key} is not a list of demo names, expected (n,) strings")
+        names = [n.decode() if isinstance(n, bytes) else str(n) for n in _read(ds, f"{path}: /mask/{key}")]
+        missing = [n for n in names if n not in known]
+        if missing:
+            raise CnmpError(f"{path}: /mask/{key} names {missing[0]}, which is not in /data")
+        masks[key] = names
+    return masks
 
 
 class DemoWriter:
@@ -367,7 +443,7 @@ class DemoWriter:
         self._last_commit = time.monotonic()
         self._batch = FIRST_COMMIT_DEMOS  # demos per commit at most, adapted to the write speed
         self.count = 0
-        self._lock = _lock(self.path)
+        self._lock = lock(self.path)
         try:
             recover(self.path)
             if self.path.exists():
@@ -411,7 +487,7 @@ class DemoWriter:
 
     def _unlock(self) -> None:
         if self._lock is not None:
-            _release(self._lock)
+            release(self._lock)
             self._lock = None
 
     def _commit(self) -> None:
@@ -499,55 +575,3 @@ def _append_mask(masks: h5py.Group, split: str, names: list[bytes]) -> None:
     ds.resize((ds.shape[0] + len(names),))
     if names:
         ds[-len(names) :] = np.array(names, dtype=MASK_NAME)
-
-
-def _lock(path: Path, holder: str = "cnmp record"):
-    """An exclusive lock on ``<path>.lock``, held until ``_release``; one clear error naming the holder
-    when another process has it."""
-    handle = _try_lock(path, holder)
-    if handle is None:
-        lock_path = path.with_name(path.name + ".lock")
-        try:
-            holder = lock_path.read_text().strip() or "another process"
-        except OSError:
-            holder = "another process"
-        raise CnmpError(f"{path}: {holder} is writing it; wait for it to finish or choose another --out")
-    return handle
-
-
-def _try_lock(path: Path, holder: str):
-    """``<path>.lock`` locked exclusively and naming ``holder``, or None while another process holds it.
-    The lock file is deleted by its holder before release, so a lock taken on a file that is no longer
-    the one at its path (deleted meanwhile) is dropped and taken again."""
-    import fcntl
-
-    lock_path = path.with_name(path.name + ".lock")
-    while True:
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            handle = open(lock_path, "a+")  # noqa: SIM115 (held open for the whole recording)
-        except OSError as exc:
-            raise CnmpError(f"{path}: cannot write here ({exc.strerror})") from exc
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.close()
-            return None
-        try:
-            same = os.stat(lock_path).st_ino == os.fstat(handle.fileno()).st_ino
-        except FileNotFoundError:
-            same = False
-        if same:
-            break
-        handle.close()
-    handle.seek(0)
-    handle.truncate()
-    handle.write(f"{holder} (pid {os.getpid()})")
-    handle.flush()
-    return handle
-
-
-def _release(handle) -> None:
-    """Delete the lock file, then release its lock (in this order: see ``_try_lock``)."""
-    Path(handle.name).unlink(missing_ok=True)
-    handle.close()

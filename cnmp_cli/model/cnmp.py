@@ -366,3 +366,10 @@ def gaussian_nll(
     if beta:
         nll = nll * sigma.detach() ** (2 * beta)
     return nll.mean()
+
+
+def parameter_shapes(config: CNMPConfig) -> dict[str, tuple[int, ...]]:
+    """The shape of each tensor in ``CNMP(config).state_dict()``, found without allocating any (on
+    PyTorch's meta device): what a weights file must hold, and what a network of ``config`` costs."""
+    with torch.device("meta"):
+        return {key: tuple(value.shape) for key, value in CNMP(config).state_dict().items()}

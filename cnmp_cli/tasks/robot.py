@@ -201,10 +201,19 @@ class PickPlace(RobotTask):
     def episode_scene(self, rng, params, args):
         self.check_args(args)
         if params is not None:
-            return {"h_o": float(params[0]), "h_w": float(params[1])}
-        if set(args) != {"h_o", "h_w"}:
+            scene, option = {"h_o": params[0], "h_w": params[1]}, "--params"
+        elif set(args) != {"h_o", "h_w"}:
             raise CnmpError("ur10-pick-place needs --params h_o=...,h_w=...")
-        return {k: float(args[k]) for k in ("h_o", "h_w")}
+        else:
+            scene, option = dict(args), "--arg"
+        for key, value in scene.items():  # levels: the object is 4 + 2 h_o cm tall, the wall 5 h_w cm
+            try:
+                scene[key] = float(value)
+            except (TypeError, ValueError):
+                scene[key] = float("nan")
+            if not np.isfinite(scene[key]) or scene[key] < 0:
+                raise CnmpError(f"{option} {key}={value}: expected a height level >= 0 (a finite number)")
+        return scene
 
     def build(self, world, scene):
         height, wall_h = self.object_height(scene["h_o"]), self.wall_height(scene["h_w"])

@@ -81,6 +81,22 @@ def test_plain_robomimic_file_is_read_with_inferred_channels(tmp_path):
     assert demos.split("valid")[0].name == "demo_1"
 
 
+def set_channel(f, **changes):
+    """The third channel (cam, an image) of /data attr channels with ``changes``."""
+    channels = json.loads(f["data"].attrs["channels"])
+    channels[2] |= changes
+    f["data"].attrs["channels"] = json.dumps(channels)
+
+
+def replace(f, key, group=False, **dataset):
+    """``key`` replaced by an empty group or by a dataset made with ``dataset``'s arguments."""
+    del f[key]
+    if group:
+        f.create_group(key)
+    else:
+        f.create_dataset(key, **({"dtype": np.float32} if "data" not in dataset else {}), **dataset)
+
+
 def corrupt(path, edit):
     with h5py.File(path, "a") as f:
         edit(f)
@@ -128,6 +144,20 @@ def corrupt(path, edit):
         (lambda f: f["data/demo_0/obs"].__delitem__("cam"), "demo_0: missing channel obs/cam"),
         (lambda f: f["data/demo_0"].__delitem__("params"), "demo_0: missing dataset params"),
         (lambda f: f["mask/train"].__setitem__(0, b"demo_9"), "/mask/train names demo_9"),
+        # fields of the wrong kind: each read is checked before it is used
+        (lambda f: f["data/demo_0"].attrs.__setitem__("num_samples", "abc"), "'num_samples' is"),
+        (lambda f: set_channel(f, shape=16), "shape 16, expected a list of sizes"),
+        (lambda f: replace(f, "mask/train", group=True), "/mask/train is not a list of demo names"),
+        (lambda f: replace(f, "data/demo_1/obs/force", group=True), "demo_1/obs/force: is a group"),
+        (lambda f: replace(f, "data/demo_0/t", data=np.array([b"a"] * 10)), "demo_0/t: holds |S1 values"),
+        (
+            lambda f: replace(f, "data/demo_0/obs/force", shape=(10, 10**10), chunks=(1, 1000)),
+            "demo_0/obs/force: dim 10000000000, channels say 1",
+        ),
+        (lambda f: f["data"].attrs.__setitem__("format_version", 99), "written by a newer cnmp"),
+        (lambda f: set_channel(f, name="../../esc"), "channel '../../esc': expected a plain name"),
+        (lambda f: f["data"].attrs.__setitem__("task", '{"name": "../x"}'), "name '../x': expected a plain"),
+        (lambda f: f["data"].attrs.__setitem__("task", "[1]"), "attr 'task' is [1], expected a JSON object"),
     ],
 )
 def test_each_malformed_file_gives_one_error_naming_file_demo_and_channel(tmp_path, edit, message):

@@ -40,6 +40,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from cnmp_cli.data.files import inside
 from cnmp_cli.data.format import Channel, Demo, DemoSet, load_demos
 from cnmp_cli.data.importers.common import nearest_indices
 from cnmp_cli.data.importers.lerobot import ACTION_KEY, DATA_PATH, EPISODE_LOCATION_PREFIXES, VIDEO_PATH
@@ -94,8 +95,11 @@ def export_lerobot(source: str | os.PathLike, out_dir: str | os.PathLike, fps: f
         raise CnmpError(f"{source}: holds no demonstrations to export")
     fps = median_rate(demo_set) if fps is None else checked_fps(fps)
     episodes = [on_clock(demo_set, demo, fps) for demo in demo_set.demos]
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".exporting", dir=out_dir.parent))
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".exporting", dir=out_dir.parent))
+    except OSError as exc:
+        raise CnmpError(f"{out_dir}: cannot write in {out_dir.parent} ({exc.strerror})") from None
     try:
         write_dataset(tmp, demo_set, episodes, fps)
         if out_dir.exists():
@@ -237,7 +241,7 @@ def write_dataset(root: Path, demo_set: DemoSet, episodes: list[Episode], fps: f
                 "video.channels": 3, "has_audio": False,
             },
         }  # fmt: skip
-        path = root / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
+        path = inside(root, root / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0))
         write_video(path, frames, rate)
         frames_of[key] = np.concatenate(frames)
         video_rows[f"videos/{key}/chunk_index"] = pa.array(np.zeros(len(episodes), np.int64))

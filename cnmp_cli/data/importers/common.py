@@ -422,9 +422,9 @@ def write_import(
     if out.exists():
         raise CnmpError(f"{out}: exists already; choose another --out or delete it to import afresh")
     if not rate_hz > 0:
-        raise CnmpError(f"rate_hz {rate_hz}: expected a positive number of samples per second")
+        raise CnmpError(f"--rate {rate_hz:g}: expected a positive number of samples per second")
     if split_gap_s is not None and not split_gap_s > 0:
-        raise CnmpError(f"split_gap_s {split_gap_s}: expected a positive number of seconds")
+        raise CnmpError(f"--split-gap {split_gap_s:g}: expected a positive number of seconds")
     if not 0.0 <= valid_fraction < 1.0:
         raise CnmpError(f"valid_fraction {valid_fraction}: expected a number in [0, 1)")
     if not 0.0 <= test_fraction < 1.0 or valid_fraction + test_fraction >= 1.0:

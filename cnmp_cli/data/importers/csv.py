@@ -24,7 +24,7 @@ def open_csv_folder(path: Path, options: ReadOptions) -> Source:
     del options  # every column is read; the selection happens in the channel plan
     if not path.is_dir():
         raise CnmpError(f"{path}: not a folder, expected a folder with one CSV file per demo")
-    files = sorted(path.glob("*.csv"))
+    files = sorted(p for p in path.glob("*.csv") if p.is_file())  # a folder named x.csv is not a file
     if not files:
         raise CnmpError(f"{path}: no .csv files, expected one CSV file per demo")
     return Source(
@@ -84,8 +84,8 @@ def read_table(path: Path) -> tuple[list[str], np.ndarray]:
     """The header of ``path`` and its cells as (N, columns) float64, checked: numbers, not ragged, finite,
     t strictly increasing."""
     rows: list[list[float]] = []
-    with open(path, newline="") as fh:
-        reader = csv.reader(fh)
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(_text_lines(path, fh))
         names = check_header(path, next(reader, None))
         for cells in reader:
             if not cells or all(not c.strip() for c in cells):
@@ -117,3 +117,11 @@ def read_table(path: Path) -> tuple[list[str], np.ndarray]:
     if len(rows) < 2:
         raise CnmpError(f"{path}: {len(rows)} data rows, expected at least 2")
     return names, np.asarray(rows, dtype=np.float64)
+
+
+def _text_lines(path: Path, fh) -> Iterator[str]:
+    """The lines of ``fh``, or one error line when the file is not UTF-8 text (a binary file)."""
+    try:
+        yield from fh
+    except UnicodeDecodeError as exc:
+        raise CnmpError(f"{path}: not a CSV text file (byte {exc.start} is not UTF-8 text)") from None
