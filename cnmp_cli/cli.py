@@ -621,11 +621,11 @@ def export(
     """Export a trained model to torch.export or ONNX (network units; the .json holds the normalization)."""
     from cnmp_cli.model.export import check_export_path, export_program
     from cnmp_cli.outputs import EXPORT, claim
-    from cnmp_cli.run import Run
+    from cnmp_cli.predict import Predictor
 
     check_export_path(out)
     claim(out.with_suffix(".json"), EXPORT, force)
-    predictor = Run(run).best()
+    predictor = Predictor.load(run)
     claim(out.with_suffix(".json"), EXPORT, force, remove=True)
     path = export_program(predictor.model, predictor.spec, out)
     console.print(f"wrote [bold]{path}[/bold] and {out.with_suffix('.json')}")

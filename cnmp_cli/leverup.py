@@ -365,7 +365,7 @@ class BlockScaler:
 def classifiers(seed: int = 0, mlp: dict | None = None, scaling: str | None = None) -> dict:
     """The thesis's two learners: an MLP of 50 sigmoid units (cross-entropy) and an RBF SVM, each after
     ``scaling`` of its inputs (default ``SCALING``; "block": ``BlockScaler``; "per-feature": every column
-    standardized); ``mlp`` overrides ``MLP``'s MLPClassifier settings (``scripts/leverup_sweep.py``)."""
+    standardized); ``mlp`` overrides ``MLP``'s MLPClassifier settings (``studies/lever_up/sweep.py``)."""
     from sklearn.neural_network import MLPClassifier
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler

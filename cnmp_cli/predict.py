@@ -15,6 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from cnmp_cli import run as run_folder
 from cnmp_cli.data.format import Channel, Demo, DemoSet
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint
@@ -230,9 +231,8 @@ class Predictor:
     @classmethod
     def load(cls, run: str | Path, device: str = "cpu") -> Predictor:
         """The best model of a run folder (or of the newest run under ``run``)."""
-        from cnmp_cli.run import Run
-
-        return Run(run).best(device)
+        found = run_folder.find_run(run)
+        return cls.from_checkpoint(found / run_folder.BEST, found, device)
 
     @classmethod
     def from_checkpoint(cls, stem: Path, run_dir: Path | None = None, device: str = "cpu") -> Predictor:

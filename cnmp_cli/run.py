@@ -74,12 +74,6 @@ class Run:
         except (UnicodeDecodeError, ValueError, TypeError, csv.Error) as exc:
             raise CnmpError(f"{file}: not the metrics.csv cnmp train writes ({exc})") from None
 
-    def best(self, device: str = "cpu"):
-        """The best model by validation, as a ``Predictor``."""
-        from cnmp_cli.predict import Predictor
-
-        return Predictor.from_checkpoint(self.path / BEST, self.path, device)
-
     def last(self, device: str = "cpu"):
         """The latest training state: (model, spec, info, state) of ``last``."""
         from cnmp_cli.model.checkpoint import load_checkpoint

@@ -27,6 +27,7 @@ from omegaconf import DictConfig
 
 from cnmp_cli.config import CONF_DIR, compose_config, first_line, hydra_string
 from cnmp_cli.errors import CnmpError
+from cnmp_cli.sweep_table import markdown
 
 PRIMARY = "main"  # the provider Hydra names the app's own folder (--config-path)
 DATA = "+data="  # data=FILE reaches the sweep app as +data=FILE: a key its own config lacks
@@ -127,6 +128,8 @@ def main(cfg: DictConfig) -> float:
                 result.run_dir,
             ]
         )
+        fh.flush()
+        table.with_suffix(".md").write_text(markdown([table]))  # the table so far, under the same lock
     return result.best_val_mae
 
 

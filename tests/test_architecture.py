@@ -35,12 +35,8 @@ def _modules() -> dict[str, Path]:
     return {_module_name(p): p for p in PACKAGE.rglob("*.py")}
 
 
-def test_no_module_imports_itself_back_through_a_cycle():
-    modules = _modules()
-    graph = {
-        name: {m for m in _imports(path, top_level_only=True) if m in modules and m != name}
-        for name, path in modules.items()
-    }
+def _cycle(graph: dict[str, set[str]]) -> None:
+    """Fails naming the first cycle of ``graph`` (node -> the nodes it imports)."""
     state: dict[str, int] = {}
 
     def visit(node: str, trail: list[str]) -> None:
@@ -57,6 +53,31 @@ def test_no_module_imports_itself_back_through_a_cycle():
             visit(name, [])
 
 
+def test_no_module_imports_itself_back_through_a_cycle_counting_imports_inside_functions():
+    modules = _modules()
+    _cycle(
+        {
+            name: {m for m in _imports(path, top_level_only=False) if m in modules and m != name}
+            for name, path in modules.items()
+        }
+    )
+
+
+def test_no_two_folders_of_the_package_import_each_other():
+    """Folder level: sim/ and tasks/ (and every other pair of folders) import one way only."""
+    modules = _modules()
+
+    def folder(name: str) -> str:
+        return ".".join(name.split(".")[:2])
+
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        here = folder(name)
+        graph.setdefault(here, set())
+        graph[here] |= {folder(m) for m in _imports(path, top_level_only=False) if m in modules} - {here}
+    _cycle(graph)
+
+
 def test_data_and_model_never_import_an_application_module():
     for name, path in _modules().items():
         if not name.startswith(("cnmp_cli.data", "cnmp_cli.model")):
@@ -64,6 +85,12 @@ def test_data_and_model_never_import_an_application_module():
         own = {m for m in _imports(path, top_level_only=False) if m.startswith("cnmp_cli")}
         upward = sorted(m for m in own if not m.startswith(LOWER))
         assert not upward, f"{name} imports {upward}"
+
+
+def test_the_package_imports_nothing_from_the_labs_studies():
+    for name, path in _modules().items():
+        lab = sorted(m for m in _imports(path, top_level_only=False) if m.split(".")[0] == "studies")
+        assert not lab, f"{name} imports {lab}"
 
 
 def test_pybullet_is_called_only_inside_sim():

@@ -307,6 +307,8 @@ def test_a_hydra_multirun_sweep_trains_each_point_in_parallel_with_joblib(obstac
     swept = [[o for o in r["overrides"].split() if o.startswith("model.hidden")] for r in rows]
     assert sorted(swept) == [["model.hidden=16"], ["model.hidden=32"]]
     assert all(r["overrides"].startswith(f"data={obstacle_file} ") for r in rows)  # as given
+    settings = [line for line in table.with_suffix(".md").read_text().splitlines() if "model.hidden=" in line]
+    assert len(settings) == 2 and all(f"{float(r['best_val_mae']):.4g}" in "".join(settings) for r in rows)
     hidden = sorted(
         json.loads((Path(r["run_dir"]) / "model.json").read_text())["model"]["hidden"] for r in rows
     )

@@ -35,12 +35,12 @@ CHANGE_AFTER_LIFT = (0.02, 0.2)  # phases after lift-off at which the mass is ad
 VALID_EPISODES = 500  # validation episodes are containers_scene(500 + i), the test episodes 0 .. n-1
 # The thesis's loop (Figure 6.2: the current SM, motor and sensor channels, conditions each tick): after the
 # release the hand's position keeps the target that the empty hand's sensors no longer tell. Chosen over
-# the current sensors only on validation episodes (scripts/containers_loop_sweep.py, docs/sweeps/).
+# the current sensors only on validation episodes (studies/containers/loop_sweep.py, docs/sweeps/).
 CONDITION_ON = "all"
 # The loop's sensor memory: one past reading beside the current one, not the policy's three. With three, a
 # mass added late in the carry was outvoted by the remembered light readings in a test episode
-# (scripts/containers_change_trace.py); the sweep that followed chose one on validation episodes only
-# (scripts/containers_loop_sweep.py --variants all:3 all:1 all:0, docs/sweeps/containers-loop.md).
+# (studies/containers/change_trace.py); the sweep that followed chose one on validation episodes only
+# (studies/containers/loop_sweep.py --variants all:3 all:1 all:0, docs/sweeps/containers-loop.md).
 LOOP_POLICY = LoopPolicy(sensor_memory=1)
 CLASSIFIED_WITHIN_M = 0.05  # a predicted final position this close to the right target classifies it
 

@@ -115,7 +115,7 @@ class Context:
                 "run": str(run.path),
                 "given": True,
             }
-            return run.best()
+            return Predictor.load(run.path)
         task = demos.task["name"]
         run_root = self.out / "runs" / label
         cfg, raw = compose_config(

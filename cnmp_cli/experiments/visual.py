@@ -37,7 +37,7 @@ VISUAL_PATHS_PER_SCENE = 3
 VISUAL_MEMBERS = 3  # the CNMP: an ensemble of this many training seeds (docs/sweeps/visual-moved-rooms.md)
 CASE_SCENES = 10_000  # scenes a test case may draw before one has a fair move that blocks its path
 MOVED = 0  # the index of the moved obstacle in the scene's watched bodies (the floor-side wall)
-# cases for choosing settings (scripts/visual_moved_validation.py), a stream apart from the test's
+# cases for choosing settings (studies/visual/moved_validation.py), a stream apart from the test's
 VALID_STREAM = 3_000_017
 
 

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cnmp_cli.motion import min_jerk
 from cnmp_cli.sim.world import ARM_SPEED_LIMITS, PHYSICS_HZ, World
-from cnmp_cli.tasks.geometry import min_jerk
 
 CONTROL_HZ = 30
 SUBSTEPS = PHYSICS_HZ // CONTROL_HZ

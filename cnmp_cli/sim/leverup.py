@@ -17,7 +17,7 @@ TILT = 0.2  # rad of tilt at which the supports are read: a corner 2 cm off the 
 SUPPORT_Z = 0.004  # m: a corner this close to the ground supports the lever-up
 # s for the lifting force to ramp to twice the prism's weight: slow enough for a quasi-static lift, the
 # prism turning about the edge that needs the least force wherever the next edge needs 5 % more
-# (`python scripts/leverup_lift_speed.py`, docs/sweeps/lever-up-mlp.md, "A slow lift")
+# (`python -m studies.lever_up.lift_speed`, docs/sweeps/lever-up-mlp.md, "A slow lift")
 RAMP_S = 32.0
 
 

@@ -1,4 +1,4 @@
-"""What the synthetic and the robot tasks share: the minimum-jerk profile, the rooms of §7.2 (two walls,
+"""What the synthetic and the robot tasks share: the rooms of §7.2 (two walls,
 the top-down mask, the heuristic path between them) and the clearance of a path to an obstacle.
 
 Shapes: N path points; a room is (6,) = (x_a, w_a, h_a, x_b, w_b, h_b), wall a on the floor, b on the
@@ -9,14 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from cnmp_cli.motion import min_jerk
+
 ROOM_MARGIN = 0.06  # how far the heuristic path keeps from a wall's side
 ROOM_CLEARANCE = 0.02  # a drawn path is kept only if it clears both walls by this much
-
-
-def min_jerk(s: np.ndarray) -> np.ndarray:
-    """Minimum-jerk profile 10s^3 - 15s^4 + 6s^5 on s in [0, 1]: zero velocity, acceleration at the ends."""
-    s = np.clip(s, 0.0, 1.0)
-    return s**3 * (10 - 15 * s + 6 * s**2)
 
 
 def circle_clearance(xy: np.ndarray, center: tuple[float, float], radius: float) -> float:

@@ -152,7 +152,7 @@ def test_an_unseen_obstacle_move_keeps_the_camera_image_and_a_seen_one_renders_i
 
 
 def test_moved_cases_adapt_all_runs_every_drawn_case_adapted_with_the_experts_verdict(tmp_path):
-    """scripts/visual_moved_validation.py --adapt-all: every drawn case runs adapted, each with the
+    """studies/visual/moved_validation.py --adapt-all: every drawn case runs adapted, each with the
     expert's verdict on its moved scene, and the kept cases are still those whose blind run touched."""
     from functools import partial
 
@@ -182,14 +182,14 @@ def test_a_report_names_the_cnmp_it_ran_an_ensemble_or_a_given_runs_one_model(tr
 
 
 def test_visual_placement_agreement_correlates_the_seeds_still_errors_and_refuses_mixed_studies(tmp_path):
-    """scripts/visual_placement_agreement.py: per seed the median still placement error; per pair of
+    """studies/visual/placement_agreement.py: per seed the median still placement error; per pair of
     training seeds the correlation over the cases both drew; other protocols are one line, exit code 2."""
     import json
     import subprocess
     import sys
     from pathlib import Path
 
-    script = Path(__file__).parents[2] / "scripts" / "visual_placement_agreement.py"
+    script, repo = ["-m", "studies.visual.placement_agreement"], Path(__file__).parents[2]
     off = {0: [0.01, 0.02, 0.03, 0.04], 1: [0.02, 0.04, 0.06, 0.08, 0.5], 2: [0.04, 0.03, 0.02, 0.01]}
     paths = []
     for seed, errors in off.items():
@@ -197,13 +197,14 @@ def test_visual_placement_agreement_correlates_the_seeds_still_errors_and_refuse
         path = tmp_path / f"seed-{seed}.json"
         path.write_text(json.dumps({"train_seed": seed, "protocol": {"most": 200}, "cases": cases}))
         paths.append(str(path))
-    proc = subprocess.run([sys.executable, script, *paths], capture_output=True, text=True, check=True)
+    proc = subprocess.run([sys.executable, *script, *paths], capture_output=True, text=True, cwd=repo)
+    assert proc.returncode == 0, proc.stderr
     assert "(training seed 1): 5 cases, still placed off median 6.00 cm" in proc.stdout
     assert "training seeds 0 and 1 (4 cases every seed drew): correlation 1.00" in proc.stdout
     assert "training seeds 0 and 2 (4 cases every seed drew): correlation -1.00" in proc.stdout
     other = json.loads(Path(paths[2]).read_text()) | {"protocol": {"most": 120}}
     Path(paths[2]).write_text(json.dumps(other))
-    proc = subprocess.run([sys.executable, script, *paths], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, *script, *paths], capture_output=True, text=True, cwd=repo)
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0
     assert "different protocols" in proc.stderr
 
@@ -211,24 +212,26 @@ def test_visual_placement_agreement_correlates_the_seeds_still_errors_and_refuse
 def test_obstacle2d_conditions_draws_n_validation_conditions_lists_the_misses_and_refuses_a_bad_n(
     trained_run, obstacle_file, tmp_path
 ):
-    """scripts/obstacle2d_conditions.py: --conditions N draws N from the validation stream, --misses lists
+    """studies/obstacle2d/conditions.py: --conditions N draws N from the validation stream, --misses lists
     each run's colliding conditions (as many as the table's avoided count leaves), a bad N is one line."""
     import subprocess
     import sys
     from pathlib import Path
 
-    script = str(Path(__file__).resolve().parents[2] / "scripts" / "obstacle2d_conditions.py")
+    repo = Path(__file__).resolve().parents[2]
     sweep = tmp_path / "sweep.csv"
     sweep.write_text(
         "job,overrides,best_val_mae,best_step,wall_s,run_dir\n"
         f"0,task=obstacle2d trainer.seed=0,{trained_run.best_val_mae},1,1.0,{trained_run.run_dir}\n"
     )
-    head = [sys.executable, script, str(obstacle_file)]
+    head = [sys.executable, "-m", "studies.obstacle2d.conditions", str(obstacle_file)]
     args = [*head, "--conditions", "40", "--misses", "--sweep", str(sweep)]
-    out = subprocess.run(args, capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(args, capture_output=True, text=True, check=True, cwd=repo).stdout
     assert out.startswith("40 conditions drawn with seed 1000")
     avoided = int(out.split("| `(task defaults)` (1 seeds) | ")[1].split(" ")[0])
     listed = [line for line in out.splitlines() if line.startswith("- t ")]
     assert f"{trained_run.run_dir}: {40 - avoided} of 40 collide" in out and len(listed) == 40 - avoided
-    bad = subprocess.run([*head, "--conditions", "0", "--sweep", str(sweep)], capture_output=True, text=True)
+    bad = subprocess.run(
+        [*head, "--conditions", "0", "--sweep", str(sweep)], capture_output=True, text=True, cwd=repo
+    )
     assert bad.returncode == 2 and "--conditions: '0': expected a number of conditions >= 1" in bad.stderr

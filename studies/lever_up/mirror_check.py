@@ -2,7 +2,7 @@
 mirror image (``mirrored``) is levered up again at the mirrored force points, and its supports are compared
 with the mirror image of the file's labels. Prints how many lever-ups (and corners) agree.
 
-    python scripts/leverup_mirror_check.py DATA.h5 [--shapes N]
+    python -m studies.lever_up.mirror_check DATA.h5 [--shapes N]
 """
 
 from __future__ import annotations

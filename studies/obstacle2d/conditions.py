@@ -9,7 +9,7 @@ report's evenly spaced conditions across the gap between the modes at t = 0 and 
 where the mean goes from one mode to the other), and the best val_mae; each the median over the setting's
 seeds, with every seed's value.
 
-    python scripts/obstacle2d_conditions.py DATA.h5 [--conditions N] [--misses] --sweep SWEEP.csv [...]
+    python -m studies.obstacle2d.conditions DATA.h5 [--conditions N] [--misses] --sweep SWEEP.csv [...]
 
 ``--conditions N`` draws N conditions (default 100) from the same stream: the first 100 are the default's.
 ``--misses`` lists, per run, every condition whose mean collides: its t, y, whether it lies between the
@@ -22,13 +22,12 @@ import argparse
 import csv
 
 import numpy as np
-from pick_place_fit import sweep_groups  # beside this script
 
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.experiments.metrics import avoids_obstacle
 from cnmp_cli.experiments.obstacle2d import between_modes, gap_scan, random_conditions
-from cnmp_cli.predict import Observation
-from cnmp_cli.run import Run
+from cnmp_cli.predict import Observation, Predictor
+from cnmp_cli.sweep_table import run_groups
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
 VALIDATION_SEED = 1000
@@ -38,7 +37,7 @@ N_CONDITIONS = 100
 def seed_figures(run_dir: str, conditions, gap, t, scan) -> tuple[tuple[int, int, float, int], list[str]]:
     """(avoided, avoided between the modes, median distance from the condition, colliding of ``scan``)
     of one run, and a line for each condition whose mean collides."""
-    predictor = Run(run_dir).best()
+    predictor = Predictor.load(run_dir)
     colliding = sum(not avoids_obstacle(predictor.predict([o], t).mean) for o in scan)
     avoided = avoided_gap = 0
     misses, collided = [], []
@@ -85,7 +84,7 @@ def main(
     )
     print("| --- | --- | --- | --- | --- | --- |")
     listed = []
-    for setting, runs in sweep_groups(sweeps).items():
+    for setting, runs in run_groups(sweeps).items():
         results = [seed_figures(r, conditions, gap, t, scan) for r in runs]
         figures = np.array([seed for seed, _ in results])
         listed += [(r, collided) for r, (_, collided) in zip(runs, results, strict=True)]

@@ -14,12 +14,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pick_place_fit import linear_fit  # beside this script
 
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.predict import Ensemble, Observation
 from cnmp_cli.run import Run
 from cnmp_cli.sim.world import dh_forward_kinematics
+from studies.pick_place.fit import linear_fit
 
 
 def flange(joints: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ what a model that knew everything but that bend would miss. It also prints how f
 (h_o, h_w) recorded from another seed is from the first (the expert is deterministic at a setting, so
 that difference is 0 and the figure above is no noise floor).
 
-    python scripts/pick_place_ho_curvature.py [OUT_FOLDER]
+    python -m studies.pick_place.ho_curvature [OUT_FOLDER]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Profile the recording of the robot tasks' demos: the top entries of cProfile by own time, and, without
 the profiler, the share of a demo's time spent in ``pybullet.stepSimulation``.
 
-    .venv/bin/python scripts/profile_recording.py [--demos 8] [--top 12] [TASK ...]
+    .venv/bin/python -m studies.measurements.profile_recording [--demos 8] [--top 12] [TASK ...]
 
 Each task makes one demo first (it builds the simulated world), then the measured ones. Only the task API
 (``get_task``, ``Task.make_demo``) is used, so the script runs on older trees of this repository too.

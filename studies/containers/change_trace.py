@@ -1,6 +1,6 @@
 """§7.5: how soon after a mass change the loop's predicted final position turns to the heavy target.
 
-    python scripts/containers_change_trace.py RUN --episode 10 --after-lift 0.199 0.1 [--sensor-memory 3]
+    python -m studies.containers.change_trace RUN --episode 10 --after-lift 0.199 0.1 [--sensor-memory 3]
 
 RUN: a ur10-containers run folder (e.g. a seed's ``runs/cnmp/ur10-containers/STAMP`` of ``cnmp reproduce
 ur10-containers``). Runs test episode ``--episode`` of §7.5 with a mass change (its scene and added mass,
@@ -18,7 +18,7 @@ import numpy as np
 
 from cnmp_cli.execute import Perturbation, execute
 from cnmp_cli.experiments.containers import CONDITION_ON, LOOP_POLICY, containers_scene, hand_xy, near_target
-from cnmp_cli.run import Run
+from cnmp_cli.predict import Predictor
 from cnmp_cli.tasks.robot import Containers
 
 
@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument("--after-lift", type=float, nargs="+", default=None, help="default: the episode's")
     parser.add_argument("--sensor-memory", type=int, default=LOOP_POLICY.sensor_memory)
     args = parser.parse_args()
-    predictor = Run(args.run).best()
+    predictor = Predictor.load(args.run)
     policy = dataclasses.replace(LOOP_POLICY, sensor_memory=args.sensor_memory)
     scene, (change,) = containers_scene(args.episode, True)
     heavy = Containers.TARGETS[(scene["shape"], "heavy")]

@@ -1,14 +1,12 @@
 """The size of each importer's test source (built by the test fixtures' helpers) and its import time,
-median of 5: python scripts/measure_imports.py"""
+median of 5: python -m studies.measurements.measure_imports"""
 
 import shutil
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from cnmp_cli.data.importers import import_demos
 from tests.data import test_importers as T
 

@@ -1,6 +1,6 @@
 """§7.5's loop on validation episodes: conditioned on the sensors or every SM channel, with a sensor memory.
 
-    python scripts/containers_loop_sweep.py RUN [RUN ...] [--episodes 20] [--jobs 2] [--variants V ..] > OUT
+    python -m studies.containers.loop_sweep RUN [RUN ...] [--episodes 20] [--jobs 2] [--variants V ..] > OUT
 
 RUN: run folders of ``cnmp train task=ur10-containers trainer.seed=S`` on ``cnmp record ur10-containers``.
 Each model runs ``--episodes`` episodes without and as many with a mass change, drawn as §7.5 draws its
@@ -15,6 +15,7 @@ import argparse
 
 from cnmp_cli.execute import Episode, LoopPolicy, evaluate
 from cnmp_cli.experiments.containers import VALID_EPISODES, classified_before_change, containers_scene
+from cnmp_cli.predict import Predictor
 from cnmp_cli.run import Run
 
 DEFAULT_MEMORY = LoopPolicy().sensor_memory
@@ -43,7 +44,7 @@ def main() -> None:
     for path in args.runs:
         run = Run(path)
         seed = run.config["trainer"]["seed"]
-        predictor = run.best()
+        predictor = Predictor.load(run.path)
         for condition_on, memory in args.variants:
             halt = LoopPolicy(sensor_memory=memory)
             counts = []

@@ -9,7 +9,7 @@ counts of the others, how many of those are not near ties (the next edge needs a
 there the rule is unambiguous), and the simulation time per lever-up. Labels only, no learner: the setting
 is chosen on physics, not on the learners' accuracy.
 
-    python scripts/leverup_lift_speed.py [--seed 1] [--shapes 30] [--ramps 2 8 32 64] [--tilts 0.1 0.2]
+    python -m studies.lever_up.lift_speed [--seed 1] [--shapes 30] [--ramps 2 8 32 64] [--tilts 0.1 0.2]
 """
 
 from __future__ import annotations

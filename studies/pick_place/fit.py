@@ -6,28 +6,26 @@ per-phase least-squares fit on [1, h_o, h_w] (§7.4's linear fit); the error of 
 (the mean of their mu: what an ensemble of the runs would predict); and, for the validation demos, the worst
 joint's error in each tenth of the phase, median over the runs, beside the linear fit's.
 
-    python scripts/pick_place_fit.py DATA.h5 RUN_DIR [RUN_DIR ...]
+    python -m studies.pick_place.fit DATA.h5 RUN_DIR [RUN_DIR ...]
 
 With ``--sweep``, for the runs of ``cnmp train -m`` sweeps (their ``sweep.csv``, run folders relative to
 the working directory) grouped by setting (the overrides less ``trainer.seed``): the validation demos'
 worst-joint error, median over the setting's seeds, and that of the seeds' mean prediction:
 
-    python scripts/pick_place_fit.py DATA.h5 --sweep SWEEP.csv [SWEEP.csv ...]
+    python -m studies.pick_place.fit DATA.h5 --sweep SWEEP.csv [SWEEP.csv ...]
 """
 
 from __future__ import annotations
 
-import csv
 import sys
-from collections import defaultdict
 
 import numpy as np
 
 from cnmp_cli.baselines import LinearFitBaseline
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.experiments.metrics import joint_errors_deg
-from cnmp_cli.predict import Observation
-from cnmp_cli.run import Run
+from cnmp_cli.predict import Observation, Predictor
+from cnmp_cli.sweep_table import run_groups
 
 N_JOINTS = 6
 
@@ -56,31 +54,16 @@ def start_predictions(predictors, d) -> list[np.ndarray]:
     return [p.predict([start], d.phase(), params=gamma).channel("joints")[0] for p in predictors]
 
 
-def sweep_groups(sweeps: list[str]) -> dict[str, list[str]]:
-    """The run folders of ``sweeps`` (sweep.csv files) by setting: the overrides less the seed and data."""
-    groups: dict[str, list[str]] = defaultdict(list)
-    for path in sweeps:
-        with open(path, newline="") as fh:
-            for row in csv.DictReader(fh):
-                keep = [
-                    o
-                    for o in row["overrides"].split()
-                    if not o.startswith(("trainer.seed=", "task", "data=", "run_dir"))
-                ]
-                groups[" ".join(keep) or "(task defaults)"].append(row["run_dir"])
-    return groups
-
-
 def by_setting(data_path: str, sweeps: list[str]) -> None:
     data = load_demos(data_path)
-    groups = sweep_groups(sweeps)
+    groups = run_groups(sweeps)
     linear = linear_fit(data)
     print(
         "| setting | valid demo | median worst joint over seeds | the seeds' mean prediction | linear fit |"
     )
     print("| --- | --- | --- | --- | --- |")
     for setting, runs in groups.items():
-        predictors = [Run(r).best() for r in runs]
+        predictors = [Predictor.load(r) for r in runs]
         for d in data.split("valid"):
             cnmp = start_predictions(predictors, d)
             single = np.median([joint_errors_deg(m, d.obs["joints"]).max() for m in cnmp])
@@ -94,7 +77,7 @@ def by_setting(data_path: str, sweeps: list[str]) -> None:
 
 def main(data_path: str, runs: list[str]) -> None:
     data = load_demos(data_path)
-    predictors = [Run(r).best() for r in runs]
+    predictors = [Predictor.load(r) for r in runs]
     linear = linear_fit(data)
     print("split  (h_o, h_w)  CNMP worst joint per run (deg)  |  the runs' mean mu  |  linear fit")
     for split in ("train", "valid"):

@@ -1,6 +1,7 @@
 """File size and time of growing recordings: is appending linear?
 
-    python scripts/record_growth.py [--counts 2000 10000 20000] [--repeats 3] [--task obstacle2d] [--out DIR]
+    python -m studies.measurements.record_growth [--counts 2000 10000 20000] [--repeats 3] \
+        [--task obstacle2d] [--out DIR]
 
 Records each count afresh ``--repeats`` times with ``cnmp record TASK --n-demos N`` (one process each, as a
 user runs it) and prints a markdown table: the median wall time (and the range), the time per 1000 demos,

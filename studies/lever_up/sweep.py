@@ -1,6 +1,6 @@
 """Chapter 3's MLP settings on validation shapes: the learning curve's last point for each setting.
 
-    python scripts/leverup_sweep.py DATA [--split-seeds 0 1 2] [--settings JSON ...] > OUT.md
+    python -m studies.lever_up.sweep DATA [--split-seeds 0 1 2] [--settings JSON ...] > OUT.md
 
 DATA: a lever-up file recorded apart from the study's (``cnmp record lever-up --seed 1 --out DATA``; the
 study records its shapes with ``--seed`` 0), so no shape of the study's test split enters. For each

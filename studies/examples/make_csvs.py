@@ -1,4 +1,4 @@
-"""The CSV demos the README's "Your own data" example imports: python scripts/make_example_csvs.py DIR
+"""The CSV demos the README's "Your own data" example imports: python -m studies.examples.make_csvs DIR
 
 Six demos of 80 rows, t in [0, 2] s: pos (2) rises over an arc from its own start, force (1) is constant
 per demo (a heavier load for each next demo)."""

@@ -1,6 +1,6 @@
 """How far §7.3's still runs place the object, and how much the training seeds agree on it, case by case.
 
-    python scripts/visual_placement_agreement.py SEED_RESULTS [SEED_RESULTS ...]
+    python -m studies.visual.placement_agreement SEED_RESULTS [SEED_RESULTS ...]
 
 SEED_RESULTS: the ``results.json`` of a §7.3 seed (``cnmp reproduce ur10-visual``: ``OUT/ur10-visual/
 seed-K/results.json``). Every seed draws its cases from the same sequence, so case i is the same scene and

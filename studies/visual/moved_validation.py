@@ -1,6 +1,6 @@
 """§7.3's moved-obstacle protocol on validation cases: how often a ur10-visual model adapts.
 
-    python scripts/visual_moved_validation.py RUN [RUN ...] [--wanted 10] [--most 40] [--jobs 2] [--ensemble]
+    python -m studies.visual.moved_validation RUN [RUN ...] [--wanted 10] [--most 40] [--jobs 2] [--ensemble]
         [--cases] [--adapt-all]
 
 RUN: run folders of ``cnmp train task=ur10-visual`` (each reads its own recording). Each model's best
@@ -31,7 +31,7 @@ import numpy as np
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.execute import evaluate
 from cnmp_cli.experiments.visual import VALID_STREAM, moved_cases, moved_room, place_height, touched_moved
-from cnmp_cli.predict import Ensemble
+from cnmp_cli.predict import Ensemble, Predictor
 from cnmp_cli.run import Run
 from cnmp_cli.tasks import geometry
 from cnmp_cli.tasks.robot import Visual
@@ -99,7 +99,8 @@ def main() -> None:
     details = []  # with --cases, a line per case run adapted
     for paths in groups:
         run, path = Run(paths[0]), " + ".join(paths)
-        predictor = Ensemble([Run(p).best() for p in paths]) if args.ensemble else run.best()
+        members = [Predictor.load(p) for p in (paths if args.ensemble else paths[:1])]
+        predictor = Ensemble(members) if args.ensemble else members[0]
         run_episodes = partial(evaluate, predictor, "ur10-visual", jobs=args.jobs)
         demos = load_demos(run.dataset)
         place_z = place_height(demos)

@@ -7,7 +7,7 @@ scripted expert's gripper holds it at the move (its TCP at phase ``MOVE_AT`` of 
 scene); for each, how far the planned end lies from the target it was given (cm), and the median over the
 cases.
 
-    python scripts/visual_object_in_image.py RUN_DIR 0,1,2,3
+    python -m studies.visual.object_in_image RUN_DIR 0,1,2,3
 """
 
 from __future__ import annotations
@@ -17,13 +17,12 @@ import sys
 import numpy as np
 
 from cnmp_cli.experiments.visual import MOVE_AT, VALID_STREAM, draw_case, moved_room
-from cnmp_cli.predict import Observation
-from cnmp_cli.run import Run
+from cnmp_cli.predict import Observation, Predictor
 from cnmp_cli.tasks.robot import Visual
 
 
 def main(run: str, cases: list[int]) -> None:
-    predictor = Run(run).best()
+    predictor = Predictor.load(run)
     task = Visual()
     phase = np.linspace(0.0, 1.0, 100)
     center = (np.mean(Visual.REGION_X), np.mean(Visual.REGION_Y))

@@ -1,6 +1,6 @@
 """§7.3's closed loop on the validation scenes: how often a ur10-visual model places the object.
 
-    python scripts/visual_validation.py RUN [RUN ...] [--jobs 2] > OUT.md
+    python -m studies.visual.validation RUN [RUN ...] [--jobs 2] > OUT.md
 
 RUN: run folders of ``cnmp train task=ur10-visual`` (each reads its own recording). Each model's best
 checkpoint (``model.safetensors``, kept by val_mae) and its last weights (``last.safetensors``) run the
@@ -41,7 +41,7 @@ def main() -> None:
         episodes = [visual_episode(s, VALID_SEED + i, place_z) for i, s in enumerate(scenes)]
         best = min(run.metrics(), key=lambda r: r["val_mae"])
         cells = []
-        for predictor in (run.best(), Predictor.from_checkpoint(run.path / LAST, run.path)):
+        for predictor in (Predictor.load(run.path), Predictor.from_checkpoint(run.path / LAST, run.path)):
             outcomes = [r.outcome for r in evaluate(predictor, "ur10-visual", episodes, jobs=args.jobs)]
             placed = sum(bool(o["success"]) for o in outcomes)
             error = 100 * float(np.median([o["placement_error_m"] for o in outcomes]))

@@ -12,7 +12,7 @@ are near ties. With ``--splits``, also the default MLP ShapeCon's shape-level ac
 (``cnmp_cli.leverup.Supports``, trained on 90 % of the shapes, split as ``learning_curve`` splits them) on
 the held-out lever-ups whose labels the rule gives and on the others.
 
-    python scripts/leverup_pivot_rule.py DATA.h5 [--splits 0 1 2]
+    python -m studies.lever_up.pivot_rule DATA.h5 [--splits 0 1 2]
 """
 
 from __future__ import annotations

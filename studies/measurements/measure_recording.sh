@@ -1,6 +1,6 @@
 #!/bin/bash
 # File size and wall time of `cnmp record obstacle2d --n-demos N --n-valid 0` in a fresh process, for
-# each N: scripts/measure_recording.sh REPO N... (REPO: a checkout to measure, e.g. an older commit)
+# each N: studies/measurements/measure_recording.sh REPO N... (REPO: a checkout to measure, e.g. an older commit)
 cd $1; shift
 for n in "$@"; do
   rm -f /tmp/rec_$n.h5*

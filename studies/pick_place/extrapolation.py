@@ -8,7 +8,7 @@ the demo's start and gamma: the flange height where the expert's flange crosses 
 expert's there (cm, median over the seeds; the expert carries the object's bottom 6 cm above the wall),
 and the worst joint's mean absolute error (degrees, median over the seeds).
 
-    python scripts/pick_place_extrapolation.py DATA.h5 --sweep SWEEP.csv [SWEEP.csv ...]
+    python -m studies.pick_place.extrapolation DATA.h5 --sweep SWEEP.csv [SWEEP.csv ...]
 """
 
 from __future__ import annotations
@@ -17,13 +17,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pick_place_clearance import crossing_gap  # beside this script
-from pick_place_fit import linear_fit, start_predictions, sweep_groups
 
 from cnmp_cli import record
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.experiments.metrics import joint_errors_deg
-from cnmp_cli.run import Run
+from cnmp_cli.predict import Predictor
+from cnmp_cli.sweep_table import run_groups
+from studies.pick_place.clearance import crossing_gap
+from studies.pick_place.fit import linear_fit, start_predictions
 
 SETTINGS = ((6, 9), (6, 10), (4, 10), (7, 8), (8, 8))  # (h_o, h_w): beyond the training box, not tested
 
@@ -38,7 +39,7 @@ def main(data_path: str, sweeps: list[str]) -> None:
     names = [f"({d.params[0]:g}, {d.params[1]:g})" for d in expert]
     print("| setting | " + " | ".join(f"{n} cm / °" for n in names) + " |")
     print("| --- |" + " --- |" * len(names))
-    rows = {g: [Run(r).best() for r in runs] for g, runs in sweep_groups(sweeps).items()}
+    rows = {g: [Predictor.load(r) for r in runs] for g, runs in run_groups(sweeps).items()}
     for setting, predictors in rows.items():
         cells = []
         for d in expert:

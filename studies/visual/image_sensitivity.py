@@ -5,10 +5,10 @@ with the original scene's image and once with the moved scene's, and the largest
 (cm); the same for the heuristic paths the expert follows in the two scenes; and each path's clearance to
 the moved scene's walls (room units, negative inside a wall).
 
-    python scripts/visual_image_sensitivity.py RUN_DIR 19,21,22,24 [valid]
+    python -m studies.visual.image_sensitivity RUN_DIR 19,21,22,24 [valid]
 
 With ``valid``, the cases are drawn from ``VALID_STREAM`` (``draw_case(0, i, VALID_STREAM)``), the
-validation cases of ``scripts/visual_moved_validation.py``, instead of §7.3's test cases.
+validation cases of ``studies/visual/moved_validation.py``, instead of §7.3's test cases.
 """
 
 from __future__ import annotations
@@ -19,14 +19,13 @@ import numpy as np
 
 from cnmp_cli.experiments.report import TEST_SEED
 from cnmp_cli.experiments.visual import VALID_STREAM, draw_case, moved_room
-from cnmp_cli.predict import Observation
-from cnmp_cli.run import Run
+from cnmp_cli.predict import Observation, Predictor
 from cnmp_cli.tasks import geometry
 from cnmp_cli.tasks.robot import Visual
 
 
 def main(run: str, cases: list[int], stream: int = TEST_SEED) -> None:
-    predictor = Run(run).best()
+    predictor = Predictor.load(run)
     task = Visual()
     phase = np.linspace(0.0, 1.0, 100)
     try:
