@@ -760,6 +760,22 @@ def plot_training(curves: dict, path: Path) -> Path:
     return path
 
 
+def rerun_with_threads(threads: int) -> int | None:
+    """None when this process computes with ``threads`` threads (torch's set here); else the exit code of
+    this command rerun in a process whose BLAS/OpenMP pools have that many (they are fixed at import)."""
+    import os
+    import subprocess
+    import sys
+
+    if os.environ.get("CNMP_BENCH_THREADS") != str(threads):
+        env = {**os.environ, "CNMP_BENCH_THREADS": str(threads)}
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[var] = str(threads)
+        return subprocess.run([sys.executable, "-m", "cnmp_cli.cli", *sys.argv[1:]], env=env).returncode
+    torch.set_num_threads(threads)
+    return None
+
+
 def run(suites: list[str], repeats: int, quick: bool, out: Path, console) -> dict:
     """Run the named suites, print their tables, write ``out``/bench.json and the plots."""
     out.mkdir(parents=True, exist_ok=True)

@@ -122,6 +122,21 @@ class Rollout:
     channels: list = field(default_factory=list)
     scene: dict = field(default_factory=dict)  # the scene the episode ran in
 
+    def summary_rows(self) -> list[tuple[str, str]]:
+        """(measure, value) pairs of how the run ended, as ``cnmp execute`` prints them."""
+        o = self.outcome
+        rows = [
+            ("success", str(o["success"])),
+            ("final placement error", f"{o['placement_error_m'] * 100:.1f} cm"),
+            ("tracking error (motor dims, normalized)", f"{o['tracking_error']:.3f}"),
+            ("total halt time", f"{o['halt_time_s']:.2f} s"),
+            ("control rate", f"{o['control_rate_hz']:.0f} ticks/s"),
+            ("ticks", str(o["ticks"])),
+            ("perturbations", ", ".join(map(str, self.perturbations)) or "none"),
+        ]
+        keys = ("shape", "mass", "touched", "failure")
+        return rows + [(k, str(v)) for k, v in o.items() if k in keys and v != ""]
+
     def save(self, path: str | Path, force: bool = False) -> Path:
         path = Path(path)
         check_output(path, (".h5", ".hdf5"), "--out")

@@ -16,12 +16,12 @@ import h5py
 import numpy as np
 
 from cnmp_cli import run as run_folder
-from cnmp_cli.data.format import Channel, Demo, DemoSet
+from cnmp_cli.data.format import Channel, Demo, DemoSet, load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint
 from cnmp_cli.model.cnmp import CNMP
 from cnmp_cli.model.frozen import Conditioning, FrozenCNMP
-from cnmp_cli.outputs import PREDICTION, claim
+from cnmp_cli.outputs import ERRORS, PREDICTION, claim
 
 COND_GRAMMAR = "t=PHASE,CHANNEL=VALUE[,CHANNEL=[V1,V2,...]]..., e.g. t=0.2,x=0.2,y=-0.37"
 
@@ -485,3 +485,120 @@ __all__ = [
     "read_conditions",
     "COND_GRAMMAR",
 ]
+
+
+@dataclass
+class RunPrediction:
+    """What ``cnmp predict RUN`` computes: the prediction, its conditions, the demo it was conditioned on
+    (``--demo``) and the demo file (None when not read)."""
+
+    predictor: Predictor | Ensemble
+    prediction: Prediction
+    conditions: list[Observation]
+    truth: Demo | None
+    demos: DemoSet | None
+
+
+def predict_run(
+    run: str | Path,
+    members: list[str | Path] = (),
+    cond: list[str] = (),
+    cond_file: str | Path | None = None,
+    params: str | None = None,
+    demo: str | None = None,
+    data: str | Path | None = None,
+    steps: int = 200,
+    sigma_lw: float | None = None,
+    need_demos: bool = False,
+    on_params=None,
+) -> RunPrediction:
+    """Predict with ``run`` (and ``members``) conditioned as the command line says: ``cond`` texts
+    (``t=0.2,x=0.2``), rows of ``cond_file``, ``params`` (``h_o=3,h_w=3``; ``on_params(spec, gamma)`` sees
+    them first), or ``demo``'s start, params and image; the demo file (``data``, default the run's) is read
+    for ``demo``, for ``need_demos`` or when ``data`` is given, and checked to fit the model."""
+    found = run_folder.find_run(run)
+    predictor = load_predictor(found, list(members))
+    spec = predictor.spec
+    conditions = [parse_condition(c, spec.sm_channels) for c in cond]
+    if cond_file:
+        conditions += read_conditions(cond_file, spec.sm_channels)
+    gamma = parse_params(params, spec.param_channels) if params else None
+    if on_params is not None:
+        on_params(spec, gamma)
+    dataset = Path(data) if data else run_folder.Run(found).dataset
+    demos = None
+    if (demo or need_demos or data) and dataset.exists():
+        demos = check_demos_fit(load_demos(dataset), spec)
+    truth = None
+    if demo:
+        if demos is None:
+            raise CnmpError(f"--demo {demo}: dataset {dataset} is missing, give --data FILE")
+        truth = demos.demo(demo)
+        gamma = truth.params if gamma is None else gamma
+        conditions = conditions or [Observation.start_of(truth, spec.sm_channels)]
+    image = truth.obs[spec.image_channel.name][0] if truth is not None and spec.image_channel else None
+    prediction = predictor.predict(conditions, steps, gamma, image, sigma_lw)
+    return RunPrediction(predictor, prediction, conditions, truth, demos)
+
+
+@dataclass
+class SplitErrors:
+    """``cnmp predict RUN --split NAME``: each demo of the split predicted from ``fractions`` of it."""
+
+    split: str
+    dataset: Path
+    fractions: list[float]
+    channels: list[str]
+    errors: list[DemoError]
+
+    def means(self) -> tuple[dict[str, float], float]:
+        """The mean error per channel and over all SM dims."""
+        per_channel = {n: float(np.mean([e.per_channel[n] for e in self.errors])) for n in self.channels}
+        return per_channel, float(np.mean([e.overall for e in self.errors]))
+
+    def save(self, path: str | Path, force: bool = False) -> Path:
+        """A CSV, one row a demo: demo, <channel>_mae..., all_mae."""
+        path = Path(path)
+        claim(path, ERRORS, force, remove=True)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(["demo", *(f"{n}_mae" for n in self.channels), "all_mae"])
+            for e in self.errors:
+                writer.writerow([e.demo, *(e.per_channel[n] for n in self.channels), e.overall])
+        return path
+
+
+def split_errors(
+    run: str | Path,
+    members: list[str | Path] = (),
+    data: str | Path | None = None,
+    split: str = "valid",
+    condition_at: str | None = None,
+) -> SplitErrors:
+    """Every demo of ``split`` in ``data`` (default the run's file) conditioned at the fractions
+    ``condition_at`` ("0,1"; default the run's ``trainer.val_condition_at``) of its length: its error."""
+    the_run = run_folder.Run(run)
+    if condition_at is None:
+        fractions = list(the_run.config.get("trainer", {}).get("val_condition_at", [0.0]))
+    else:
+        try:
+            fractions = [float(f) for f in condition_at.split(",")]
+        except ValueError:
+            fractions = []
+        if not fractions or not all(0.0 <= f <= 1.0 for f in fractions):
+            raise CnmpError(f"--condition-at {condition_at}: expected fractions in [0, 1], e.g. 0,1")
+    dataset = Path(data) if data else the_run.dataset
+    if not dataset.exists():
+        raise CnmpError(f"--split {split}: dataset {dataset} is missing, give --data FILE")
+    demos = load_demos(dataset)
+    if split not in demos.masks:
+        have = ", ".join(sorted(demos.masks)) or "none"
+        raise CnmpError(f"--split {split}: {dataset} has no such split, expected one of: {have}")
+    chosen = demos.split(split)
+    if not chosen:
+        raise CnmpError(f"--split {split}: {dataset} has no demo in that split")
+    predictor = load_predictor(the_run.path, list(members))
+    check_demos_fit(demos, predictor.spec)
+    names = [c.name for c in predictor.channels]
+    return SplitErrors(split, dataset, fractions, names, held_out_errors(predictor, chosen, fractions))

@@ -679,30 +679,3 @@ def train(
     finally:
         dist.close()
     return TrainResult(run_dir, best, best_step, tr.steps, elapsed0 + time.perf_counter() - t0)
-
-
-def main(argv: list[str] | None = None) -> None:
-    """``python -m cnmp_cli.ddp OVERRIDES...``: the entry point that ``torchrun`` starts per process
-    (``cnmp train --nproc N`` runs it). Rank 0 prints the result and writes the run folder."""
-    import sys
-
-    from cnmp_cli.config import compose_config
-
-    args = list(sys.argv[1:] if argv is None else argv)
-    config_dir = None
-    if args[:1] == ["--config-dir"]:
-        config_dir, args = Path(args[1]), args[2:]
-    try:
-        cfg, raw = compose_config(args, config_dir)
-        result = train(cfg, raw, args)
-    except CnmpError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
-    except TrainingInterrupted as exc:
-        print(str(exc), file=sys.stderr)
-        sys.exit(exc.exit_code)
-    if os.environ.get("RANK", "0") == "0":
-        print(
-            f"best val_mae {result.best_val_mae:.4f} at step {result.best_step}, {result.wall_s:.1f} s; "
-            f"run: {result.run_dir}"
-        )

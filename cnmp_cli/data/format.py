@@ -122,6 +122,28 @@ class Demo:
 
 
 @dataclass
+class DemoLine:
+    """One demo as ``DemoSet.summary`` describes it."""
+
+    name: str
+    mask: str
+    samples: int
+    t: tuple[float, float]  # first and last time, s
+    params: np.ndarray | None
+    action_dim: int | None
+
+
+@dataclass
+class DemoSummary:
+    """``ranges``: (channel, smallest, largest value; None without demos) each; ``demos``; ``masks``:
+    {filter key: how many demos}."""
+
+    ranges: list[tuple[Channel, float | None, float | None]]
+    demos: list[DemoLine]
+    masks: dict[str, int]
+
+
+@dataclass
 class DemoSet:
     """The demonstrations of one file, with their channels, masks and provenance."""
 
@@ -151,6 +173,35 @@ class DemoSet:
                 return d
         example = self.demos[0].name if self.demos else "none: the file holds no demos"
         raise CnmpError(f"{self.path}: no demo {name!r}, expected e.g. {example}")
+
+    def summary(self) -> DemoSummary:
+        """What ``cnmp inspect`` shows: each channel's range over the demos, each demo's mask, length,
+        times, parameters and action width, and the masks' sizes."""
+        params = self.by_role("param")
+        ranges = []
+        for c in self.channels:
+            if not self.demos:
+                ranges.append((c, None, None))
+                continue
+            if c.role == "param":  # this channel's slice of gamma
+                start = sum(p.dim for p in params[: params.index(c)])
+                values = np.stack([d.params[start : start + c.dim] for d in self.demos])
+            else:
+                values = np.concatenate([d.obs[c.name].reshape(d.num_samples, -1) for d in self.demos])
+            ranges.append((c, float(values.min()), float(values.max())))
+        mask_of = {n: k for k, names in self.masks.items() for n in names}
+        demos = [
+            DemoLine(
+                d.name,
+                mask_of.get(d.name, ""),
+                d.num_samples,
+                (float(d.t[0]), float(d.t[-1])),
+                d.params,
+                d.actions.shape[1] if d.actions is not None else None,
+            )
+            for d in self.demos
+        ]
+        return DemoSummary(ranges, demos, {k: len(v) for k, v in self.masks.items()})
 
     def split(self, key: str) -> list[Demo]:
         """The demos of filter key ``key`` (all demos when the file has no such mask)."""
