@@ -10,7 +10,7 @@ from pathlib import Path
 
 from cnmp_cli.commands import app
 from cnmp_cli.commands.common import err_console, say
-from cnmp_cli.errors import CnmpError
+from cnmp_cli.errors import CnmpError, missing_extra
 
 __all__ = ["app", "main"]
 
@@ -62,6 +62,13 @@ def main() -> None:
     except BrokenPipeError:  # `cnmp ... | head -1`: the reader left; what the command writes is written
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         sys.exit(EXIT_CLOSED_PIPE)
+    except ImportError as exc:
+        words = sys.argv[1:3] if sys.argv[1:2] == ["import"] else sys.argv[1:2]  # the command (and its kind)
+        line = missing_extra(exc, " ".join(["cnmp", *words]))
+        if line is None:
+            _internal_error(exc)
+        say(f"error: {line}")
+        sys.exit(EXIT_BAD_INPUT)
     except OSError as exc:
         if exc.errno not in USER_OS_ERRORS or not exc.filename:
             _internal_error(exc)

@@ -257,6 +257,26 @@ def test_a_file_another_process_is_writing_is_never_replaced_and_the_refusal_nam
     assert out.read_bytes() == before
 
 
+@pytest.mark.parametrize(
+    "module, args, extra",
+    [
+        ("rosbags", ["import", "rosbag", "junk.bag", "--out", "j.h5"], "import"),
+        ("pyarrow", ["export-data", "demos.h5", "--to", "lerobot", "out"], "import"),
+        ("onnxscript", ["export", "run", "--out", "m.onnx"], "onnx"),
+        ("gmr", ["reproduce", "obstacle2d", "--quick", "--run", "run", "--out", "r"], "reproduce"),
+    ],
+)
+def test_a_command_whose_extra_is_not_installed_names_it_in_one_line_before_any_work(
+    workspace, capsys, monkeypatch, module, args, extra
+):
+    monkeypatch.setitem(sys.modules, module, None)  # as if not installed: its import fails
+    before = _snapshot(workspace)
+    code = _main(monkeypatch, args)
+    (line,) = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+    assert code == 2 and f"needs {module}, which is not installed: pip install 'cnmp[{extra}]'" in line, line
+    assert _snapshot(workspace) == before
+
+
 def test_a_closed_pipe_exits_141_not_the_code_for_a_task_not_achieved(obstacle_file):
     """``cnmp inspect FILE | head -1`` and ``cnmp --help | head -1``: the reader leaves before the output."""
     for args in (["inspect", str(obstacle_file)], ["--help"]):

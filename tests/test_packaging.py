@@ -12,11 +12,15 @@ from pathlib import Path
 
 import pytest
 
+from cnmp_cli.errors import EXTRAS
+
 REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.slow
-def test_a_wheel_installed_into_a_fresh_venv_records_trains_and_predicts_from_an_empty_folder(tmp_path):
+def test_a_wheel_without_extras_records_trains_predicts_and_executes_from_an_empty_folder(tmp_path):
+    """The core install (no extra; their modules hidden) runs the pipeline, and a command that needs an
+    extra says which, in one line."""
     source = tmp_path / "source"  # a copy, so that the build leaves nothing in the repository
     shutil.copytree(REPO / "cnmp_cli", source / "cnmp_cli", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(REPO / "pyproject.toml", source)
@@ -31,14 +35,20 @@ def test_a_wheel_installed_into_a_fresh_venv_records_trains_and_predicts_from_an
     install = [str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)]
     subprocess.run(install, check=True, capture_output=True)
     # the dependencies come from this environment's site-packages (a path line, not its .pth files, so
-    # that the editable install of the repository is not seen)
+    # that the editable install of the repository is not seen) ...
     site = subprocess.run(
         [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
         check=True,
         capture_output=True,
         text=True,
     ).stdout.strip()
-    Path(site, "_cnmp_test_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    # ... less every optional dependency: the core install, as if no extra were installed
+    deps = tmp_path / "core-deps"
+    deps.mkdir()
+    for entry in Path(sysconfig.get_paths()["purelib"]).iterdir():
+        if entry.name.split(".")[0] not in EXTRAS:
+            (deps / entry.name).symlink_to(entry)
+    Path(site, "_cnmp_test_deps.pth").write_text(f"{deps}\n")
     work = tmp_path / "empty"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -62,3 +72,18 @@ def test_a_wheel_installed_into_a_fresh_venv_records_trains_and_predicts_from_an
     assert "best val_mae" in out
     out = run("predict", "runs/obstacle2d", "--cond", "t=0,x=0,y=0.2", "--out", "pred.csv")
     assert (work / "pred.csv").exists() and "x mean" in out
+    run("record", "ur10-pick-place", "--n-demos", "2", "--n-valid", "0")
+    run("train", "task=ur10-pick-place", "trainer.steps=50", "trainer.val_every=50")
+    proc = subprocess.run(
+        [*cnmp, "execute", "runs/ur10-pick-place", "--params", "h_o=2,h_w=2"],
+        cwd=work, env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode in (0, 1) and "final placement error" in proc.stdout, proc.stderr  # 1: not placed
+    for args, extra in (
+        (["import", "rosbag", "pred.csv", "--out", "b.h5"], "import"),
+        (["export", "runs/obstacle2d", "--out", "m.onnx"], "onnx"),
+        (["reproduce", "obstacle2d", "--quick", "--run", "runs/obstacle2d"], "reproduce"),
+    ):
+        proc = subprocess.run([*cnmp, *args], cwd=work, env=env, capture_output=True, text=True, timeout=600)
+        (line,) = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and f"pip install 'cnmp[{extra}]'" in line, proc.stderr

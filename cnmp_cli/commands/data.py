@@ -64,8 +64,11 @@ def import_data(
 ) -> None:
     """Import your own demonstrations (LeRobot, ROS bags / MCAP, CSV, robomimic) into a demo file."""
     from cnmp_cli.data.importers import import_demos, parse_mapping
+    from cnmp_cli.errors import require_extra
     from cnmp_cli.outputs import check_output
 
+    if kind in ("rosbag", "lerobot"):
+        require_extra("import", f"cnmp import {kind}")
     check_output(out, (".h5", ".hdf5"), "--out")  # the demo file is HDF5, whatever the source was
     report = import_demos(
         kind,
@@ -106,5 +109,8 @@ def export_data(
 ) -> None:
     """Write a demonstration file in another ecosystem's format (a LeRobot v3 dataset folder)."""
     from cnmp_cli.data.exporters import export_demos
+    from cnmp_cli.errors import require_extra
+
+    require_extra("import", "cnmp export-data")
 
     console.print(f"wrote [bold]{export_demos(to, file, out, fps=fps)}[/bold]")

@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from cnmp_cli.commands.common import app, console
-from cnmp_cli.errors import CnmpError
+from cnmp_cli.errors import CnmpError, require_extra
 
 
 @app.command()
@@ -57,6 +57,7 @@ def reproduce(
         path = rewrite_summary(out)
         console.print(path.read_text(), markup=False, highlight=False, soft_wrap=True)
         return
+    require_extra("reproduce", "cnmp reproduce")
     from cnmp_cli.parallel import check_backend, check_launcher, resolve_workers
 
     if seed < 0:
@@ -93,6 +94,7 @@ def lever_up(
     seed: int = typer.Option(0, "--seed", help="splits and learner initialization"),
 ) -> None:
     """Thesis ch. 3: predict the lever-up support corners with ForcePose vs shape-context features."""
+    require_extra("reproduce", "cnmp lever-up")
     from cnmp_cli.leverup import write_report
 
     console.print(f"wrote [bold]{write_report(data, out, quick, seed)}[/bold]")
@@ -112,6 +114,8 @@ def export(
     from cnmp_cli.predict import Predictor
 
     check_export_path(out)
+    if out.suffix == ".onnx":
+        require_extra("onnx", "cnmp export --out .onnx")
     claim(out.with_suffix(".json"), EXPORT, force)
     predictor = Predictor.load(run)
     claim(out.with_suffix(".json"), EXPORT, force, remove=True)
