@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import os
 import sys
+import warnings
 from pathlib import Path
 
 from cnmp_cli.commands import app
@@ -34,6 +35,7 @@ def main() -> None:
     from typer._click.utils import PacifyFlushWrapper
 
     signal.signal(signal.SIGTERM, _raise_terminated)
+    warnings.simplefilter("ignore", RuntimeWarning)  # numpy's overflow notes: the checks name the value
     try:
         code = app(standalone_mode=False) or 0
     except SystemExit as stop:  # rich and typer exit 1 on a closed pipe (stdout wrapped or sent to

@@ -242,8 +242,13 @@ def _task_option(name: str, user: Path | None, dataset: str) -> str | None:
     named = []
     for option, path in sorted(files.items()):
         try:
-            task = (yaml.safe_load(path.read_text()) or {}).get("task", {})
-        except (yaml.YAMLError, AttributeError):
+            with path.open(encoding="utf-8") as fh:
+                task = (yaml.safe_load(fh) or {}).get("task", {})
+        except yaml.YAMLError as exc:  # a user's broken option is not passed over for the packaged one
+            raise CnmpError(f"config: {yaml_error(exc)}") from None
+        except UnicodeDecodeError:
+            raise CnmpError(f"config: {path}: not text (binary data), expected YAML") from None
+        except AttributeError:
             continue  # not a plain task file: Hydra reports it if it is chosen
         if isinstance(task, dict) and task.get("name") == name:
             named.append(option)
@@ -341,6 +346,8 @@ def compose_config(overrides: list[str], config_dir: Path | None = None) -> tupl
         raise CnmpError(f"config: {_explain(exc, user, options)}") from exc
     except yaml.YAMLError as exc:  # a config file of the user's that is not YAML
         raise CnmpError(f"config: {yaml_error(exc)}") from None
+    except UnicodeDecodeError:
+        raise CnmpError(f"config: a file in {user or CONF_DIR} is binary data, expected YAML") from None
     finally:
         running.clear()
         if outer is not None:

@@ -87,6 +87,26 @@ def claim(path: Path, kind: str, force: bool = False, *, remove: bool = False) -
         path.unlink()
 
 
+def claim_export(out: Path, force: bool = False, *, remove: bool = False) -> None:
+    """``claim`` for an export: its ``.json`` (of kind EXPORT), and the program file with its ``.data``
+    beside it, which are this command's only where that ``.json`` is."""
+    out = Path(out)
+    meta = out.with_suffix(".json")
+    ours = meta.exists() and kind_of(meta) == EXPORT
+    claim(meta, EXPORT, force, remove=remove)
+    for path in (out, out.with_name(out.name + ".data")):
+        if path.is_dir():
+            raise CnmpError(f"{path}: is a folder, expected a file name")
+        if path.exists() and not ours:
+            if not force:
+                raise CnmpError(
+                    f"{path}: exists and is not a file this command writes (no export .json beside it); "
+                    "choose another path or pass --force to replace it"
+                )
+            if remove:
+                path.unlink()
+
+
 def check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
     """An output path the command can write: one of ``suffixes``, not a folder, in a folder it can create.
     Checked before any work, so that nothing is computed only to be lost."""

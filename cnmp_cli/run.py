@@ -31,6 +31,23 @@ def find_run(run: str | Path) -> Path:
     return candidates[-1].parent
 
 
+def read_config(file: Path) -> dict:
+    """A run's ``config.yaml``, checked: YAML text holding a mapping with a task section."""
+    import yaml
+
+    from cnmp_cli.data.files import read_text
+
+    if not file.exists():
+        raise CnmpError(f"{file}: missing, expected the config written by cnmp train")
+    try:
+        raw = yaml.safe_load(read_text(file, "the config cnmp train writes"))
+    except yaml.YAMLError as exc:
+        raise CnmpError(f"{file}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    if not isinstance(raw, dict) or not isinstance(raw.get("task"), dict):
+        raise CnmpError(f"{file}: not a cnmp run config (no task section)")
+    return raw
+
+
 class Run:
     """A run folder (or the newest run under a folder of runs)."""
 
@@ -40,20 +57,7 @@ class Run:
     @cached_property
     def config(self) -> dict:
         """The resolved config the run was trained with (``config.yaml``)."""
-        import yaml
-
-        file = self.path / CONFIG
-        if not file.exists():
-            raise CnmpError(f"{file}: missing, expected the config written by cnmp train")
-        from cnmp_cli.data.files import read_text
-
-        try:
-            raw = yaml.safe_load(read_text(file, "the config cnmp train writes"))
-        except yaml.YAMLError as exc:
-            raise CnmpError(f"{file}: not valid YAML ({str(exc).splitlines()[0]})") from exc
-        if not isinstance(raw, dict) or "task" not in raw:
-            raise CnmpError(f"{file}: not a cnmp run config (no task section)")
-        return raw
+        return read_config(self.path / CONFIG)
 
     @property
     def task(self) -> str:

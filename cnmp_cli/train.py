@@ -26,7 +26,8 @@ import yaml
 
 from cnmp_cli import run as run_folder
 from cnmp_cli.batching import DemoTensors
-from cnmp_cli.config import Config, TrainerConfig, merge_overrides, override_value
+from cnmp_cli.config import Config, TrainerConfig, first_line, merge_overrides, override_value
+from cnmp_cli.data.files import read_text
 from cnmp_cli.data.format import DemoSet, load_demos, offsets, sample_index
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.loggers import RunLoggers, check_kinds
@@ -364,7 +365,7 @@ def _resume_config(run: str, overrides: list[str]) -> tuple[Config, dict, Path, 
         raise CnmpError(
             f"trainer.resume={run}: no {saved} and last checkpoint, expected a run folder made by cnmp train"
         )
-    raw = yaml.safe_load(saved.read_text())
+    raw = run_folder.read_config(saved)
     rest = [o for o in overrides if not o.lstrip("+").startswith("trainer.resume=")]
     for given in (override_value(o) for o in rest if o.startswith("data=")):  # data=: the run's own file only
         if not _same_file(given, raw["task"]["dataset"]):
@@ -400,15 +401,41 @@ def _same_file(a: str, b: str) -> bool:
         return False
 
 
-def _record_overrides(run_dir: Path, step: int, overrides: list[str]) -> None:
-    """``overrides.yaml``: the history of each start, [{step, overrides}] (an older run's plain list is
-    kept as its first entry)."""
+def _overrides_history(run_dir: Path) -> list[dict]:
+    """``overrides.yaml``'s history of each start, [{step, overrides}] (an older run's plain list is its
+    first entry), or one error line."""
     path = run_dir / run_folder.OVERRIDES
-    history = yaml.safe_load(path.read_text()) if path.exists() else []
+    if not path.exists():
+        return []
+    try:
+        history = yaml.safe_load(read_text(path, "the overrides cnmp train writes")) or []
+    except yaml.YAMLError as exc:
+        raise CnmpError(f"{path}: not valid YAML ({first_line(exc)})") from None
+    if not isinstance(history, list):
+        raise CnmpError(f"{path}: holds {type(history).__name__}, expected a list of starts")
     if history and not isinstance(history[0], dict):
         history = [{"step": 0, "overrides": history}]
+    return history
+
+
+def _record_overrides(run_dir: Path, step: int, overrides: list[str], history: list | None = None) -> None:
+    """Append this start to ``overrides.yaml`` (``history``: as ``_overrides_history`` read it)."""
+    history = _overrides_history(run_dir) if history is None else history
     history.append({"step": step, "overrides": list(overrides)})
-    path.write_text(yaml.safe_dump(history, sort_keys=False))
+    (run_dir / run_folder.OVERRIDES).write_text(yaml.safe_dump(history, sort_keys=False))
+
+
+def _resume_info(info: dict, where: Path, steps: int) -> tuple[int, float, int, float]:
+    """(step, best val_mae, its step, elapsed s) of a ``last`` checkpoint, each checked."""
+    try:
+        start, best_step = info["step"], info["best_step"]
+        best, elapsed = float(info["best_val_mae"]), float(info["elapsed_s"])
+        float(info.get("window_loss", 0.0)), int(info.get("window_steps", 0))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CnmpError(f"{where}: info is not the training state cnmp train writes ({exc!r})") from None
+    if type(start) is not int or type(best_step) is not int or not 0 <= best_step <= start <= steps:
+        raise CnmpError(f"{where}: info.step {start!r} (best {best_step!r}), expected steps in [0, {steps}]")
+    return start, best, best_step, elapsed
 
 
 VALID_SPLIT = "valid_split.json"  # the demos held out for validation when the file names none
@@ -426,6 +453,8 @@ def _splits(demos: DemoSet, seed: int, run_dir: Path | None, log) -> tuple[list,
             "validated on"
         )
     usable = [d for d in demos.demos if d.name not in test]
+    if "train" in demos.masks and not demos.masks["train"] and usable:  # (a file of test demos: below)
+        raise CnmpError(f"{demos.path}: /mask/train is empty, expected the demos to train on")
     if "valid" in demos.masks:
         valid = [d for d in demos.split("valid") if d.name not in test]
         train_demos = [d for d in demos.split("train") or demos.demos if d.name not in test]
@@ -439,7 +468,10 @@ def _splits(demos: DemoSet, seed: int, run_dir: Path | None, log) -> tuple[list,
         raise CnmpError(f"{demos.path}: holds no training demos (only test ones)")
     file = run_dir / VALID_SPLIT if run_dir is not None else None
     if file is not None and file.exists():
-        names = set(json.loads(file.read_text()))
+        try:
+            names = set(json.loads(read_text(file, "the demo names cnmp train holds out")))
+        except (json.JSONDecodeError, TypeError, RecursionError) as exc:
+            raise CnmpError(f"{file}: not the list of demo names cnmp train writes ({exc})") from None
     else:
         if len(pool) < 2:
             log(f"note: {demos.path} has one demo and no /mask/valid; it is trained and validated on")
@@ -452,12 +484,23 @@ def _splits(demos: DemoSet, seed: int, run_dir: Path | None, log) -> tuple[list,
     return [d for d in pool if d.name not in names], [d for d in usable if d.name in names]
 
 
-def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop rows written after the checkpoint at ``step`` (they are recomputed on resume)."""
+def _metrics_rows(path: Path, step: int) -> list[dict]:
+    """The rows of ``metrics.csv`` up to the checkpoint at ``step`` (later ones are recomputed on resume),
+    or one error line when it is not the file cnmp train writes."""
     if not path.exists():
-        return
-    with path.open() as fh:
-        rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
+        return []
+    try:
+        with path.open(encoding="utf-8", newline="") as fh:
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            if reader.fieldnames != METRICS:
+                raise ValueError(f"columns {reader.fieldnames}")
+            return [r for r in rows if int(r["step"]) <= step]
+    except (UnicodeDecodeError, ValueError, TypeError, csv.Error) as exc:
+        raise CnmpError(f"{path}: not the metrics.csv cnmp train writes ({exc})") from None
+
+
+def _write_metrics(path: Path, rows: list[dict]) -> None:
     with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, METRICS)
         writer.writeheader()
@@ -571,22 +614,23 @@ def train(
     else:
         run_dir = resume_dir
         model, spec, info, state = load_checkpoint(run_dir / run_folder.LAST, device=str(device))
+        where = run_dir / f"{run_folder.LAST}.json"
+        start, best, best_step, elapsed0 = _resume_info(info, where, tr.steps)
         model.train()
         optimizer = make_optimizer(model, tr)
-        optimizer.load_state_dict(state["optimizer"])
-        gen.set_state(state["generator"].cpu())
-        start, best, best_step, elapsed0 = (
-            info["step"],
-            info["best_val_mae"],
-            info["best_step"],
-            info["elapsed_s"],
-        )
+        try:
+            optimizer.load_state_dict(state["optimizer"])
+            gen.set_state(state["generator"].cpu())
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            raise CnmpError(f"{where}: its optimizer or generator state does not fit ({exc})") from None
         train_demos, valid_demos = _splits(demos, tr.seed, run_dir, lambda m: None)
         train_data = DemoTensors(train_demos, spec, device)
         valid_data = DemoTensors(valid_demos, spec, device)
         if dist.main:  # config.yaml stays as the run was started; overrides.yaml records the resume
-            _record_overrides(run_dir, start, overrides)
-            _truncate_metrics(run_dir / run_folder.METRICS, start)
+            history = _overrides_history(run_dir)  # both read and checked before either is written
+            rows = _metrics_rows(run_dir / run_folder.METRICS, start)
+            _record_overrides(run_dir, start, overrides, history)
+            _write_metrics(run_dir / run_folder.METRICS, rows)
     net = model
     if dist.world > 1:  # every rank draws the same global batch and trains on its slice of it
         net = torch.nn.parallel.DistributedDataParallel(model)

@@ -41,14 +41,38 @@ def _hostile_files(root: Path, run: Path) -> None:
     for name, key, value in (
         ("escape.h5", "channels", lambda d: d.attrs["channels"].replace('"x"', '"../esc"')),
         ("newer.h5", "format_version", lambda d: 99),
+        ("infinite.h5", "channels", lambda d: d.attrs["channels"].replace('"dim": 1', '"dim": Infinity', 1)),
+        ("imagex.h5", "channels", lambda d: d.attrs["channels"].replace('"motor"', '"image"', 1)),
     ):
         shutil.copy(root / "demos.h5", root / name)
         with h5py.File(root / name, "a") as f:
             f["data"].attrs[key] = value(f["data"])
+    for name, edit in (
+        ("badmask.h5", lambda f: f["mask/train"].__setitem__(0, b"\xff\xfe")),
+        ("twice.h5", lambda f: f["mask/valid"].__setitem__(0, f["mask/train"][0])),
+        ("emptytrain.h5", lambda f: f["mask/train"].resize((0,))),
+    ):
+        shutil.copy(root / "demos.h5", root / name)
+        with h5py.File(root / name, "a") as f:
+            edit(f)
     record("tanh-blend", root / "other.h5")
     record("obstacle2d", root / "testonly.h5", n_demos=0, n_valid=0, n_test=2)
-    for name in ("flipped", "pickled", "huge", "lastpickled"):
+    for name in ("flipped", "pickled", "huge", "lastpickled", "wide", "evil", "badstep", "badmetrics"):
         shutil.copytree(run, root / name)
+    for name, edit in (
+        ("wide", lambda m: m["model"].__setitem__("hidden", 10**30)),
+        ("evil", lambda m: m.__setitem__("task", "../../evil")),
+    ):
+        meta = json.loads((root / name / "model.json").read_text())
+        edit(meta)
+        (root / name / "model.json").write_text(json.dumps(meta))
+    last = json.loads((root / "badstep/last.json").read_text())
+    last["info"]["step"] = -5
+    (root / "badstep/last.json").write_text(json.dumps(last))
+    (root / "badmetrics/metrics.csv").write_text("foo,bar\n1,2\n")
+    (root / "m.onnx").write_text("someone else's model")
+    (root / "badtask/task").mkdir(parents=True)
+    (root / "badtask/task/obstacle2d.yaml").write_text("task:\n  name: obstacle2d\n  dataset: [\n")
     weights = bytearray((root / "flipped/model.safetensors").read_bytes())
     middle = len(weights) // 2
     weights[middle : middle + 64] = bytes(b ^ 0xFF for b in weights[middle : middle + 64])
@@ -174,7 +198,7 @@ CASES = [
     (["predict", "flipped", "--cond", "t=0,x=0"], "does not match the SHA-256 in model.json"),
     (["predict", "pickled", "--cond", "t=0,x=0"], "pickled/model.json: not text (binary data)"),
     (["predict", "huge", "--cond", "t=0,x=0"], "(128,) in the weights, (100000,) from the model"),
-    (["export", "flipped", "--out", "m.onnx"], "does not match the SHA-256"),
+    (["export", "flipped", "--out", "m2.onnx"], "does not match the SHA-256"),
     (["train", "trainer.resume=lastpickled"], "lastpickled/last.json: not text (binary data)"),
     # malformed demo files
     (["inspect", "newer.h5"], "newer.h5: written by a newer cnmp (format_version 99)"),
@@ -193,6 +217,20 @@ CASES = [
     (["export-data", "demos.h5", "--to", "lerobot", "/proc/out"], "/proc/out: cannot write in /proc"),
     (["predict", "run", "--data", "other.h5", "--split", "train"], "other.h5: has no channel 'x' of dim 1"),
     (["train", "task.dataset=testonly.h5"], "holds no training demos (only test ones)"),
+    # a second reviewer's cases
+    (["inspect", "infinite.h5"], "has dim inf, expected a whole number"),
+    (["inspect", "badmask.h5"], "/mask/train holds a name that is not text"),
+    (["inspect", "twice.h5"], "is in /mask/train and in /mask/valid, expected one of them"),
+    (["train", "task.dataset=imagex.h5"], "expected (N, H, W[, C]) uint8 images"),
+    (["train", "task.dataset=emptytrain.h5"], "/mask/train is empty"),
+    (["predict", "wide", "--cond", "t=0,x=0"], "Input should be less than or equal to 16777216"),
+    (["predict", "evil", "--cond", "t=0,x=0"], "task '../../evil': expected a plain name"),
+    (["train", "trainer.resume=badstep", "trainer.steps=20000"], "info.step -5"),
+    (["train", "trainer.resume=badmetrics", "trainer.steps=20000"], "badmetrics/metrics.csv: not the"),
+    (["export", "run", "--out", "m.onnx"], "m.onnx: exists and is not a file this command writes"),
+    (["export", "run", "--out", "binary.csv/m.onnx"], "binary.csv is a file, expected a folder"),
+    (["train", "--config-dir", "badtask", "task.dataset=demos.h5"], "obstacle2d.yaml, line 4: not valid"),
+    (["train", "model.encoder_layers=1000000", "task.dataset=demos.h5"], "less than or equal to 1000"),
     # lines that named the wrong thing or took several lines
     (["import", "rosbag", "junk.bag", "--split-gap", "-1", "--out", "j.h5"], "--split-gap -1: expected a"),
     (["import", "rosbag", "badbag", "--out", "j.h5"], "badbag: cannot be read as a ROS bag"),

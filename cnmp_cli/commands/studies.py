@@ -110,15 +110,16 @@ def export(
 ) -> None:
     """Export a trained model to torch.export or ONNX (network units; the .json holds the normalization)."""
     from cnmp_cli.model.export import check_export_path, export_program
-    from cnmp_cli.outputs import EXPORT, claim
+    from cnmp_cli.outputs import check_writable, claim_export
     from cnmp_cli.predict import Predictor
 
     check_export_path(out)
+    check_writable(out, "--out")
     if out.suffix == ".onnx":
         require_extra("onnx", "cnmp export --out .onnx")
-    claim(out.with_suffix(".json"), EXPORT, force)
+    claim_export(out, force)
     predictor = Predictor.load(run)
-    claim(out.with_suffix(".json"), EXPORT, force, remove=True)
+    claim_export(out, force, remove=True)
     path = export_program(predictor.model, predictor.spec, out)
     console.print(f"wrote [bold]{path}[/bold] and {out.with_suffix('.json')}")
 

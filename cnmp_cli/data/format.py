@@ -60,9 +60,11 @@ class Channel:
     @staticmethod
     def from_json(item: dict, where: str) -> Channel:
         try:
-            name, dim, role = item["name"], int(item["dim"]), str(item["role"])
+            name, dim, role = item["name"], item["dim"], str(item["role"])
         except (KeyError, TypeError, ValueError) as exc:
             raise CnmpError(f"{where}: each channel needs name, dim and role, got {item!r}") from exc
+        if type(dim) is not int:
+            raise CnmpError(f"{where}: channel {name!r} has dim {dim!r}, expected a whole number >= 1")
         check_name(name, f"{where}: channel")
         if role not in ROLES:
             raise CnmpError(
@@ -72,10 +74,8 @@ class Channel:
             raise CnmpError(f"{where}: channel {name!r} has dim {dim}, expected >= 1")
         shape = item.get("shape")
         if shape is not None:
-            try:
-                shape = tuple(int(s) for s in shape)
-            except (TypeError, ValueError):
-                shape = ()
+            whole = isinstance(shape, list) and all(type(s) is int for s in shape)
+            shape = tuple(shape) if whole else ()
             if not shape or min(shape) < 1 or int(np.prod(shape)) != dim:
                 raise CnmpError(
                     f"{where}: channel {name!r} has shape {item['shape']!r}, expected a list of sizes "
@@ -230,6 +230,8 @@ def _json_attr(group: h5py.Group, key: str, path: Path, default):
         return json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
     except json.JSONDecodeError as exc:
         raise CnmpError(f"{path}: {group.name} attr {key!r} is not valid JSON ({exc.msg})") from exc
+    except (UnicodeDecodeError, RecursionError):
+        raise CnmpError(f"{path}: {group.name} attr {key!r} is not JSON text") from None
 
 
 def _infer_role(name: str, array: h5py.Dataset) -> Role:
@@ -290,7 +292,8 @@ def _int_attr(group: h5py.HLObject, key: str, where: str, default: int) -> int:
     if key not in group.attrs:
         return default
     value = np.asarray(group.attrs[key])
-    if value.shape != () or value.dtype.kind not in "iuf" or value != np.floor(value):
+    number = value.shape == () and value.dtype.kind in "iuf" and np.isfinite(value)
+    if not (number and value == np.floor(value)):
         raise CnmpError(f"{where}: attr {key!r} is {group.attrs[key]!r}, expected a whole number")
     return int(value)
 
@@ -336,6 +339,8 @@ def _read_demo(path: Path, name: str, group: h5py.Group, channels: list[Channel]
         if ch.role == "image":
             if ch.shape is not None and tuple(ds.shape[1:]) != tuple(ch.shape):
                 raise CnmpError(f"{at}: image shape {ds.shape[1:]}, channels say {ch.shape}")
+            if ds.dtype != np.uint8 or len(ds.shape) not in (3, 4):
+                raise CnmpError(f"{at}: {ds.dtype} of shape {ds.shape}, expected (N, H, W[, C]) uint8 images")
             array = _read(ds, at)
         else:
             dim = int(np.prod(ds.shape[1:], dtype=np.int64))
@@ -361,7 +366,11 @@ def _read_demo(path: Path, name: str, group: h5py.Group, channels: list[Channel]
         ds = _dataset(group, "actions", where, f"({n}, A) commanded actions")
         _check_samples(ds, n, f"{where}/actions")
         actions = _read(ds, f"{where}/actions", np.float32)
+        if not np.all(np.isfinite(actions)):
+            raise CnmpError(f"{where}/actions: contains NaN or Inf")
     scene = _json_attr(group, "scene", path, {})
+    if not isinstance(scene, dict):
+        raise CnmpError(f"{where}: attr 'scene' is {scene!r}, expected a JSON object")
     return Demo(name, t, obs, params, actions, scene)
 
 
@@ -417,6 +426,8 @@ def load_demos(path: str | os.PathLike) -> DemoSet:
             raise CnmpError(f"{path}: missing group /data, expected /data/demo_<i> groups")
         data = _group(f, "data", str(path), "/data/demo_<i> groups")
         version = _int_attr(data, "format_version", f"{path}: /data", FORMAT_VERSION)
+        if version < 1:
+            raise CnmpError(f"{path}: format_version {version}, expected a version >= 1")
         if version > FORMAT_VERSION:
             raise CnmpError(
                 f"{path}: written by a newer cnmp (format_version {version}); this cnmp reads format_version "
@@ -456,11 +467,19 @@ def _read_masks(path: Path, f: h5py.File, known: set[str]) -> dict[str, list[str
         ds = f["mask"].get(key)
         if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "SOU" or ds.ndim != 1:
             raise CnmpError(f"{path}: /mask/{key} is not a list of demo names, expected (n,) strings")
-        names = [n.decode() if isinstance(n, bytes) else str(n) for n in _read(ds, f"{path}: /mask/{key}")]
+        where = f"{path}: /mask/{key}"
+        try:
+            names = [n.decode() if isinstance(n, bytes) else str(n) for n in _read(ds, where)]
+        except UnicodeDecodeError:
+            raise CnmpError(f"{where} holds a name that is not text, expected demo names") from None
         missing = [n for n in names if n not in known]
         if missing:
             raise CnmpError(f"{path}: /mask/{key} names {missing[0]}, which is not in /data")
         masks[key] = names
+    for a, b in (("train", "valid"), ("train", "test"), ("valid", "test")):
+        both = sorted(set(masks.get(a, [])) & set(masks.get(b, [])), key=_demo_sort_key)
+        if both:
+            raise CnmpError(f"{path}: {both[0]} is in /mask/{a} and in /mask/{b}, expected one of them")
     return masks
 
 

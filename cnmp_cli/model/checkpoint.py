@@ -18,8 +18,8 @@ from pydantic import ValidationError
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
-from cnmp_cli.data.files import read_text
-from cnmp_cli.data.format import Channel, offsets
+from cnmp_cli.data.files import check_name, read_text
+from cnmp_cli.data.format import SM_ROLES, Channel, offsets
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.cnmp import CNMP, CNMPConfig, parameter_shapes
 from cnmp_cli.model.normalizer import Normalizer
@@ -90,7 +90,7 @@ class ModelSpec:
                 if data["image_channel"]
                 else None,
                 norm=Normalizer.from_json(data["normalization"]),
-                task=data.get("task", ""),
+                task=data.get("task", "") or "",
                 duration_s=float(data.get("duration_s", 1.0)),
                 sm_range=np.asarray(data["sm_range"], dtype=np.float32) if data.get("sm_range") else None,
                 param_range=np.asarray(data["param_range"], dtype=np.float32)
@@ -108,7 +108,28 @@ class ModelSpec:
         wrong = spec.norm.shape_error(spec.config.sm_dim, spec.config.param_dim)
         if wrong:
             raise CnmpError(f"{where}: normalization.{wrong}")
+        spec.check(where)
         return spec
+
+    def check(self, where: str) -> None:
+        """One error line for what a model description must not hold: channels named twice or of the wrong
+        role, a task name that is no plain name, statistics that are not finite positive scales."""
+        image = [self.image_channel] if self.image_channel else []
+        names = [c.name for c in (*self.sm_channels, *self.param_channels, *image)]
+        twice = [n for n in names if names.count(n) > 1]
+        if twice:
+            raise CnmpError(f"{where}: channel {twice[0]!r} is named twice")
+        groups = ((self.sm_channels, SM_ROLES), (self.param_channels, ("param",)), (image, ("image",)))
+        for group, allowed in groups:
+            for c in group:
+                if c.role not in allowed:
+                    raise CnmpError(f"{where}: channel {c.name!r} has role {c.role!r}, expected {allowed[0]}")
+        if self.task:
+            check_name(self.task, f"{where}: task")
+        for key in ("sm_std", "param_std"):
+            std = getattr(self.norm, key, None)
+            if std is not None and not (np.all(np.isfinite(std)) and np.all(np.asarray(std) > 0)):
+                raise CnmpError(f"{where}: normalization.{key} holds {std!r}, expected finite scales > 0")
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -177,11 +198,13 @@ def read_meta(meta_path: Path) -> dict:
         meta = json.loads(read_text(meta_path, "a model description in JSON"))
     except json.JSONDecodeError as exc:
         raise CnmpError(f"{meta_path}: not valid JSON ({exc.msg})") from exc
+    except RecursionError:
+        raise CnmpError(f"{meta_path}: nested too deeply, expected a model description") from None
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
         found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
         raise CnmpError(f"{meta_path}: format {found!r}, expected {CHECKPOINT_FORMAT!r}")
     version = meta.get("version", 1)
-    if not isinstance(version, int) or version < 1:
+    if type(version) is not int or version < 1:
         raise CnmpError(f"{meta_path}: version {version!r}, expected a whole number >= 1")
     if version > CHECKPOINT_VERSION:
         raise CnmpError(

@@ -17,6 +17,9 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
+MAX_WIDTH = 1 << 24  # no layer wider (a bound that keeps sizes inside int64; memory is checked apart)
+MAX_LAYERS = 1000
+
 
 class ModelConfig(BaseModel):
     """The architecture's hyperparameters: the ``model`` config group (defaults: the thesis's §7.1 CNMP,
@@ -24,10 +27,10 @@ class ModelConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    hidden: int = Field(128, strict=True, ge=1, description="width of every hidden layer")
-    encoder_layers: int = Field(2, strict=True, ge=1, description="hidden layers of the encoder E")
-    query_layers: int = Field(2, strict=True, ge=1, description="hidden layers of the query network Q")
-    latent: int = Field(128, strict=True, ge=1, description="size of the representation r")
+    hidden: int = Field(128, strict=True, ge=1, le=MAX_WIDTH, description="width of every hidden layer")
+    encoder_layers: int = Field(2, strict=True, ge=1, le=MAX_LAYERS, description="hidden layers of encoder E")
+    query_layers: int = Field(2, strict=True, ge=1, le=MAX_LAYERS, description="hidden layers of query net Q")
+    latent: int = Field(128, strict=True, ge=1, le=MAX_WIDTH, description="size of the representation r")
     sigma_min: float = Field(1e-3, gt=0, description="floor on the predicted sigma")
     sigma_lw: float | None = Field(
         None, gt=0, description="locally weighted aggregation width (§7.6); null: the plain mean"
@@ -35,7 +38,9 @@ class ModelConfig(BaseModel):
     conv_channels: list[int] = Field(
         default_factory=lambda: [8, 16, 32, 64], min_length=1, description="conv layers for images (§7.2)"
     )
-    image_features: int = Field(32, strict=True, ge=1, description="image features after the conv layers")
+    image_features: int = Field(
+        32, strict=True, ge=1, le=MAX_WIDTH, description="image features after the conv layers"
+    )
     image_head: Literal["flatten", "keypoints"] = Field(
         "flatten",
         description="how the conv maps become image features: 'flatten' (§7.2: every conv layer pooled, the "

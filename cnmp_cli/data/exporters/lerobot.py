@@ -95,6 +95,7 @@ def export_lerobot(source: str | os.PathLike, out_dir: str | os.PathLike, fps: f
         raise CnmpError(f"{source}: holds no demonstrations to export")
     fps = median_rate(demo_set) if fps is None else checked_fps(fps)
     episodes = [on_clock(demo_set, demo, fps) for demo in demo_set.demos]
+    made = [p for p in (out_dir.parent, *out_dir.parent.parents) if not p.exists()]  # deepest first
     try:
         out_dir.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".exporting", dir=out_dir.parent))
@@ -106,12 +107,22 @@ def export_lerobot(source: str | os.PathLike, out_dir: str | os.PathLike, fps: f
             out_dir.rmdir()  # empty (checked above); fails if something was put there meanwhile
         os.replace(tmp, out_dir)
     except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
+        _undo(tmp, made)
         raise CnmpError(f"{out_dir}: could not be written ({exc})") from exc
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        _undo(tmp, made)
         raise
     return out_dir
+
+
+def _undo(tmp: Path, made: list[Path]) -> None:
+    """Remove the half-written ``tmp`` and the folders ``made`` for it (deepest first) that are empty."""
+    shutil.rmtree(tmp, ignore_errors=True)
+    for folder in made:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
 
 
 def import_options(folder: str | os.PathLike) -> dict:
