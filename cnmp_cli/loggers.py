@@ -7,7 +7,7 @@ status (FINISHED, KILLED on Ctrl-C/SIGTERM, FAILED on any other exception).
 
 Kinds (``LOGGERS``):
 
-- ``csv``: ``metrics.csv`` in the run folder. ``train.py`` writes it itself (``_MetricsLog``), so here it
+- ``csv``: ``metrics.csv`` in the run folder. ``run.py`` writes it (``MetricsLog``), so here it
   is accepted and does nothing.
 - ``tensorboard``: event files in ``run_dir`` itself, so ``tensorboard --logdir runs`` lists every run
   (needs the package ``tensorboard``; written through ``torch.utils.tensorboard.SummaryWriter``).

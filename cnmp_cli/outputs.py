@@ -2,8 +2,8 @@
 another kind (a demo file, a prediction, a rollout, an export, a report folder) unless ``--force`` says so.
 
 Markers: HDF5 files carry a ``format`` attribute (``/data`` for demo files, the root for the others); a
-prediction CSV starts with ``t,`` and has ``_mean`` columns; an export's JSON has ``"format"``; a report
-folder holds ``summary.json``.
+prediction CSV starts with ``t,`` and has ``_mean`` columns; an export's JSON has ``"format"``; a plot's PNG
+names cnmp in its Software text; a report folder holds ``summary.json``.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ ERRORS = "cnmp-errors"  # the per-demo errors of `cnmp predict --split`
 ROLLOUT = "cnmp-rollout"
 EXPORT = "cnmp-export"
 REPORTS = "cnmp-reports"
+PLOT = "cnmp-plot"  # a PNG of predict --plot / execute --plot (its Software text says so)
 
 
 def kind_of(path: Path) -> str | None:
@@ -53,6 +54,11 @@ def kind_of(path: Path) -> str | None:
                 return PREDICTION if {"t", "mean", "std"} <= set(data.files) else None
         if suffix == ".json":
             return json.loads(path.read_text()).get("format")
+        if suffix == ".png":
+            from PIL import Image
+
+            with Image.open(path) as image:
+                return PLOT if image.text.get("Software") == PLOT else None
     except (OSError, ValueError, UnicodeDecodeError, AttributeError):
         return None
     return None

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cnmp_cli.data.format import Channel, Demo  # noqa: E402
+from cnmp_cli.outputs import PLOT  # noqa: E402
 from cnmp_cli.predict import Observation, Prediction  # noqa: E402
 from cnmp_cli.tasks import Task  # noqa: E402
 
@@ -25,7 +26,7 @@ def _save(fig, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, metadata={"Software": PLOT})  # the marker that tells our plots apart
     plt.close(fig)
     return path
 

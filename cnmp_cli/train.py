@@ -7,17 +7,14 @@ A run folder ``runs/<task>/<stamp>/`` holds ``config.yaml`` (resolved), ``overri
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
-import shutil
 import signal
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +23,7 @@ import yaml
 
 from cnmp_cli import run as run_folder
 from cnmp_cli.batching import DemoTensors
-from cnmp_cli.config import Config, TrainerConfig, first_line, merge_overrides, override_value
+from cnmp_cli.config import Config, TrainerConfig, merge_overrides, override_value
 from cnmp_cli.data.files import read_text
 from cnmp_cli.data.format import DemoSet, load_demos, offsets, sample_index
 from cnmp_cli.errors import CnmpError
@@ -34,8 +31,6 @@ from cnmp_cli.loggers import RunLoggers, check_kinds
 from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
 from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig, gaussian_nll, parameter_shapes
 from cnmp_cli.model.normalizer import Normalizer
-
-METRICS = ["step", "loss", "val_mae", "elapsed_s"]
 
 
 @dataclass
@@ -169,35 +164,6 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.run_dir, self.step, self.exit_code = run_dir, step, 128 + int(signum)
 
 
-class _MetricsLog:
-    """``metrics.csv``, appended row by row and flushed (``None``: a rank that writes nothing)."""
-
-    def __init__(self, path: Path | None) -> None:
-        self.path = path
-        self.fh = None
-
-    def __enter__(self) -> _MetricsLog:
-        if self.path is not None:
-            new_file = not self.path.exists()
-            self.fh = self.path.open("a", newline="")
-            self.writer = csv.DictWriter(self.fh, METRICS)
-            if new_file:
-                self.writer.writeheader()
-        return self
-
-    def write(self, step: int, loss: float, val: float, elapsed: float) -> None:
-        if self.fh is None:
-            return
-        self.writer.writerow(
-            {"step": step, "loss": f"{loss:.6g}", "val_mae": f"{val:.6g}", "elapsed_s": f"{elapsed:.3f}"}
-        )
-        self.fh.flush()
-
-    def __exit__(self, *exc) -> None:
-        if self.fh is not None:
-            self.fh.close()
-
-
 class _StopRequest:
     """Turns SIGINT/SIGTERM into a flag the loop checks between steps, so no step is cut in half."""
 
@@ -284,56 +250,21 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _new_run_dir(cfg: Config) -> tuple[Path, Path]:
-    """A new folder ``run_dir/<task>/<stamp>``, and the topmost folder this call made (what a failure
-    before the first checkpoint removes: nothing of it stays behind)."""
-    stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
-    parent = Path(cfg.run_dir) / cfg.task.name
-    made = None
-    for folder in (parent, *parent.parents):
-        if folder.exists():
-            break
-        made = folder
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CnmpError(f"run_dir={cfg.run_dir}: cannot create {parent} ({exc.strerror})") from None
-    for suffix in range(10_000):  # parallel sweep jobs may start in the same second: first mkdir wins
-        run_dir = parent / (stamp if suffix == 0 else f"{stamp}_{suffix}")
-        try:
-            run_dir.mkdir()
-            return run_dir, made or run_dir
-        except FileExistsError:
-            continue
-    raise CnmpError(f"{parent}: could not create a new run folder")
-
-
-def _remove_new_run_dir(run_dir: Path, made: Path) -> None:
-    """Remove ``run_dir`` and the folders above it up to ``made`` that are still empty (another job may
-    have filed a run in one of them meanwhile: that one stays)."""
-    shutil.rmtree(run_dir, ignore_errors=True)
-    folder = run_dir.parent
-    while made != run_dir and folder.is_relative_to(made):
-        try:
-            folder.rmdir()
-        except OSError:
-            return
-        if folder == made:
-            return
-        folder = folder.parent
-
-
-def check_fits_memory(config: CNMPConfig) -> None:
-    """One error line when a network of ``config`` could not be trained in this machine's memory (its
-    weights, gradients and Adam's two moments, float32), found before anything is allocated."""
+def check_fits_memory(config: CNMPConfig, tr: TrainerConfig) -> None:
+    """One error line when a network of ``config`` could not be trained in this machine's memory, found
+    before anything is allocated: its weights, gradients and Adam's two moments, and a batch's activations
+    (about three float32 of every hidden unit, for each observation and target of each sample)."""
     count = sum(math.prod(shape) for shape in parameter_shapes(config).values())
-    need = 4 * 4 * count
-    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    units = config.hidden * (config.encoder_layers + config.query_layers) + config.latent
+    batch = 4 * 3 * tr.batch_size * (tr.n_max + tr.n_targets) * units
+    need, have = 4 * 4 * count + batch, os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     if need > have:
+        what = "parameters" if 16 * count > batch else "activations per batch"
         raise CnmpError(
-            f"model.hidden={config.hidden}, model.latent={config.latent}: the network would have {count:.3g} "
-            f"parameters ({need / 2**30:.3g} GiB to train), more than this machine's {have / 2**30:.3g} GiB "
-            "of memory"
+            f"model.hidden={config.hidden}, model.latent={config.latent}, "
+            f"trainer.batch_size={tr.batch_size}: the network would have {count:.3g} parameters "
+            f"({need / 2**30:.3g} GiB to train, mostly {what}), more than this machine's "
+            f"{have / 2**30:.3g} GiB of memory"
         )
 
 
@@ -401,30 +332,6 @@ def _same_file(a: str, b: str) -> bool:
         return False
 
 
-def _overrides_history(run_dir: Path) -> list[dict]:
-    """``overrides.yaml``'s history of each start, [{step, overrides}] (an older run's plain list is its
-    first entry), or one error line."""
-    path = run_dir / run_folder.OVERRIDES
-    if not path.exists():
-        return []
-    try:
-        history = yaml.safe_load(read_text(path, "the overrides cnmp train writes")) or []
-    except yaml.YAMLError as exc:
-        raise CnmpError(f"{path}: not valid YAML ({first_line(exc)})") from None
-    if not isinstance(history, list):
-        raise CnmpError(f"{path}: holds {type(history).__name__}, expected a list of starts")
-    if history and not isinstance(history[0], dict):
-        history = [{"step": 0, "overrides": history}]
-    return history
-
-
-def _record_overrides(run_dir: Path, step: int, overrides: list[str], history: list | None = None) -> None:
-    """Append this start to ``overrides.yaml`` (``history``: as ``_overrides_history`` read it)."""
-    history = _overrides_history(run_dir) if history is None else history
-    history.append({"step": step, "overrides": list(overrides)})
-    (run_dir / run_folder.OVERRIDES).write_text(yaml.safe_dump(history, sort_keys=False))
-
-
 def _resume_info(info: dict, where: Path, steps: int) -> tuple[int, float, int, float]:
     """(step, best val_mae, its step, elapsed s) of a ``last`` checkpoint, each checked."""
     try:
@@ -482,29 +389,6 @@ def _splits(demos: DemoSet, seed: int, run_dir: Path | None, log) -> tuple[list,
             file.write_text(json.dumps(sorted(names)))
         log(f"note: {demos.path} has no /mask/valid; {len(names)} demos held out for validation ({file})")
     return [d for d in pool if d.name not in names], [d for d in usable if d.name in names]
-
-
-def _metrics_rows(path: Path, step: int) -> list[dict]:
-    """The rows of ``metrics.csv`` up to the checkpoint at ``step`` (later ones are recomputed on resume),
-    or one error line when it is not the file cnmp train writes."""
-    if not path.exists():
-        return []
-    try:
-        with path.open(encoding="utf-8", newline="") as fh:
-            reader = csv.DictReader(fh)
-            rows = list(reader)
-            if reader.fieldnames != METRICS:
-                raise ValueError(f"columns {reader.fieldnames}")
-            return [r for r in rows if int(r["step"]) <= step]
-    except (UnicodeDecodeError, ValueError, TypeError, csv.Error) as exc:
-        raise CnmpError(f"{path}: not the metrics.csv cnmp train writes ({exc})") from None
-
-
-def _write_metrics(path: Path, rows: list[dict]) -> None:
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, METRICS)
-        writer.writeheader()
-        writer.writerows(rows)
 
 
 def training_batch(data: DemoTensors, gen: torch.Generator, tr: TrainerConfig) -> Batch:
@@ -594,21 +478,21 @@ def train(
     gen = torch.Generator(device=device).manual_seed(tr.seed)
 
     if resume_dir is None:
-        run_dir, made = _new_run_dir(cfg) if dist.main else (None, None)
+        run_dir, made = run_folder.new_run_dir(cfg.run_dir, cfg.task.name) if dist.main else (None, None)
         try:  # a failure before the first checkpoint leaves no folder behind
             train_demos, valid_demos = _splits(demos, tr.seed, run_dir, log if dist.main else lambda m: None)
             spec = build_spec(demos, cfg, train_demos)
-            check_fits_memory(spec.config)
+            check_fits_memory(spec.config, tr)
             model = CNMP(spec.config).to(device)
             train_data = DemoTensors(train_demos, spec, device)
             valid_data = DemoTensors(valid_demos, spec, device)
         except BaseException:
             if run_dir is not None:
-                _remove_new_run_dir(run_dir, made)
+                run_folder.remove_new_run_dir(run_dir, made)
             raise
         if dist.main:
             (run_dir / run_folder.CONFIG).write_text(yaml.safe_dump(raw, sort_keys=False))
-            _record_overrides(run_dir, 0, overrides)
+            run_folder.record_overrides(run_dir, 0, overrides)
         start, best, best_step, elapsed0 = 0, float("inf"), 0, 0.0
         optimizer = make_optimizer(model, tr)
     else:
@@ -627,10 +511,10 @@ def train(
         train_data = DemoTensors(train_demos, spec, device)
         valid_data = DemoTensors(valid_demos, spec, device)
         if dist.main:  # config.yaml stays as the run was started; overrides.yaml records the resume
-            history = _overrides_history(run_dir)  # both read and checked before either is written
-            rows = _metrics_rows(run_dir / run_folder.METRICS, start)
-            _record_overrides(run_dir, start, overrides, history)
-            _write_metrics(run_dir / run_folder.METRICS, rows)
+            history = run_folder.overrides_history(run_dir)  # both read and checked before either is written
+            rows = run_folder.metrics_rows(run_dir / run_folder.METRICS, start)
+            run_folder.record_overrides(run_dir, start, overrides, history)
+            run_folder.write_metrics(run_dir / run_folder.METRICS, rows)
     net = model
     if dist.world > 1:  # every rank draws the same global batch and trains on its slice of it
         net = torch.nn.parallel.DistributedDataParallel(model)
@@ -659,7 +543,7 @@ def train(
             {"optimizer": optimizer.state_dict(), "generator": gen.get_state()},
         )
 
-    metrics = _MetricsLog(run_dir / run_folder.METRICS if dist.main else None)
+    metrics = run_folder.MetricsLog(run_dir / run_folder.METRICS if dist.main else None)
     running, count, val = 0.0, 0, float("nan")
     if resume_dir is not None:
         running, count = float(info.get("window_loss", 0.0)), int(info.get("window_steps", 0))

@@ -15,20 +15,29 @@ import pytest
 from cnmp_cli import CnmpError, cli, load_demos, record
 
 
+@pytest.fixture(scope="module")
+def template(tmp_path_factory, obstacle_file, trained_run) -> Path:
+    """What every workspace starts from, made once per module: a demo file, a binary file, a folder named
+    like a file, a run and the hostile files."""
+    root = tmp_path_factory.mktemp("template")
+    shutil.copy(obstacle_file, root / "demos.h5")
+    (root / "binary.csv").write_bytes(bytes(range(256)) * 4)
+    (root / "taken.h5").mkdir()
+    (root / "other.json").write_text('{"not": "an export"}')
+    (root / "notes").mkdir()
+    (root / "notes" / "todo.txt").write_text("mine")
+    shutil.copytree(trained_run.run_dir, root / "run")
+    _hostile_files(root, root / "run")
+    return root
+
+
 @pytest.fixture
-def workspace(tmp_path, obstacle_file, trained_run, monkeypatch):
-    """A working folder with a demo file, a binary file, a folder named like a file, and a run."""
-    shutil.copy(obstacle_file, tmp_path / "demos.h5")
-    (tmp_path / "binary.csv").write_bytes(bytes(range(256)) * 4)
-    (tmp_path / "taken.h5").mkdir()
-    (tmp_path / "other.json").write_text('{"not": "an export"}')
-    (tmp_path / "notes").mkdir()
-    (tmp_path / "notes" / "todo.txt").write_text("mine")
-    run = tmp_path / "run"
-    shutil.copytree(trained_run.run_dir, run)
-    _hostile_files(tmp_path, run)
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
+def workspace(tmp_path, template, monkeypatch):
+    """A working folder of its own, a copy of ``template``."""
+    work = tmp_path / "work"
+    shutil.copytree(template, work, symlinks=True)
+    monkeypatch.chdir(work)
+    return work
 
 
 def _hostile_files(root: Path, run: Path) -> None:
@@ -71,6 +80,9 @@ def _hostile_files(root: Path, run: Path) -> None:
     (root / "badstep/last.json").write_text(json.dumps(last))
     (root / "badmetrics/metrics.csv").write_text("foo,bar\n1,2\n")
     (root / "m.onnx").write_text("someone else's model")
+    from PIL import Image
+
+    Image.new("RGB", (4, 4)).save(root / "foreign.png")  # a picture of the user's
     (root / "badtask/task").mkdir(parents=True)
     (root / "badtask/task/obstacle2d.yaml").write_text("task:\n  name: obstacle2d\n  dataset: [\n")
     weights = bytearray((root / "flipped/model.safetensors").read_bytes())
@@ -231,6 +243,8 @@ CASES = [
     (["export", "run", "--out", "binary.csv/m.onnx"], "binary.csv is a file, expected a folder"),
     (["train", "--config-dir", "badtask", "task.dataset=demos.h5"], "obstacle2d.yaml, line 4: not valid"),
     (["train", "model.encoder_layers=1000000", "task.dataset=demos.h5"], "less than or equal to 1000"),
+    (["predict", "run", "--cond", "t=0,x=0", "--plot", "foreign.png"], "foreign.png: exists and is not a"),
+    (["train", "task.dataset=demos.h5", "trainer.batch_size=100000000"], "trainer.batch_size=100000000: the"),
     # lines that named the wrong thing or took several lines
     (["import", "rosbag", "junk.bag", "--split-gap", "-1", "--out", "j.h5"], "--split-gap -1: expected a"),
     (["import", "rosbag", "badbag", "--out", "j.h5"], "badbag: cannot be read as a ROS bag"),
@@ -256,6 +270,10 @@ def test_force_replaces_another_kind_of_file_when_the_command_runs(workspace, mo
     assert len(load_demos(workspace / "other.json").demos) == 2
     assert _main(monkeypatch, ["predict", "run", "--cond", "t=0,x=0", "--out", "binary.csv", "--force"]) == 0
     assert (workspace / "binary.csv").read_text().startswith("t,x_mean,")
+    for force in (["--force"], []):  # the user's picture replaced with --force; then our plot without it
+        args = ["predict", "run", "--cond", "t=0,x=0", "--plot", "foreign.png", *force]
+        assert _main(monkeypatch, args) == 0
+    assert (workspace / "foreign.png").stat().st_size > 1000
 
 
 def test_a_second_recorder_on_the_same_file_is_refused_and_the_first_one_finishes(tmp_path):

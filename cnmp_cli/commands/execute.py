@@ -48,7 +48,7 @@ def execute(
     """Close the control loop with a trained CNMP on the simulated UR10, with perturbations."""
     from cnmp_cli.execute import LoopPolicy, parse_perturbation
     from cnmp_cli.execute import execute as run_execution
-    from cnmp_cli.outputs import ROLLOUT, check_output, claim
+    from cnmp_cli.outputs import PLOT, ROLLOUT, check_output, claim
     from cnmp_cli.predict import load_predictor, parse_condition, parse_params
 
     perturbations = [parse_perturbation(spec) for spec in perturb]
@@ -62,6 +62,8 @@ def execute(
     for path, suffix, option in ((plot, ".png", "--plot"), (render, ".gif", "--render")):
         if path:
             check_output(path, (suffix,), option)
+    if plot:
+        claim(plot, PLOT, force)
     halt = LoopPolicy.with_thresholds(halt_threshold, max_halt_s=max_halt, timeout_s=timeout)
     scene = task_args(arg)
     try:

@@ -46,7 +46,7 @@ def predict(
     ),
 ) -> None:
     """Condition a trained CNMP on any subset of channels and predict the whole trajectory."""
-    from cnmp_cli.outputs import PREDICTION, check_output, claim
+    from cnmp_cli.outputs import PLOT, PREDICTION, check_output, claim
     from cnmp_cli.predict import predict_run
 
     if split is not None:
@@ -64,6 +64,7 @@ def predict(
         claim(out, PREDICTION, force)
     if plot:
         check_output(plot, (".png",), "--plot")
+        claim(plot, PLOT, force)
     if sigma_lw is not None and not sigma_lw > 0:
         raise CnmpError(f"--sigma-lw {sigma_lw:g}: expected a width > 0 (inf: the plain mean)")
     done = predict_run(
