@@ -3,6 +3,7 @@ nothing written or changed. Also two recorders on one file, and a demo file that
 
 from __future__ import annotations
 
+import os
 import shutil
 import signal
 import subprocess
@@ -36,6 +37,7 @@ def workspace(tmp_path, template, monkeypatch):
     """A working folder of its own, a copy of ``template``."""
     work = tmp_path / "work"
     shutil.copytree(template, work, symlinks=True)
+    os.mkfifo(work / "fifo.h5")  # made here: a copy would block reading it
     monkeypatch.chdir(work)
     return work
 
@@ -231,6 +233,7 @@ CASES = [
     (["train", "task.dataset=testonly.h5"], "holds no training demos (only test ones)"),
     # a second reviewer's cases
     (["inspect", "infinite.h5"], "has dim inf, expected a whole number"),
+    (["inspect", "fifo.h5"], "fifo.h5: not a regular file (a FIFO, socket or device)"),
     (["inspect", "badmask.h5"], "/mask/train holds a name that is not text"),
     (["inspect", "twice.h5"], "is in /mask/train and in /mask/valid, expected one of them"),
     (["train", "task.dataset=imagex.h5"], "expected (N, H, W[, C]) uint8 images"),

@@ -412,6 +412,8 @@ def require_file(path: str | os.PathLike) -> Path:
         )
     if path.is_dir():
         raise CnmpError(f"{path}: is a folder, expected an HDF5 demonstration file")
+    if not path.is_file():  # a FIFO would block the reader forever
+        raise CnmpError(f"{path}: not a regular file (a FIFO, socket or device), expected an HDF5 file")
     return path
 
 
