@@ -6,8 +6,8 @@ import numpy as np
 import torch
 
 from cnmp_cli.data.format import Demo
-from cnmp_cli.model.checkpoint import ModelSpec
 from cnmp_cli.model.cnmp import Batch
+from cnmp_cli.model.spec import ModelSpec
 
 BEND_WIDTH = 0.1  # default std in phase of trainer.bend_noise's bump (trainer.bend_width)
 

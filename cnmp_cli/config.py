@@ -1,12 +1,14 @@
 """The experiment configuration: Hydra composes the configs, pydantic validates them (the only place).
 
-The default configs ship inside the package (``cnmp_cli/conf``, read as ``pkg://cnmp_cli.conf``); a user's
-folder (``--config-dir DIR``, or a ``conf/`` in the working folder) is layered over them: its files win
-where both have one, and its new groups and options join the package's.
+The default configs are ``conf/`` at the project's top, shipped in the wheel as the package
+``cnmp_cli.conf`` (read as ``pkg://cnmp_cli.conf``); a user's folder (``--config-dir DIR``, or a ``conf/``
+in the working folder) is layered over them: its files win where both have one, and its new groups and
+options join the package's.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -19,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.cnmp import ModelConfig
 
-CONF_DIR = Path(__file__).resolve().parent / "conf"  # the packaged defaults
+CONF_DIR = Path(importlib.util.find_spec("cnmp_cli.conf").submodule_search_locations[0]).resolve()  # defaults
 PACKAGE_CONFIGS = "pkg://cnmp_cli.conf"
 
 
@@ -153,14 +155,15 @@ def _allowed_keys(section: str) -> list[str]:
 
 
 def user_config_dir(config_dir: Path | None = None) -> Path | None:
-    """The user's config folder layered over the packaged one: ``config_dir``, else ``./conf`` if present."""
+    """The user's config folder layered over the packaged one: ``config_dir``, else ``./conf`` if present;
+    None where that is the packaged folder itself (``cnmp`` run at the top of its own checkout)."""
     if config_dir is not None:
         config_dir = Path(config_dir).resolve()
         if not config_dir.is_dir():
             raise CnmpError(f"--config-dir {config_dir}: no such folder, expected a Hydra config folder")
-        return config_dir
-    local = Path("conf")
-    return local.resolve() if local.is_dir() else None
+        return None if config_dir == CONF_DIR else config_dir
+    local = Path("conf").resolve()
+    return local if local.is_dir() and local != CONF_DIR else None
 
 
 def expand_data(overrides: list[str], user: Path | None = None) -> list[str]:

@@ -121,14 +121,7 @@ def record(
     check_backend(backend)
     claim(Path(out), LEVER_UP_FILE if task_name == LEVER_UP else DEMOS, force)
     if task_name == LEVER_UP:
-        if workers > 1 or backend != "loky":
-            raise CnmpError(f"--workers {workers}: lever-up records its shapes in one process")
-        if n_test:
-            raise CnmpError(f"--n-test {n_test}: lever-up splits its shapes itself (cnmp lever-up)")
-        from cnmp_cli.leverup import record_lever_up
-
-        path, seconds = record_lever_up(out, n_shapes, seed, on_demo, force)
-        return RecordReport(path, n_shapes, n_shapes, n_shapes, seconds, unit="shapes")
+        return _record_lever_up(out, n_shapes, seed, on_demo, force, workers, backend, n_test)
     if n_demos is not None and n_demos < (0 if n_test else 1):
         raise CnmpError(f"--n-demos {n_demos}: expected at least 1 (0 only for a file of test demos)")
     if steps is not None and steps < 2:
@@ -143,9 +136,6 @@ def record(
     steps = task.default_steps if steps is None else steps
     total = n_demos + n_valid + n_test
 
-    def split_of(index: int) -> str:
-        return "train" if index < n_demos else "valid" if index < n_demos + n_valid else "test"
-
     settings = {
         "name": task.name,
         "args": task.kwargs,
@@ -157,6 +147,31 @@ def record(
     claim(Path(out), DEMOS, force, remove=True)
     if _complete(Path(out), task, settings, total):
         return RecordReport(Path(out), 0, 0, 0, 0.0)  # read only: a second reader takes no writer's lock
+    return _write_demos(out, task, settings, total, render, on_demo, commit_every_s, workers, backend)
+
+
+def _record_lever_up(out, n_shapes, seed, on_demo, force, workers, backend, n_test) -> RecordReport:
+    """``record lever-up``: ``n_shapes`` random prisms levered up in one process (``cnmp_cli.leverup``)."""
+    if workers > 1 or backend != "loky":
+        raise CnmpError(f"--workers {workers}: lever-up records its shapes in one process")
+    if n_test:
+        raise CnmpError(f"--n-test {n_test}: lever-up splits its shapes itself (cnmp lever-up)")
+    from cnmp_cli.leverup import record_lever_up
+
+    path, seconds = record_lever_up(out, n_shapes, seed, on_demo, force)
+    return RecordReport(path, n_shapes, n_shapes, n_shapes, seconds, unit="shapes")
+
+
+def _write_demos(
+    out, task, settings: dict, total, render, on_demo, commit_every_s, workers, backend
+) -> RecordReport:
+    """Makes the demos the file still lacks (in ``workers`` processes) and appends them in order, each
+    under its split; the first one made now is rendered to ``render``."""
+    n_demos, n_valid, steps, seed = (settings[k] for k in ("n_demos", "n_valid", "steps", "seed"))
+
+    def split_of(index: int) -> str:
+        return "train" if index < n_demos else "valid" if index < n_demos + n_valid else "test"
+
     task_key = tuple(sorted(task.kwargs.items()))
     start = time.perf_counter()
     rendered = None

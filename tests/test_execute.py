@@ -262,7 +262,7 @@ def test_one_remembered_reading_turns_the_prediction_sooner_after_a_mass_change_
     reaches the heavy target sooner than with the policy's default three, whose remembered light readings
     outvote the heavy one for longer."""
     from cnmp_cli.experiments.containers import CONDITION_ON, LOOP_POLICY, hand_xy, near_target
-    from cnmp_cli.tasks.robot import Containers
+    from cnmp_cli.tasks.containers import Containers
 
     def turn_lag(memory: int) -> float:
         rollout = execute(

@@ -140,18 +140,18 @@ def test_the_shape_context_is_scaled_as_one_block_and_the_force_pose_per_column(
 
 
 def test_the_learning_curve_passes_its_scaling_to_the_learners(tmp_path, monkeypatch):
-    from cnmp_cli import leverup
+    from cnmp_cli.leverup import evaluation, learners
 
     path, _ = record_lever_up(tmp_path / "lu.h5", n_shapes=4, seed=4)
     asked = []
-    real = leverup.classifiers
+    real = learners.classifiers
 
     def recording(seed=0, mlp=None, scaling=None):
         asked.append(scaling)
         return real(seed, {"max_iter": 5}, scaling)
 
-    monkeypatch.setattr(leverup, "classifiers", recording)
-    leverup.learning_curve(load_lever_up(path), [0.5], scaling="per-feature")
+    monkeypatch.setattr(learners, "classifiers", recording)
+    evaluation.learning_curve(load_lever_up(path), [0.5], scaling="per-feature")
     assert asked and set(asked) == {"per-feature"}
 
 

@@ -22,13 +22,16 @@ def test_a_wheel_without_extras_records_trains_predicts_and_executes_from_an_emp
     """The core install (no extra; their modules hidden) runs the pipeline, and a command that needs an
     extra says which, in one line."""
     source = tmp_path / "source"  # a copy, so that the build leaves nothing in the repository
-    shutil.copytree(REPO / "cnmp_cli", source / "cnmp_cli", ignore=shutil.ignore_patterns("__pycache__"))
+    for folder in ("cnmp_cli", "conf"):
+        shutil.copytree(REPO / folder, source / folder, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(REPO / "pyproject.toml", source)
     dist = tmp_path / "dist"
     build = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist)]
     subprocess.run([*build, str(source)], check=True, capture_output=True)
     (wheel,) = dist.glob("cnmp-*.whl")
-    assert "cnmp_cli/conf/config.yaml" in zipfile.ZipFile(wheel).namelist()
+    shipped = zipfile.ZipFile(wheel).namelist()
+    packaged = {str(p.relative_to(REPO / "conf")) for p in (REPO / "conf").rglob("*.yaml")}
+    assert packaged and {f"cnmp_cli/conf/{name}" for name in packaged} <= set(shipped)
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
     python = venv / "bin" / "python"
@@ -87,3 +90,14 @@ def test_a_wheel_without_extras_records_trains_predicts_and_executes_from_an_emp
         proc = subprocess.run([*cnmp, *args], cwd=work, env=env, capture_output=True, text=True, timeout=600)
         (line,) = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and f"pip install 'cnmp[{extra}]'" in line, proc.stderr
+
+
+def test_pyproject_names_every_package_of_the_tree():
+    """The wheel's package list is written out (conf/ maps to cnmp_cli.conf): a new folder must join it."""
+    import tomllib
+
+    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    folders = {
+        ".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "cnmp_cli").rglob("__init__.py")
+    } | {"cnmp_cli.conf"}
+    assert listed == folders

@@ -17,7 +17,8 @@ from safetensors.torch import load_file
 from cnmp_cli import CNMP, CnmpError, compose_config, load_demos, record, train
 from cnmp_cli.batching import DemoTensors
 from cnmp_cli.config import hydra_string
-from cnmp_cli.train import TrainingInterrupted, build_spec, validation_mae
+from cnmp_cli.model.spec import build_spec
+from cnmp_cli.train import TrainingInterrupted, validation_mae
 
 from .conftest import SMALL_TRAINING, run_cli
 
@@ -31,7 +32,7 @@ def small(obstacle_file, run_dir, *extra):
 def test_seeded_training_brings_validation_error_well_below_the_untrained_model(trained_run, obstacle_file):
     cfg, _, _ = small(obstacle_file, "unused")
     demos = load_demos(obstacle_file)
-    spec = build_spec(demos, cfg)
+    spec = build_spec(demos, cfg.model.model_dump(), cfg.task.name)
     torch.manual_seed(cfg.trainer.seed)
     untrained = validation_mae(CNMP(spec.config), DemoTensors(demos.split("valid"), spec), spec)
     assert trained_run.best_val_mae < 0.2 * untrained
@@ -399,7 +400,7 @@ def test_a_static_scene_image_is_held_once_per_demo_and_a_changing_one_per_step(
     path = record("rooms", tmp_path / "rooms.h5", n_demos=3, n_valid=0, steps=20).path
     demos = load_demos(path)
     cfg, _ = compose_config(["task=rooms", f"task.dataset={path}"])
-    spec = build_spec(demos, cfg)
+    spec = build_spec(demos, cfg.model.model_dump(), cfg.task.name)
     static = DemoTensors(demos.demos, spec)
     assert static.images.shape == (3, 1, 32, 32)
     demo, step = torch.tensor([2, 0]), torch.tensor([7, 19])
@@ -416,7 +417,7 @@ def _seeded_batch(obstacle_file, n_min=1, **noise):
     """One training batch of 64 samples from seed 3 of ``obstacle_file``'s training demos, with ``noise``."""
     cfg, _, _ = small(obstacle_file, "unused")
     demos = load_demos(obstacle_file)
-    data = DemoTensors(demos.split("train"), build_spec(demos, cfg))
+    data = DemoTensors(demos.split("train"), build_spec(demos, cfg.model.model_dump(), cfg.task.name))
     return data.sample(torch.Generator().manual_seed(3), 64, 5, 16, 0.3, n_min, **noise)
 
 
@@ -478,7 +479,7 @@ def test_bend_nearest_bends_the_demo_nearest_to_the_bent_observation(obstacle_fi
     assert torch.allclose(own.obs_y[:, 0][shown], nearest.obs_y[:, 0][shown], atol=1e-5)  # the same bend
     cfg, _, _ = small(obstacle_file, "unused")
     demos = load_demos(obstacle_file)
-    data = DemoTensors(demos.split("train"), build_spec(demos, cfg))
+    data = DemoTensors(demos.split("train"), build_spec(demos, cfg.model.model_dump(), cfg.task.name))
     steps = data.sm.shape[1] - 1  # equal-length demos: sample index = phase * steps
 
     def index(phase: torch.Tensor) -> torch.Tensor:
@@ -545,7 +546,7 @@ def test_the_fused_optimizer_takes_the_steps_of_the_per_tensor_one():
 
 
 def test_test_demos_are_recorded_under_their_mask_and_never_trained_or_validated_on(tmp_path):
-    from cnmp_cli.train import _splits
+    from cnmp_cli.train import train_valid_demos
 
     path = record("obstacle2d", tmp_path / "o.h5", n_demos=6, n_valid=2, n_test=3).path
     demos = load_demos(path)
@@ -558,19 +559,19 @@ def test_test_demos_are_recorded_under_their_mask_and_never_trained_or_validated
     for a, b in zip(plain.demos, demos.demos[:8], strict=False):
         assert np.array_equal(a.obs["y"], b.obs["y"])
     notes = []
-    train_demos, valid = _splits(demos, 0, None, notes.append)
+    train_demos, valid = train_valid_demos(demos, 0, None, notes.append)
     used = {d.name for d in train_demos + valid}
     assert used == masks["train"] | masks["valid"] and not used & masks["test"]
     assert any("3 test demos" in n for n in notes)
     # without a valid mask, the held-out tenth is drawn from the training demos, never the test ones
     del demos.masks["valid"]
-    train_demos, valid = _splits(demos, 0, None, notes.append)
+    train_demos, valid = train_valid_demos(demos, 0, None, notes.append)
     assert not {d.name for d in train_demos + valid} & masks["test"]
     # a file of test demos only is refused for training
     only = load_demos(record("obstacle2d", tmp_path / "t.h5", n_demos=0, n_valid=0, n_test=2).path)
     assert len(only.masks["test"]) == 2 and not only.masks.get("train") and not only.masks.get("valid")
     with pytest.raises(CnmpError, match="holds no training demos"):
-        _splits(only, 0, None, notes.append)
+        train_valid_demos(only, 0, None, notes.append)
 
 
 def test_a_negative_or_lone_test_count_is_one_clear_error(tmp_path):

@@ -146,8 +146,8 @@ def predictor_ticks(repeats: int, inner: int, members: int = 3) -> list[Figure]:
     observation counted in the call) with a γ trend (``model.param_trend``, as §7.4 trains), against the
     same model without it; and for an ``Ensemble`` of ``members`` such models, against one."""
     from cnmp_cli.data.format import Channel
-    from cnmp_cli.model.checkpoint import ModelSpec
     from cnmp_cli.model.normalizer import TREND_KNOTS, Normalizer
+    from cnmp_cli.model.spec import ModelSpec
     from cnmp_cli.predict import Ensemble, Observation, Predictor
 
     sm = [Channel("joints", 6, "motor"), Channel("gripper", 1, "motor"), Channel("fingers", 2, "sensor")]
@@ -189,8 +189,9 @@ def checkpoint_load(repeats: int, inner: int) -> Figure:
     """Loading a checkpoint (``load_checkpoint``: model.json, the weights' SHA-256 and header shapes, the
     weights) against the same load of a copy written before the hash (version 1: no SHA-256 to check)."""
     from cnmp_cli.data.format import Channel
-    from cnmp_cli.model.checkpoint import ModelSpec, load_checkpoint, save_checkpoint
+    from cnmp_cli.model.checkpoint import load_checkpoint, save_checkpoint
     from cnmp_cli.model.normalizer import Normalizer
+    from cnmp_cli.model.spec import ModelSpec
 
     model = _model()
     sm = [Channel("joints", 6, "motor"), Channel("gripper", 1, "motor"), Channel("fingers", 2, "sensor")]

@@ -36,7 +36,7 @@ def physics_share(task: str, n_demos: int, seed: int = 0) -> float:
     """Percent of the time of ``n_demos`` demos of ``task`` (made in this process, after one that builds
     the simulated world) spent in ``stepSimulation``."""
     from cnmp_cli.record import DemoJob, make_demo
-    from cnmp_cli.sim.world import physics_clock
+    from cnmp_cli.sim import physics_clock
     from cnmp_cli.tasks import close_open_tasks
 
     def job(i: int) -> DemoJob:

@@ -120,7 +120,7 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
     to a fixed validation error against the demo count."""
     from cnmp_cli.batching import DemoTensors
     from cnmp_cli.config import compose_config
-    from cnmp_cli.train import build_spec
+    from cnmp_cli.model.spec import build_spec
 
     naive_steps = 600 if quick else 300_000
     batched_steps = 300 if quick else 20_000
@@ -130,7 +130,7 @@ def bench_training(repeats: int = 3, quick: bool = False) -> tuple[list[Figure],
         root = Path(tmp)
         demos = _recorded(root)
         cfg, _ = compose_config([f"task.dataset={demos.path}"])
-        spec = build_spec(demos, cfg)
+        spec = build_spec(demos, cfg.model.model_dump(), cfg.task.name)
         train_data = DemoTensors(demos.split("train"), spec)
         valid_data = DemoTensors(demos.split("valid"), spec)
         naive_curves = [  # validated every VAL_EVERY steps, as the batched runs

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from cnmp_cli.data.format import offsets as channel_offsets
 from cnmp_cli.execute import Episode, LoopPolicy, Perturbation
 from cnmp_cli.experiments.report import Context, experiment, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count
+from cnmp_cli.predict import Predictor
 from cnmp_cli.sim.env import LIFT_M
-from cnmp_cli.tasks.robot import Containers
+from cnmp_cli.tasks.containers import Containers
 
 
 def containers_scene(seed: int, mass_change: bool) -> tuple[dict, list]:
@@ -69,6 +72,18 @@ def classified_before_change(rollout, scene: dict) -> bool | None:
     return bool(near_target(hand_xy(rollout)[hit - 1], target))
 
 
+@dataclass
+class ContainerRuns:
+    """What the test episodes gave, in the order they ran (without a mass change, then with one)."""
+
+    wins: dict[bool, int] = field(default_factory=lambda: {False: 0, True: 0})  # successes per mass_change
+    rows: list[list] = field(default_factory=list)  # the report's table, one row per episode
+    examples: list[tuple] = field(default_factory=list)  # (scene, perturbations, rollout) per mass change
+    classified: list[bool] = field(default_factory=list)  # per mass change: classified before it
+    changes: list[dict] = field(default_factory=list)  # per mass change: seed, lift and applied phases
+    episodes: list[dict] = field(default_factory=list)  # what the table shows, per episode
+
+
 @experiment(
     "ur10-containers",
     "§7.5",
@@ -79,8 +94,27 @@ def _containers(ctx: Context) -> None:
     demos = ctx.record("ur10-containers")
     predictor = ctx.train(demos, quick_steps(ctx, 1500))
     n = 2 if ctx.quick else 20
-    wins, rows, examples, classified, changes = {False: 0, True: 0}, [], [], [], []
-    episodes_out = []  # what the table shows, per episode
+    tests = _run_test_episodes(ctx, predictor, n)
+    fig = _mass_change_figure(plt, *tests.examples[0])
+    n_train = len(demos.split("train"))
+    _write_report(ctx, n_train, n, tests, fig)
+    _write_results(ctx, n_train, n, tests)
+    ctx.compare(
+        "success without / with mid-carry mass change",
+        (Count(tests.wins[False], n), Count(tests.wins[True], n)),
+        "placed at the heavy target in the shown run",
+        {"ProMP": "n/a (no sensor conditioning in the loop)"},
+    )
+    ctx.compare(
+        "mass-change runs predicting the right target before the change",
+        Count(sum(tests.classified), n),
+        "the predicted position is the light target before, the heavy after (Figure 7.13)",
+    )
+
+
+def _run_test_episodes(ctx: Context, predictor: Predictor, n: int) -> ContainerRuns:
+    """Run ``n`` test episodes without and ``n`` with a mass change in the closed loop; what they gave."""
+    tests = ContainerRuns()
     plan = [
         (mass_change, seed, *containers_scene(seed, mass_change))
         for mass_change in (False, True)
@@ -93,14 +127,16 @@ def _containers(ctx: Context) -> None:
         strict=True,
     ):
         o, perts = rollout.outcome, rollout.perturbations  # as applied in the episode
-        wins[mass_change] += bool(o["success"])
+        tests.wins[mass_change] += bool(o["success"])
         right = classified_before_change(rollout, scene) if mass_change else None
         applied = perts[0].applied_at_phase if perts else None
         if mass_change:
-            examples.append((scene, perts, rollout))
-            classified.append(bool(right))
-            changes.append({"seed": seed, "lift_phase": o.get("lift_phase"), "applied_at_phase": applied})
-        episodes_out.append(
+            tests.examples.append((scene, perts, rollout))
+            tests.classified.append(bool(right))
+            tests.changes.append(
+                {"seed": seed, "lift_phase": o.get("lift_phase"), "applied_at_phase": applied}
+            )
+        tests.episodes.append(
             {
                 "seed": seed,
                 "scene": scene,
@@ -110,7 +146,7 @@ def _containers(ctx: Context) -> None:
                 "outcome": o,
             }
         )
-        rows.append(
+        tests.rows.append(
             [
                 seed,
                 f"{scene['shape']} {scene['mass']:.2f} kg",
@@ -123,8 +159,12 @@ def _containers(ctx: Context) -> None:
                 o.get("failure", ""),
             ]
         )
-    # Figure 7.13: the mass-change episode of the lowest seed (chosen by rule, whatever its outcome)
-    scene, perts, rollout = examples[0]
+    return tests
+
+
+def _mass_change_figure(plt, scene: dict, perts: list, rollout):
+    """Figure 7.13: the predicted final (x, y) over the run of one mass-change episode (by rule the lowest
+    seed's, whatever its outcome), on the targets (left) and per control tick (right)."""
     final = hand_xy(rollout)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5))
     for (shape, category), xy in Containers.TARGETS.items():
@@ -143,8 +183,13 @@ def _containers(ctx: Context) -> None:
     ax2.set_xlabel("control tick")
     ax2.set_ylabel("m")
     ax2.legend()
+    return fig
+
+
+def _write_report(ctx: Context, n_train: int, n: int, tests: ContainerRuns, fig) -> None:
+    """The report's protocol text, the closed-loop table and Figure 7.13."""
     ctx.text(
-        f"{len(demos.split('train'))} demos (`cnmp record ur10-containers`: cube or cylinder, "
+        f"{n_train} demos (`cnmp record ur10-containers`: cube or cylinder, "
         "light or heavy, "
         "each sorted to its own target); the model is told neither, it senses them "
         "through the finger aperture "
@@ -175,20 +220,24 @@ def _containers(ctx: Context) -> None:
             "placement error",
             "failure",
         ],
-        rows,
+        tests.rows,
     )
     ctx.figure(
         fig,
         "figure_7_13.png",
         "Figure 7.13: the predicted final position over the run (mass added mid-carry)",
     )
-    ctx.results["success"] = {"without": wins[False] / n, "with_mass_change": wins[True] / n}
-    ctx.results["classified_before_change"] = sum(classified)
-    ctx.results["mass_changes"] = changes
-    ctx.results["episodes"] = episodes_out
+
+
+def _write_results(ctx: Context, n_train: int, n: int, tests: ContainerRuns) -> None:
+    """results.json's success rates, classifications, mass changes, episodes and protocol."""
+    ctx.results["success"] = {"without": tests.wins[False] / n, "with_mass_change": tests.wins[True] / n}
+    ctx.results["classified_before_change"] = sum(tests.classified)
+    ctx.results["mass_changes"] = tests.changes
+    ctx.results["episodes"] = tests.episodes
     ctx.results["protocol"] = {
         "episodes_each": n,
-        "train_demos": len(demos.split("train")),
+        "train_demos": n_train,
         "lift_m": LIFT_M,
         "change_after_lift": CHANGE_AFTER_LIFT,
         "classified_within_m": CLASSIFIED_WITHIN_M,
@@ -196,14 +245,3 @@ def _containers(ctx: Context) -> None:
         "sensor_memory": LOOP_POLICY.sensor_memory,
         "sensor_memory_s": LOOP_POLICY.sensor_memory_s,
     }
-    ctx.compare(
-        "success without / with mid-carry mass change",
-        (Count(wins[False], n), Count(wins[True], n)),
-        "placed at the heavy target in the shown run",
-        {"ProMP": "n/a (no sensor conditioning in the loop)"},
-    )
-    ctx.compare(
-        "mass-change runs predicting the right target before the change",
-        Count(sum(classified), n),
-        "the predicted position is the light target before, the heavy after (Figure 7.13)",
-    )

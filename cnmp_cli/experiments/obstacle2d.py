@@ -2,27 +2,68 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from cnmp_cli.baselines import PROMP_BASIS, PROMP_SIGMA, DMPBaseline, GMRBaseline, ProMPBaseline
 from cnmp_cli.experiments.metrics import avoids_obstacle, distance_to_nearest_demo
 from cnmp_cli.experiments.report import Context, experiment, pct, pyplot, quick_steps
 from cnmp_cli.experiments.stats import Count
-from cnmp_cli.predict import Observation
+from cnmp_cli.predict import Observation, Predictor
 from cnmp_cli.run import Run
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
 GAP_POINTS = 99  # conditions across the gap between the modes, at the start and at the end
 QUICK_GAP_POINTS = 19  # with --quick (the DMPs' rollouts make most of the scan's time)
+MODEL_NAMES = ("CNMP", "ProMP", "GMR", "DMP")
+NAMED_CONDITIONS = {  # the thesis's conditions of Figure 7.2: label -> (t, (x, y))
+    "avoiding point (t=0.5, x=0.5, y=0.45)": (0.5, np.array([0.5, 0.45])),
+    "intermediate (t=0.2, x=0.2, y=-0.37)": (0.2, np.array([0.2, -0.37])),
+    "end (t=1, x=1, y=0.13)": (1.0, np.array([1.0, 0.13])),
+}
+THESIS_VERDICTS = {"CNMP": ("avoids", "avoids", "avoids"), "ProMP": ("avoids", "fails", "fails")}
 
 
-@experiment("obstacle2d", "§7.1", "§7.1 Multiple modes of one skill: obstacle avoidance, CNMP against ProMP")
-def _obstacle2d(ctx: Context) -> None:
-    plt = pyplot()
-    demos = ctx.record("obstacle2d")
-    predictor = ctx.train(demos, quick_steps(ctx, 1500))
-    channels = demos.sm_channels
-    train_demos = demos.split("train")
+@dataclass
+class Models:
+    """The CNMP and the baselines fitted to the training demos, and those demos on the query phases."""
+
+    cnmp: Predictor
+    promp: ProMPBaseline
+    dmp: DMPBaseline
+    gmr: GMRBaseline
+    t: np.ndarray  # (300,) the query phases
+    demo_paths: list[np.ndarray]  # each (len(t), 2): a training demo's (x, y) at t
+
+    def predict(self, model: str, tc: float, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """``model``'s mean (len(t), 2) and sd (len(t), 2; None where the model gives none) conditioned on
+        (``tc``, ``xy`` (2,)); None for the DMP off the start and the goal."""
+        t = self.t
+        if model == "CNMP":
+            p = self.cnmp.predict([Observation(tc, {"x": xy[:1], "y": xy[1:]})], t)
+            return p.mean, p.std
+        if model == "ProMP":
+            return self.promp.predict([(tc, xy, np.ones(2))], t)
+        if model == "GMR":
+            return self.gmr.predict([(tc, xy, np.ones(2))], t), None
+        if tc in (0.0, 1.0):  # a DMP is conditioned by its start or goal only
+            return self.dmp.predict(xy if tc == 0 else None, xy if tc == 1 else None, t), None
+        return None
+
+
+@dataclass
+class RandomConditions:
+    """How the models fared at the random conditions between the demonstrations."""
+
+    n: int  # conditions
+    drawn: int  # draws for them (those inside the obstacle were drawn again)
+    between_modes: int  # conditions between the modes
+    stats: dict[str, dict]  # per model: avoided (in all, among the demos, between the modes), distances
+
+
+def fit_models(predictor: Predictor, channels: list, train_demos: list) -> Models:
+    """The ProMP, DMP and GMR fitted to ``train_demos``, beside the CNMP ``predictor``."""
     phases = [d.phase() for d in train_demos]
     paths = [d.sm(channels) for d in train_demos]
     t = np.linspace(0.0, 1.0, 300)
@@ -30,35 +71,58 @@ def _obstacle2d(ctx: Context) -> None:
         np.stack([np.interp(t, p, y[:, k]) for k in range(2)], 1) for p, y in zip(phases, paths, strict=True)
     ]
     promp, dmp, gmr = ProMPBaseline(phases, paths), DMPBaseline(phases, paths), GMRBaseline(phases, paths)
+    return Models(predictor, promp, dmp, gmr, t, demo_paths)
 
-    def predict(model: str, tc: float, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
-        if model == "CNMP":
-            p = predictor.predict([Observation(tc, {"x": xy[:1], "y": xy[1:]})], t)
-            return p.mean, p.std
-        if model == "ProMP":
-            return promp.predict([(tc, xy, np.ones(2))], t)
-        if model == "GMR":
-            return gmr.predict([(tc, xy, np.ones(2))], t), None
-        if tc in (0.0, 1.0):  # a DMP is conditioned by its start or goal only
-            return dmp.predict(xy if tc == 0 else None, xy if tc == 1 else None, t), None
-        return None
 
-    models = ("CNMP", "ProMP", "GMR", "DMP")
-    named = {
-        "avoiding point (t=0.5, x=0.5, y=0.45)": (0.5, np.array([0.5, 0.45])),
-        "intermediate (t=0.2, x=0.2, y=-0.37)": (0.2, np.array([0.2, -0.37])),
-        "end (t=1, x=1, y=0.13)": (1.0, np.array([1.0, 0.13])),
-    }
-    thesis = {"CNMP": ("avoids", "avoids", "avoids"), "ProMP": ("avoids", "fails", "fails")}
+@experiment("obstacle2d", "§7.1", "§7.1 Multiple modes of one skill: obstacle avoidance, CNMP against ProMP")
+def _obstacle2d(ctx: Context) -> None:
+    plt = pyplot()
+    demos = ctx.record("obstacle2d")
+    predictor = ctx.train(demos, quick_steps(ctx, 1500))
+    train_demos = demos.split("train")
+    models = fit_models(predictor, demos.sm_channels, train_demos)
+    rows, outcome, fig = _named_conditions(plt, models)
+    _write_protocol(ctx, predictor, len(train_demos), models.gmr)
+    ctx.text("## The thesis's conditions (Figure 7.2)")
+    ctx.table(["model", *NAMED_CONDITIONS, "thesis (same order)"], rows)
+    ctx.figure(
+        fig, "figure_7_2.png", "Figure 7.2: the predicted mean (black: avoids, red: collides) and ±1 sd"
+    )
+    sides = [d.scene.get("side") for d in train_demos]
+    at_random = _random_conditions_section(ctx, models, sides)
+    gap_stats = _mode_gap_section(ctx, models, sides)
+    ctx.results.update(
+        {
+            "named": {f"{m}: {c}": v for (m, c), v in outcome.items()},
+            "random": at_random.stats,
+            "random_conditions": {
+                "n": at_random.n,
+                "drawn": at_random.drawn,
+                "seed": ctx.seed,
+                "between_modes": at_random.between_modes,
+            },
+            "mode_gap": gap_stats,
+        }
+    )
+    _compare_with_thesis(ctx, outcome, at_random)
+
+
+def _named_conditions(
+    plt, models: Models
+) -> tuple[list[list[str]], dict[tuple[str, str], bool | None], object]:
+    """Every model at the thesis's conditions: the table's rows, whether each (model, condition) avoids the
+    obstacle (None: the model cannot be conditioned there) and Figure 7.2."""
     rows, outcome = [], {}
-    fig, axes = plt.subplots(len(models), 3, figsize=(12, 3 * len(models)), sharex=True, sharey=True)
-    for j, (label, (tc, xy)) in enumerate(named.items()):
-        for i, model in enumerate(models):
+    fig, axes = plt.subplots(
+        len(MODEL_NAMES), 3, figsize=(12, 3 * len(MODEL_NAMES)), sharex=True, sharey=True
+    )
+    for j, (label, (tc, xy)) in enumerate(NAMED_CONDITIONS.items()):
+        for i, model in enumerate(MODEL_NAMES):
             ax = axes[i, j]
             Obstacle2D().draw(ax)
-            for d in demo_paths:
+            for d in models.demo_paths:
                 ax.plot(d[:, 0], d[:, 1], color="0.7", lw=0.8)
-            pred = predict(model, tc, xy)
+            pred = models.predict(model, tc, xy)
             if pred is None:
                 ax.text(0.5, 0.0, "cannot condition\non a via-point", ha="center", va="center")
                 outcome[(model, label)] = None
@@ -74,19 +138,24 @@ def _obstacle2d(ctx: Context) -> None:
             ax.plot(*xy, "ko")
             ax.set_aspect("equal")
             ax.set_title(f"{model}: {label}", fontsize=8)
-    for model in models:
-        verdicts = [outcome[(model, label)] for label in named]
+    for model in MODEL_NAMES:
+        verdicts = [outcome[(model, label)] for label in NAMED_CONDITIONS]
         rows.append(
             [model]
             + ["n/a" if v is None else ("avoids" if v else "**collides**") for v in verdicts]
-            + [" / ".join(thesis.get(model, ("-",) * 3))]
+            + [" / ".join(THESIS_VERDICTS.get(model, ("-",) * 3))]
         )
+    return rows, outcome, fig
+
+
+def _write_protocol(ctx: Context, predictor: Predictor, n_train: int, gmr: GMRBaseline) -> None:
+    """results.json's protocol and the report's text on how each model was made."""
     config = predictor.spec.config
     training = ctx.results["training"]["cnmp"]
     trainer = Run(training["run"]).config.get("trainer", {})
     bend, obs = trainer.get("bend_noise", 0.0), trainer.get("obs_noise", 0.0)
     ctx.results["protocol"] = {
-        "train_demos": len(train_demos),
+        "train_demos": n_train,
         "encoder_layers": config.encoder_layers,
         "query_layers": config.query_layers,
         "hidden": config.hidden,
@@ -110,7 +179,7 @@ def _obstacle2d(ctx: Context) -> None:
         "conditions in `docs/sweeps/obstacle2d-noise.md`"
     )
     ctx.text(
-        f"{len(train_demos)} training demonstrations (above and below the obstacle, "
+        f"{n_train} training demonstrations (above and below the obstacle, "
         f"`cnmp record obstacle2d`) train the CNMP (encoder {config.encoder_layers} x {config.hidden}, "
         "query network "
         f"{config.query_layers} x {config.hidden}; trained {trainer.get('steps')} steps with bend noise "
@@ -120,20 +189,19 @@ def _obstacle2d(ctx: Context) -> None:
         "mixture over whole demos) and DMPs (start/goal conditioning only: the DMP of the demo that "
         "starts, or ends, nearest the condition runs from it, so that it follows the conditioned mode).",
     )
-    ctx.text("## The thesis's conditions (Figure 7.2)")
-    ctx.table(["model", *named, "thesis (same order)"], rows)
-    ctx.figure(
-        fig, "figure_7_2.png", "Figure 7.2: the predicted mean (black: avoids, red: collides) and ±1 sd"
-    )
 
+
+def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -> RandomConditions:
+    """The report's section on random conditions between the demonstrations (``sides``: each training
+    demo's mode, "above" or "below"): its text and table, and how the models fared."""
+    demo_paths, t = models.demo_paths, models.t
     conditions, drawn = random_conditions(demo_paths, t, 20 if ctx.quick else 100, ctx.seed)
     n = len(conditions)
-    sides = [d.scene.get("side") for d in train_demos]
     gap = [between_modes(tc, xy[1], demo_paths, sides, t) for tc, xy in conditions]
     n_gap = sum(gap)
     random_rows, stats = [], {}
     for model in ("CNMP", "ProMP", "GMR"):
-        means = [predict(model, tc, xy)[0] for tc, xy in conditions]
+        means = [models.predict(model, tc, xy)[0] for tc, xy in conditions]
         ok = [avoids_obstacle(m) for m in means]
         avoided = int(sum(ok))
         avoided_gap = int(sum(o for o, g in zip(ok, gap, strict=True) if g))
@@ -178,16 +246,24 @@ def _obstacle2d(ctx: Context) -> None:
         ],
         random_rows,
     )
+    return RandomConditions(n, drawn, n_gap, stats)
+
+
+def _mode_gap_section(ctx: Context, models: Models, sides: list[str]) -> dict[str, dict]:
+    """The report's section on conditions across the gap between the modes at t = 0 and t = 1 (``sides``:
+    each training demo's mode): its text and table; per such t the gap and each model's colliding band."""
     gap_rows, gap_stats = [], {}
     n_scan = QUICK_GAP_POINTS if ctx.quick else GAP_POINTS
     for tc in (0.0, 1.0):
-        scan = gap_scan(tc, demo_paths, sides, t, n_scan)
+        scan = gap_scan(tc, models.demo_paths, sides, models.t, n_scan)
         if scan is None:  # one mode only there
             continue
         low, high, x, ys = scan
         gap_stats[f"t={tc:g}"] = {"low": low, "high": high, "n": n_scan}
-        for model in models:
-            colliding = [float(y) for y in ys if not avoids_obstacle(predict(model, tc, np.array([x, y]))[0])]
+        for model in MODEL_NAMES:
+            colliding = [
+                float(y) for y in ys if not avoids_obstacle(models.predict(model, tc, np.array([x, y]))[0])
+            ]
             gap_stats[f"t={tc:g}"][model] = {
                 "colliding": len(colliding),
                 "fraction": len(colliding) / n_scan,
@@ -207,15 +283,15 @@ def _obstacle2d(ctx: Context) -> None:
         "between the modes above.",
     )
     ctx.table(["condition at", "gap (y)", "model", "mean collides", "where"], gap_rows)
-    ctx.results.update(
-        {
-            "named": {f"{m}: {c}": v for (m, c), v in outcome.items()},
-            "random": stats,
-            "random_conditions": {"n": n, "drawn": drawn, "seed": ctx.seed, "between_modes": n_gap},
-            "mode_gap": gap_stats,
-        }
-    )
-    end, mid = list(named)[2], list(named)[1]
+    return gap_stats
+
+
+def _compare_with_thesis(
+    ctx: Context, outcome: dict[tuple[str, str], bool | None], at_random: RandomConditions
+) -> None:
+    """The rows of the table across experiments: Figure 7.2's verdicts and the random conditions'."""
+    end, mid = list(NAMED_CONDITIONS)[2], list(NAMED_CONDITIONS)[1]
+    stats, n, n_gap = at_random.stats, at_random.n, at_random.between_modes
 
     def verdict(model, label):
         v = outcome[(model, label)]

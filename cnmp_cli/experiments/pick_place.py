@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from cnmp_cli.baselines import (
@@ -23,7 +25,7 @@ from cnmp_cli.experiments.report import (
     quick_steps,
 )
 from cnmp_cli.experiments.stats import Count, Mean
-from cnmp_cli.predict import Observation
+from cnmp_cli.predict import Ensemble, Observation, Predictor
 
 THESIS_TABLE_7_1 = {  # (h_o, h_w): mean absolute joint errors in degrees, base .. wrist 3
     (3, 3): (0.23, 0.271, 0.173, 0.232, 0.064, 0.254),
@@ -48,6 +50,56 @@ def inside_settings(seed: int, n: int, train_params: np.ndarray) -> list[tuple[f
 
 
 BASELINES = ("GMR", "contextual ProMP", "linear fit", "ProMP")  # the Table 7.1 columns beside the CNMP
+N_JOINTS = 6  # the SM's first dims: the arm's joint angles
+FIGURE_SETTINGS = ((3, 3), (4, 7), (9, 11))  # the rows of Figure 7.9
+
+
+@dataclass
+class Models:
+    """The CNMP and the baselines of Table 7.1, fitted to the training demos."""
+
+    cnmp: Predictor | Ensemble
+    channels: list  # the demos' SM channels
+    gmr: GMRBaseline
+    contextual: ContextualProMPBaseline
+    linear: LinearFitBaseline
+    promp: ProMPBaseline
+    grid: np.ndarray  # (100,) the phases the ProMPs are fitted on
+
+    def predictions(self, d) -> dict[str, np.ndarray]:
+        """Every model's joint trajectory (N, 6) for ground-truth demo ``d``, conditioned on its gamma and
+        start."""
+        gamma = np.asarray(d.params, dtype=np.float32)
+        phase, sm = d.phase(), d.sm(self.channels)
+        start = Observation(0.0, {c.name: d.obs[c.name][0] for c in self.channels})
+        start_joints = [(0.0, sm[0, :N_JOINTS], np.ones(N_JOINTS))]
+        return {
+            "CNMP": self.cnmp.predict([start], phase, params=gamma).channel("joints")[0],
+            "GMR": self.gmr.predict([(0.0, sm[0], np.ones(sm.shape[1]))], phase, params=gamma)[:, :N_JOINTS],
+            "contextual ProMP": self.contextual.predict(start_joints, phase, gamma)[0],
+            "linear fit": self.linear.predict(gamma, phase),
+            "ProMP": self.promp.predict(start_joints, phase)[0],
+        }
+
+
+def fit_models(
+    predictor: Predictor | Ensemble, channels: list, train_demos: list, params: np.ndarray
+) -> Models:
+    """The baselines fitted to ``train_demos`` (their settings ``params`` (J, 2)), beside the CNMP
+    ``predictor``."""
+    phases = [d.phase() for d in train_demos]
+    paths = [d.sm(channels) for d in train_demos]
+    gmr = GMRBaseline(phases, paths, params=params, n_components=1)
+    grid = np.linspace(0.0, 1.0, 100)  # the ProMP's EM is cubic in dims x basis: joints only, 30 steps
+    promp = ProMPBaseline(
+        [grid] * len(paths),
+        [resample(p, y[:, :N_JOINTS], grid) for p, y in zip(phases, paths, strict=True)],
+        n_iter=30,
+    )
+    joint_paths = [resample(p, y[:, :N_JOINTS], grid) for p, y in zip(phases, paths, strict=True)]
+    contextual = ContextualProMPBaseline([grid] * len(paths), joint_paths, params)
+    linear = LinearFitBaseline(phases, [y[:, :N_JOINTS] for y in paths], params)
+    return Models(predictor, channels, gmr, contextual, linear, promp, grid)
 
 
 @experiment(
@@ -68,66 +120,89 @@ def _pick_place(ctx: Context) -> None:
         n_test=len(settings),
     )
     predictor = ctx.train_ensemble(demos, quick_steps(ctx, 1500), MEMBERS)
-    channels = demos.sm_channels
     train_demos = demos.split("train")
-    phases = [d.phase() for d in train_demos]
-    paths = [d.sm(channels) for d in train_demos]
     params = np.stack([d.params for d in train_demos])
-    gmr = GMRBaseline(phases, paths, params=params, n_components=1)
-    n_joints = 6
-    grid = np.linspace(0.0, 1.0, 100)  # the ProMP's EM is cubic in dims x basis: joints only, 30 steps
-    promp = ProMPBaseline(
-        [grid] * len(paths),
-        [resample(p, y[:, :n_joints], grid) for p, y in zip(phases, paths, strict=True)],
-        n_iter=30,
-    )
-    joint_paths = [resample(p, y[:, :n_joints], grid) for p, y in zip(phases, paths, strict=True)]
-    contextual = ContextualProMPBaseline([grid] * len(paths), joint_paths, params)
-    linear = LinearFitBaseline(phases, [y[:, :n_joints] for y in paths], params)
-    errs = {"CNMP": {}, "GMR": {}, "contextual ProMP": {}, "linear fit": {}, "ProMP": {}}
-    executed = {}
+    models = fit_models(predictor, demos.sm_channels, train_demos, params)
     run_settings = settings[:1] if ctx.quick else settings
-    fig, axes = plt.subplots(3, n_joints, figsize=(18, 8))
+    fig, axes = plt.subplots(3, N_JOINTS, figsize=(18, 8))
+    errs = _ground_truth_errors(models, truth, settings, train_demos, axes)
+    executed = _execute_settings(ctx, predictor, run_settings)
+    _write_table_7_1(ctx, models, truth, train_demos, params, errs)
+    ctx.figure(
+        fig, "figure_7_9.png", "Figure 7.9: (3, 3), (4, 7), (9, 11); gray: the demos, blue: ground truth"
+    )
+    inside, inside_errs = _inside_training_range(ctx, models, params, list(errs))
+    _write_executed(ctx, executed)
+    ctx.results["thesis"] = {"table_7_1_deg": {str(s): v for s, v in THESIS_TABLE_7_1.items()}}
+    ctx.results["protocol"] = {
+        "train_settings": [d.params.tolist() for d in train_demos],
+        "test_settings": [list(s) for s in settings],
+        "linear_fit_phases": len(models.linear.grid),
+        "promp_grid": len(models.grid),
+        "inside_settings": [list(x) for x in inside],
+        "inside_test_seed": TEST_SEED + ctx.seed,
+        "inside_settings_count": len(inside),
+        "cnmp_members": member_count(predictor),
+    }
+    ctx.results["joint_errors_deg"] = {m: {str(s): e for s, e in v.items()} for m, v in errs.items()}
+    ctx.results["inside_worst_joint_deg"] = inside_errs
+    ctx.results["executed"] = {str(s): o for s, o in executed.items()}
+    _compare_with_thesis(ctx, errs, executed)
 
-    def predictions(d) -> dict[str, np.ndarray]:
-        """Every model's joint trajectory (N, 6) for ground-truth demo ``d``, conditioned on its gamma and
-        start."""
-        gamma = np.asarray(d.params, dtype=np.float32)
-        phase, sm = d.phase(), d.sm(channels)
-        start = Observation(0.0, {c.name: d.obs[c.name][0] for c in channels})
-        start_joints = [(0.0, sm[0, :n_joints], np.ones(n_joints))]
-        return {
-            "CNMP": predictor.predict([start], phase, params=gamma).channel("joints")[0],
-            "GMR": gmr.predict([(0.0, sm[0], np.ones(sm.shape[1]))], phase, params=gamma)[:, :n_joints],
-            "contextual ProMP": contextual.predict(start_joints, phase, gamma)[0],
-            "linear fit": linear.predict(gamma, phase),
-            "ProMP": promp.predict(start_joints, phase)[0],
-        }
 
-    for d, setting in zip(truth.split("test"), settings, strict=True):
-        phase = d.phase()
-        truth_joints = d.obs["joints"]
-        predicted = predictions(d)
-        cnmp_joints, gmr_joints = predicted["CNMP"], predicted["GMR"]
-        for name, joints in predicted.items():
-            errs[name][setting] = joint_errors_deg(joints, truth_joints)
-        if setting in ((3, 3), (4, 7), (9, 11)):
-            row = ((3, 3), (4, 7), (9, 11)).index(setting)
-            for j in range(n_joints):
-                ax = axes[row, j]
-                for p, y in zip(phases, train_demos, strict=True):
-                    ax.plot(p, np.degrees(y.obs["joints"][:, j]), color="0.75", lw=0.7)
-                ax.plot(phase, np.degrees(truth_joints[:, j]), "b--", lw=1.2, label="ground truth")
-                ax.plot(phase, np.degrees(cnmp_joints[:, j]), "r", lw=1.2, label="CNMP")
-                ax.plot(phase, np.degrees(gmr_joints[:, j]), color="tab:green", lw=0.8, label="GMR")
-                ax.set_title(f"{setting}: {JOINTS[j]}", fontsize=8)
-    axes[0, 0].legend(fontsize=7)
-    axes[0, 0].set_ylabel("degrees")
+def _execute_settings(
+    ctx: Context, predictor: Predictor | Ensemble, run_settings: list[tuple]
+) -> dict[tuple, dict]:
+    """Each of ``run_settings`` run in the simulator with ``predictor`` in the closed loop: its outcome."""
     episodes = [Episode(params=np.array(s, dtype=np.float32)) for s in run_settings]
+    executed = {}
     for setting, rollout in zip(
         run_settings, ctx.evaluate(predictor, "ur10-pick-place", episodes), strict=True
     ):
         executed[setting] = rollout.outcome
+    return executed
+
+
+def _ground_truth_errors(
+    models: Models, truth, settings: list[tuple], train_demos: list, axes
+) -> dict[str, dict[tuple, np.ndarray]]:
+    """Every model's mean absolute joint errors (6,) in degrees at each test setting, against the expert's
+    test demos of ``truth``; plots Figure 7.9's settings into ``axes`` (3, 6)."""
+    errs = {"CNMP": {}, "GMR": {}, "contextual ProMP": {}, "linear fit": {}, "ProMP": {}}
+    for d, setting in zip(truth.split("test"), settings, strict=True):
+        truth_joints = d.obs["joints"]
+        predicted = models.predictions(d)
+        for name, joints in predicted.items():
+            errs[name][setting] = joint_errors_deg(joints, truth_joints)
+        if setting in FIGURE_SETTINGS:
+            _plot_setting(axes[FIGURE_SETTINGS.index(setting)], setting, d, predicted, train_demos)
+    axes[0, 0].legend(fontsize=7)
+    axes[0, 0].set_ylabel("degrees")
+    return errs
+
+
+def _plot_setting(row_axes, setting: tuple, d, predicted: dict[str, np.ndarray], train_demos: list) -> None:
+    """One row of Figure 7.9, one axis per joint: the training demos in gray, the ground truth ``d`` and
+    the CNMP's and the GMR's ``predicted`` joints (N, 6), in degrees."""
+    phase = d.phase()
+    truth_joints = d.obs["joints"]
+    cnmp_joints, gmr_joints = predicted["CNMP"], predicted["GMR"]
+    for j in range(N_JOINTS):
+        ax = row_axes[j]
+        for y in train_demos:
+            ax.plot(y.phase(), np.degrees(y.obs["joints"][:, j]), color="0.75", lw=0.7)
+        ax.plot(phase, np.degrees(truth_joints[:, j]), "b--", lw=1.2, label="ground truth")
+        ax.plot(phase, np.degrees(cnmp_joints[:, j]), "r", lw=1.2, label="CNMP")
+        ax.plot(phase, np.degrees(gmr_joints[:, j]), color="tab:green", lw=0.8, label="GMR")
+        ax.set_title(f"{setting}: {JOINTS[j]}", fontsize=8)
+
+
+def _write_table_7_1(
+    ctx: Context, models: Models, truth, train_demos: list, params: np.ndarray, errs: dict
+) -> None:
+    """The report's protocol text and Table 7.1: the CNMP's joint errors and each baseline's worst joint,
+    beside the thesis's, at every test setting."""
+    settings = list(THESIS_TABLE_7_1)
     ctx.text(
         f"Trained on the thesis's {len(train_demos)} settings h_o x h_w = "
         + ", ".join(f"({o:g}, {w:g})" for o, w in params)
@@ -136,14 +211,14 @@ def _pick_place(ctx: Context) -> None:
         f"(the test set: {len(truth.split('test'))} demos under /mask/test of `data/{truth.path.name}`, "
         "recorded with `--arg test_settings=... --n-test N`), every model conditioned on gamma = (h_o, h_w) "
         "and the start pose. "
-        f"CNMP: {cnmp_words(predictor, 'docs/sweeps/pick-place-training.md')}; "
+        f"CNMP: {cnmp_words(models.cnmp, 'docs/sweeps/pick-place-training.md')}; "
         "each predicts what the per-phase linear fit of the training demos on [1, gamma] leaves over "
         "(`model.param_trend`, the default with task parameters). Errors are "
         "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "
         "trajectory), i.e. linear-Gaussian regression from gamma, conditioned on gamma and the start. "
         "Contextual ProMP: a Gaussian over (gamma, ProMP weights of the joints), conditioned on gamma, then "
-        f"on the start. Linear fit: the joint angles at each of {len(linear.grid)} phases fitted by least "
-        "squares on "
+        f"on the start. Linear fit: the joint angles at each of {len(models.linear.grid)} phases fitted by "
+        "least squares on "
         "[1, h_o, h_w] (gamma only), the simplest model that uses gamma. ProMP: the thesis's ProMP, whose "
         "weights do not depend on gamma (conditioned on the start only).",
         "## Table 7.1: average joint errors (degrees)",
@@ -158,9 +233,14 @@ def _pick_place(ctx: Context) -> None:
         )
         rows.append(["", "thesis"] + [f"{e:.3f}" for e in THESIS_TABLE_7_1[setting]] + [""] * len(BASELINES))
     ctx.table(["(h_o, h_w)", "", *JOINTS, *(f"{m} worst joint" for m in BASELINES)], rows)
-    ctx.figure(
-        fig, "figure_7_9.png", "Figure 7.9: (3, 3), (4, 7), (9, 11); gray: the demos, blue: ground truth"
-    )
+
+
+def _inside_training_range(
+    ctx: Context, models: Models, params: np.ndarray, names: list[str]
+) -> tuple[list[tuple[float, float]], dict[str, list[float]]]:
+    """The report's section on random settings inside the training range, with its row of the table
+    across experiments: the settings and each of the models ``names``' worst joint error (degrees) at
+    each."""
     inside = inside_settings(ctx.seed, 3 if ctx.quick else N_INSIDE, params)
     inside_truth = ctx.record(
         "ur10-pick-place",
@@ -170,9 +250,9 @@ def _pick_place(ctx: Context) -> None:
         file="inside-ground-truth",
         n_test=len(inside),
     )
-    inside_errs: dict[str, list[float]] = {m: [] for m in errs}
+    inside_errs: dict[str, list[float]] = {m: [] for m in names}
     for d in inside_truth.split("test"):
-        for name, joints in predictions(d).items():
+        for name, joints in models.predictions(d).items():
             inside_errs[name].append(max(joint_errors_deg(joints, d.obs["joints"])))
     ctx.text(
         f"## Inside the training range: {len(inside)} random settings",
@@ -182,8 +262,8 @@ def _pick_place(ctx: Context) -> None:
         "(degrees), conditioned on gamma and the start.",
     )
     ctx.table(
-        ["(h_o, h_w)", *errs],
-        [[s, *(f"{inside_errs[m][k]:.2f}" for m in errs)] for k, s in enumerate(inside)],
+        ["(h_o, h_w)", *names],
+        [[s, *(f"{inside_errs[m][k]:.2f}" for m in names)] for k, s in enumerate(inside)],
     )
 
     def spread(model: str) -> tuple[Mean, Mean]:
@@ -197,6 +277,11 @@ def _pick_place(ctx: Context) -> None:
         "not reported",
         {m: spread(m) for m in BASELINES},
     )
+    return inside, inside_errs
+
+
+def _write_executed(ctx: Context, executed: dict[tuple, dict]) -> None:
+    """The report's table of the simulator runs: each executed setting's outcome."""
     ctx.text("## Executed in the simulator (`cnmp execute`)")
     ctx.table(
         ["(h_o, h_w)", "success", "placement error", "upright", "wall touched", "halted", "failure"],
@@ -213,20 +298,12 @@ def _pick_place(ctx: Context) -> None:
             for s, o in executed.items()
         ],
     )
-    ctx.results["thesis"] = {"table_7_1_deg": {str(s): v for s, v in THESIS_TABLE_7_1.items()}}
-    ctx.results["protocol"] = {
-        "train_settings": [d.params.tolist() for d in train_demos],
-        "test_settings": [list(s) for s in settings],
-        "linear_fit_phases": len(linear.grid),
-        "promp_grid": len(grid),
-        "inside_settings": [list(x) for x in inside],
-        "inside_test_seed": TEST_SEED + ctx.seed,
-        "inside_settings_count": len(inside),
-        "cnmp_members": member_count(predictor),
-    }
-    ctx.results["joint_errors_deg"] = {m: {str(s): e for s, e in v.items()} for m, v in errs.items()}
-    ctx.results["inside_worst_joint_deg"] = inside_errs
-    ctx.results["executed"] = {str(s): o for s, o in executed.items()}
+
+
+def _compare_with_thesis(ctx: Context, errs: dict, executed: dict[tuple, dict]) -> None:
+    """The rows of the table across experiments for Table 7.1's worst joint errors and the executed
+    successes."""
+    settings = list(THESIS_TABLE_7_1)
 
     def worst(model: str) -> tuple[Mean, Mean]:
         """The worst joint error in interpolation / in extrapolation."""

@@ -8,6 +8,7 @@ the adapted run (the image re-rendered) is reported beside the blind one."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -23,10 +24,10 @@ from cnmp_cli.experiments.report import (
     quick_steps,
 )
 from cnmp_cli.experiments.stats import Count
-from cnmp_cli.predict import Observation
+from cnmp_cli.predict import Ensemble, Observation, Predictor
 from cnmp_cli.sim.expert import CONTROL_HZ
 from cnmp_cli.tasks import geometry
-from cnmp_cli.tasks.robot import Visual
+from cnmp_cli.tasks.visual import Visual
 
 MOVE_M = (0.08, 0.2)  # the floor-side obstacle moves this far along the path, either way (uniform) ...
 MOVE_AT = 0.3  # ... at this phase, when the gripper has just lifted the object (room u below 0.1)
@@ -166,6 +167,18 @@ def moved_cases(
     return cases, kept
 
 
+@dataclass
+class KeptCases:
+    """§7.3's test cases as ``moved_cases`` drew and ran them, and what they give."""
+
+    cases: list[dict]  # every drawn case: case, scene, move, still, blind[, expert_achieves_moved, adapted]
+    kept: list[int]  # the indices of the kept cases
+    wanted: int  # kept cases wanted ...
+    most: int  # ... of at most this many drawn
+    infeasible: int  # blind runs that touched the moved obstacle where the expert fails the moved scene
+    wins: dict[str, int]  # successes among the kept cases: still, blind, adapted
+
+
 @experiment(
     "ur10-visual", "§7.3", "§7.3 Dynamic visual conditioning: the UR10 avoids obstacles moved mid-run"
 )
@@ -178,7 +191,27 @@ def _visual(ctx: Context) -> None:
     )
     predictor = ctx.train_ensemble(demos, quick_steps(ctx, 300), VISUAL_MEMBERS)
     n_train = len(demos.split("train"))
-    place_z = place_height(demos)
+    tests = _run_kept_cases(ctx, predictor, place_height(demos))
+    fig = _paths_figure(plt, tests.cases[tests.kept[0]] if tests.kept else tests.cases[0])
+    _write_report(ctx, predictor, n_train, tests, fig)
+    _write_results(ctx, predictor, n_train, tests)
+    n = len(tests.kept)
+    ctx.compare(
+        "success (placed within 3 cm, nothing touched) in the cases whose blind run touches the moved "
+        "obstacle (so fails): still / adapted",
+        (Count(tests.wins["still"], n), Count(tests.wins["adapted"], n)),
+        "adapts in the shown runs (no rate reported)",
+        {"ProMP": "n/a (no image input)"},
+    )
+    ctx.compare(
+        "cases kept (blind run touches the moved obstacle, the expert solves the moved scene) / drawn",
+        (Count(n, len(tests.cases)),),
+        "not reported",
+    )
+
+
+def _run_kept_cases(ctx: Context, predictor: Predictor | Ensemble, place_z: float) -> KeptCases:
+    """Draw and run the test cases (``moved_cases``) with ``predictor`` in the closed loop."""
     # few of these models' blind runs touch the moved obstacle: docs/sweeps/visual-moved-rooms.md
     wanted, most = (1, 4) if ctx.quick else (10, 200)
     batch = 2 if ctx.quick else 10
@@ -186,9 +219,19 @@ def _visual(ctx: Context) -> None:
     run_episodes = partial(ctx.evaluate, predictor, "ur10-visual")
     cases, kept = moved_cases(run_episodes, ctx.seed, place_z, wanted, most, batch)
     infeasible = sum(c.get("expert_achieves_moved") is False for c in cases)
+    wins = {
+        run: sum(bool(cases[i][run].outcome["success"]) for i in kept)
+        for run in ("still", "blind", "adapted")
+    }
+    return KeptCases(cases, kept, wanted, most, infeasible, wins)
+
+
+def _kept_rows(tests: KeptCases) -> list[list]:
+    """One row per kept case: its move, each run's success and placement error, and the adapted run's
+    touch of the moved obstacle and failure."""
     rows = []
-    for i in kept:
-        case = cases[i]
+    for i in tests.kept:
+        case = tests.cases[i]
         rows.append(
             [i, f"{case['move'][1]:+.3f}"]
             + sum(
@@ -200,11 +243,12 @@ def _visual(ctx: Context) -> None:
             )
             + [touched_moved(case["adapted"]), case["adapted"].outcome.get("failure", "")]
         )
-    wins = {
-        run: sum(bool(cases[i][run].outcome["success"]) for i in kept)
-        for run in ("still", "blind", "adapted")
-    }
-    shown = cases[kept[0]] if kept else cases[0]
+    return rows
+
+
+def _paths_figure(plt, shown: dict):
+    """Figure 7.6: the walls of case ``shown`` (dotted: the moved one) and its runs' executed gripper
+    paths on the table."""
     fig, ax = plt.subplots(figsize=(6, 6))
     for k, (u0, u1, v0, v1) in enumerate(geometry.room_walls(shown["scene"]["room"])):
         corners = Visual.to_table(np.array([[u0, v0], [u1, v1]]))
@@ -220,7 +264,13 @@ def _visual(ctx: Context) -> None:
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
-    n = len(kept)
+    return fig
+
+
+def _write_report(ctx: Context, predictor: Predictor | Ensemble, n_train: int, tests: KeptCases, fig) -> None:
+    """The report's protocol text, the table of the kept cases and Figure 7.6."""
+    rows = _kept_rows(tests)
+    n, wanted, most, infeasible = len(tests.kept), tests.wanted, tests.most, tests.infeasible
     ctx.text(
         f"{n_train} demos (`cnmp record ur10-visual --n-demos {n_train} --arg "
         f"paths_per_scene={VISUAL_PATHS_PER_SCENE} --arg wall_gap={VISUAL_WALL_GAP:g}`: two red obstacles "
@@ -250,7 +300,7 @@ def _visual(ctx: Context) -> None:
         "*adapted*: the image re-rendered after the move and the conditioning rebuilt. Each training seed's "
         "model keeps its own cases (a blind path is the model's). Success: the object placed within 3 cm of "
         "the target, upright, no obstacle touched.",
-        f"## Closed-loop success in the kept cases (Figure 7.6): {n} kept of {len(cases)} drawn",
+        f"## Closed-loop success in the kept cases (Figure 7.6): {n} kept of {len(tests.cases)} drawn",
         f"{infeasible} more blind runs touched the moved obstacle in scenes where the expert touches too "
         "(not kept).",
     )
@@ -274,6 +324,11 @@ def _visual(ctx: Context) -> None:
         "figure_7_6.png",
         "Figure 7.6: executed gripper paths in the first kept case; dotted: the moved obstacle",
     )
+
+
+def _write_results(ctx: Context, predictor: Predictor | Ensemble, n_train: int, tests: KeptCases) -> None:
+    """results.json's cases, success counts, the thesis's demos and the protocol."""
+    kept = tests.kept
     ctx.results["cases"] = [
         {
             "case": c["case"],
@@ -282,12 +337,12 @@ def _visual(ctx: Context) -> None:
             "expert_achieves_moved": c.get("expert_achieves_moved"),  # None: the blind run did not touch
             **{run: c[run].outcome for run in ("still", "blind", "adapted") if run in c},
         }
-        for c in cases
+        for c in tests.cases
     ]
-    ctx.results["success"] = {run: wins[run] for run in wins} | {
-        "kept": n,
-        "drawn": len(cases),
-        "blind_touched_expert_fails": infeasible,
+    ctx.results["success"] = {run: tests.wins[run] for run in tests.wins} | {
+        "kept": len(kept),
+        "drawn": len(tests.cases),
+        "blind_touched_expert_fails": tests.infeasible,
     }
     ctx.results["thesis"] = {"demos": THESIS_DEMOS}
     ctx.results["protocol"] = {
@@ -299,20 +354,8 @@ def _visual(ctx: Context) -> None:
         "fair_edges": FAIR_EDGES,
         "fair_gap": FAIR_GAP,
         "onto_arm_s": ONTO_ARM_S,
-        "cases_wanted": wanted,
-        "cases_at_most": most,
+        "cases_wanted": tests.wanted,
+        "cases_at_most": tests.most,
         "test_seed": TEST_SEED + ctx.seed,
         "cnmp_members": member_count(predictor),
     }
-    ctx.compare(
-        "success (placed within 3 cm, nothing touched) in the cases whose blind run touches the moved "
-        "obstacle (so fails): still / adapted",
-        (Count(wins["still"], n), Count(wins["adapted"], n)),
-        "adapts in the shown runs (no rate reported)",
-        {"ProMP": "n/a (no image input)"},
-    )
-    ctx.compare(
-        "cases kept (blind run touches the moved obstacle, the expert solves the moved scene) / drawn",
-        (Count(n, len(cases)),),
-        "not reported",
-    )

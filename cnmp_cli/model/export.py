@@ -20,8 +20,8 @@ from pathlib import Path
 import torch
 
 from cnmp_cli.errors import CnmpError
-from cnmp_cli.model.checkpoint import ModelSpec
 from cnmp_cli.model.cnmp import CNMP, Batch
+from cnmp_cli.model.spec import ModelSpec
 
 
 class _Forward(torch.nn.Module):

@@ -2,6 +2,8 @@
 
 import os
 import sys
+import time
+from contextlib import contextmanager
 
 
 def _import_pybullet_quietly():
@@ -23,3 +25,23 @@ def _import_pybullet_quietly():
 
 
 pybullet = _import_pybullet_quietly()
+
+
+@contextmanager
+def physics_clock():
+    """Time spent in ``pybullet.stepSimulation`` in this process while inside: yields a list whose one
+    element is the running total in seconds."""
+    total, step = [0.0], pybullet.stepSimulation
+
+    def timed(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return step(*args, **kwargs)
+        finally:
+            total[0] += time.perf_counter() - t0
+
+    pybullet.stepSimulation = timed
+    try:
+        yield total
+    finally:
+        pybullet.stepSimulation = step

@@ -16,9 +16,9 @@ REGISTRY: dict[str, str] = {
     "obstacle2d": "cnmp_cli.tasks.synthetic:Obstacle2D",
     "tanh-blend": "cnmp_cli.tasks.synthetic:TanhBlend",
     "rooms": "cnmp_cli.tasks.synthetic:Rooms",
-    "ur10-pick-place": "cnmp_cli.tasks.robot:PickPlace",
-    "ur10-containers": "cnmp_cli.tasks.robot:Containers",
-    "ur10-visual": "cnmp_cli.tasks.robot:Visual",
+    "ur10-pick-place": "cnmp_cli.tasks.pick_place:PickPlace",
+    "ur10-containers": "cnmp_cli.tasks.containers:Containers",
+    "ur10-visual": "cnmp_cli.tasks.visual:Visual",
 }
 ROBOT_PREFIX = "ur10-"  # the simulated tasks, which ``execute`` runs
 LEVER_UP = "lever-up"  # chapter 3's study: ``cnmp record lever-up`` simulates shapes, not demos

@@ -19,7 +19,7 @@ import numpy as np
 from cnmp_cli.execute import Perturbation, execute
 from cnmp_cli.experiments.containers import CONDITION_ON, LOOP_POLICY, containers_scene, hand_xy, near_target
 from cnmp_cli.predict import Predictor
-from cnmp_cli.tasks.robot import Containers
+from cnmp_cli.tasks.containers import Containers
 
 
 def main() -> None:

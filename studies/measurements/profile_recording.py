@@ -3,8 +3,8 @@ the profiler, the share of a demo's time spent in ``pybullet.stepSimulation``.
 
     .venv/bin/python -m studies.measurements.profile_recording [--demos 8] [--top 12] [TASK ...]
 
-Each task makes one demo first (it builds the simulated world), then the measured ones. Only the task API
-(``get_task``, ``Task.make_demo``) is used, so the script runs on older trees of this repository too.
+Each task makes one demo first (it builds the simulated world), then the measured ones; the physics time is
+``cnmp_cli.sim.physics_clock``'s, as in ``cnmp bench sim``.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from cnmp_cli.sim import pybullet
+from cnmp_cli.sim import physics_clock
 from cnmp_cli.tasks import get_task
 
 TASKS = ["ur10-pick-place", "ur10-containers", "ur10-visual"]
@@ -30,22 +30,10 @@ def make(task, indices) -> None:
 
 def physics_share(task, indices) -> tuple[float, float]:
     """(demos/s, percent of the time in stepSimulation) over ``indices``, unprofiled."""
-    step, total = pybullet.stepSimulation, [0.0]
-
-    def timed(*args, **kwargs):
-        t0 = time.perf_counter()
-        try:
-            return step(*args, **kwargs)
-        finally:
-            total[0] += time.perf_counter() - t0
-
-    pybullet.stepSimulation = timed
-    try:
+    with physics_clock() as total:
         t0 = time.perf_counter()
         make(task, indices)
         seconds = time.perf_counter() - t0
-    finally:
-        pybullet.stepSimulation = step
     return len(indices) / seconds, 100 * total[0] / seconds
 
 

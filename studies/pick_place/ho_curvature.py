@@ -24,7 +24,7 @@ from cnmp_cli.experiments.metrics import joint_errors_deg
 from cnmp_cli.experiments.pick_place import INTERPOLATION
 from cnmp_cli.model.linear import resample
 from cnmp_cli.record import record
-from cnmp_cli.tasks.robot import PickPlace
+from cnmp_cli.tasks.pick_place import PickPlace
 
 H_O_TRAINED = tuple(sorted({float(h_o) for h_o, _ in PickPlace.TRAIN_SETTINGS}))  # the thesis's: 2 and 6
 

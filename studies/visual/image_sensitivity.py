@@ -21,7 +21,7 @@ from cnmp_cli.experiments.report import TEST_SEED
 from cnmp_cli.experiments.visual import VALID_STREAM, draw_case, moved_room
 from cnmp_cli.predict import Observation, Predictor
 from cnmp_cli.tasks import geometry
-from cnmp_cli.tasks.robot import Visual
+from cnmp_cli.tasks.visual import Visual
 
 
 def main(run: str, cases: list[int], stream: int = TEST_SEED) -> None:

@@ -34,7 +34,7 @@ from cnmp_cli.experiments.visual import VALID_STREAM, moved_cases, moved_room, p
 from cnmp_cli.predict import Ensemble, Predictor
 from cnmp_cli.run import Run
 from cnmp_cli.tasks import geometry
-from cnmp_cli.tasks.robot import Visual
+from cnmp_cli.tasks.visual import Visual
 
 
 def case_line(case: dict) -> str:

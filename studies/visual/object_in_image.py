@@ -18,7 +18,7 @@ import numpy as np
 
 from cnmp_cli.experiments.visual import MOVE_AT, VALID_STREAM, draw_case, moved_room
 from cnmp_cli.predict import Observation, Predictor
-from cnmp_cli.tasks.robot import Visual
+from cnmp_cli.tasks.visual import Visual
 
 
 def main(run: str, cases: list[int]) -> None:

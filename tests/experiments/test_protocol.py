@@ -73,7 +73,7 @@ def test_the_obstacle2d_cnmp_avoids_the_obstacle_at_both_figure_7_2_conditions(t
 def test_visual_test_cases_move_an_obstacle_into_the_way_ahead_leaving_a_way_through():
     from cnmp_cli.experiments.visual import MOVE_M, VALID_STREAM, draw_case, fair_moved_room, moved_room
     from cnmp_cli.tasks import geometry
-    from cnmp_cli.tasks.robot import Visual
+    from cnmp_cli.tasks.visual import Visual
 
     phase = np.linspace(0, 1, Visual.PATH_POINTS)
     for i in range(30):

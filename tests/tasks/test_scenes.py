@@ -29,7 +29,7 @@ def test_a_recorded_room_is_stored_with_its_demo_and_a_path_through_a_wall_colli
 
 @pytest.mark.parametrize("seed", [1000, 1003])
 def test_a_drawn_visual_scene_builds_its_target_and_a_given_scene_is_kept(seed):
-    from cnmp_cli.tasks.robot import Visual
+    from cnmp_cli.tasks.visual import Visual
 
     task = Visual()
     try:
@@ -103,7 +103,7 @@ def test_the_expert_solves_a_drawn_moved_scene_and_touches_in_one_that_crowds_it
     through (it places cleanly); the same wall moved beside the target (centre at 0.88 of the path, where
     no training room has one) makes it touch."""
     from cnmp_cli.experiments.visual import draw_case, fair_moved_room, moved_room
-    from cnmp_cli.tasks.robot import Visual
+    from cnmp_cli.tasks.visual import Visual
 
     task = Visual()
     try:
@@ -120,7 +120,7 @@ def test_the_expert_solves_a_drawn_moved_scene_and_touches_in_one_that_crowds_it
 
 
 def test_room_and_table_coordinates_round_trip():
-    from cnmp_cli.tasks.robot import Visual
+    from cnmp_cli.tasks.visual import Visual
 
     uv = np.random.default_rng(0).uniform(0.0, 1.0, (20, 2))
     np.testing.assert_allclose(Visual.to_room(Visual.to_table(uv)), uv, atol=1e-12)

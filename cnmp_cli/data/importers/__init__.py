@@ -16,15 +16,18 @@ from typing import TYPE_CHECKING
 from cnmp_cli.errors import CnmpError
 
 if TYPE_CHECKING:
-    from cnmp_cli.data.importers.common import ChannelMapping, ImportReport, ReadOptions, Source
+    from cnmp_cli.data.importers.channels import ChannelMapping
+    from cnmp_cli.data.importers.common import ImportReport
+    from cnmp_cli.data.importers.source import ReadOptions, Source
 
 __all__ = ["IMPORTERS", "ImportReport", "import_demos", "parse_mapping"]
 COMMON = "cnmp_cli.data.importers.common"  # loads h5py: imported on first use, so the CLI starts light
+LAZY = {"ImportReport": COMMON, "parse_mapping": "cnmp_cli.data.importers.channels"}  # name -> its module
 
 
 def __getattr__(name: str):
-    if name in ("ImportReport", "parse_mapping"):
-        return getattr(importlib.import_module(COMMON), name)
+    if name in LAZY:
+        return getattr(importlib.import_module(LAZY[name]), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cnmp_cli.data.importers.common import RawDemo, ReadOptions, Source
+from cnmp_cli.data.importers.source import RawDemo, ReadOptions, Source
 from cnmp_cli.errors import CnmpError
 
 NUMBERED = re.compile(r"^(.+)_(\d+)$")

@@ -27,7 +27,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from PIL import Image
 
-from cnmp_cli.data.importers.common import RawDemo, ReadOptions, Source, nearest_indices
+from cnmp_cli.data.importers.resampling import nearest_indices
+from cnmp_cli.data.importers.source import RawDemo, ReadOptions, Source
 from cnmp_cli.errors import CnmpError
 
 BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 
 from cnmp_cli.data.format import load_demos, offsets
-from cnmp_cli.data.importers.common import RawDemo, ReadOptions, Source
+from cnmp_cli.data.importers.source import RawDemo, ReadOptions, Source
 
 ACTIONS_KEY = "actions"
 

@@ -23,7 +23,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from cnmp_cli.data.format import Role
-from cnmp_cli.data.importers.common import RawDemo, ReadOptions, Source, resample
+from cnmp_cli.data.importers.resampling import resample
+from cnmp_cli.data.importers.source import RawDemo, ReadOptions, Source
 from cnmp_cli.errors import CnmpError
 
 Stream = tuple[np.ndarray, np.ndarray]  # stamps (M,) s from the bag's start, values (M, d)
