@@ -51,6 +51,17 @@ class TrainerConfig(_Strict):
     lr_schedule: Literal["constant", "cosine"] = "cosine"
     lr_min: float = Field(1e-5, ge=0)
     beta_nll: float = Field(0.0, ge=0, le=1, description="beta-NLL weight sigma^(2 beta); 0: the plain NLL")
+    expert_loss: Literal["mixture", "cnep"] = Field(
+        "mixture",
+        description="model.experts > 1: 'mixture', each sample's NLL under the experts' mixture, the gate "
+        "learning their responsibilities; 'cnep', CNEP's gate-weighted NLL (with the entropy terms)",
+    )
+    gate_batch_entropy: float = Field(
+        0.0, ge=0, description="model.experts > 1: weight of the batch's mean gate entropy (all experts used)"
+    )
+    gate_sample_entropy: float = Field(
+        0.0, ge=0, description="model.experts > 1: weight of each sample's gate entropy (the gate decides)"
+    )
     grad_clip: float | None = Field(None, gt=0, description="max gradient norm; null: no clipping")
     weight_decay: float = Field(0.0, ge=0, description="AdamW's decoupled weight decay; 0: plain Adam")
     n_min: int = Field(

@@ -45,11 +45,14 @@ def plot_predictions(
     truth: Demo | None = None,
     labels: list[str] | None = None,
     title: str = "",
+    weights: list[float] | None = None,
 ) -> Path:
     """One panel per SM dim against phase, plus an x-y panel when the SM is two 1-D channels.
 
-    ``conditions[k]`` are the condition points of ``predictions[k]``; ``demos`` are drawn in gray.
+    ``conditions[k]`` are the condition points of ``predictions[k]``; ``demos`` are drawn in gray;
+    ``weights[k]`` in [0, 1] (an expert's probability) sets its line's width and its band's opacity.
     """
+    weights = weights or [1.0] * len(predictions)
     channels = predictions[0].channels
     dims = _dims(channels)
     xy = len(dims) == 2 and all(c.dim == 1 for c in channels)
@@ -67,10 +70,11 @@ def plot_predictions(
         for p, (pred, conds) in enumerate(zip(predictions, conditions, strict=True)):
             mean, std = pred.channel(name)
             color = COLORS[p % len(COLORS)]
+            w = weights[p]
             ax.fill_between(
-                pred.t, mean[:, i] - 2 * std[:, i], mean[:, i] + 2 * std[:, i], color=color, alpha=0.15
+                pred.t, mean[:, i] - 2 * std[:, i], mean[:, i] + 2 * std[:, i], color=color, alpha=0.15 * w
             )
-            ax.plot(pred.t, mean[:, i], color=color, lw=1.5, label=labels[p] if labels else None)
+            ax.plot(pred.t, mean[:, i], color=color, lw=0.5 + w, label=labels[p] if labels else None)
             for obs in conds:
                 if name in obs.values:
                     ax.plot(obs.t, obs.values[name][i], "o", color=color, ms=6, mec="white")
@@ -90,9 +94,13 @@ def plot_predictions(
             color = COLORS[p % len(COLORS)]
             mx, (my, sy) = pred.channel(xn)[0], pred.channel(yn)
             ax.fill_between(
-                mx[:, 0], my[:, 0] - 2 * sy[:, 0], my[:, 0] + 2 * sy[:, 0], color=color, alpha=0.15
+                mx[:, 0],
+                my[:, 0] - 2 * sy[:, 0],
+                my[:, 0] + 2 * sy[:, 0],
+                color=color,
+                alpha=0.15 * weights[p],
             )
-            ax.plot(mx[:, 0], my[:, 0], color=color, lw=1.5)
+            ax.plot(mx[:, 0], my[:, 0], color=color, lw=0.5 + weights[p])
             for obs in conds:
                 if xn in obs.values and yn in obs.values:
                     ax.plot(obs.values[xn][0], obs.values[yn][0], "o", color=color, ms=6, mec="white")
@@ -126,7 +134,8 @@ def validation_figure(t: np.ndarray, truth: np.ndarray, mean: np.ndarray, std: n
 
 def plot_rollout(path: str | Path, rollout) -> Path:
     """Executed (measured) vs predicted SM per dim over the ticks, sigma bands, halts shaded, perturbations
-    marked; with a panel of the predicted final (x, y) over time where the SM has a ``tcp`` channel."""
+    marked (dotted red), switches to another expert (dashed purple); with a panel of the predicted final
+    (x, y) over time where the SM has a ``tcp`` channel."""
     dims = _dims(rollout.channels)
     final_xy = any(c.name == "tcp" for c in rollout.channels)
     n_panels = len(dims) + final_xy
@@ -155,6 +164,8 @@ def plot_rollout(path: str | Path, rollout) -> Path:
                 alpha=0.2,
                 lw=0,
             )
+        for switch in np.flatnonzero(np.diff(rollout.expert)) + 1:  # the loop followed another expert
+            ax.axvline(seconds[switch], color="tab:purple", lw=1, ls="--")
         for pert in rollout.perturbations:
             if pert.applied_at_tick is not None:
                 ax.axvline(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import torch
 
 from cnmp_cli.bench.figure import Figure, timed
 from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig
-from cnmp_cli.model.frozen import FrozenCNMP
+from cnmp_cli.model.frozen import FrozenCNMP, FrozenExperts
 
 
 # --- inference -------------------------------------------------------------------------------------------
@@ -48,6 +49,44 @@ def _frozen(net: FrozenCNMP, obs_t, obs_y, query, params):
     cond = net.condition(net.context(params, None))
     cond.add_many(obs_t, obs_y, np.ones_like(obs_y))
     return cond.predict(query)
+
+
+def expert_rows(repeats: int, inner: int, one: FrozenCNMP, params, obs_t, obs_y, query) -> list[Figure]:
+    """A model of K = 2 and 4 experts (``model.experts``), frozen, against the one-expert model ``one`` of
+    the same size in the same run: a 200-step trajectory and a control tick."""
+    D = one.sm_dim
+    ones = np.ones(D, dtype=np.float32)
+    now_y = np.random.default_rng(1).standard_normal(D).astype(np.float32)
+    next_t = np.array([0.51], dtype=np.float32)
+
+    def tick(net) -> Callable[[], object]:
+        live = net.condition(net.context(params, None))
+        live.add_many(obs_t, obs_y, np.ones_like(obs_y))
+        return lambda: live.predict(next_t, extra=live.encode(0.5, now_y, ones))
+
+    figures = []
+    for k in (2, 4):
+        torch.manual_seed(0)
+        experts = FrozenExperts(CNMP(CNMPConfig(sm_dim=D, param_dim=2, time_init=0.0, experts=k)).eval())
+        figures.append(
+            Figure(
+                f"experts K={k}: 200-step trajectory from 5 observations",
+                "s",
+                timed(lambda net=experts: _frozen(net, obs_t, obs_y, query, params), repeats, inner),
+                "one expert (K=1)",
+                timed(lambda: _frozen(one, obs_t, obs_y, query, params), repeats, inner),
+            )
+        )
+        figures.append(
+            Figure(
+                f"experts K={k}: control tick",
+                "s",
+                timed(tick(experts), repeats, inner * 5),
+                "one expert (K=1)",
+                timed(tick(one), repeats, inner * 5),
+            )
+        )
+    return figures
 
 
 def bench_inference(repeats: int = 7, quick: bool = False) -> tuple[list[Figure], dict]:
@@ -92,6 +131,7 @@ def bench_inference(repeats: int = 7, quick: bool = False) -> tuple[list[Figure]
         )
     )
     figures += predictor_ticks(repeats, inner * 5)
+    figures += expert_rows(repeats, inner, net, params, obs_t, obs_y, query)
     figures.append(image_context(repeats, inner))
     figures.append(checkpoint_load(repeats, max(1, inner // 10)))
     # 1000 trajectories: one batched frozen pass vs one eager call each

@@ -12,7 +12,8 @@ import numpy as np
 import torch
 
 from cnmp_cli.bench.figure import Figure, timed
-from cnmp_cli.model.cnmp import CNMP, gaussian_nll
+from cnmp_cli.model.cnmp import CNMP
+from cnmp_cli.model.losses import gaussian_nll
 
 
 # --- training --------------------------------------------------------------------------------------------

@@ -37,6 +37,9 @@ def execute(
     ),
     max_halt: float = typer.Option(4.0, "--max-halt", min=0, help="seconds of halt before giving up"),
     timeout: float = typer.Option(600.0, "--timeout", help="wall-clock seconds one run may take (> 0)"),
+    expert_hysteresis: float = typer.Option(
+        0.1, "--expert-hysteresis", min=0, max=1, help="experts: the lead in probability that switches expert"
+    ),
     force: bool = typer.Option(False, "--force", help="replace an --out file of another kind"),
     condition_on: str = typer.Option("sensors", "--condition-on", help="sensors | all: what is measured now"),
     out: Path | None = typer.Option(None, "--out", help="write the rollout (HDF5)"),
@@ -64,7 +67,9 @@ def execute(
             check_output(path, (suffix,), option)
     if plot:
         claim(plot, PLOT, force)
-    halt = LoopPolicy.with_thresholds(halt_threshold, max_halt_s=max_halt, timeout_s=timeout)
+    halt = LoopPolicy.with_thresholds(
+        halt_threshold, max_halt_s=max_halt, timeout_s=timeout, expert_hysteresis=expert_hysteresis
+    )
     scene = task_args(arg)
     try:
         rollout = run_execution(

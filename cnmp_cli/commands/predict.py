@@ -86,7 +86,15 @@ def _plot(path: Path, done, cond: list[str]) -> Path:
     gray = done.demos.split("train") if done.demos is not None else []
     task = get_task(spec.task) if spec.task in task_names() else None
     title = f"{spec.task}: " + "; ".join(cond) if cond else spec.task
-    plot_predictions(path, [done.prediction], [done.conditions], gray, task, done.truth, title=title)
+    predictions, labels, weights = [done.prediction], None, None
+    probs = done.prediction.expert_probs
+    if probs is not None:  # every expert's mode, the most probable first
+        order = sorted(range(len(probs)), key=lambda k: -probs[k])
+        predictions = [done.prediction.of_expert(k) for k in order]
+        labels = [f"expert {k}: p={probs[k]:.2f}" for k in order]
+        weights = [float(probs[k]) for k in order]
+    conditions = [done.conditions] * len(predictions)
+    plot_predictions(path, predictions, conditions, gray, task, done.truth, labels, title, weights)
     return path
 
 
@@ -105,6 +113,9 @@ def _print_prediction(prediction, predictor, steps: int) -> None:
             cells.append(", ".join(f"{a:.3f}±{b:.3f}" for a, b in zip(m[i], s[i], strict=True)))
         table.add_row(f"{prediction.t[i]:.2f}", *cells)
     console.print(table)
+    if prediction.expert_probs is not None:
+        modes = ", ".join(f"expert {k} p={p:.2f}" for k, p in enumerate(prediction.expert_probs))
+        console.print(f"modes: {modes}; the table follows expert {prediction.expert} (the most probable)")
 
 
 def _predict_split(run, member, data, split, condition_at, out, force) -> None:

@@ -156,7 +156,7 @@ def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, 
 class EpisodeLoop:
     """One closed-loop run, tick by tick: the scene built, the conditioning kept live, the rows recorded."""
 
-    ROWS = ("phase", "measured", "predicted", "predicted_std", "predicted_final", "halted")
+    ROWS = ("phase", "measured", "predicted", "predicted_std", "predicted_final", "halted", "expert")
 
     def __init__(self, task, predictor: Predictor, episode: Episode, halt: LoopPolicy, condition_on: str):
         spec = predictor.spec
@@ -186,6 +186,7 @@ class EpisodeLoop:
         self.memory_dt = halt.sensor_memory_s / spec.duration_s
         self.live, self.live_image = None, None
         self.lift_phase = None  # the phase at which the object left the table, once it has
+        self.expert: int | None = None  # the expert followed (a model of several)
 
     def run(self) -> Rollout:
         """Ticks until phase 1, a failure or ``max_ticks``; the rollout (raised with the CnmpError where
@@ -230,7 +231,7 @@ class EpisodeLoop:
         error = np.abs(planned - measured) / spec.norm.sm_std
         halted = bool(np.any(error > self.thresholds))
         env.act(self._split(pred.mean[0] if halted else pred.mean[1]))
-        values = (phase, measured, pred.mean[1], pred.std[1], pred.mean[2], halted)
+        values = (phase, measured, pred.mean[1], pred.std[1], pred.mean[2], halted, self.expert or 0)
         for key, value in zip(self.ROWS, values, strict=True):
             self.rows[key].append(value)
         self.tick += 1
@@ -259,6 +260,9 @@ class EpisodeLoop:
         except CnmpError as exc:
             self.failure, self.model_failed = f"the model failed at phase {phase:.3f}: {exc}", True
             return None
+        if pred.expert_probs is not None:
+            self.expert = self.halt.next_expert(pred.expert_probs, self.expert)
+            pred = pred.of_expert(self.expert)
         if np.any(pred.std > 50 * self.spec.norm.sm_std):
             self.failure, self.model_failed = f"sigma blew up at phase {phase:.3f}", True
             return None
@@ -320,4 +324,5 @@ class EpisodeLoop:
             outcome,
             list(spec.sm_channels),
             self.scene,
+            np.asarray(rows["expert"], dtype=np.int64),
         )

@@ -22,7 +22,9 @@ class LoopPolicy:
     By default only the motor channels halt time: the sensors condition the plan, the arm must follow it.
     Sensor memory: besides the current reading, the last ``sensor_memory`` readings taken every
     ``sensor_memory_s`` seconds of phase stay in the conditioning set, so that what the sensors told
-    (the weight that was carried) is not forgotten when they stop telling it (after the release)."""
+    (the weight that was carried) is not forgotten when they stop telling it (after the release).
+    Experts (``model.experts`` > 1): the loop follows the most probable expert, re-decided each tick, with
+    ``expert_hysteresis``."""
 
     motor: float = 0.3
     sensor: float = math.inf
@@ -33,6 +35,15 @@ class LoopPolicy:
     sensor_median_ticks: int = 5  # a median over this many ticks before the low-pass drops contact spikes
     sensor_memory: int = 3
     sensor_memory_s: float = 0.5
+    expert_hysteresis: float = 0.1  # experts: another expert takes over once its probability leads by this
+
+    def next_expert(self, probs: np.ndarray, current: int | None) -> int:
+        """The expert to follow this tick given each one's probability (K,): the most probable, but the
+        ``current`` one stays until another leads it by ``expert_hysteresis`` (no chattering at a tie)."""
+        best = int(np.argmax(probs))
+        if current is None or probs[best] - probs[current] > self.expert_hysteresis:
+            return best
+        return current
 
     @classmethod
     def with_thresholds(cls, items: list[str], **settings) -> LoopPolicy:

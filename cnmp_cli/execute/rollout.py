@@ -28,6 +28,7 @@ class Rollout:
     outcome: dict
     channels: list = field(default_factory=list)
     scene: dict = field(default_factory=dict)  # the scene the episode ran in
+    expert: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # (N,) followed expert
 
     def summary_rows(self) -> list[tuple[str, str]]:
         """(measure, value) pairs of how the run ended, as ``cnmp execute`` prints them."""
@@ -52,7 +53,15 @@ class Rollout:
         with h5py.File(path, "w") as f:
             f.attrs["format"] = ROLLOUT
             g = f.create_group("rollout")
-            for name in ("phase", "measured", "predicted", "predicted_std", "predicted_final", "halted"):
+            for name in (
+                "phase",
+                "measured",
+                "predicted",
+                "predicted_std",
+                "predicted_final",
+                "halted",
+                "expert",
+            ):
                 g[name] = getattr(self, name)
             g.attrs["task"] = self.task
             g.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])

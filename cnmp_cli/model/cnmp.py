@@ -62,6 +62,15 @@ class ModelConfig(BaseModel):
         "other inputs shift it too), so that units can switch sharply with an observed value; 0: PyTorch's "
         "default",
     )
+    experts: int = Field(
+        1,
+        strict=True,
+        ge=1,
+        le=64,
+        description="query networks (experts) over one encoder, and a gate on r that gives each expert's "
+        "probability (Conditional Neural Expert Processes, Yildirim & Ugur 2024): the prediction follows the "
+        "most probable expert instead of averaging modes; 1: the thesis's CNMP",
+    )
     param_trend: bool = Field(
         True,
         strict=True,
@@ -257,6 +266,10 @@ class CNMP(nn.Module):
     E: (t, SM * dim_mask, dim_mask, context) -> r_i;  r = weighted mean of r_i over the valid slots;
     Q: (t_q, r, context) -> mu, sigma per SM dim, sigma = sigma_min + softplus(.).
     The context is the task parameters gamma and the image features, shared by E and Q.
+
+    With ``experts`` K > 1 there are K query networks Q_k (``query`` is their ModuleList) and a gate
+    G: r (the plain mean) -> softmax over the K experts; ``forward`` predicts with the most probable one,
+    ``forward(batch, experts=True)`` returns every expert and the gate's probabilities.
     """
 
     def __init__(self, config: CNMPConfig) -> None:
@@ -270,12 +283,22 @@ class CNMP(nn.Module):
         )
         self.context_dim = c.param_dim + (c.image_features if c.image_shape else 0)
         self.encoder = mlp([1 + 2 * c.sm_dim + self.context_dim] + [c.hidden] * c.encoder_layers + [c.latent])
-        self.query = mlp([1 + c.latent + self.context_dim] + [c.hidden] * c.query_layers + [2 * c.sm_dim])
+        query_sizes = [1 + c.latent + self.context_dim] + [c.hidden] * c.query_layers + [2 * c.sm_dim]
+        if c.experts == 1:
+            self.query = mlp(query_sizes)
+        else:
+            self.query = nn.ModuleList(mlp(query_sizes) for _ in range(c.experts))
+            self.gate = nn.Linear(c.latent, c.experts)
         if c.time_init:
-            for first in (self.encoder[0], self.query[0]):
+            for first in (self.encoder[0], *(q[0] for q in self.query_nets)):
                 spread_time_kinks(first, c.time_init)
         if c.value_init:
             spread_value_kinks(self.encoder[0], slice(1, 1 + c.sm_dim), c.value_init)
+
+    @property
+    def query_nets(self) -> list[nn.Sequential]:
+        """The query network of each expert (one for the thesis's CNMP)."""
+        return [self.query] if self.config.experts == 1 else list(self.query)
 
     def context(self, batch: int, params: torch.Tensor | None, image: torch.Tensor | None) -> torch.Tensor:
         """gamma (B, P) and image (B, H, W[, C]) -> context (B, P + image_features)."""
@@ -285,7 +308,7 @@ class CNMP(nn.Module):
         if self.image_encoder is not None:
             parts.append(self.image_encoder(image))
         if not parts:
-            return torch.zeros(batch, 0, device=self.query[0].weight.device)
+            return torch.zeros(batch, 0, device=self.encoder[0].weight.device)
         return torch.cat(parts, dim=-1)
 
     def encode(
@@ -317,16 +340,24 @@ class CNMP(nn.Module):
         weights = torch.softmax(log_w, dim=-1).nan_to_num(0.0)  # no valid slot at all: r = 0
         return weights @ r_i
 
-    def decode(self, query_t: torch.Tensor, r: torch.Tensor, context: torch.Tensor):
-        """query_t (B, m, 1), r (B, m or 1, latent), context (B, C) -> mu, sigma (B, m, D)."""
+    def decode(self, query_t: torch.Tensor, r: torch.Tensor, context: torch.Tensor, expert: int = 0):
+        """query_t (B, m, 1), r (B, m or 1, latent), context (B, C) -> mu, sigma (B, m, D) of ``expert``."""
         m = query_t.shape[1]
         ctx = context.unsqueeze(1).expand(-1, m, -1)
-        out = self.query(torch.cat([query_t, r.expand(-1, m, -1), ctx], dim=-1))
+        out = self.query_nets[expert](torch.cat([query_t, r.expand(-1, m, -1), ctx], dim=-1))
         mu, raw_sigma = out.chunk(2, dim=-1)
         return mu, self.config.sigma_min + F.softplus(raw_sigma)
 
-    def forward(self, batch: Batch, sigma_lw: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Predict mu, sigma (B, m, D) at ``batch.query_t`` from its observations (see ``encode``).
+    def gate_probabilities(self, r_mean: torch.Tensor) -> torch.Tensor:
+        """The plain mean r (B, 1, latent) -> each expert's probability (B, K) (ones (B, 1) for K = 1)."""
+        if self.config.experts == 1:
+            return torch.ones(r_mean.shape[0], 1, device=r_mean.device, dtype=r_mean.dtype)
+        return torch.softmax(self.gate(r_mean[:, 0]), dim=-1)
+
+    def forward(self, batch: Batch, sigma_lw: float | None = None, experts: bool = False):
+        """Predict mu, sigma (B, m, D) at ``batch.query_t`` from its observations (see ``encode``), with the
+        most probable expert of each sample; ``experts=True``: every expert's mu, sigma (B, K, m, D) and
+        their probabilities (B, K).
 
         ``sigma_lw`` overrides the configured aggregation width for this call (query-time change, §7.6).
         """
@@ -334,13 +365,23 @@ class CNMP(nn.Module):
         r_i = self.encode(batch.obs_t, batch.obs_y, batch.obs_dim_mask, context)
         width = self.config.sigma_lw if sigma_lw is None else sigma_lw
         r = self.aggregate(r_i, batch.obs_t, batch.obs_mask, batch.query_t, width)
-        return self.decode(batch.query_t, r, context)
+        if self.config.experts == 1 and not experts:
+            return self.decode(batch.query_t, r, context)
+        r_mean = r if width is None else self.aggregate(r_i, batch.obs_t, batch.obs_mask, batch.query_t)
+        probs = self.gate_probabilities(r_mean)
+        outs = [self.decode(batch.query_t, r, context, k) for k in range(self.config.experts)]
+        mu, sigma = torch.stack([o[0] for o in outs], dim=1), torch.stack([o[1] for o in outs], dim=1)
+        if experts:
+            return mu, sigma, probs
+        chosen = probs.argmax(dim=-1)[:, None, None, None].expand(-1, 1, *mu.shape[2:])
+        return mu.gather(1, chosen)[:, 0], sigma.gather(1, chosen)[:, 0]
 
-    def frozen_layout(self) -> FrozenLayout:
-        """The network as the compiled inference path runs it; a ValueError for a layer it cannot run."""
+    def frozen_layout(self, expert: int = 0) -> FrozenLayout:
+        """The network with the query network of ``expert`` as the compiled inference path runs it; a
+        ValueError for a layer it cannot run."""
         c = self.config
         encoder = _dense(self.encoder, "encoder")
-        first, *rest = _dense(self.query, "query network")
+        first, *rest = _dense(self.query_nets[expert], "query network")
         if not first.relu:
             raise ValueError("query network: the frozen path needs a ReLU after the first layer")
         w = first.weight  # (1 + latent + C, H): the columns of [t_q, r, context]
@@ -356,21 +397,6 @@ class CNMP(nn.Module):
             context_dim=self.context_dim,
             sigma_min=c.sigma_min,
         )
-
-
-def gaussian_nll(
-    mu: torch.Tensor, sigma: torch.Tensor, target: torch.Tensor, beta: float = 0.0
-) -> torch.Tensor:
-    """Mean negative log-likelihood of target under N(mu, sigma^2), all (B, m, D) (thesis Eq. 5.1).
-
-    ``beta`` > 0 weights each term by sigma^(2 beta) (without its gradient), the beta-NLL of Seitzer et al.
-    (2022): plain NLL (beta = 0) learns slowly where it predicts a large sigma, so hard segments of a
-    trajectory stay underfit; beta = 0.5 balances that, beta = 1 gives mean-squared-error gradients for mu.
-    """
-    nll = torch.log(sigma) + 0.5 * ((target - mu) / sigma) ** 2 + 0.5 * math.log(2 * math.pi)
-    if beta:
-        nll = nll * sigma.detach() ** (2 * beta)
-    return nll.mean()
 
 
 def parameter_shapes(config: CNMPConfig) -> dict[str, tuple[int, ...]]:

@@ -39,11 +39,12 @@ def softplus(x: np.ndarray) -> np.ndarray:
 
 
 class FrozenCNMP:
-    """Inference-only copy of a CNMP; ``condition`` starts a ``Conditioning``."""
+    """Inference-only copy of a CNMP (with the query network of ``expert``); ``condition`` starts a
+    ``Conditioning``."""
 
-    def __init__(self, model: CNMP) -> None:
+    def __init__(self, model: CNMP, expert: int = 0) -> None:
         self.model = model.eval()  # kept for the image encoder (run once per image)
-        layout = model.frozen_layout()
+        layout = model.frozen_layout(expert)
         if layout.encoder_input != kernels.ENCODER_INPUT:
             raise ValueError(
                 f"the encoder takes {layout.encoder_input}, the kernels build {kernels.ENCODER_INPUT}"
@@ -75,7 +76,7 @@ class FrozenCNMP:
         if self.model.image_encoder is None:
             return np.asarray(params, dtype=np.float32).reshape(-1)
         with torch.inference_mode():
-            dev = self.model.query[0].weight.device
+            dev = self.model.encoder[0].weight.device
             gamma = (
                 torch.as_tensor(params, dtype=torch.float32, device=dev)[None] if params is not None else None
             )
@@ -161,7 +162,10 @@ class Conditioning:
 
     def add(self, t: float, y: np.ndarray, mask: np.ndarray) -> int:
         """Condition on one more observation; returns a handle for ``remove``."""
-        r = self.encode(t, y, mask)
+        return self.add_encoded(t, self.encode(t, y, mask))
+
+    def add_encoded(self, t: float, r: np.ndarray) -> int:
+        """Condition on an observation already encoded as ``r`` (latent,); returns a handle."""
         handle = self._next
         self._next += 1
         self.items[handle] = (float(t), r)
@@ -172,7 +176,12 @@ class Conditioning:
 
     def add_many(self, t: np.ndarray, y: np.ndarray, mask: np.ndarray) -> list[int]:
         """Condition on n observations at once (one batched encoder pass): t (n,), y and mask (n, D)."""
-        r = self.net.encode(np.asarray(t, dtype=np.float32), y, mask, self.context)
+        return self.add_many_encoded(
+            t, self.net.encode(np.asarray(t, dtype=np.float32), y, mask, self.context)
+        )
+
+    def add_many_encoded(self, t: np.ndarray, r: np.ndarray) -> list[int]:
+        """Condition on n observations already encoded as ``r`` (n, latent); returns their handles."""
         handles = list(range(self._next, self._next + len(r)))
         self._next += len(r)
         self.items.update(zip(handles, zip(map(float, t), r, strict=True), strict=True))
@@ -256,3 +265,65 @@ class Conditioning:
         w = np.exp(log_w - log_w.max(axis=1, keepdims=True))
         w /= w.sum(axis=1, keepdims=True)
         return np.ascontiguousarray(self._context_bias + (w @ r_i).astype(np.float32) @ self.net.query_w_r)
+
+
+class FrozenExperts:
+    """A CNMP of K experts frozen: a ``FrozenCNMP`` per expert (their encoders hold the same weights, so an
+    observation is encoded once for all) and the gate, latent -> K."""
+
+    def __init__(self, model: CNMP) -> None:
+        self.heads = [FrozenCNMP(model, k) for k in range(model.config.experts)]
+        self.gate_w = model.gate.weight.detach().cpu().numpy().T.astype(np.float64)  # (latent, K)
+        self.gate_b = model.gate.bias.detach().cpu().numpy().astype(np.float64)  # (K,)
+        self.config = model.config
+        self.context = self.heads[0].context
+        self.encode = self.heads[0].encode
+
+    def condition(self, context: np.ndarray) -> ExpertConditioning:
+        return ExpertConditioning(self, context)
+
+    def probabilities(self, r_mean: np.ndarray) -> np.ndarray:
+        """The gate on the plain mean r (latent,): each expert's probability (K,)."""
+        logits = r_mean @ self.gate_w + self.gate_b
+        weights = np.exp(logits - logits.max())
+        return weights / weights.sum()
+
+
+class ExpertConditioning:
+    """One conditioning per expert, kept alike: an observation is encoded once and added to each."""
+
+    def __init__(self, net: FrozenExperts, context: np.ndarray) -> None:
+        self.net = net
+        self.parts = [head.condition(context) for head in net.heads]
+
+    def encode(self, t: float, y: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return self.parts[0].encode(t, y, mask)
+
+    def add(self, t: float, y: np.ndarray, mask: np.ndarray) -> int:
+        r = self.encode(t, y, mask)
+        return [part.add_encoded(t, r) for part in self.parts][0]
+
+    def add_many(self, t: np.ndarray, y: np.ndarray, mask: np.ndarray) -> list[int]:
+        first = self.parts[0]
+        r = self.net.encode(np.asarray(t, dtype=np.float32), y, mask, first.context)
+        return [part.add_many_encoded(t, r) for part in self.parts][0]
+
+    def remove(self, handle: int) -> None:
+        for part in self.parts:
+            part.remove(handle)
+
+    def probabilities(self, extra: np.ndarray | None = None) -> np.ndarray:
+        """Each expert's probability (K,) given the observations (and ``extra``, counted once more)."""
+        first = self.parts[0]
+        total, count = first.r_sum, first.count
+        if extra is not None:
+            total, count = total + extra, count + 1
+        return self.net.probabilities(total / count if count else np.zeros_like(total))
+
+    def predict(
+        self, query_t: np.ndarray, extra: np.ndarray | None = None, sigma_lw: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """query_t (m,) -> every expert's mu, sigma (K, m, D) and their probabilities (K,)."""
+        outs = [part.predict(query_t, extra, sigma_lw) for part in self.parts]
+        mu, sigma = np.stack([o[0] for o in outs]), np.stack([o[1] for o in outs])
+        return mu, sigma, self.probabilities(extra)

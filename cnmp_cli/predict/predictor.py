@@ -6,7 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import h5py
@@ -17,7 +17,7 @@ from cnmp_cli.data.format import Channel
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.model.checkpoint import load_checkpoint
 from cnmp_cli.model.cnmp import CNMP
-from cnmp_cli.model.frozen import Conditioning, FrozenCNMP
+from cnmp_cli.model.frozen import Conditioning, ExpertConditioning, FrozenCNMP, FrozenExperts
 from cnmp_cli.model.spec import ModelSpec
 from cnmp_cli.outputs import PREDICTION, claim
 from cnmp_cli.predict.conditions import Observation
@@ -25,12 +25,24 @@ from cnmp_cli.predict.conditions import Observation
 
 @dataclass
 class Prediction:
-    """The predicted Gaussian at phases ``t`` (m,): ``mean`` and ``std`` (m, D), in the user's units."""
+    """The predicted Gaussian at phases ``t`` (m,): ``mean`` and ``std`` (m, D), in the user's units.
+
+    A model of K experts also gives each expert's ``expert_means`` and ``expert_stds`` (K, m, D) and
+    ``expert_probs`` (K,); ``mean`` and ``std`` are those of the chosen one, ``expert`` (the most probable
+    unless another was asked for)."""
 
     t: np.ndarray
     mean: np.ndarray
     std: np.ndarray
     channels: list[Channel]
+    expert_means: np.ndarray | None = None
+    expert_stds: np.ndarray | None = None
+    expert_probs: np.ndarray | None = None
+    expert: int = 0
+
+    def of_expert(self, k: int) -> Prediction:
+        """The same prediction following expert ``k``."""
+        return replace(self, mean=self.expert_means[k], std=self.expert_stds[k], expert=int(k))
 
     def channel(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Mean and std (m, dim) of one channel."""
@@ -44,8 +56,30 @@ class Prediction:
         )
 
     def columns(self) -> list[str]:
+        """The CSV's columns: t, every SM dim's mean and std; with experts, each expert's too (``_e<k>``)
+        and its probability ``p_e<k>``."""
         names = [c.name if c.dim == 1 else f"{c.name}_{i}" for c in self.channels for i in range(c.dim)]
-        return ["t"] + [f"{n}_mean" for n in names] + [f"{n}_std" for n in names]
+        columns = ["t"] + [f"{n}_mean" for n in names] + [f"{n}_std" for n in names]
+        for k in range(0 if self.expert_probs is None else len(self.expert_probs)):
+            columns += [f"{n}_mean_e{k}" for n in names] + [f"{n}_std_e{k}" for n in names] + [f"p_e{k}"]
+        return columns
+
+    def rows(self) -> np.ndarray:
+        """The CSV's rows (m, columns)."""
+        parts = [self.t, self.mean, self.std]
+        for k in range(0 if self.expert_probs is None else len(self.expert_probs)):
+            parts += [self.expert_means[k], self.expert_stds[k], np.full(len(self.t), self.expert_probs[k])]
+        return np.column_stack(parts)
+
+    def _expert_arrays(self) -> dict:
+        if self.expert_probs is None:
+            return {}
+        return {
+            "expert_means": self.expert_means,
+            "expert_stds": self.expert_stds,
+            "expert_probs": self.expert_probs,
+            "expert": np.int64(self.expert),
+        }
 
     def save(self, path: str | Path, force: bool = False) -> Path:
         """Write HDF5 (.h5/.hdf5), CSV (.csv) or NumPy (.npz), by the suffix; a file of another kind is
@@ -61,11 +95,13 @@ class Prediction:
                 f.attrs["format"] = PREDICTION
                 f.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])
                 f["t"], f["mean"], f["std"] = self.t, self.mean, self.std
+                for key, value in self._expert_arrays().items():
+                    f[key] = value
         elif suffix == ".csv":
             with path.open("w", newline="") as fh:
                 writer = csv.writer(fh)
                 writer.writerow(self.columns())
-                writer.writerows(np.column_stack([self.t, self.mean, self.std]).tolist())
+                writer.writerows(self.rows().tolist())
         elif suffix == ".npz":
             np.savez(
                 path,
@@ -73,6 +109,7 @@ class Prediction:
                 mean=self.mean,
                 std=self.std,
                 channels=json.dumps([c.to_json() for c in self.channels]),
+                **self._expert_arrays(),
             )
         return path
 
@@ -85,7 +122,7 @@ class Predictor:
         self.spec = spec
         self.run_dir = run_dir
         self._offsets = spec.offsets
-        self.frozen = FrozenCNMP(self.model)
+        self.frozen = FrozenCNMP(self.model) if model.config.experts == 1 else FrozenExperts(self.model)
 
     def __getstate__(self) -> dict:
         """For a worker process: the model and spec; the frozen path is rebuilt there from the model."""
@@ -172,7 +209,9 @@ class Predictor:
 class Conditioned:
     """A predictor conditioned on a set of observations that can grow and shrink, in the user's units."""
 
-    def __init__(self, predictor: Predictor, conditioning: Conditioning, gamma: np.ndarray | None) -> None:
+    def __init__(
+        self, predictor: Predictor, conditioning: Conditioning | ExpertConditioning, gamma: np.ndarray | None
+    ) -> None:
         self.predictor = predictor
         self.conditioning = conditioning
         self.gamma = gamma  # (P,) in network units, or None
@@ -201,14 +240,37 @@ class Conditioned:
             else:
                 handle = self.add(now)
         try:
-            mu, sigma = conditioning.predict(query, extra, width)
+            out = conditioning.predict(query, extra, width)
         finally:
             if handle is not None:
                 self.remove(handle)
-        mean, std = spec.norm.sm_back(mu, sigma, query, self.gamma)
+        if len(out) == 2:  # one expert
+            mean, std = self._user_units(*out, query)
+            return Prediction(query, mean, std, list(spec.sm_channels))
+        mu, sigma, probs = out
+        means, stds = zip(
+            *(self._user_units(m, s, query) for m, s in zip(mu, sigma, strict=True)), strict=True
+        )
+        chosen = int(np.argmax(probs))
+        return Prediction(
+            query,
+            means[chosen],
+            stds[chosen],
+            list(spec.sm_channels),
+            np.stack(means),
+            np.stack(stds),
+            probs,
+            chosen,
+        )
+
+    def _user_units(
+        self, mu: np.ndarray, sigma: np.ndarray, query: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """mu, sigma (m, D) in network units -> mean, std (m, D) float64 in the user's, checked finite."""
+        mean, std = self.predictor.spec.norm.sm_back(mu, sigma, query, self.gamma)
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std))):
             raise CnmpError("the model predicted NaN or Inf; the checkpoint may be corrupt")
-        return Prediction(query, mean.astype(np.float64), std.astype(np.float64), list(spec.sm_channels))
+        return mean.astype(np.float64), std.astype(np.float64)
 
 
 class Ensemble:

@@ -16,6 +16,7 @@ REGISTRY: dict[str, str] = {
     "obstacle2d": "cnmp_cli.tasks.synthetic:Obstacle2D",
     "tanh-blend": "cnmp_cli.tasks.synthetic:TanhBlend",
     "rooms": "cnmp_cli.tasks.synthetic:Rooms",
+    "modes": "cnmp_cli.tasks.synthetic:Modes",
     "ur10-pick-place": "cnmp_cli.tasks.pick_place:PickPlace",
     "ur10-containers": "cnmp_cli.tasks.containers:Containers",
     "ur10-visual": "cnmp_cli.tasks.visual:Visual",

@@ -1,4 +1,5 @@
-"""The thesis's synthetic tasks: obstacle2d (§7.1), tanh-blend (§7.6) and rooms (§7.2)."""
+"""The synthetic tasks: the thesis's obstacle2d (§7.1), tanh-blend (§7.6) and rooms (§7.2), and modes (four
+shapes from one start, for the experts of ``model.experts``)."""
 
 from __future__ import annotations
 
@@ -112,3 +113,45 @@ class Rooms(Task):
         if scene and "room" in scene:
             mask = geometry.room_mask(scene["room"], 4 * self.IMAGE)
             ax.imshow(mask, extent=(0, 1, 0, 1), cmap="Reds", alpha=0.5, vmin=0, vmax=255)
+
+
+class Modes(Task):
+    """Four modes of different shapes from one start: y = 0 until t = 0.25, then, with u the phase after
+    it scaled to [0, 1] and a demo's amplitude a in [0.85, 1.15], y = a 0.8 sin(pi u), -a 0.8 sin(pi u),
+    a 0.8 sin(2 pi u) or -a 0.8 sin(2 pi u) (as CNEP's four sines, Yildirim & Ugur 2024). An observation
+    after the start names the mode where the four are apart; a one-Gaussian CNMP averages them near where
+    they meet, K experts need not."""
+
+    name = "modes"
+    description = "four trajectory shapes from one start, for the experts of model.experts=K"
+    channels = [Channel("y", 1, "motor")]
+    default_n_demos = 24
+    default_n_valid = 8
+    default_steps = 100
+    DURATION_S = 2.0
+    START = 0.25  # the modes part at this phase
+    AMPLITUDE = 0.8
+    JITTER = 0.15
+    MODES = 4
+
+    @classmethod
+    def shape(cls, mode: int, phase: np.ndarray, amplitude: float = 1.0) -> np.ndarray:
+        """Mode ``mode``'s y (m,) at ``phase`` (m,) for a demo of ``amplitude``."""
+        u = np.clip((phase - cls.START) / (1 - cls.START), 0.0, 1.0)
+        cycles, sign = (1, 2)[mode // 2], (1, -1)[mode % 2]
+        return sign * amplitude * cls.AMPLITUDE * np.sin(cycles * np.pi * u)
+
+    @classmethod
+    def separation(cls, phase: np.ndarray) -> np.ndarray:
+        """The smallest gap (m,) between two modes' nominal y at ``phase`` (m,): where it is wide, one
+        observation names the mode."""
+        ys = np.stack([cls.shape(k, np.asarray(phase, dtype=float)) for k in range(cls.MODES)])
+        gaps = np.abs(ys[:, None] - ys[None])  # (K, K, m)
+        return np.where(np.eye(cls.MODES, dtype=bool)[..., None], np.inf, gaps).min(axis=(0, 1))
+
+    def make_demo(self, index, split, rng, *, n_train, steps, seed, n_valid=0):
+        mode = index % self.MODES if split == "train" else int(rng.integers(self.MODES))
+        amplitude = float(rng.uniform(1 - self.JITTER, 1 + self.JITTER))
+        phase = np.linspace(0.0, 1.0, steps)
+        y = self.shape(mode, phase, amplitude)[:, None]
+        return Demo("", phase * self.DURATION_S, {"y": y}, scene={"mode": mode, "amplitude": amplitude})

@@ -8,7 +8,8 @@ import torch
 
 from cnmp_cli.batching import DemoTensors
 from cnmp_cli.config import TrainerConfig
-from cnmp_cli.model.cnmp import Batch, gaussian_nll
+from cnmp_cli.model.cnmp import Batch
+from cnmp_cli.model.losses import expert_loss, gaussian_nll
 
 
 def learning_rate(tr: TrainerConfig, step: int) -> float:
@@ -39,9 +40,15 @@ def training_batch(data: DemoTensors, gen: torch.Generator, tr: TrainerConfig) -
 def optimization_step(
     net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: Batch, tr: TrainerConfig
 ) -> torch.Tensor:
-    """One update of ``net`` on ``batch``: its β-NLL, backward, gradient clip (``trainer.grad_clip``) and
-    optimizer step. Returns the loss, detached (a scalar tensor, not synced to the host)."""
-    loss = gaussian_nll(*net(batch), batch.target_y, tr.beta_nll)
+    """One update of ``net`` on ``batch``: its β-NLL (with experts, the CNEP loss ``expert_loss``), backward,
+    gradient clip (``trainer.grad_clip``) and optimizer step. Returns the loss, detached (a scalar tensor,
+    not synced to the host)."""
+    if getattr(net, "module", net).config.experts == 1:  # (net may be a DistributedDataParallel)
+        loss = gaussian_nll(*net(batch), batch.target_y, tr.beta_nll)
+    else:
+        mu, sigma, probs = net(batch, experts=True)
+        weights = tr.gate_batch_entropy, tr.gate_sample_entropy
+        loss = expert_loss(mu, sigma, probs, batch.target_y, tr.beta_nll, *weights, tr.expert_loss)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if tr.grad_clip:

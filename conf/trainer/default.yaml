@@ -4,6 +4,9 @@ lr: 0.001             # Adam; the thesis used 1e-4 with one sample per step (see
 lr_schedule: cosine  # constant | cosine (decays to lr_min over the run)
 lr_min: 0.00001
 beta_nll: 0.0         # 0: the thesis's Gaussian NLL; 0.5: beta-NLL, fits hard segments better
+expert_loss: mixture  # model.experts > 1: mixture (experts by responsibility, the gate learns it) | cnep
+gate_batch_entropy: 0.0    # model.experts > 1: reward for using every expert over a batch (CNEP's term)
+gate_sample_entropy: 0.0   # ... and penalty on an undecided gate per sample (CNEP's term)
 grad_clip: null       # max gradient norm, e.g. 1.0; null for none
 weight_decay: 0.0     # AdamW decoupled weight decay; 0: plain Adam
 n_min: 1              # observations per sample: n in [n_min, n_max] (thesis §6.1: [0, n_max])

@@ -179,7 +179,7 @@ def test_a_sample_without_observations_predicts_from_its_context_alone():
 
 
 def test_beta_nll_with_beta_one_gives_mu_the_gradient_of_squared_error_whatever_sigma():
-    from cnmp_cli.model.cnmp import gaussian_nll
+    from cnmp_cli.model.losses import gaussian_nll
 
     target = torch.tensor([[[1.0, -2.0]]])
     grads = []

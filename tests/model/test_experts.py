@@ -1,0 +1,137 @@
+"""``model.experts=K``: K query networks over one encoder and a gate; the thesis's CNMP at K = 1."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from cnmp_cli.model.cnmp import CNMP, Batch, CNMPConfig
+from cnmp_cli.model.frozen import FrozenExperts
+from cnmp_cli.model.losses import expert_loss, gaussian_nll
+
+
+def _batch(config: CNMPConfig, b: int = 6, n: int = 3, m: int = 9, seed: int = 0) -> Batch:
+    gen = torch.Generator().manual_seed(seed)
+    D = config.sm_dim
+    mask = (torch.rand(b, n, D, generator=gen) < 0.8).float()
+    return Batch(
+        torch.rand(b, n, 1, generator=gen),
+        torch.randn(b, n, D, generator=gen) * mask,
+        mask,
+        torch.ones(b, n),
+        torch.rand(b, m, 1, generator=gen),
+        torch.randn(b, config.param_dim, generator=gen) if config.param_dim else None,
+        target_y=torch.randn(b, m, D, generator=gen),
+    )
+
+
+def test_one_expert_is_the_thesis_network_with_its_weights_names_and_loss():
+    torch.manual_seed(0)
+    config = CNMPConfig(sm_dim=2)
+    net = CNMP(config)
+    assert not hasattr(net, "gate") and all(k.startswith(("encoder.", "query.")) for k in net.state_dict())
+    batch = _batch(config)
+    mu, sigma, probs = net(batch, experts=True)
+    assert mu.shape == (6, 1, 9, 2) and torch.equal(probs, torch.ones(6, 1))
+    for kind in ("mixture", "cnep"):
+        loss = expert_loss(mu, sigma, probs, batch.target_y, beta=0.5, kind=kind)
+        assert torch.allclose(loss, gaussian_nll(*net(batch), batch.target_y, 0.5), atol=1e-6)
+
+
+def test_the_prediction_follows_the_most_probable_expert_of_each_sample():
+    torch.manual_seed(1)
+    config = CNMPConfig(sm_dim=2, param_dim=1, experts=3, hidden=32, latent=16)
+    net = CNMP(config).eval()
+    batch = _batch(config, b=12)
+    with torch.no_grad():  # a decided gate, centred on the batch's r, so that the samples differ
+        context = net.context(12, batch.params, None)
+        r_i = net.encode(batch.obs_t, batch.obs_y, batch.obs_dim_mask, context)
+        r = net.aggregate(r_i, batch.obs_t, batch.obs_mask, batch.query_t)[:, 0]
+        net.gate.weight.mul_(200)
+        net.gate.bias.copy_(-(r.mean(0) @ net.gate.weight.T))
+        mu_k, sigma_k, probs = net(batch, experts=True)
+        mu, sigma = net(batch)
+    chosen = probs.argmax(-1)
+    assert probs.shape == (12, 3) and torch.allclose(probs.sum(-1), torch.ones(12))
+    assert len(set(chosen.tolist())) > 1  # the samples do not all pick one expert
+    assert torch.equal(mu, mu_k[torch.arange(12), chosen]) and torch.equal(
+        sigma, sigma_k[torch.arange(12), chosen]
+    )
+    assert not torch.allclose(mu_k[:, 0], mu_k[:, 1])  # the experts are different networks
+
+
+@pytest.mark.parametrize("n_obs", [0, 1, 4])
+def test_the_frozen_experts_predict_what_the_network_predicts_with_its_gate(n_obs):
+    torch.manual_seed(2)
+    config = CNMPConfig(sm_dim=3, param_dim=2, experts=4, hidden=32, latent=16)
+    net = CNMP(config).eval()
+    with torch.no_grad():
+        net.gate.weight.mul_(5)
+    batch = _batch(config, b=1, n=max(n_obs, 1), m=20, seed=3)
+    batch.obs_mask = torch.ones(1, max(n_obs, 1)) if n_obs else torch.zeros(1, 1)
+    with torch.no_grad():
+        mu_k, sigma_k, probs = net(batch, experts=True)
+    frozen = FrozenExperts(net)
+    conditioning = frozen.condition(batch.params[0].numpy())
+    if n_obs:
+        conditioning.add_many(
+            batch.obs_t[0, :, 0].numpy(), batch.obs_y[0].numpy(), batch.obs_dim_mask[0].numpy()
+        )
+    mu, sigma, p = conditioning.predict(batch.query_t[0, :, 0].numpy())
+    np.testing.assert_allclose(mu, mu_k[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(sigma, sigma_k[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(p, probs[0].numpy(), atol=1e-6)
+
+
+def test_an_observation_added_and_removed_moves_every_expert_and_the_gate_alike():
+    torch.manual_seed(4)
+    config = CNMPConfig(sm_dim=2, experts=2, hidden=32, latent=16)
+    net = CNMP(config).eval()
+    conditioning = FrozenExperts(net).condition(np.zeros(0, dtype=np.float32))
+    query = np.linspace(0, 1, 12, dtype=np.float32)
+    conditioning.add(0.1, np.array([0.3, -0.2], dtype=np.float32), np.ones(2, dtype=np.float32))
+    before = conditioning.predict(query)
+    handle = conditioning.add(0.6, np.array([1.0, 0.5], dtype=np.float32), np.ones(2, dtype=np.float32))
+    during = conditioning.predict(query)
+    conditioning.remove(handle)
+    after = conditioning.predict(query)
+    assert not np.allclose(before[2], during[2]) and not np.allclose(before[0], during[0])
+    for a, b in zip(before, after, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_an_onnx_export_of_experts_computes_the_chosen_experts_outputs(tmp_path):
+    pytest.importorskip("onnxruntime")
+    import onnxruntime
+
+    from cnmp_cli.data.format import Channel
+    from cnmp_cli.model.export import example_inputs, export_program, input_names
+    from cnmp_cli.model.normalizer import Normalizer
+    from cnmp_cli.model.spec import ModelSpec
+
+    torch.manual_seed(5)
+    config = CNMPConfig(sm_dim=2, experts=3, hidden=32, latent=16)
+    net = CNMP(config).eval()
+    with torch.no_grad():
+        net.gate.weight.mul_(50)
+    norm = Normalizer.fit(np.random.default_rng(0).normal(size=(50, 2)), np.array([0, 1, 2]), None)
+    spec = ModelSpec(config, [Channel("x", 1, "motor"), Channel("y", 1, "motor")], [], None, norm)
+    out = export_program(net, spec, tmp_path / "experts.onnx")
+    session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    inputs = example_inputs(net, batch=8, n=3, m=25)
+    feed = {name: x.numpy() for name, x in zip(input_names(net), inputs, strict=True) if x is not None}
+    mu, sigma = session.run(["mu", "sigma"], feed)
+    with torch.no_grad():
+        want_mu, want_sigma = net(Batch(*inputs))
+    np.testing.assert_allclose(mu, want_mu.numpy(), atol=1e-5)
+    np.testing.assert_allclose(sigma, want_sigma.numpy(), atol=1e-5)
+
+
+def test_the_loop_keeps_its_expert_until_another_leads_by_the_hysteresis():
+    from cnmp_cli.execute import LoopPolicy
+
+    policy = LoopPolicy(expert_hysteresis=0.1)
+    assert policy.next_expert(np.array([0.2, 0.7, 0.1]), None) == 1  # the first tick: the most probable
+    assert policy.next_expert(np.array([0.52, 0.48]), 1) == 1  # a close lead does not switch
+    assert policy.next_expert(np.array([0.65, 0.35]), 1) == 0  # a clear one does
