@@ -18,7 +18,13 @@ __all__ = ["app", "main"]
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_CLOSED_PIPE = 0, 2, 70, 141  # 1: EXIT_NOT_ACHIEVED (commands)
 # OS errors on a path the user gave: no permission, a read-only place, a folder where a file goes, no room
 USER_OS_ERRORS = {
-    errno.EACCES, errno.EPERM, errno.EROFS, errno.EISDIR, errno.ENOTDIR, errno.ENOSPC, errno.EDQUOT,
+    errno.EACCES,
+    errno.EPERM,
+    errno.EROFS,
+    errno.EISDIR,
+    errno.ENOTDIR,
+    errno.ENOSPC,
+    errno.EDQUOT,
     errno.ENAMETOOLONG,
 }
 

@@ -172,8 +172,8 @@ def test_resume_of_a_folder_that_is_no_run_is_refused(obstacle_file, tmp_path):
     "override, message",
     [
         (["model.hiden=3"], "unknown key 'model.hiden', expected one of model.hidden"),
-        (["task=nosuch"], "task=nosuch does not exist, expected one of file, obstacle2d"),
-        (["task=sub/x"], "task=sub/x does not exist, expected one of file, obstacle2d"),
+        (["task=nosuch"], "task=nosuch does not exist, expected one of file, modes, obstacle2d"),
+        (["task=sub/x"], "task=sub/x does not exist, expected one of file, modes, obstacle2d"),
         (["date=x.h5"], "unknown key 'date', expected one of task, model, trainer, run_dir, data"),
         (["trainer.lr=-1"], "trainer.lr=-1: Input should be greater than 0"),
         (["trainer.device=tpu"], "trainer.device='tpu'"),

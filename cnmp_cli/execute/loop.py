@@ -263,6 +263,10 @@ class EpisodeLoop:
         if pred.expert_probs is not None:
             self.expert = self.halt.next_expert(pred.expert_probs, self.expert)
             pred = pred.of_expert(self.expert)
+            if not (np.all(np.isfinite(pred.mean)) and np.all(np.isfinite(pred.std))):
+                self.failure = f"the model failed at phase {phase:.3f}: expert {self.expert} predicted NaN"
+                self.model_failed = True
+                return None
         if np.any(pred.std > 50 * self.spec.norm.sm_std):
             self.failure, self.model_failed = f"sigma blew up at phase {phase:.3f}", True
             return None

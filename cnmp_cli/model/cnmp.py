@@ -269,7 +269,7 @@ class CNMP(nn.Module):
 
     With ``experts`` K > 1 there are K query networks Q_k (``query`` is their ModuleList) and a gate
     G: r (the plain mean) -> softmax over the K experts; ``forward`` predicts with the most probable one,
-    ``forward(batch, experts=True)`` returns every expert and the gate's probabilities.
+    ``forward(batch, experts=True)`` returns every expert and the gate's log-probabilities.
     """
 
     def __init__(self, config: CNMPConfig) -> None:
@@ -348,16 +348,16 @@ class CNMP(nn.Module):
         mu, raw_sigma = out.chunk(2, dim=-1)
         return mu, self.config.sigma_min + F.softplus(raw_sigma)
 
-    def gate_probabilities(self, r_mean: torch.Tensor) -> torch.Tensor:
-        """The plain mean r (B, 1, latent) -> each expert's probability (B, K) (ones (B, 1) for K = 1)."""
+    def gate_log_probabilities(self, r_mean: torch.Tensor) -> torch.Tensor:
+        """The plain mean r (B, 1, latent) -> each expert's log-probability (B, K) (zeros (B, 1), K = 1)."""
         if self.config.experts == 1:
-            return torch.ones(r_mean.shape[0], 1, device=r_mean.device, dtype=r_mean.dtype)
-        return torch.softmax(self.gate(r_mean[:, 0]), dim=-1)
+            return torch.zeros(r_mean.shape[0], 1, device=r_mean.device, dtype=r_mean.dtype)
+        return torch.log_softmax(self.gate(r_mean[:, 0]), dim=-1)
 
     def forward(self, batch: Batch, sigma_lw: float | None = None, experts: bool = False):
         """Predict mu, sigma (B, m, D) at ``batch.query_t`` from its observations (see ``encode``), with the
         most probable expert of each sample; ``experts=True``: every expert's mu, sigma (B, K, m, D) and
-        their probabilities (B, K).
+        the gate's log-probabilities (B, K).
 
         ``sigma_lw`` overrides the configured aggregation width for this call (query-time change, §7.6).
         """
@@ -368,20 +368,24 @@ class CNMP(nn.Module):
         if self.config.experts == 1 and not experts:
             return self.decode(batch.query_t, r, context)
         r_mean = r if width is None else self.aggregate(r_i, batch.obs_t, batch.obs_mask, batch.query_t)
-        probs = self.gate_probabilities(r_mean)
+        log_probs = self.gate_log_probabilities(r_mean)
         outs = [self.decode(batch.query_t, r, context, k) for k in range(self.config.experts)]
         mu, sigma = torch.stack([o[0] for o in outs], dim=1), torch.stack([o[1] for o in outs], dim=1)
         if experts:
-            return mu, sigma, probs
-        chosen = probs.argmax(dim=-1)[:, None, None, None].expand(-1, 1, *mu.shape[2:])
+            return mu, sigma, log_probs
+        chosen = log_probs.argmax(dim=-1)[:, None, None, None].expand(-1, 1, *mu.shape[2:])
         return mu.gather(1, chosen)[:, 0], sigma.gather(1, chosen)[:, 0]
 
-    def frozen_layout(self, expert: int = 0) -> FrozenLayout:
-        """The network with the query network of ``expert`` as the compiled inference path runs it; a
-        ValueError for a layer it cannot run."""
+    def frozen_layout(self, expert: int | None = None) -> FrozenLayout:
+        """The network with the query network of ``expert`` (None: the one network of K = 1) as the
+        compiled inference path runs it; a ValueError for a layer it cannot run."""
         c = self.config
+        if expert is None and c.experts > 1:
+            raise ValueError(
+                f"a network of {c.experts} experts is frozen one expert at a time (FrozenExperts)"
+            )
         encoder = _dense(self.encoder, "encoder")
-        first, *rest = _dense(self.query_nets[expert], "query network")
+        first, *rest = _dense(self.query_nets[expert or 0], "query network")
         if not first.relu:
             raise ValueError("query network: the frozen path needs a ReLU after the first layer")
         w = first.weight  # (1 + latent + C, H): the columns of [t_q, r, context]

@@ -42,7 +42,7 @@ class FrozenCNMP:
     """Inference-only copy of a CNMP (with the query network of ``expert``); ``condition`` starts a
     ``Conditioning``."""
 
-    def __init__(self, model: CNMP, expert: int = 0) -> None:
+    def __init__(self, model: CNMP, expert: int | None = None) -> None:
         self.model = model.eval()  # kept for the image encoder (run once per image)
         layout = model.frozen_layout(expert)
         if layout.encoder_input != kernels.ENCODER_INPUT:

@@ -25,42 +25,48 @@ def gaussian_nll(
 def expert_loss(
     mu: torch.Tensor,
     sigma: torch.Tensor,
-    probs: torch.Tensor,
+    log_probs: torch.Tensor,
     target: torch.Tensor,
     beta: float = 0.0,
     batch_entropy: float = 0.0,
     sample_entropy: float = 0.0,
     kind: str = "mixture",
 ) -> torch.Tensor:
-    """The loss of K experts: mu, sigma (B, K, m, D), their probabilities (B, K), target (B, m, D).
+    """The loss of K experts: mu, sigma (B, K, m, D), the gate's log-probabilities (B, K), target (B, m, D).
 
-    ``kind="mixture"``: the experts learn the negative log-likelihood of each sample's targets under their
-    equally weighted mixture, -log sum_k prod N(target | mu_k, sigma_k) / K, per target dim (an expert
-    explains a sample's whole trajectory and learns from it in proportion to its responsibility, as in EM),
-    and the gate learns to predict those responsibilities (their cross-entropy); the gate never steers
-    which expert learns what, so that no expert wins by being chosen early.
-    ``kind="cnep"``: CNEP's gate-weighted NLL, the mean over samples of sum_k p_k NLL_k. Either with
-    ``beta`` (each term weighted as in ``gaussian_nll``), less ``batch_entropy`` times the entropy of the
-    batch's mean gate (so that every expert is used), plus ``sample_entropy`` times the mean entropy of
-    each sample's gate (so that the gate decides); the entropies in units of log K (1: uniform).
+    ``kind="mixture"``: each expert learns each sample's NLL weighted by its responsibility for the
+    sample's whole set of targets under the experts' equally weighted mixture, softmax_k(-sum NLL_k) (the
+    gradient of the mixture's NLL, as in EM; per target dim), and the gate learns to predict those
+    responsibilities (their cross-entropy); the gate never steers which expert learns what, so that no
+    expert wins by being chosen early. ``beta`` weights the NLL terms the experts learn (``gaussian_nll``),
+    not the likelihoods that decide the responsibilities.
+    ``kind="cnep"``: CNEP's gate-weighted NLL, the mean over samples of sum_k p_k NLL_k (with ``beta``).
+    Either less ``batch_entropy`` times the entropy of the batch's mean gate (so that every expert is used;
+    under DDP, each process's share of the batch), plus ``sample_entropy`` times the mean entropy of each
+    sample's gate (so that the gate decides); the entropies in units of log K (1: uniform).
     """
     target = target.unsqueeze(1)
     nll = torch.log(sigma) + 0.5 * ((target - mu) / sigma) ** 2 + 0.5 * math.log(2 * math.pi)
-    if beta:
-        nll = nll * sigma.detach() ** (2 * beta)
+    weighted = nll * sigma.detach() ** (2 * beta) if beta else nll
+    probs = log_probs.exp()
     if kind == "mixture":
-        log_p, sample_nll = torch.log(probs.clamp_min(1e-12)), nll.sum(dim=(2, 3))  # (B, K)
-        size = nll.shape[2] * nll.shape[3]
-        experts = -torch.logsumexp(-sample_nll, dim=-1).mean() / size
-        responsibility = torch.softmax(-sample_nll, dim=-1).detach()
-        loss = experts - (responsibility * log_p).sum(-1).mean()  # the gate learns the responsibilities
+        responsibility = torch.softmax(-nll.detach().sum(dim=(2, 3)), dim=-1)  # (B, K)
+        experts = (responsibility * weighted.mean(dim=(2, 3))).sum(-1).mean()
+        loss = experts - (responsibility * log_probs).sum(-1).mean()  # the gate learns the responsibilities
+    elif kind == "cnep":
+        loss = (probs * weighted.mean(dim=(2, 3))).sum(-1).mean()
     else:
-        loss = (probs * nll.mean(dim=(2, 3))).sum(-1).mean()
+        raise ValueError(f"expert loss {kind!r}: expected mixture or cnep")
     k = probs.shape[-1]
     if k > 1:
 
-        def entropy(p: torch.Tensor) -> torch.Tensor:
-            return -(p * torch.log(p.clamp_min(1e-12))).sum(-1) / math.log(k)
+        def entropy(p: torch.Tensor, log_p: torch.Tensor) -> torch.Tensor:
+            return -(p * log_p).sum(-1) / math.log(k)
 
-        loss = loss - batch_entropy * entropy(probs.mean(0)) + sample_entropy * entropy(probs).mean()
+        mean = probs.mean(0)
+        loss = (
+            loss
+            - batch_entropy * entropy(mean, torch.log(mean))
+            + sample_entropy * entropy(probs, log_probs).mean()
+        )
     return loss

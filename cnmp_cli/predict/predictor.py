@@ -244,31 +244,24 @@ class Conditioned:
         finally:
             if handle is not None:
                 self.remove(handle)
-        if len(out) == 2:  # one expert
+        if not isinstance(conditioning, ExpertConditioning):
             mean, std = self._user_units(*out, query)
             return Prediction(query, mean, std, list(spec.sm_channels))
         mu, sigma, probs = out
-        means, stds = zip(
-            *(self._user_units(m, s, query) for m, s in zip(mu, sigma, strict=True)), strict=True
-        )
-        chosen = int(np.argmax(probs))
-        return Prediction(
-            query,
-            means[chosen],
-            stds[chosen],
-            list(spec.sm_channels),
-            np.stack(means),
-            np.stack(stds),
-            probs,
-            chosen,
-        )
+        chosen = int(np.argmax(probs))  # the expert followed must be finite; the others are shown as they are
+        pairs = zip(mu, sigma, strict=True)
+        parts = [self._user_units(m, s, query, check=k == chosen) for k, (m, s) in enumerate(pairs)]
+        means, stds = np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts])
+        channels = list(spec.sm_channels)
+        return Prediction(query, means[chosen], stds[chosen], channels, means, stds, probs, chosen)
 
     def _user_units(
-        self, mu: np.ndarray, sigma: np.ndarray, query: np.ndarray
+        self, mu: np.ndarray, sigma: np.ndarray, query: np.ndarray, check: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
-        """mu, sigma (m, D) in network units -> mean, std (m, D) float64 in the user's, checked finite."""
+        """mu, sigma (m, D) in network units -> mean, std (m, D) float64 in the user's; ``check``: one error
+        line where they are not finite."""
         mean, std = self.predictor.spec.norm.sm_back(mu, sigma, query, self.gamma)
-        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std))):
+        if check and not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std))):
             raise CnmpError("the model predicted NaN or Inf; the checkpoint may be corrupt")
         return mean.astype(np.float64), std.astype(np.float64)
 
@@ -277,10 +270,17 @@ class Ensemble:
     """Several CNMPs trained on the same data (other training seeds) that predict as one: the moment-matched
     Gaussian of their equally weighted mixture, mean = the members' mean of mu and variance = the mean of
     (sigma^2 + mu^2) less mean^2 (deep ensembles, Lakshminarayanan et al. 2017). It conditions, predicts and
-    drives ``cnmp execute`` wherever a ``Predictor`` does, at the members' summed cost."""
+    drives ``cnmp execute`` wherever a ``Predictor`` does, at the members' summed cost. Its members are
+    models of one expert: averaging the modes of models of several would blend them again."""
 
     def __init__(self, members: list[Predictor]) -> None:
         first = members[0]
+        several = [m for m in members if m.spec.config.experts > 1]
+        if several:  # each would follow its own mode and the mean would blend them again
+            raise CnmpError(
+                f"{several[0].run_dir}: a model of {several[0].spec.config.experts} experts cannot join an "
+                "ensemble (the members' modes would be averaged), expected runs of model.experts=1"
+            )
         for other in members[1:]:
             mine, theirs = first.spec, other.spec
             if (mine.sm_channels, mine.param_channels, mine.image_channel) != (

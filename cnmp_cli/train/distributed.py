@@ -77,14 +77,15 @@ def check_fits_memory(config: CNMPConfig, tr: TrainerConfig) -> None:
     before anything is allocated: its weights, gradients and Adam's two moments, and a batch's activations
     (about three float32 of every hidden unit, for each observation and target of each sample)."""
     count = sum(math.prod(shape) for shape in parameter_shapes(config).values())
-    units = config.hidden * (config.encoder_layers + config.query_layers) + config.latent
+    units = config.hidden * (config.encoder_layers + config.experts * config.query_layers) + config.latent
     batch = 4 * 3 * tr.batch_size * (tr.n_max + tr.n_targets) * units
     need, have = 4 * 4 * count + batch, os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     if need > have:
         what = "parameters" if 16 * count > batch else "activations per batch"
         raise CnmpError(
             f"model.hidden={config.hidden}, model.latent={config.latent}, "
-            f"trainer.batch_size={tr.batch_size}: the network would have {count:.3g} parameters "
+            + (f"model.experts={config.experts}, " if config.experts > 1 else "")
+            + f"trainer.batch_size={tr.batch_size}: the network would have {count:.3g} parameters "
             f"({need / 2**30:.3g} GiB to train, mostly {what}), more than this machine's "
             f"{have / 2**30:.3g} GiB of memory"
         )

@@ -46,9 +46,9 @@ def optimization_step(
     if getattr(net, "module", net).config.experts == 1:  # (net may be a DistributedDataParallel)
         loss = gaussian_nll(*net(batch), batch.target_y, tr.beta_nll)
     else:
-        mu, sigma, probs = net(batch, experts=True)
+        mu, sigma, log_probs = net(batch, experts=True)
         weights = tr.gate_batch_entropy, tr.gate_sample_entropy
-        loss = expert_loss(mu, sigma, probs, batch.target_y, tr.beta_nll, *weights, tr.expert_loss)
+        loss = expert_loss(mu, sigma, log_probs, batch.target_y, tr.beta_nll, *weights, tr.expert_loss)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if tr.grad_clip:

@@ -32,10 +32,10 @@ def test_one_expert_is_the_thesis_network_with_its_weights_names_and_loss():
     net = CNMP(config)
     assert not hasattr(net, "gate") and all(k.startswith(("encoder.", "query.")) for k in net.state_dict())
     batch = _batch(config)
-    mu, sigma, probs = net(batch, experts=True)
-    assert mu.shape == (6, 1, 9, 2) and torch.equal(probs, torch.ones(6, 1))
+    mu, sigma, log_probs = net(batch, experts=True)
+    assert mu.shape == (6, 1, 9, 2) and torch.equal(log_probs, torch.zeros(6, 1))
     for kind in ("mixture", "cnep"):
-        loss = expert_loss(mu, sigma, probs, batch.target_y, beta=0.5, kind=kind)
+        loss = expert_loss(mu, sigma, log_probs, batch.target_y, beta=0.5, kind=kind)
         assert torch.allclose(loss, gaussian_nll(*net(batch), batch.target_y, 0.5), atol=1e-6)
 
 
@@ -50,8 +50,9 @@ def test_the_prediction_follows_the_most_probable_expert_of_each_sample():
         r = net.aggregate(r_i, batch.obs_t, batch.obs_mask, batch.query_t)[:, 0]
         net.gate.weight.mul_(200)
         net.gate.bias.copy_(-(r.mean(0) @ net.gate.weight.T))
-        mu_k, sigma_k, probs = net(batch, experts=True)
+        mu_k, sigma_k, log_probs = net(batch, experts=True)
         mu, sigma = net(batch)
+    probs = log_probs.exp()
     chosen = probs.argmax(-1)
     assert probs.shape == (12, 3) and torch.allclose(probs.sum(-1), torch.ones(12))
     assert len(set(chosen.tolist())) > 1  # the samples do not all pick one expert
@@ -71,7 +72,8 @@ def test_the_frozen_experts_predict_what_the_network_predicts_with_its_gate(n_ob
     batch = _batch(config, b=1, n=max(n_obs, 1), m=20, seed=3)
     batch.obs_mask = torch.ones(1, max(n_obs, 1)) if n_obs else torch.zeros(1, 1)
     with torch.no_grad():
-        mu_k, sigma_k, probs = net(batch, experts=True)
+        mu_k, sigma_k, log_probs = net(batch, experts=True)
+    probs = log_probs.exp()
     frozen = FrozenExperts(net)
     conditioning = frozen.condition(batch.params[0].numpy())
     if n_obs:
@@ -135,3 +137,58 @@ def test_the_loop_keeps_its_expert_until_another_leads_by_the_hysteresis():
     assert policy.next_expert(np.array([0.2, 0.7, 0.1]), None) == 1  # the first tick: the most probable
     assert policy.next_expert(np.array([0.52, 0.48]), 1) == 1  # a close lead does not switch
     assert policy.next_expert(np.array([0.65, 0.35]), 1) == 0  # a clear one does
+
+
+def _spec(config: CNMPConfig):
+    from cnmp_cli.data.format import Channel
+    from cnmp_cli.model.normalizer import Normalizer
+    from cnmp_cli.model.spec import ModelSpec
+
+    channels = [Channel(f"c{i}", 1, "motor") for i in range(config.sm_dim)]
+    norm = Normalizer.fit(
+        np.random.default_rng(0).normal(size=(50, config.sm_dim)), np.arange(config.sm_dim + 1), None
+    )
+    return ModelSpec(config, channels, [], None, norm)
+
+
+def test_the_frozen_experts_take_an_extra_observation_and_a_local_width_as_the_network_does():
+    torch.manual_seed(6)
+    config = CNMPConfig(sm_dim=2, experts=3, hidden=32, latent=16, sigma_lw=0.2)
+    net = CNMP(config).eval()
+    with torch.no_grad():
+        net.gate.weight.mul_(5)
+    batch = _batch(config, b=1, n=4, m=15, seed=7)
+    with torch.no_grad():
+        mu_k, sigma_k, log_probs = net(batch, experts=True)
+    conditioning = FrozenExperts(net).condition(np.zeros(0, dtype=np.float32))
+    observed = [x[0].numpy() for x in (batch.obs_t[..., 0], batch.obs_y, batch.obs_dim_mask)]
+    conditioning.add_many(*(x[:3] for x in observed))  # the fourth: counted in the call only (below)
+    query = batch.query_t[0, :, 0].numpy()
+    handle = conditioning.add(float(observed[0][3]), observed[1][3], observed[2][3])
+    mu, sigma, p = conditioning.predict(query, sigma_lw=0.2)
+    np.testing.assert_allclose(mu, mu_k[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(sigma, sigma_k[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(p, log_probs[0].exp().numpy(), atol=1e-6)
+    conditioning.remove(handle)
+    extra = conditioning.encode(float(observed[0][3]), observed[1][3], observed[2][3])
+    np.testing.assert_allclose(conditioning.probabilities(extra), p, atol=1e-6)  # the gate counts it once
+
+
+def test_a_confidently_wrong_gate_still_learns_from_the_responsibilities():
+    """The gate's cross-entropy is on log-probabilities: p = e^-30 on the right expert still moves it."""
+    target = torch.zeros(1, 4, 1)
+    mu = torch.stack([torch.full((1, 4, 1), 5.0), torch.zeros(1, 4, 1)], dim=1)  # expert 1 is right
+    sigma = torch.ones(1, 2, 4, 1)
+    logits = torch.tensor([[30.0, 0.0]], requires_grad=True)
+    expert_loss(mu, sigma, torch.log_softmax(logits, -1), target).backward()
+    assert logits.grad[0, 0] > 0.5 and logits.grad[0, 1] < -0.5
+
+
+def test_models_of_several_experts_refuse_to_join_an_ensemble():
+    from cnmp_cli.errors import CnmpError
+    from cnmp_cli.predict import Ensemble, Predictor
+
+    config = CNMPConfig(sm_dim=2, experts=2, hidden=16, latent=8)
+    members = [Predictor(CNMP(config), _spec(config)) for _ in range(2)]
+    with pytest.raises(CnmpError, match="cannot join an ensemble"):
+        Ensemble(members)
