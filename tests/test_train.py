@@ -637,3 +637,13 @@ def test_with_the_param_trend_a_cnmp_extrapolates_in_gamma_and_without_it_it_doe
         assert error[4.0] < 0.2
     else:  # the plain standardization leaves the ReLU network to extrapolate: it falls short
         assert error[4.0] > 0.2
+
+
+def test_the_packaged_conf_folder_is_never_layered_over_itself_as_a_users(monkeypatch):
+    """``cnmp`` run at the top of its checkout, where ``./conf`` is the packaged folder, or given it as
+    ``--config-dir``, composes the packaged configs alone."""
+    from cnmp_cli.config import CONF_DIR, user_config_dir
+
+    monkeypatch.chdir(CONF_DIR.parent)
+    assert Path("conf").resolve() == CONF_DIR and user_config_dir() is None
+    assert user_config_dir(CONF_DIR) is None

@@ -275,7 +275,6 @@ class FrozenExperts:
         self.heads = [FrozenCNMP(model, k) for k in range(model.config.experts)]
         self.gate_w = model.gate.weight.detach().cpu().numpy().T.astype(np.float64)  # (latent, K)
         self.gate_b = model.gate.bias.detach().cpu().numpy().astype(np.float64)  # (K,)
-        self.config = model.config
         self.context = self.heads[0].context
         self.encode = self.heads[0].encode
 

@@ -63,10 +63,8 @@ def expert_loss(
         def entropy(p: torch.Tensor, log_p: torch.Tensor) -> torch.Tensor:
             return -(p * log_p).sum(-1) / math.log(k)
 
-        mean = probs.mean(0)
-        loss = (
-            loss
-            - batch_entropy * entropy(mean, torch.log(mean))
-            + sample_entropy * entropy(probs, log_probs).mean()
-        )
+        # the log of the batch's mean gate, finite where an expert's share underflows
+        log_mean = torch.logsumexp(log_probs, dim=0) - math.log(len(log_probs))
+        loss = loss - batch_entropy * entropy(log_mean.exp(), log_mean)
+        loss = loss + sample_entropy * entropy(probs, log_probs).mean()
     return loss

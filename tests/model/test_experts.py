@@ -192,3 +192,29 @@ def test_models_of_several_experts_refuse_to_join_an_ensemble():
     members = [Predictor(CNMP(config), _spec(config)) for _ in range(2)]
     with pytest.raises(CnmpError, match="cannot join an ensemble"):
         Ensemble(members)
+
+
+def test_the_entropy_terms_stay_finite_where_a_gate_never_picks_an_expert():
+    """An expert whose probability underflows to 0 in every sample leaves the batch entropy finite."""
+    target = torch.zeros(2, 3, 1)
+    mu, sigma = torch.zeros(2, 3, 3, 1), torch.ones(2, 3, 3, 1)
+    logits = torch.tensor([[0.0, 0.0, -1e4], [0.0, 1.0, -1e4]], requires_grad=True)
+    loss = expert_loss(mu, sigma, torch.log_softmax(logits, -1), target, 0.0, 1.0, 1.0, "cnep")
+    loss.backward()
+    assert torch.isfinite(loss) and torch.isfinite(logits.grad).all()
+
+
+def test_the_memory_check_counts_every_experts_query_network():
+    import os
+
+    from cnmp_cli.config import TrainerConfig
+    from cnmp_cli.errors import CnmpError
+    from cnmp_cli.train import check_fits_memory
+
+    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    one = CNMPConfig(sm_dim=2, hidden=64, latent=64, encoder_layers=1, query_layers=1)
+    units = 64 * 2 + 64  # one expert's hidden units per observation or target, and r
+    trainer = TrainerConfig(batch_size=int(have / 2 / (4 * 3 * 21 * units)), n_max=5, n_targets=16)
+    check_fits_memory(one, trainer)  # about half the memory: it fits
+    with pytest.raises(CnmpError, match="model.experts=8"):
+        check_fits_memory(one.model_copy(update={"experts": 8}), trainer)
