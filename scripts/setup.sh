@@ -9,7 +9,9 @@ fi
 stamp=.venv/.cnmp-installed
 want=$(sha256sum pyproject.toml | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  # torch is pinned (pyproject.toml) so that this machine takes its local CPU wheel
-  .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test]' 2> >(grep -v "^WARNING: Location" >&2)
+  # torch is pinned (pyproject.toml) so that this machine takes its local CPU wheel; --no-compile: Python
+  # compiles the modules that are imported when they first are, not torch's thousands up front
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-compile -e '.[test]' \
+    2> >(grep -v "^WARNING: Location" >&2)
   echo "$want" > "$stamp"
 fi

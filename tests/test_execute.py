@@ -52,21 +52,79 @@ def test_a_bad_perturbation_spec_on_the_cli_exits_2_with_the_grammar(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def tiny_pick_place_run(tmp_path_factory):
-    """A barely trained pick-place model: enough to drive the loop, not to succeed."""
+def tiny_pick_place_data(tmp_path_factory):
+    """Two pick-place demos, no validation demos."""
     root = tmp_path_factory.mktemp("pick-place")
-    data = record("ur10-pick-place", root / "demos.h5", n_demos=2, n_valid=0).path
+    return record("ur10-pick-place", root / "demos.h5", n_demos=2, n_valid=0).path
+
+
+def _tiny_training(data, *overrides: str):
+    """A barely trained pick-place model of ``data`` (with ``overrides``): enough to drive the loop, not
+    to succeed."""
     overrides = [
         "task=ur10-pick-place",
         f"task.dataset={data}",
-        f"run_dir={root / 'runs'}",
+        f"run_dir={data.parent / 'runs'}",
         "trainer.steps=100",
         "trainer.val_every=50",
         "model.hidden=32",
         "model.latent=32",
+        *overrides,
     ]
     cfg, raw = compose_config(overrides)
     return train(cfg, raw, overrides).run_dir
+
+
+@pytest.fixture(scope="module")
+def tiny_pick_place_run(tiny_pick_place_data):
+    return _tiny_training(tiny_pick_place_data)
+
+
+def test_the_loop_follows_the_most_probable_expert_and_switches_only_by_the_hysteresis(
+    tiny_pick_place_data, tmp_path
+):
+    """The loop records each tick's gate probabilities and switches expert exactly where another leads the
+    followed one by more than the hysteresis. The loop conditions on every measured channel, so that the
+    gate's odds move along the run; the gate's bias is then set so that expert 1 comes within a lead of
+    0.025 of expert 0 at the run's closest tick: hysteresis 0.05 keeps expert 0 (the same run), 0 switches."""
+    import h5py
+    import torch
+
+    from cnmp_cli.predict import Predictor
+
+    trained = Predictor.load(_tiny_training(tiny_pick_place_data, "model.experts=2"))
+
+    def run(h: float, predictor: Predictor):
+        rollout = execute(
+            None,
+            "ur10-pick-place",
+            params=np.array([2.0, 2.0]),
+            halt=LoopPolicy(max_halt_s=0.5, expert_hysteresis=h),
+            predictor=predictor,
+            condition_on="all",
+        )
+        probs, expert = rollout.expert_probs, rollout.expert
+        assert probs.shape == (rollout.outcome["ticks"], 2) and np.allclose(probs.sum(1), 1.0)
+        assert expert[0] == np.argmax(probs[0])
+        for i in range(1, len(expert)):
+            lead = probs[i].max() - probs[i, expert[i - 1]]
+            assert expert[i] == (np.argmax(probs[i]) if lead > h else expert[i - 1]), (h, i)
+        return rollout
+
+    first = run(1.0, trained)
+    assert not np.diff(first.expert).any()  # a lead of 1 is never exceeded
+    odds = np.log(first.expert_probs[:, 1]) - np.log(first.expert_probs[:, 0])  # (N,) expert 1 over 0
+    assert first.expert[0] == 0 and odds.max() < 0
+    with torch.no_grad():
+        trained.model.gate.bias[1] -= float(odds.max()) - 0.05  # at most a lead of tanh(0.025) for expert 1
+    shifted = Predictor(trained.model, trained.spec, trained.run_dir)
+    held, free = run(0.05, shifted), run(0.0, shifted)
+    assert not np.diff(held.expert).any()
+    np.testing.assert_allclose(held.measured, first.measured)  # the same run, on expert 0 throughout
+    assert np.diff(free.expert).any()  # without a hysteresis the loop switches where expert 1 leads
+    saved = free.save(tmp_path / "rollout.h5")
+    with h5py.File(saved) as f:
+        np.testing.assert_array_equal(f["rollout/expert_probs"][()], free.expert_probs)
 
 
 def test_the_loop_records_every_tick_and_reports_its_outcome(tiny_pick_place_run, tmp_path):

@@ -156,7 +156,16 @@ def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, 
 class EpisodeLoop:
     """One closed-loop run, tick by tick: the scene built, the conditioning kept live, the rows recorded."""
 
-    ROWS = ("phase", "measured", "predicted", "predicted_std", "predicted_final", "halted", "expert")
+    ROWS = (
+        "phase",
+        "measured",
+        "predicted",
+        "predicted_std",
+        "predicted_final",
+        "halted",
+        "expert",
+        "expert_probs",
+    )
 
     def __init__(self, task, predictor: Predictor, episode: Episode, halt: LoopPolicy, condition_on: str):
         spec = predictor.spec
@@ -187,6 +196,7 @@ class EpisodeLoop:
         self.live, self.live_image = None, None
         self.lift_phase = None  # the phase at which the object left the table, once it has
         self.expert: int | None = None  # the expert followed (a model of several)
+        self.expert_probs = np.zeros(0)  # (K,) each expert's probability this tick (a model of several)
 
     def run(self) -> Rollout:
         """Ticks until phase 1, a failure or ``max_ticks``; the rollout (raised with the CnmpError where
@@ -231,7 +241,16 @@ class EpisodeLoop:
         error = np.abs(planned - measured) / spec.norm.sm_std
         halted = bool(np.any(error > self.thresholds))
         env.act(self._split(pred.mean[0] if halted else pred.mean[1]))
-        values = (phase, measured, pred.mean[1], pred.std[1], pred.mean[2], halted, self.expert or 0)
+        values = (
+            phase,
+            measured,
+            pred.mean[1],
+            pred.std[1],
+            pred.mean[2],
+            halted,
+            self.expert or 0,
+            self.expert_probs,
+        )
         for key, value in zip(self.ROWS, values, strict=True):
             self.rows[key].append(value)
         self.tick += 1
@@ -261,6 +280,7 @@ class EpisodeLoop:
             self.failure, self.model_failed = f"the model failed at phase {phase:.3f}: {exc}", True
             return None
         if pred.expert_probs is not None:
+            self.expert_probs = pred.expert_probs
             self.expert = self.halt.next_expert(pred.expert_probs, self.expert)
             pred = pred.of_expert(self.expert)
             if not (np.all(np.isfinite(pred.mean)) and np.all(np.isfinite(pred.std))):
@@ -329,4 +349,5 @@ class EpisodeLoop:
             list(spec.sm_channels),
             self.scene,
             np.asarray(rows["expert"], dtype=np.int64),
+            np.asarray(rows["expert_probs"], dtype=np.float64).reshape(self.tick, -1),
         )

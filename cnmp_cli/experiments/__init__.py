@@ -177,7 +177,7 @@ def rewrite_summary(out: str | Path) -> Path:
 
 def write_summary(experiments: dict, out: Path) -> Path:
     """``OUT/README.md``: one table across every experiment reproduced so far in ``out``."""
-    columns = ["ProMP", "contextual ProMP", "linear fit", "DMP", "GMR", "plain CNMP", "SVM"]
+    columns = ["experts", "ProMP", "contextual ProMP", "linear fit", "DMP", "GMR", "plain CNMP", "SVM"]
     lines = [
         "# cnmp reproduce: the thesis's experiments",
         "",

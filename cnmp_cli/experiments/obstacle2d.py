@@ -16,7 +16,10 @@ from cnmp_cli.tasks.synthetic import Obstacle2D
 
 GAP_POINTS = 99  # conditions across the gap between the modes, at the start and at the end
 QUICK_GAP_POINTS = 19  # with --quick (the DMPs' rollouts make most of the scan's time)
-MODEL_NAMES = ("CNMP", "ProMP", "GMR", "DMP")
+# model.experts of the "experts" column, chosen on validation conditions (docs/sweeps/obstacle2d-experts.md)
+EXPERTS = 2
+MODEL_NAMES = ("CNMP", "experts", "ProMP", "GMR", "DMP")
+CONDITIONED = ("CNMP", "experts", "ProMP", "GMR")  # the models that can be conditioned on a via-point
 NAMED_CONDITIONS = {  # the thesis's conditions of Figure 7.2: label -> (t, (x, y))
     "avoiding point (t=0.5, x=0.5, y=0.45)": (0.5, np.array([0.5, 0.45])),
     "intermediate (t=0.2, x=0.2, y=-0.37)": (0.2, np.array([0.2, -0.37])),
@@ -27,9 +30,11 @@ THESIS_VERDICTS = {"CNMP": ("avoids", "avoids", "avoids"), "ProMP": ("avoids", "
 
 @dataclass
 class Models:
-    """The CNMP and the baselines fitted to the training demos, and those demos on the query phases."""
+    """The CNMP, the CNMP of ``EXPERTS`` experts and the baselines fitted to the training demos, and those
+    demos on the query phases."""
 
     cnmp: Predictor
+    experts: Predictor
     promp: ProMPBaseline
     dmp: DMPBaseline
     gmr: GMRBaseline
@@ -40,8 +45,9 @@ class Models:
         """``model``'s mean (len(t), 2) and sd (len(t), 2; None where the model gives none) conditioned on
         (``tc``, ``xy`` (2,)); None for the DMP off the start and the goal."""
         t = self.t
-        if model == "CNMP":
-            p = self.cnmp.predict([Observation(tc, {"x": xy[:1], "y": xy[1:]})], t)
+        if model in ("CNMP", "experts"):  # the experts' mean and sd: the most probable expert's
+            cnmp = self.cnmp if model == "CNMP" else self.experts
+            p = cnmp.predict([Observation(tc, {"x": xy[:1], "y": xy[1:]})], t)
             return p.mean, p.std
         if model == "ProMP":
             return self.promp.predict([(tc, xy, np.ones(2))], t)
@@ -62,8 +68,9 @@ class RandomConditions:
     stats: dict[str, dict]  # per model: avoided (in all, among the demos, between the modes), distances
 
 
-def fit_models(predictor: Predictor, channels: list, train_demos: list) -> Models:
-    """The ProMP, DMP and GMR fitted to ``train_demos``, beside the CNMP ``predictor``."""
+def fit_models(predictor: Predictor, experts: Predictor, channels: list, train_demos: list) -> Models:
+    """The ProMP, DMP and GMR fitted to ``train_demos``, beside the CNMP ``predictor`` and the CNMP of
+    several experts ``experts``."""
     phases = [d.phase() for d in train_demos]
     paths = [d.sm(channels) for d in train_demos]
     t = np.linspace(0.0, 1.0, 300)
@@ -71,7 +78,7 @@ def fit_models(predictor: Predictor, channels: list, train_demos: list) -> Model
         np.stack([np.interp(t, p, y[:, k]) for k in range(2)], 1) for p, y in zip(phases, paths, strict=True)
     ]
     promp, dmp, gmr = ProMPBaseline(phases, paths), DMPBaseline(phases, paths), GMRBaseline(phases, paths)
-    return Models(predictor, promp, dmp, gmr, t, demo_paths)
+    return Models(predictor, experts, promp, dmp, gmr, t, demo_paths)
 
 
 @experiment("obstacle2d", "§7.1", "§7.1 Multiple modes of one skill: obstacle avoidance, CNMP against ProMP")
@@ -79,8 +86,9 @@ def _obstacle2d(ctx: Context) -> None:
     plt = pyplot()
     demos = ctx.record("obstacle2d")
     predictor = ctx.train(demos, quick_steps(ctx, 1500))
+    experts = ctx.train(demos, [*quick_steps(ctx, 1500), f"model.experts={EXPERTS}"], "experts")
     train_demos = demos.split("train")
-    models = fit_models(predictor, demos.sm_channels, train_demos)
+    models = fit_models(predictor, experts, demos.sm_channels, train_demos)
     rows, outcome, fig = _named_conditions(plt, models)
     _write_protocol(ctx, predictor, len(train_demos), models.gmr)
     ctx.text("## The thesis's conditions (Figure 7.2)")
@@ -167,6 +175,7 @@ def _write_protocol(ctx: Context, predictor: Predictor, n_train: int, gmr: GMRBa
         "bend_nearest": bool(trainer.get("bend_nearest")),
         "obs_noise": obs,
         "value_init": config.value_init,
+        "experts": EXPERTS,
     }
     nearest = " on the demo nearest to the bent observation (`trainer.bend_nearest`)"
     nearest = nearest if trainer.get("bend_nearest") else ""
@@ -200,7 +209,7 @@ def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -
     gap = [between_modes(tc, xy[1], demo_paths, sides, t) for tc, xy in conditions]
     n_gap = sum(gap)
     random_rows, stats = [], {}
-    for model in ("CNMP", "ProMP", "GMR"):
+    for model in CONDITIONED:
         means = [models.predict(model, tc, xy)[0] for tc, xy in conditions]
         ok = [avoids_obstacle(m) for m in means]
         avoided = int(sum(ok))
@@ -231,9 +240,10 @@ def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -
         "highest training demo (x as the demos have it at t); a draw inside the obstacle, which no path "
         f"through it can avoid, is drawn again ({drawn} draws for {n} conditions). The DMP is left out (it "
         "cannot be conditioned on a via-point). Distance: mean pointwise distance of the predicted mean to "
-        "the nearest demonstration. *Between the modes*: at its t, the condition's y lies above every demo "
-        "that passes below the obstacle and below every demo that passes above it, on no mode's side: "
-        "the model must pick a mode the demos do not show there.",
+        f"the nearest demonstration. *experts*: the CNMP of {EXPERTS} experts (`model.experts={EXPERTS}`, "
+        "the task's other settings), following the most probable. *Between the modes*: at its t, the "
+        "condition's y lies above every demo that passes below the obstacle and below every demo that "
+        "passes above it, on no mode's side: the model must pick a mode the demos do not show there.",
     )
     ctx.table(
         [
@@ -301,13 +311,13 @@ def _compare_with_thesis(
         "Fig. 7.2 intermediate / end condition",
         (verdict("CNMP", mid), verdict("CNMP", end)),
         "CNMP avoids / avoids; ProMP fails / fails",
-        {m: (verdict(m, mid), verdict(m, end)) for m in ("ProMP", "GMR", "DMP")},
+        {m: (verdict(m, mid), verdict(m, end)) for m in ("experts", "ProMP", "GMR", "DMP")},
     )
     ctx.compare(
         f"avoiding fraction, {n} random conditions between the demos",
         Count(stats["CNMP"]["avoided"], n),
         "not reported",
-        {m: Count(stats[m]["avoided"], n) for m in ("ProMP", "GMR")} | {"DMP": "n/a"},
+        {m: Count(stats[m]["avoided"], n) for m in ("experts", "ProMP", "GMR")} | {"DMP": "n/a"},
     )
     ctx.compare(
         "avoiding fraction of those random conditions: among the demos / between the modes",
@@ -321,7 +331,7 @@ def _compare_with_thesis(
                 Count(stats[m]["avoided_among_demos"], n - n_gap),
                 Count(stats[m]["avoided_between_modes"], n_gap),
             )
-            for m in ("ProMP", "GMR")
+            for m in ("experts", "ProMP", "GMR")
         }
         | {"DMP": "n/a"},
     )

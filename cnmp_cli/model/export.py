@@ -9,7 +9,9 @@ holds the channels and the per-dim mean and std that map to and from the user's 
 sm_mean, and, for a model with task parameters and a ``trend_coef`` (K, 1 + P, D), plus [1, gamma_net] @
 trend_coef interpolated linearly at the query's phase between the knots linspace(0, 1, K) (the end
 knots' values outside [0, 1]), with gamma_net = (gamma - param_mean) / param_std
-(``cnmp_cli.model.normalizer.Normalizer``); observations are mapped the other way.
+(``cnmp_cli.model.normalizer.Normalizer``); observations are mapped the other way. A model of K > 1
+experts also returns every expert's ``expert_mu``, ``expert_sigma`` (B, K, m, D) and the gate's
+``expert_probs`` (B, K); ``mu``, ``sigma`` are the most probable expert's.
 """
 
 from __future__ import annotations
@@ -32,7 +34,18 @@ class _Forward(torch.nn.Module):
         self.model = model
 
     def forward(self, obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params=None, image=None):
-        return self.model(Batch(obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params, image))
+        batch = Batch(obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params, image)
+        if self.model.config.experts == 1:
+            return self.model(batch)
+        mu, sigma = self.model(batch)
+        expert_mu, expert_sigma, log_probs = self.model(batch, experts=True)
+        return mu, sigma, expert_mu, expert_sigma, log_probs.exp()
+
+
+def output_names(model: CNMP) -> list[str]:
+    """The exported program's outputs, in order."""
+    names = ["mu", "sigma"]
+    return names if model.config.experts == 1 else names + ["expert_mu", "expert_sigma", "expert_probs"]
 
 
 def example_inputs(model: CNMP, batch: int = 1, n: int = 3, m: int = 5) -> tuple[torch.Tensor, ...]:
@@ -95,7 +108,7 @@ def export_program(model: CNMP, spec: ModelSpec, out: str | Path) -> Path:
                 dynamo=True,
                 dynamic_shapes=tuple(shapes),
                 input_names=kept,
-                output_names=["mu", "sigma"],
+                output_names=output_names(model),
                 verbose=False,
             )
         else:
@@ -103,6 +116,7 @@ def export_program(model: CNMP, spec: ModelSpec, out: str | Path) -> Path:
     meta = {
         "format": "cnmp-export",
         "inputs": [name for name, x in zip(input_names(model), inputs, strict=True) if x is not None],
+        "outputs": output_names(model),
         "sm_channels": [c.to_json() for c in spec.sm_channels],
         **spec.norm.to_json(),
         "config": model.config.to_json(),

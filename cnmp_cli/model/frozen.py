@@ -220,6 +220,12 @@ class Conditioning:
         self, query_t: np.ndarray, extra: np.ndarray | None = None, sigma_lw: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """query_t (m,) -> mu, sigma (m, D); ``extra`` (latent,) an observation counted only in this call."""
+        return self.net.gaussian(*self.outputs(query_t, extra, sigma_lw))
+
+    def outputs(
+        self, query_t: np.ndarray, extra: np.ndarray | None = None, sigma_lw: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The query network's two halves (m, D) at query_t (m,): mu and sigma before its softplus."""
         net = self.net
         query_t = np.ascontiguousarray(query_t, dtype=np.float32)
         table = self._hinge if extra is None else None
@@ -250,7 +256,7 @@ class Conditioning:
             )
             if extra is None:
                 self._bias, self._hinge = bias, table
-        return net.gaussian(*out)
+        return out
 
     def _local_bias(self, query_t: np.ndarray, extra: np.ndarray | None, sigma_lw: float) -> np.ndarray:
         """First-layer bias (m, hidden) with a normalized Gaussian weighting of the r_i per query time."""
@@ -281,12 +287,6 @@ class FrozenExperts:
     def condition(self, context: np.ndarray) -> ExpertConditioning:
         return ExpertConditioning(self, context)
 
-    def probabilities(self, r_mean: np.ndarray) -> np.ndarray:
-        """The gate on the plain mean r (latent,): each expert's probability (K,)."""
-        logits = r_mean @ self.gate_w + self.gate_b
-        weights = np.exp(logits - logits.max())
-        return weights / weights.sum()
-
 
 class ExpertConditioning:
     """One conditioning per expert, kept alike: an observation is encoded once and added to each."""
@@ -314,15 +314,18 @@ class ExpertConditioning:
     def probabilities(self, extra: np.ndarray | None = None) -> np.ndarray:
         """Each expert's probability (K,) given the observations (and ``extra``, counted once more)."""
         first = self.parts[0]
-        total, count = first.r_sum, first.count
-        if extra is not None:
-            total, count = total + extra, count + 1
-        return self.net.probabilities(total / count if count else np.zeros_like(total))
+        net = self.net
+        return kernels.gate(first.r_sum, *first._counting(extra), net.gate_w, net.gate_b)
 
     def predict(
         self, query_t: np.ndarray, extra: np.ndarray | None = None, sigma_lw: float | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """query_t (m,) -> every expert's mu, sigma (K, m, D) and their probabilities (K,)."""
-        outs = [part.predict(query_t, extra, sigma_lw) for part in self.parts]
-        mu, sigma = np.stack([o[0] for o in outs]), np.stack([o[1] for o in outs])
-        return mu, sigma, self.probabilities(extra)
+        """query_t (m,) -> every expert's mu, sigma (K, m, D) and their probabilities (K,): each expert's
+        query network in turn, one softplus for all."""
+        first = self.parts[0].outputs(query_t, extra, sigma_lw)
+        mu = np.empty((len(self.parts), *first[0].shape), dtype=first[0].dtype)
+        pre_sigma = np.empty_like(mu)
+        mu[0], pre_sigma[0] = first
+        for k, part in enumerate(self.parts[1:], 1):
+            mu[k], pre_sigma[k] = part.outputs(query_t, extra, sigma_lw)
+        return (*self.net.heads[0].gaussian(mu, pre_sigma), self.probabilities(extra))

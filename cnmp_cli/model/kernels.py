@@ -94,6 +94,25 @@ def mean_bias(blob, w_r, r_sum, extra, count, context_bias):
 
 
 @nb.njit(cache=True, fastmath=FAST)
+def gate(r_sum, extra, count, gate_w, gate_b):
+    """The gate's softmax (K,) on mean(r): r_sum (latent,) float64 over ``count`` r_i, plus ``extra`` as
+    in ``mean_bias``; gate_w (latent, K), gate_b (K,) float64. No r_i: the gate on r = 0."""
+    latent, k = gate_w.shape
+    logits = gate_b.copy()
+    if count:
+        for i in range(latent):
+            r = (r_sum[i] + (extra[i] if extra.shape[0] else 0.0)) / count
+            for j in range(k):
+                logits[j] += r * gate_w[i, j]
+    top = logits.max()
+    total = 0.0
+    for j in range(k):
+        logits[j] = np.exp(logits[j] - top)
+        total += logits[j]
+    return logits / total
+
+
+@nb.njit(cache=True, fastmath=FAST)
 def query_points(blob, layers, w_t_off, query_t, bias):
     """Each query time through the whole query network: h1 = ReLU(t w_t + bias), then ``layers``.
     query_t (m,), bias (1, H) shared or (m, H) per query -> mu, pre-sigma (m, D). For a few query times

@@ -270,18 +270,19 @@ class Ensemble:
     """Several CNMPs trained on the same data (other training seeds) that predict as one: the moment-matched
     Gaussian of their equally weighted mixture, mean = the members' mean of mu and variance = the mean of
     (sigma^2 + mu^2) less mean^2 (deep ensembles, Lakshminarayanan et al. 2017). It conditions, predicts and
-    drives ``cnmp execute`` wherever a ``Predictor`` does, at the members' summed cost. Its members are
-    models of one expert: averaging the modes of models of several would blend them again."""
+    drives ``cnmp execute`` wherever a ``Predictor`` does, at the members' summed cost. Members of K > 1
+    experts (all of the same K) are matched mode by mode: the first member's experts are the modes, each
+    other member's expert nearest to a mode's mean joins that mode's mixture, and a mode's probability is
+    the mean of its members' (so that averaging never blends two modes)."""
 
     def __init__(self, members: list[Predictor]) -> None:
         first = members[0]
-        several = [m for m in members if m.spec.config.experts > 1]
-        if several:  # each would follow its own mode and the mean would blend them again
-            raise CnmpError(
-                f"{several[0].run_dir}: a model of {several[0].spec.config.experts} experts cannot join an "
-                "ensemble (the members' modes would be averaged), expected runs of model.experts=1"
-            )
         for other in members[1:]:
+            if other.spec.config.experts != first.spec.config.experts:
+                raise CnmpError(
+                    f"{other.run_dir}: an ensemble member of {other.spec.config.experts} experts beside "
+                    f"{first.run_dir} of {first.spec.config.experts}, expected members of one model.experts"
+                )
             mine, theirs = first.spec, other.spec
             if (mine.sm_channels, mine.param_channels, mine.image_channel) != (
                 theirs.sm_channels,
@@ -332,12 +333,31 @@ class EnsembleConditioned:
     def predict(
         self, t: np.ndarray | int = 200, now: Observation | None = None, sigma_lw: float | None = None
     ) -> Prediction:
-        """The mixture's mean and std (m, D) at phases ``t`` (see ``Conditioned.predict``)."""
+        """The mixture's mean and std (m, D) at phases ``t`` (see ``Conditioned.predict``); of members of
+        several experts, each mode's (see ``Ensemble``)."""
         parts = [m.predict(t, now, sigma_lw) for m in self.members]
-        mean = np.mean([p.mean for p in parts], axis=0)
-        second = np.mean([p.std**2 + p.mean**2 for p in parts], axis=0)
-        std = np.sqrt(np.maximum(second - mean**2, 0.0))
-        return Prediction(parts[0].t, mean, std, parts[0].channels)
+        if parts[0].expert_probs is None:
+            return Prediction(parts[0].t, *_moment_matched(parts), parts[0].channels)
+        modes = [[p.of_expert(k) for p in parts] for k in range(len(parts[0].expert_probs))]
+        for k, mode in enumerate(modes):  # each other member's expert nearest to the first's expert k
+            for i, p in enumerate(parts[1:], 1):
+                far = np.mean((p.expert_means - parts[0].expert_means[k]) ** 2, axis=(1, 2))
+                mode[i] = p.of_expert(int(np.argmin(far)))
+        matched = [_moment_matched(mode) for mode in modes]
+        probs = np.array([np.mean([p.expert_probs[p.expert] for p in mode]) for mode in modes])
+        probs = probs / probs.sum()
+        means, stds = np.stack([m for m, _ in matched]), np.stack([s for _, s in matched])
+        chosen = int(np.argmax(probs))
+        return Prediction(
+            parts[0].t, means[chosen], stds[chosen], parts[0].channels, means, stds, probs, chosen
+        )
+
+
+def _moment_matched(parts: list[Prediction]) -> tuple[np.ndarray, np.ndarray]:
+    """The mean and std (m, D) of the equal mixture of ``parts``' Gaussians."""
+    mean = np.mean([p.mean for p in parts], axis=0)
+    second = np.mean([p.std**2 + p.mean**2 for p in parts], axis=0)
+    return mean, np.sqrt(np.maximum(second - mean**2, 0.0))
 
 
 def load_predictor(run: str | Path, members: list[str | Path] = ()) -> Predictor | Ensemble:

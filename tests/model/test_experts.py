@@ -103,9 +103,11 @@ def test_an_observation_added_and_removed_moves_every_expert_and_the_gate_alike(
         np.testing.assert_allclose(a, b, atol=1e-6)
 
 
-def test_an_onnx_export_of_experts_computes_the_chosen_experts_outputs(tmp_path):
-    pytest.importorskip("onnxruntime")
-    import onnxruntime
+@pytest.mark.parametrize("suffix", [".onnx", ".pt2"])
+def test_an_export_of_experts_computes_every_expert_the_gate_and_the_chosen_one(tmp_path, suffix):
+    """ONNX (in onnxruntime) and torch.export (.pt2, loaded back): the chosen expert's mu and sigma, every
+    expert's, and the gate's probabilities, as the network computes them; the JSON names the outputs."""
+    import json
 
     from cnmp_cli.data.format import Channel
     from cnmp_cli.model.export import example_inputs, export_program, input_names
@@ -119,15 +121,24 @@ def test_an_onnx_export_of_experts_computes_the_chosen_experts_outputs(tmp_path)
         net.gate.weight.mul_(50)
     norm = Normalizer.fit(np.random.default_rng(0).normal(size=(50, 2)), np.array([0, 1, 2]), None)
     spec = ModelSpec(config, [Channel("x", 1, "motor"), Channel("y", 1, "motor")], [], None, norm)
-    out = export_program(net, spec, tmp_path / "experts.onnx")
-    session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    out = export_program(net, spec, tmp_path / f"experts{suffix}")
+    names = ["mu", "sigma", "expert_mu", "expert_sigma", "expert_probs"]
+    assert json.loads(out.with_suffix(".json").read_text())["outputs"] == names
     inputs = example_inputs(net, batch=8, n=3, m=25)
-    feed = {name: x.numpy() for name, x in zip(input_names(net), inputs, strict=True) if x is not None}
-    mu, sigma = session.run(["mu", "sigma"], feed)
+    if suffix == ".onnx":
+        onnxruntime = pytest.importorskip("onnxruntime")
+        session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+        feed = {name: x.numpy() for name, x in zip(input_names(net), inputs, strict=True) if x is not None}
+        got = session.run(names, feed)
+    else:
+        with torch.no_grad():
+            got = [x.numpy() for x in torch.export.load(str(out)).module()(*inputs)]
     with torch.no_grad():
         want_mu, want_sigma = net(Batch(*inputs))
-    np.testing.assert_allclose(mu, want_mu.numpy(), atol=1e-5)
-    np.testing.assert_allclose(sigma, want_sigma.numpy(), atol=1e-5)
+        mu_k, sigma_k, log_probs = net(Batch(*inputs), experts=True)
+    assert len(set(log_probs.argmax(-1).tolist())) > 1  # the samples choose different experts
+    for value, want in zip(got, [want_mu, want_sigma, mu_k, sigma_k, log_probs.exp()], strict=True):
+        np.testing.assert_allclose(value, want.numpy(), atol=1e-5)
 
 
 def test_the_loop_keeps_its_expert_until_another_leads_by_the_hysteresis():
@@ -184,14 +195,39 @@ def test_a_confidently_wrong_gate_still_learns_from_the_responsibilities():
     assert logits.grad[0, 0] > 0.5 and logits.grad[0, 1] < -0.5
 
 
-def test_models_of_several_experts_refuse_to_join_an_ensemble():
-    from cnmp_cli.errors import CnmpError
-    from cnmp_cli.predict import Ensemble, Predictor
+def test_an_ensemble_of_experts_matches_each_members_experts_to_the_first_members_modes():
+    """A member whose experts are the first's in another order predicts the first's modes (its own expert
+    nearest each), with their probabilities; it neither blends two modes nor follows another's."""
+    import copy
 
-    config = CNMPConfig(sm_dim=2, experts=2, hidden=16, latent=8)
-    members = [Predictor(CNMP(config), _spec(config)) for _ in range(2)]
-    with pytest.raises(CnmpError, match="cannot join an ensemble"):
-        Ensemble(members)
+    from cnmp_cli.errors import CnmpError
+    from cnmp_cli.predict import Ensemble, Observation, Predictor
+
+    torch.manual_seed(7)
+    config = CNMPConfig(sm_dim=2, experts=3, hidden=32, latent=16)
+    net = CNMP(config).eval()
+    with torch.no_grad():
+        net.gate.weight.mul_(20)  # a gate that prefers one expert clearly
+    swapped = copy.deepcopy(net)
+    order = [2, 0, 1]
+    swapped.query = torch.nn.ModuleList([net.query[k] for k in order])
+    with torch.no_grad():
+        swapped.gate.weight.copy_(net.gate.weight[order])
+        swapped.gate.bias.copy_(net.gate.bias[order])
+    spec = _spec(config)
+    one, other = Predictor(net, spec), Predictor(swapped, spec)
+    seen = [Observation(0.3, {"c0": np.array([0.5]), "c1": np.array([-1.0])})]
+    alone = one.predict(seen, 40)
+    both = Ensemble([one, other]).predict(seen, 40)
+    assert len(set(np.round(alone.expert_probs, 6))) == 3  # three distinct modes to match
+    np.testing.assert_allclose(both.expert_means, alone.expert_means, atol=1e-5)
+    np.testing.assert_allclose(both.expert_stds, alone.expert_stds, atol=1e-5)
+    np.testing.assert_allclose(both.expert_probs, alone.expert_probs, atol=1e-6)
+    assert both.expert == alone.expert and np.allclose(both.mean, alone.expert_means[alone.expert])
+    plain_config = CNMPConfig(sm_dim=2, hidden=32, latent=16)
+    plain = Predictor(CNMP(plain_config), _spec(plain_config))
+    with pytest.raises(CnmpError, match="expected members of one model.experts"):
+        Ensemble([one, plain])
 
 
 def test_the_entropy_terms_stay_finite_where_a_gate_never_picks_an_expert():
