@@ -156,16 +156,7 @@ def run_episode(task, predictor: Predictor, episode: Episode, halt: LoopPolicy, 
 class EpisodeLoop:
     """One closed-loop run, tick by tick: the scene built, the conditioning kept live, the rows recorded."""
 
-    ROWS = (
-        "phase",
-        "measured",
-        "predicted",
-        "predicted_std",
-        "predicted_final",
-        "halted",
-        "expert",
-        "expert_probs",
-    )
+    ROWS = Rollout.ARRAYS
 
     def __init__(self, task, predictor: Predictor, episode: Episode, halt: LoopPolicy, condition_on: str):
         spec = predictor.spec

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import h5py
 import numpy as np
@@ -16,6 +17,18 @@ from cnmp_cli.sim.env import Perturbation
 @dataclass
 class Rollout:
     """What one closed-loop run did, tick by tick, and how it ended."""
+
+    # the per-tick arrays, in the order the loop records them and the HDF5 file holds them
+    ARRAYS: ClassVar[tuple[str, ...]] = (
+        "phase",
+        "measured",
+        "predicted",
+        "predicted_std",
+        "predicted_final",
+        "halted",
+        "expert",
+        "expert_probs",
+    )
 
     task: str
     phase: np.ndarray  # (N,) phase at each tick
@@ -54,16 +67,7 @@ class Rollout:
         with h5py.File(path, "w") as f:
             f.attrs["format"] = ROLLOUT
             g = f.create_group("rollout")
-            for name in (
-                "phase",
-                "measured",
-                "predicted",
-                "predicted_std",
-                "predicted_final",
-                "halted",
-                "expert",
-                "expert_probs",
-            ):
+            for name in self.ARRAYS:
                 g[name] = getattr(self, name)
             g.attrs["task"] = self.task
             g.attrs["channels"] = json.dumps([c.to_json() for c in self.channels])

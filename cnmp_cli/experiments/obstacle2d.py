@@ -20,6 +20,7 @@ QUICK_GAP_POINTS = 19  # with --quick (the DMPs' rollouts make most of the scan'
 EXPERTS = 2
 MODEL_NAMES = ("CNMP", "experts", "ProMP", "GMR", "DMP")
 CONDITIONED = ("CNMP", "experts", "ProMP", "GMR")  # the models that can be conditioned on a via-point
+BASELINES = ("experts", "ProMP", "GMR")  # the conditioned models beside the CNMP in the table across
 NAMED_CONDITIONS = {  # the thesis's conditions of Figure 7.2: label -> (t, (x, y))
     "avoiding point (t=0.5, x=0.5, y=0.45)": (0.5, np.array([0.5, 0.45])),
     "intermediate (t=0.2, x=0.2, y=-0.37)": (0.2, np.array([0.2, -0.37])),
@@ -30,16 +31,20 @@ THESIS_VERDICTS = {"CNMP": ("avoids", "avoids", "avoids"), "ProMP": ("avoids", "
 
 @dataclass
 class Models:
-    """The CNMP, the CNMP of ``EXPERTS`` experts and the baselines fitted to the training demos, and those
-    demos on the query phases."""
+    """The CNMP, the CNMP of ``EXPERTS`` experts (None when the report evaluates a given run) and the
+    baselines fitted to the training demos, and those demos on the query phases."""
 
     cnmp: Predictor
-    experts: Predictor
+    experts: Predictor | None
     promp: ProMPBaseline
     dmp: DMPBaseline
     gmr: GMRBaseline
     t: np.ndarray  # (300,) the query phases
     demo_paths: list[np.ndarray]  # each (len(t), 2): a training demo's (x, y) at t
+
+    def names(self, among: tuple[str, ...] = MODEL_NAMES) -> tuple[str, ...]:
+        """The models of ``among`` that this report has (no experts beside a given run)."""
+        return tuple(m for m in among if m != "experts" or self.experts is not None)
 
     def predict(self, model: str, tc: float, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
         """``model``'s mean (len(t), 2) and sd (len(t), 2; None where the model gives none) conditioned on
@@ -86,11 +91,15 @@ def _obstacle2d(ctx: Context) -> None:
     plt = pyplot()
     demos = ctx.record("obstacle2d")
     predictor = ctx.train(demos, quick_steps(ctx, 1500))
-    experts = ctx.train(demos, [*quick_steps(ctx, 1500), f"model.experts={EXPERTS}"], "experts")
+    experts = (  # beside a given run (--run) only that run is evaluated
+        ctx.train(demos, [*quick_steps(ctx, 1500), f"model.experts={EXPERTS}"], "experts")
+        if ctx.run is None
+        else None
+    )
     train_demos = demos.split("train")
     models = fit_models(predictor, experts, demos.sm_channels, train_demos)
     rows, outcome, fig = _named_conditions(plt, models)
-    _write_protocol(ctx, predictor, len(train_demos), models.gmr)
+    _write_protocol(ctx, predictor, len(train_demos), models)
     ctx.text("## The thesis's conditions (Figure 7.2)")
     ctx.table(["model", *NAMED_CONDITIONS, "thesis (same order)"], rows)
     ctx.figure(
@@ -112,7 +121,7 @@ def _obstacle2d(ctx: Context) -> None:
             "mode_gap": gap_stats,
         }
     )
-    _compare_with_thesis(ctx, outcome, at_random)
+    _compare_with_thesis(ctx, outcome, at_random, models.names(BASELINES))
 
 
 def _named_conditions(
@@ -122,10 +131,10 @@ def _named_conditions(
     obstacle (None: the model cannot be conditioned there) and Figure 7.2."""
     rows, outcome = [], {}
     fig, axes = plt.subplots(
-        len(MODEL_NAMES), 3, figsize=(12, 3 * len(MODEL_NAMES)), sharex=True, sharey=True
+        len(models.names()), 3, figsize=(12, 3 * len(models.names())), sharex=True, sharey=True
     )
     for j, (label, (tc, xy)) in enumerate(NAMED_CONDITIONS.items()):
-        for i, model in enumerate(MODEL_NAMES):
+        for i, model in enumerate(models.names()):
             ax = axes[i, j]
             Obstacle2D().draw(ax)
             for d in models.demo_paths:
@@ -146,7 +155,7 @@ def _named_conditions(
             ax.plot(*xy, "ko")
             ax.set_aspect("equal")
             ax.set_title(f"{model}: {label}", fontsize=8)
-    for model in MODEL_NAMES:
+    for model in models.names():
         verdicts = [outcome[(model, label)] for label in NAMED_CONDITIONS]
         rows.append(
             [model]
@@ -156,7 +165,7 @@ def _named_conditions(
     return rows, outcome, fig
 
 
-def _write_protocol(ctx: Context, predictor: Predictor, n_train: int, gmr: GMRBaseline) -> None:
+def _write_protocol(ctx: Context, predictor: Predictor, n_train: int, models: Models) -> None:
     """results.json's protocol and the report's text on how each model was made."""
     config = predictor.spec.config
     training = ctx.results["training"]["cnmp"]
@@ -169,13 +178,13 @@ def _write_protocol(ctx: Context, predictor: Predictor, n_train: int, gmr: GMRBa
         "hidden": config.hidden,
         "promp_basis": PROMP_BASIS,
         "promp_sigma": PROMP_SIGMA,
-        "gmr_components": gmr.n_components,
+        "gmr_components": models.gmr.n_components,
         "steps": trainer.get("steps"),
         "bend_noise": bend,
         "bend_nearest": bool(trainer.get("bend_nearest")),
         "obs_noise": obs,
         "value_init": config.value_init,
-        "experts": EXPERTS,
+        "experts": EXPERTS if models.experts is not None else None,
     }
     nearest = " on the demo nearest to the bent observation (`trainer.bend_nearest`)"
     nearest = nearest if trainer.get("bend_nearest") else ""
@@ -194,7 +203,7 @@ def _write_protocol(ctx: Context, predictor: Predictor, n_train: int, gmr: GMRBa
         f"{config.query_layers} x {config.hidden}; trained {trainer.get('steps')} steps with bend noise "
         f"{bend:g}{nearest} and observation noise {obs:g}{steep}: {source}), "
         f"a ProMP ({PROMP_BASIS} basis functions, sigma "
-        f"{PROMP_SIGMA:g}), a GMR ({gmr.n_components}-component "
+        f"{PROMP_SIGMA:g}), a GMR ({models.gmr.n_components}-component "
         "mixture over whole demos) and DMPs (start/goal conditioning only: the DMP of the demo that "
         "starts, or ends, nearest the condition runs from it, so that it follows the conditioned mode).",
     )
@@ -209,7 +218,7 @@ def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -
     gap = [between_modes(tc, xy[1], demo_paths, sides, t) for tc, xy in conditions]
     n_gap = sum(gap)
     random_rows, stats = [], {}
-    for model in CONDITIONED:
+    for model in models.names(CONDITIONED):
         means = [models.predict(model, tc, xy)[0] for tc, xy in conditions]
         ok = [avoids_obstacle(m) for m in means]
         avoided = int(sum(ok))
@@ -240,10 +249,16 @@ def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -
         "highest training demo (x as the demos have it at t); a draw inside the obstacle, which no path "
         f"through it can avoid, is drawn again ({drawn} draws for {n} conditions). The DMP is left out (it "
         "cannot be conditioned on a via-point). Distance: mean pointwise distance of the predicted mean to "
-        f"the nearest demonstration. *experts*: the CNMP of {EXPERTS} experts (`model.experts={EXPERTS}`, "
-        "the task's other settings), following the most probable. *Between the modes*: at its t, the "
-        "condition's y lies above every demo that passes below the obstacle and below every demo that "
-        "passes above it, on no mode's side: the model must pick a mode the demos do not show there.",
+        "the nearest demonstration."
+        + (
+            f" *experts*: the CNMP of {EXPERTS} experts (`model.experts={EXPERTS}`, the task's other "
+            "settings), following the most probable."
+            if models.experts is not None
+            else ""
+        )
+        + " *Between the modes*: at its t, the condition's y lies above every demo that passes below the "
+        "obstacle and below every demo that passes above it, on no mode's side: the model must pick a mode "
+        "the demos do not show there.",
     )
     ctx.table(
         [
@@ -270,7 +285,7 @@ def _mode_gap_section(ctx: Context, models: Models, sides: list[str]) -> dict[st
             continue
         low, high, x, ys = scan
         gap_stats[f"t={tc:g}"] = {"low": low, "high": high, "n": n_scan}
-        for model in MODEL_NAMES:
+        for model in models.names():
             colliding = [
                 float(y) for y in ys if not avoids_obstacle(models.predict(model, tc, np.array([x, y]))[0])
             ]
@@ -297,9 +312,13 @@ def _mode_gap_section(ctx: Context, models: Models, sides: list[str]) -> dict[st
 
 
 def _compare_with_thesis(
-    ctx: Context, outcome: dict[tuple[str, str], bool | None], at_random: RandomConditions
+    ctx: Context,
+    outcome: dict[tuple[str, str], bool | None],
+    at_random: RandomConditions,
+    beside: tuple[str, ...],
 ) -> None:
-    """The rows of the table across experiments: Figure 7.2's verdicts and the random conditions'."""
+    """The rows of the table across experiments: Figure 7.2's verdicts and the random conditions', of the
+    CNMP and the models ``beside`` it (and the DMP)."""
     end, mid = list(NAMED_CONDITIONS)[2], list(NAMED_CONDITIONS)[1]
     stats, n, n_gap = at_random.stats, at_random.n, at_random.between_modes
 
@@ -311,13 +330,13 @@ def _compare_with_thesis(
         "Fig. 7.2 intermediate / end condition",
         (verdict("CNMP", mid), verdict("CNMP", end)),
         "CNMP avoids / avoids; ProMP fails / fails",
-        {m: (verdict(m, mid), verdict(m, end)) for m in ("experts", "ProMP", "GMR", "DMP")},
+        {m: (verdict(m, mid), verdict(m, end)) for m in (*beside, "DMP")},
     )
     ctx.compare(
         f"avoiding fraction, {n} random conditions between the demos",
         Count(stats["CNMP"]["avoided"], n),
         "not reported",
-        {m: Count(stats[m]["avoided"], n) for m in ("experts", "ProMP", "GMR")} | {"DMP": "n/a"},
+        {m: Count(stats[m]["avoided"], n) for m in beside} | {"DMP": "n/a"},
     )
     ctx.compare(
         "avoiding fraction of those random conditions: among the demos / between the modes",
@@ -331,7 +350,7 @@ def _compare_with_thesis(
                 Count(stats[m]["avoided_among_demos"], n - n_gap),
                 Count(stats[m]["avoided_between_modes"], n_gap),
             )
-            for m in ("experts", "ProMP", "GMR")
+            for m in beside
         }
         | {"DMP": "n/a"},
     )

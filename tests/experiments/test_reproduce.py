@@ -237,3 +237,14 @@ def test_every_number_of_the_committed_reports_comes_from_their_results_json():
     for report in reports:
         results = json.loads((report.parent / "results.json").read_text())
         assert unsourced_numbers(report.read_text(), results) == [], report
+
+
+def test_reproducing_obstacle2d_on_a_given_run_evaluates_that_run_alone(tmp_path, trained_run):
+    """``--run``: the report evaluates the user's run and trains nothing else (no experts column)."""
+    reproduce(["obstacle2d"], tmp_path, quick=True, log=lambda *_: None, run=trained_run.run_dir)
+    results = json.loads((tmp_path / "obstacle2d" / "seed-0" / "results.json").read_text())
+    assert set(results["training"]) == {"cnmp"} and results["training"]["cnmp"]["given"]
+    assert results["protocol"]["experts"] is None and "experts" not in results["random"]
+    assert {"CNMP", "ProMP", "GMR"} <= set(results["random"])
+    report = (tmp_path / "obstacle2d" / "seed-0" / "report.md").read_text()
+    assert "| experts |" not in report and "*experts*" not in report and "| CNMP |" in report
