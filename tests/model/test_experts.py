@@ -254,3 +254,36 @@ def test_the_memory_check_counts_every_experts_query_network():
     check_fits_memory(one, trainer)  # about half the memory: it fits
     with pytest.raises(CnmpError, match="model.experts=8"):
         check_fits_memory(one.model_copy(update={"experts": 8}), trainer)
+
+
+def test_a_checkpoint_saved_before_the_experts_loads_and_predicts_as_it_did():
+    """``checkpoint-6afd03a``: a small obstacle2d run trained and saved by the tree before ``model.experts``
+    (6afd03a), with the predictions that tree made from it. Loaded here it is a model of one expert with the
+    same weights and predicts the same (0.0 apart on the machine that made it; 1e-6 leaves room for another
+    CPU's rounding in BLAS)."""
+    from pathlib import Path
+
+    from safetensors.torch import load_file
+
+    from cnmp_cli.predict import Observation, Predictor
+
+    folder = Path(__file__).parent / "checkpoint-6afd03a"
+    predictor = Predictor.load(folder)
+    assert predictor.spec.config.experts == 1 and not hasattr(predictor.model, "gate")
+    saved = {k.removeprefix("model."): v for k, v in load_file(folder / "model.safetensors").items()}
+    state = predictor.model.state_dict()
+    assert set(state) == set(saved) and all(torch.equal(state[k], saved[k]) for k in saved)
+    want = np.load(folder / "predictions.npz")
+    t = np.linspace(0, 1, 50)
+    conditions = [
+        [Observation(0.3, {"x": np.array([0.3]), "y": np.array([0.2])})],
+        [
+            Observation(0.0, {"x": np.array([0.0]), "y": np.array([0.0])}),
+            Observation(1.0, {"x": np.array([1.0]), "y": np.array([0.1])}),
+        ],
+    ]
+    for i, observed in enumerate(conditions):
+        p = predictor.predict(observed, t)
+        assert p.expert_probs is None
+        np.testing.assert_allclose(p.mean, want[f"mean_{i}"], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(p.std, want[f"std_{i}"], rtol=0, atol=1e-6)
