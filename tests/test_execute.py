@@ -136,6 +136,7 @@ def test_the_loop_records_every_tick_and_reports_its_outcome(tiny_pick_place_run
     )
     n = rollout.outcome["ticks"]
     assert n > 10 and rollout.measured.shape == (n, 9) and rollout.predicted.shape == (n, 9)
+    assert rollout.expert_probs.shape == (n, 0) and not rollout.expert.any()  # one expert
     assert np.all(np.diff(rollout.phase) >= 0) and rollout.phase[0] == 0.0
     # ticks per wall-clock second: reported, not timed here (the tick's speed is cnmp bench's figure)
     assert np.isfinite(rollout.outcome["control_rate_hz"]) and rollout.outcome["control_rate_hz"] > 0

@@ -340,5 +340,5 @@ class EpisodeLoop:
             list(spec.sm_channels),
             self.scene,
             np.asarray(rows["expert"], dtype=np.int64),
-            np.asarray(rows["expert_probs"], dtype=np.float64).reshape(self.tick, -1),
+            np.asarray(rows["expert_probs"], dtype=np.float64).reshape(self.tick, len(self.expert_probs)),
         )

@@ -42,7 +42,7 @@ class Rollout:
     channels: list = field(default_factory=list)
     scene: dict = field(default_factory=dict)  # the scene the episode ran in
     expert: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # (N,) followed expert
-    expert_probs: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (N, K); K = 0: one expert
+    expert_probs: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (N, K); (N, 0): one expert
 
     def summary_rows(self) -> list[tuple[str, str]]:
         """(measure, value) pairs of how the run ended, as ``cnmp execute`` prints them."""

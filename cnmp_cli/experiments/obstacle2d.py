@@ -73,7 +73,7 @@ class RandomConditions:
     stats: dict[str, dict]  # per model: avoided (in all, among the demos, between the modes), distances
 
 
-def fit_models(predictor: Predictor, experts: Predictor, channels: list, train_demos: list) -> Models:
+def fit_models(predictor: Predictor, experts: Predictor | None, channels: list, train_demos: list) -> Models:
     """The ProMP, DMP and GMR fitted to ``train_demos``, beside the CNMP ``predictor`` and the CNMP of
     several experts ``experts``."""
     phases = [d.phase() for d in train_demos]

@@ -37,8 +37,9 @@ class _Forward(torch.nn.Module):
         batch = Batch(obs_t, obs_y, obs_dim_mask, obs_mask, query_t, params, image)
         if self.model.config.experts == 1:
             return self.model(batch)
-        mu, sigma = self.model(batch)
-        expert_mu, expert_sigma, log_probs = self.model(batch, experts=True)
+        expert_mu, expert_sigma, log_probs = self.model(batch, experts=True)  # (B, K, m, D), (B, K)
+        chosen = log_probs.argmax(-1)[:, None, None, None].expand(-1, 1, *expert_mu.shape[2:])
+        mu, sigma = (torch.gather(x, 1, chosen)[:, 0] for x in (expert_mu, expert_sigma))
         return mu, sigma, expert_mu, expert_sigma, log_probs.exp()
 
 

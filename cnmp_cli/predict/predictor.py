@@ -271,9 +271,10 @@ class Ensemble:
     Gaussian of their equally weighted mixture, mean = the members' mean of mu and variance = the mean of
     (sigma^2 + mu^2) less mean^2 (deep ensembles, Lakshminarayanan et al. 2017). It conditions, predicts and
     drives ``cnmp execute`` wherever a ``Predictor`` does, at the members' summed cost. Members of K > 1
-    experts (all of the same K) are matched mode by mode: the first member's experts are the modes, each
-    other member's expert nearest to a mode's mean joins that mode's mixture, and a mode's probability is
-    the mean of its members' (so that averaging never blends two modes)."""
+    experts (all of the same K) are matched mode by mode: the first member's experts are the modes, and
+    each other member's experts are assigned one to each mode (the assignment whose means lie nearest the
+    modes', in units of the data's sd), so that a mode's mixture takes one expert of every member; a
+    mode's probability is the mean of its members'."""
 
     def __init__(self, members: list[Predictor]) -> None:
         first = members[0]
@@ -338,19 +339,32 @@ class EnsembleConditioned:
         parts = [m.predict(t, now, sigma_lw) for m in self.members]
         if parts[0].expert_probs is None:
             return Prediction(parts[0].t, *_moment_matched(parts), parts[0].channels)
-        modes = [[p.of_expert(k) for p in parts] for k in range(len(parts[0].expert_probs))]
-        for k, mode in enumerate(modes):  # each other member's expert nearest to the first's expert k
-            for i, p in enumerate(parts[1:], 1):
-                far = np.mean((p.expert_means - parts[0].expert_means[k]) ** 2, axis=(1, 2))
-                mode[i] = p.of_expert(int(np.argmin(far)))
+        scale = self.members[0].predictor.spec.norm.sm_std  # (D,)
+        first = parts[0].expert_means
+        orders = [np.arange(len(first))] + [match_modes(first, p.expert_means, scale) for p in parts[1:]]
+        modes = [
+            [p.of_expert(int(order[k])) for p, order in zip(parts, orders, strict=True)]
+            for k in range(len(first))
+        ]
         matched = [_moment_matched(mode) for mode in modes]
         probs = np.array([np.mean([p.expert_probs[p.expert] for p in mode]) for mode in modes])
-        probs = probs / probs.sum()
         means, stds = np.stack([m for m, _ in matched]), np.stack([s for _, s in matched])
         chosen = int(np.argmax(probs))
+        if not (np.all(np.isfinite(means[chosen])) and np.all(np.isfinite(stds[chosen]))):
+            raise CnmpError("the ensemble's chosen mode is NaN or Inf; a member's checkpoint may be corrupt")
         return Prediction(
             parts[0].t, means[chosen], stds[chosen], parts[0].channels, means, stds, probs, chosen
         )
+
+
+def match_modes(modes: np.ndarray, means: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Which of ``means`` (K, m, D) goes to each of ``modes`` (K, m, D): a permutation (K,), the one whose
+    summed mean squared distance in units of ``scale`` (D,) is least (a non-finite expert lies farthest)."""
+    from scipy.optimize import linear_sum_assignment
+
+    far = np.mean(((modes[:, None] - means[None]) / scale) ** 2, axis=(2, 3))  # (K modes, K experts)
+    far = np.where(np.isfinite(far), far, np.finfo(np.float64).max / (len(far) + 1))
+    return linear_sum_assignment(far)[1]
 
 
 def _moment_matched(parts: list[Prediction]) -> tuple[np.ndarray, np.ndarray]:

@@ -196,8 +196,10 @@ def test_a_confidently_wrong_gate_still_learns_from_the_responsibilities():
 
 
 def test_an_ensemble_of_experts_matches_each_members_experts_to_the_first_members_modes():
-    """A member whose experts are the first's in another order predicts the first's modes (its own expert
-    nearest each), with their probabilities; it neither blends two modes nor follows another's."""
+    """A member whose experts are the first's in another order, each changed a little, joins each of the
+    first's modes with the expert that is that mode's: each ensemble mode is the mean of the two members'
+    (with the unchanged copy exactly the first's, with its probabilities); members of another K are one
+    error."""
     import copy
 
     from cnmp_cli.errors import CnmpError
@@ -208,26 +210,46 @@ def test_an_ensemble_of_experts_matches_each_members_experts_to_the_first_member
     net = CNMP(config).eval()
     with torch.no_grad():
         net.gate.weight.mul_(20)  # a gate that prefers one expert clearly
-    swapped = copy.deepcopy(net)
-    order = [2, 0, 1]
-    swapped.query = torch.nn.ModuleList([net.query[k] for k in order])
-    with torch.no_grad():
-        swapped.gate.weight.copy_(net.gate.weight[order])
-        swapped.gate.bias.copy_(net.gate.bias[order])
     spec = _spec(config)
-    one, other = Predictor(net, spec), Predictor(swapped, spec)
+    one = Predictor(net, spec)
     seen = [Observation(0.3, {"c0": np.array([0.5]), "c1": np.array([-1.0])})]
     alone = one.predict(seen, 40)
-    both = Ensemble([one, other]).predict(seen, 40)
     assert len(set(np.round(alone.expert_probs, 6))) == 3  # three distinct modes to match
-    np.testing.assert_allclose(both.expert_means, alone.expert_means, atol=1e-5)
-    np.testing.assert_allclose(both.expert_stds, alone.expert_stds, atol=1e-5)
-    np.testing.assert_allclose(both.expert_probs, alone.expert_probs, atol=1e-6)
-    assert both.expert == alone.expert and np.allclose(both.mean, alone.expert_means[alone.expert])
+    order = [2, 0, 1]
+    for noise in (0.0, 0.01):
+        swapped = copy.deepcopy(net)
+        swapped.query = torch.nn.ModuleList([copy.deepcopy(net.query[k]) for k in order])
+        with torch.no_grad():
+            swapped.gate.weight.copy_(net.gate.weight[order])
+            swapped.gate.bias.copy_(net.gate.bias[order])
+            for param in swapped.parameters():
+                param.add_(noise * torch.randn_like(param))
+        other = Predictor(swapped, spec)
+        both = Ensemble([one, other]).predict(seen, 40)
+        theirs = other.predict(seen, 40).expert_means[[order.index(k) for k in range(3)]]  # in one's order
+        np.testing.assert_allclose(both.expert_means, (alone.expert_means + theirs) / 2, atol=1e-6)
+        assert (noise == 0) == np.allclose(theirs, alone.expert_means, atol=1e-5)  # changed: a true mean
+        np.testing.assert_allclose(both.expert_probs.sum(), 1.0)
+        assert both.expert == alone.expert and np.allclose(both.mean, both.expert_means[both.expert])
+        if noise == 0:
+            np.testing.assert_allclose(both.expert_stds, alone.expert_stds, atol=1e-5)
+            np.testing.assert_allclose(both.expert_probs, alone.expert_probs, atol=1e-6)
     plain_config = CNMPConfig(sm_dim=2, hidden=32, latent=16)
     plain = Predictor(CNMP(plain_config), _spec(plain_config))
     with pytest.raises(CnmpError, match="expected members of one model.experts"):
         Ensemble([one, plain])
+
+
+def test_an_ensemble_assigns_each_members_expert_to_one_mode_only():
+    """Two experts both nearer mode 0 than mode 1 are still one each (the nearest alone would give both to
+    mode 0); a NaN expert goes where it costs least, never twice."""
+    from cnmp_cli.predict.predictor import match_modes
+
+    modes = np.array([0.0, 1.0])[:, None, None] * np.ones((2, 5, 1))
+    means = np.array([0.2, 0.1])[:, None, None] * np.ones((2, 5, 1))
+    assert match_modes(modes, means, np.ones(1)).tolist() == [1, 0]  # 0.1 to mode 0, 0.2 to mode 1
+    means[0] = np.nan
+    assert sorted(match_modes(modes, means, np.ones(1)).tolist()) == [0, 1]
 
 
 def test_the_entropy_terms_stay_finite_where_a_gate_never_picks_an_expert():

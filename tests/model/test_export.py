@@ -26,6 +26,7 @@ def test_an_exported_program_computes_what_the_model_computes_at_other_sizes(tra
     assert torch.allclose(mu, ts_mu, atol=1e-5) and torch.allclose(sigma, ts_sigma, atol=1e-5)
     meta = json.loads(out.with_suffix(".json").read_text())
     assert [c["name"] for c in meta["sm_channels"]] == ["x", "y"] and len(meta["sm_std"]) == 2
+    assert meta["outputs"] == ["mu", "sigma"]  # one expert: the thesis's two outputs alone
 
 
 def test_an_onnx_export_runs_in_onnxruntime_with_the_models_outputs(trained_run, tmp_path):
