@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -284,10 +285,10 @@ def test_a_second_recorder_on_the_same_file_is_refused_and_the_first_one_finishe
     args = [sys.executable, "-m", "cnmp_cli.cli", "record", "rooms", "--n-demos", "400", "--steps", "20"]
     first = subprocess.Popen([*args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     lock = tmp_path / "o.h5.lock"
-    for _ in range(400):  # until the first holds the lock
-        if lock.exists() and lock.read_text():
-            break
-        subprocess.run(["sleep", "0.05"])
+    deadline = time.monotonic() + 120
+    while not (lock.exists() and lock.read_text()):  # until the first holds the lock
+        assert first.poll() is None and time.monotonic() < deadline, "the first recorder never held the lock"
+        time.sleep(0.01)
     second = subprocess.run([*args, "--out", str(out)], capture_output=True, text=True)
     assert second.returncode == 2 and "is writing it" in second.stderr and "pid" in second.stderr
     assert first.wait(timeout=300) == 0, first.stderr.read()

@@ -86,7 +86,7 @@ def reproduce(
             total = sum(times[name].values())  # the seeds' own times, whether side by side or not
             rows = write_across_seeds(out / name, exp.title, quick, seed, train_seeds, total)
             done[name] = {"section": exp.section, "rows": rows, "seconds": total, "quick": quick}
-            done[name] |= {"seeds": seeds, "side_by_side": side}
+            done[name] |= {"seeds": seeds, "side_by_side": side, "trainings": trainings(out / name)}
             summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
             write_summary(done, out)
             log(f"  wrote {out / name / 'report.md'} ({total:.0f} s)")
@@ -171,8 +171,20 @@ def rewrite_summary(out: str | Path) -> Path:
     for name, exp in done.items():
         if (out / name / "results.json").exists() and "seeds" in exp:
             exp["rows"] = rewrite_across_seeds(out / name)
+            exp["trainings"] = trainings(out / name)
     (out / "summary.json").write_text(json.dumps(done, indent=1))
     return write_summary(done, out)
+
+
+def trainings(folder: Path) -> int:
+    """How many CNMPs the seeds of the experiment folder ``folder`` trained (every ``training`` entry of
+    each seed's results.json but a given run's); 0 where its results are not there."""
+    try:
+        seeds = json.loads((folder / "results.json").read_text())["seeds"]
+        runs = [json.loads((folder / f"seed-{s}" / "results.json").read_text()) for s in seeds]
+    except (OSError, KeyError, json.JSONDecodeError):
+        return 0
+    return sum(not t.get("given") for r in runs for t in r.get("training", {}).values())
 
 
 def write_summary(experiments: dict, out: Path) -> Path:
@@ -188,15 +200,19 @@ def write_summary(experiments: dict, out: Path) -> Path:
         "",
         INTERVALS,
         "Each experiment's report gives every seed's value; its test set is named there.",
-        "The run time is the sum of the seeds' own times; with --jobs, seeds and experiments run side by "
-        "side, so the study takes less.",
+        "The run time is the sum of the seeds' own times, every CNMP they trained included (their number "
+        "follows: seeds x the models each trains, ensemble members and the models beside the CNMP); with "
+        "--jobs, seeds and experiments run side by side, so the study takes less.",
     ]
     order = [n for n in EXPERIMENTS if n in experiments]
     for name in order:
         exp = experiments[name]
         n = exp.get("seeds", 1)
-        when = f"{exp['seconds']:.0f} s, {n} seed{'s' if n > 1 else ''}" + (
-            " (quick)" if exp["quick"] else ""
+        trained = exp.get("trainings", 0)
+        when = (
+            f"{exp['seconds']:.0f} s, {n} seed{'s' if n > 1 else ''}"
+            + (f", {trained} CNMP training{'s' if trained > 1 else ''}" if trained else "")
+            + (" (quick)" if exp["quick"] else "")
         )
         for row in exp["rows"]:
             cells = [row.get(c, "") for c in columns]

@@ -49,6 +49,10 @@ def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp
         assert unsourced_numbers(report, across) == [], name
     rows = [line for line in summary.splitlines() if line.startswith("| [")]
     assert len(rows) >= len(EXPERIMENTS)
+    # the run time counts every CNMP trained: an ensemble's members, the experts beside §7.1's CNMP
+    assert all(f"1 seed, {QUICK_MEMBERS} CNMP trainings" in r for r in rows if "ur10-pick-place" in r)
+    assert all("1 seed, 2 CNMP trainings" in r for r in rows if "obstacle2d" in r)
+    assert not any("CNMP training" in r for r in rows if "lever-up" in r)
     # claims pinned at quick settings: §7.6 switching by the thesis's rule, LW-CNMP yes, plain CNMP no
     switching = read_results(tmp_path, "tanh-blend")["switching"]
     lw = next(m for m in switching if m.startswith("LW"))
