@@ -9,9 +9,12 @@ fi
 stamp=.venv/.cnmp-installed
 want=$(sha256sum pyproject.toml | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  # torch is pinned (pyproject.toml) so that this machine takes its local CPU wheel; --no-compile: Python
-  # compiles the modules that are imported when they first are, not torch's thousands up front
+  # torch is pinned (pyproject.toml) so that this machine takes its local CPU wheel
   .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-compile -e '.[test]' \
     2> >(grep -v "^WARNING: Location" >&2)
+  # the bytecode, compiled on every core (pip compiles on one); it must be written here: where
+  # PYTHONDONTWRITEBYTECODE is set, Python would otherwise compile torch again in every process. A file
+  # that does not compile (some packages ship such test data) fails its import alone, as it would anyway.
+  .venv/bin/python -m compileall -q -j 0 .venv/lib/python3*/site-packages > /dev/null || true
   echo "$want" > "$stamp"
 fi
