@@ -13,6 +13,9 @@ the same observations as the CNMP: ``(t, values (D,), mask (D,))``, mask 1 where
 - **Contextual ProMP**: a Gaussian over [gamma, ProMP weights] of the demos, conditioned on gamma and
   then on observed points, for tasks with parameters gamma.
 - **Linear fit**: the simplest model that uses gamma, a per-phase least-squares fit on [1, gamma].
+- **Shifted mean**: the mean demo, moved at each observed point by that point's offset from it, offsets
+  linear in phase between the points (constant before the first) and back to 0 at the end unless the end
+  is observed: what a user writes in five lines to put a demo at a new start.
 - **GMR** (``gmr.GMM``): a Gaussian mixture over whole demonstrations, each sampled at ``grid`` phases
   (and, with task parameters, their values in front), fitted by EM (scikit-learn); conditioning on
   observed points (at the nearest grid phase) and parameters is Gaussian mixture regression, which keeps
@@ -164,6 +167,36 @@ class LinearFitBaseline:
         return resample(self.grid, y, np.asarray(t, dtype=float))
 
 
+class ShiftedMeanBaseline:
+    """The mean demo shifted to the observed points. ``phases`` (N_i,), ``trajectories`` (N_i, D); the mean
+    is taken at the demos' phases where they share them, else at as many even phases as the longest has."""
+
+    name = "shifted mean"
+
+    def __init__(self, phases: list[np.ndarray], trajectories: list[np.ndarray]):
+        same = all(len(p) == len(phases[0]) and np.array_equal(p, phases[0]) for p in phases)
+        self.grid = np.asarray(phases[0], float) if same else np.linspace(0, 1, max(len(p) for p in phases))
+        self.mean = np.mean([resample(p, y, self.grid) for p, y in zip(phases, trajectories, strict=True)], 0)
+
+    def predict(self, conditions: list[Condition], t: np.ndarray) -> np.ndarray:
+        """The mean demo (m, D) at phases ``t`` (m,) plus, per dim, the offsets of the points that observe
+        it, interpolated linearly in phase and 0 at t = 1 unless a point there observes the dim."""
+        t = np.asarray(t, dtype=float)
+        mean = resample(self.grid, self.mean, t)
+        for d in range(mean.shape[1]):
+            knots = sorted(
+                (float(tc), float(values[d]) - float(np.interp(tc, self.grid, self.mean[:, d])))
+                for tc, values, mask in conditions
+                if mask[d] > 0
+            )
+            if not knots:
+                continue
+            if knots[-1][0] < 1.0:
+                knots.append((1.0, 0.0))
+            mean[:, d] += np.interp(t, [k[0] for k in knots], [k[1] for k in knots])
+        return mean
+
+
 class DMPBaseline:
     """DMPs of the demos, conditioned by a start and a goal. ``imitate="nearest"``: one DMP per demo, and
     a condition runs the one whose demo starts (ends) nearest the given start (goal), i.e. the demo of the
@@ -227,6 +260,7 @@ class GMRBaseline:
         n_components: int = 2,
         grid: int = 25,
         seed: int = 0,
+        reg_covar: float = 1e-3,
     ):
         from gmr import GMM
         from sklearn.mixture import GaussianMixture
@@ -243,7 +277,9 @@ class GMRBaseline:
         self.offset = rows.mean(axis=0)
         z = (rows - self.offset) / self.scale
         k = self.n_components = min(n_components, len(rows))
-        mix = GaussianMixture(k, covariance_type="full", reg_covar=1e-3, random_state=seed, n_init=3).fit(z)
+        mix = GaussianMixture(
+            k, covariance_type="full", reg_covar=reg_covar, random_state=seed, n_init=3
+        ).fit(z)
         self.gmm = GMM(k, mix.weights_, mix.means_, mix.covariances_, random_state=seed)
 
     def predict(

@@ -3,7 +3,8 @@ another kind (a demo file, a prediction, a rollout, an export, a report folder) 
 
 Markers: HDF5 files carry a ``format`` attribute (``/data`` for demo files, the root for the others); a
 prediction CSV starts with ``t,`` and has ``_mean`` columns; an export's JSON has ``"format"``; a plot's PNG
-names cnmp in its Software text; a report folder holds ``summary.json``.
+names cnmp in its Software text; a report folder holds ``summary.json``, a comparison folder a
+``comparison.json`` with its ``"format"``.
 """
 
 from __future__ import annotations
@@ -24,13 +25,16 @@ ROLLOUT = "cnmp-rollout"
 EXPORT = "cnmp-export"
 REPORTS = "cnmp-reports"
 PLOT = "cnmp-plot"  # a PNG of predict --plot / execute --plot (its Software text says so)
+COMPARISON = "cnmp-comparison"  # a folder of `cnmp compare`, told by its comparison.json
 
 
 def kind_of(path: Path) -> str | None:
     """The kind of an existing file or folder (None: not one of this tool's, or unreadable)."""
     path = Path(path)
     if path.is_dir():
-        return REPORTS if (path / "summary.json").exists() else None
+        if (path / "summary.json").exists():
+            return REPORTS
+        return COMPARISON if kind_of(path / "comparison.json") == COMPARISON else None
     suffix = path.suffix.lower()
     try:
         if suffix in (".h5", ".hdf5"):
@@ -64,7 +68,7 @@ def kind_of(path: Path) -> str | None:
     return None
 
 
-FOLDER_KINDS = (REPORTS,)  # what a command writes as a folder; every other kind is one file
+FOLDER_KINDS = (REPORTS, COMPARISON)  # what a command writes as a folder; every other kind is one file
 
 
 def claim(path: Path, kind: str, force: bool = False, *, remove: bool = False) -> None:

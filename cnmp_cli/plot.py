@@ -116,6 +116,49 @@ def plot_predictions(
     return _save(fig, path)
 
 
+def plot_comparison(path: str | Path, shown: list, train: list[Demo], channels: list[Channel]) -> Path:
+    """``cnmp compare``'s overlay: for each shown demo (a column), every model's prediction over the training
+    demos (gray), the demo itself (dashed) and its observed points (black dots); a row per SM dim, and
+    an x-y row when the SM is two 1-D channels. ``shown``: (demo, observations, {model: mean (N, D)})."""
+    dims = _dims(channels)
+    xy = len(dims) == 2 and all(c.dim == 1 for c in channels)
+    rows, cols = min(len(dims), 6) + xy, len(shown)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows), squeeze=False)
+    models = list(shown[0][2])
+    colors = {m: ("black" if k == 0 else plt.get_cmap("tab10")(k - 1)) for k, m in enumerate(models)}
+    for col, (demo, observations, means) in enumerate(shown):
+        truth = demo.sm(channels)
+        offsets = np.cumsum([0] + [c.dim for c in channels])
+        index = {c.name: offsets[j] for j, c in enumerate(channels)}
+        for row, (label, name, i) in enumerate(dims[: rows - xy]):
+            ax, k = axes[row, col], index[name] + i
+            for d in train:
+                ax.plot(d.phase(), d.obs[name][:, i], **DEMO_STYLE)
+            ax.plot(demo.phase(), truth[:, k], **TRUTH_STYLE, label=demo.name)
+            for m, mean in means.items():
+                ax.plot(demo.phase(), mean[:, k], color=colors[m], lw=1.6 if m == models[0] else 1.0, label=m)
+            for o in observations:
+                ax.plot(o.t, o.values[name][i], "o", color="black", ms=6, mec="white")
+            ax.set_xlabel("t (phase)")
+            ax.set_ylabel(label)
+        axes[0, col].set_title(demo.name, fontsize=9)
+        if xy:
+            ax = axes[rows - 1, col]
+            (xn, _, _), (yn, _, _) = dims
+            for d in train:
+                ax.plot(d.obs[xn][:, 0], d.obs[yn][:, 0], **DEMO_STYLE)
+            ax.plot(truth[:, 0], truth[:, 1], **TRUTH_STYLE)
+            for m, mean in means.items():
+                ax.plot(mean[:, 0], mean[:, 1], color=colors[m], lw=1.6 if m == models[0] else 1.0)
+            for o in observations:
+                ax.plot(o.values[xn][0], o.values[yn][0], "o", color="black", ms=6, mec="white")
+            ax.set_xlabel(xn)
+            ax.set_ylabel(yn)
+            ax.set_aspect("equal", adjustable="datalim")
+    axes[0, 0].legend(fontsize=7, loc="best")
+    return _save(fig, path)
+
+
 def validation_figure(t: np.ndarray, truth: np.ndarray, mean: np.ndarray, std: np.ndarray, labels: list[str]):
     """A validation demo against its prediction (from its first point): t (L,), truth, mean, std (L, D);
     the first 6 dims. Returns the figure (the caller logs and closes it)."""

@@ -252,6 +252,16 @@ CASES = [
     # lines that named the wrong thing or took several lines
     (["import", "rosbag", "junk.bag", "--split-gap", "-1", "--out", "j.h5"], "--split-gap -1: expected a"),
     (["import", "rosbag", "badbag", "--out", "j.h5"], "badbag: cannot be read as a ROS bag"),
+    # cnmp compare: every refusal before any training
+    (["compare", "demos.h5", "--cond", "middle"], "--cond middle: expected start, start+end, start+mid or"),
+    (["compare", "demos.h5", "--cond", "random:0"], "--cond random:0: expected start"),
+    (["compare", "demos.h5", "--split", "train"], "--split train: expected valid or test"),
+    (["compare", "demos.h5", "--split", "test"], "demos.h5 has no test demos apart from the training ones"),
+    (["compare", "binary.csv"], "binary.csv: not a readable HDF5 file"),
+    (["compare", "missing.h5"], "missing.h5: no such file, expected an HDF5 demonstration file"),
+    (["compare", "run", "trainer.steps=10"], "a run is compared as it was trained, expected no overrides"),
+    (["compare", "demos.h5", "--out", "notes"], "notes: exists and is not a file this command writes"),
+    (["compare", "demos.h5", "data=other.h5"], "data=other.h5: the file to train on is demos.h5, expected"),
 ]
 
 

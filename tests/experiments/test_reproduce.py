@@ -3,21 +3,24 @@
 from __future__ import annotations
 
 import json
-import math
-import re
 import shutil
 
-import numpy as np
 import pytest
 
+from cnmp_cli.data.format import load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments import EXPERIMENTS, reproduce
 from cnmp_cli.experiments.report import QUICK_MEMBERS
 from cnmp_cli.experiments.stats import combine_rows
-from cnmp_cli.experiments.visual import MOVED
-from cnmp_cli.leverup import DECODE, MIRROR
-from cnmp_cli.sim.leverup import RAMP_S, TILT
 from tests.conftest import run_cli
+from tests.experiments.reports import (
+    SIMULATED_FIRST,
+    SIMULATED_SECOND,
+    check_ensemble,
+    read_results,
+    reproduce_quick,
+    unsourced_numbers,
+)
 
 
 def test_an_unknown_experiment_is_one_clear_error(tmp_path):
@@ -28,130 +31,6 @@ def test_an_unknown_experiment_is_one_clear_error(tmp_path):
     assert proc.stderr.strip().count("\n") == 0 and "expected all or one of obstacle2d" in proc.stderr
 
 
-@pytest.mark.slow
-def test_reproduce_all_quick_writes_every_report_with_its_tables_and_figures(tmp_path):
-    proc = run_cli("reproduce", "all", "--quick", "--out", str(tmp_path), timeout=1200)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = (tmp_path / "README.md").read_text()
-    for name in EXPERIMENTS:
-        report, seed_report = ((tmp_path / name / d / "report.md").read_text() for d in ("", "seed-0"))
-        assert "| --- |" in report and "| --- |" in seed_report, name
-        pngs = list((tmp_path / name / "seed-0").glob("*.png"))
-        assert pngs and all(p.stat().st_size > 10_000 for p in pngs), name
-        for png in pngs:  # the seed's report shows its figures, the report across seeds the first seed's
-            assert f"({png.name})" in seed_report and f"(seed-0/{png.name})" in report, (name, png.name)
-        assert f"]({name}/report.md)" in summary, name
-        across = json.loads((tmp_path / name / "results.json").read_text())
-        assert across["seeds"] == [0] and across["summary"], name
-        assert across["summary"] == combine_rows([0], [read_results(tmp_path, name)["summary"]]), name
-        # every number of a report comes from its results.json
-        assert unsourced_numbers(seed_report, read_results(tmp_path, name)) == [], name
-        assert unsourced_numbers(report, across) == [], name
-    rows = [line for line in summary.splitlines() if line.startswith("| [")]
-    assert len(rows) >= len(EXPERIMENTS)
-    # the run time counts every CNMP trained: an ensemble's members, the experts beside §7.1's CNMP
-    assert all(f"1 seed, {QUICK_MEMBERS} CNMP trainings" in r for r in rows if "ur10-pick-place" in r)
-    assert all("1 seed, 2 CNMP trainings" in r for r in rows if "obstacle2d" in r)
-    assert not any("CNMP training" in r for r in rows if "lever-up" in r)
-    # claims pinned at quick settings: §7.6 switching by the thesis's rule, LW-CNMP yes, plain CNMP no
-    switching = read_results(tmp_path, "tanh-blend")["switching"]
-    lw = next(m for m in switching if m.startswith("LW"))
-    assert switching[lw]["switches"] and not switching["CNMP"]["switches"]
-    # §7.5: every mass change came after its episode's lift-off
-    changes = read_results(tmp_path, "ur10-containers")["mass_changes"]
-    applied = [c for c in changes if c["applied_at_phase"] is not None]
-    assert applied and all(c["applied_at_phase"] > c["lift_phase"] for c in applied)
-    # §7.3: a kept case's blind run touched the moved obstacle after the move, and its adapted run was run
-    cases = read_results(tmp_path, "ur10-visual")["cases"]
-    kept = [c for c in cases if c["kept"]]
-    assert all(str(MOVED) in c["blind"]["touched_watch"] and "adapted" in c for c in kept)
-    assert all(c["expert_achieves_moved"] for c in kept)  # the expert solves a kept case's moved scene
-    assert all(c["expert_achieves_moved"] is None for c in cases if not c["blind"]["touched_watch"])
-    assert all("adapted" not in c for c in cases if not c["kept"])
-    # §7.3 and §7.4: the CNMP is an ensemble, member k trained with the training seed + 1000 k
-    for name in ("ur10-visual", "ur10-pick-place"):
-        training = read_results(tmp_path, name)["training"]
-        assert {"cnmp", "cnmp-member-1"} <= set(training), name
-        assert "trainer.seed=1000" in training["cnmp-member-1"]["overrides"], name
-        # --quick trains QUICK_MEMBERS of them; the protocol and the report say how many
-        assert read_results(tmp_path, name)["protocol"]["cnmp_members"] == len(training) == QUICK_MEMBERS
-        report = (tmp_path / name / "seed-0" / "report.md").read_text()
-        assert f"ensemble of {QUICK_MEMBERS} CNMPs (this training seed s and s + 1000, predicting" in report
-    # ch. 3: shape contexts learn (far above chance for a whole-shape label), the report quotes the thesis
-    lever = read_results(tmp_path, "lever-up")
-    best = {
-        (r["learner"], r["features"]): r["shape_acc"] for r in lever["learning_curve"] if r["fraction"] == 0.9
-    }
-    assert best[("MLP", "ShapeCon")] > 0.5
-    report = (tmp_path / "lever-up" / "seed-0" / "report.md").read_text()
-    assert lever["protocol"]["mirror"] is MIRROR  # the learners' mirror images, as the report says
-    assert ("their mirror images" in report) is MIRROR
-    assert lever["protocol"]["decode"] == DECODE == "edge"  # decoded as an edge, the thesis's decision beside
-    assert lever["protocol"]["lift"] == {"ramp_s": RAMP_S, "tilt_rad": TILT}  # the recording's slow lift
-    metrics = {row["metric"] for row in lever["summary"]}
-    assert any("decided as 'edge'" in m for m in metrics) and any("on its own" in m for m in metrics), metrics
-    assert all(0 <= r["shape_acc_per_corner"] <= 1 for r in lever["learning_curve"])
-    assert "each corner decided on its own (the thesis's)" in report
-    assert "Thesis: ForcePose 76 %" in report
-    # §7.2: the test rooms are not the validation rooms
-    rooms = tmp_path / "rooms" / "data"
-    from cnmp_cli import load_demos
-
-    valid = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "rooms-quick.h5").split("valid")}
-    train = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "rooms-quick.h5").split("train")}
-    test = {json.dumps(d.scene["room"]) for d in load_demos(rooms / "test-quick.h5").demos}
-    assert test and not test & (valid | train)
-    test_set = load_demos(rooms / "test-quick.h5")  # its demos are masked test: training refuses the file
-    assert len(test_set.masks["test"]) == len(test_set.demos) and not test_set.masks.get("train")
-    # §7.4: the expert's demos at the table's settings and inside the range are test demos too
-    for file in ("ground-truth", "inside-ground-truth"):
-        truth = load_demos(tmp_path / "ur10-pick-place" / "data" / f"{file}-quick.h5")
-        assert len(truth.split("test")) == len(truth.demos) > 0 and not truth.masks.get("train"), file
-
-
-NUMBER = re.compile(r"(?<![\w.§])-?\d+(?:\.\d+)?(?!\w)")
-LABELS = re.compile(
-    r"(§|Figures?|Fig\.|Tables?|[Cc]hapter|ch\.)\s*\d+(\.\d+)?(\s*(,|-|–|and)\s*\d+(\.\d+)?)*"
-)
-SCALES = (1.0, 100.0, 180.0 / math.pi)  # as stored, in percent or centimetres, in degrees
-
-
-def stored_numbers(value, out: list[float]) -> list[float]:
-    """Every number in a results.json value: its numbers, and the numbers inside its strings and keys."""
-    if isinstance(value, bool) or value is None:
-        return out
-    if isinstance(value, int | float):
-        out.append(float(value))
-    elif isinstance(value, str):
-        out += [float(m) for m in re.findall(r"-?\d+(?:\.\d+)?", value)]
-    elif isinstance(value, dict):
-        for k, v in value.items():
-            stored_numbers(k, out)
-            stored_numbers(v, out)
-    elif isinstance(value, list):
-        for v in value:
-            stored_numbers(v, out)
-    return out
-
-
-def unsourced_numbers(report: str, results: dict) -> list[str]:
-    """The numbers of ``report`` that no number of ``results`` gives at the precision shown (as stored,
-    times 100 for percent and centimetres, or in degrees); section and figure labels, link targets and
-    file paths in code spans aside."""
-    text = re.sub(r"`[^`]*/[^`]*`", "", re.sub(r"\]\([^)]*\)", "]", report))  # link targets, file paths
-    text = LABELS.sub("", text)
-    stored = np.array(stored_numbers(results, []))
-    missing = []
-    for match in NUMBER.finditer(text):
-        shown = match.group(0)
-        digits = len(shown.split(".")[1]) if "." in shown else 0
-        x = abs(float(shown))
-        half = 0.5 * 10.0**-digits + 1e-9  # what rounding to the shown digits can hide
-        if not any(np.any(np.abs(np.abs(stored) * f - x) <= half) for f in SCALES):
-            missing.append(shown)
-    return missing
-
-
 def test_a_number_that_no_result_gives_is_found_and_one_that_a_result_gives_is_not():
     results = {"error_m": 0.0123, "rate": 0.84, "note": "halted at phase 0.376"}
     report = "error 1.2 cm, 84 % avoided, halted at 0.376, see §7.5 and Figure 7.13 ([a](seed-0/f_7.png))"
@@ -160,9 +39,25 @@ def test_a_number_that_no_result_gives_is_found_and_one_that_a_result_gives_is_n
     assert unsourced_numbers(report + ", and 0.91 typed in", results) == ["0.91"]
 
 
-def read_results(out, name: str, seed: int = 0) -> dict:
-    """The results.json of ``name``'s training seed ``seed`` in the reproduction ``out``."""
-    return json.loads((out / name / f"seed-{seed}" / "results.json").read_text())
+@pytest.mark.slow
+def test_reproduce_quick_of_the_first_half_writes_its_reports_with_their_tables_and_figures(tmp_path):
+    rows = reproduce_quick(tmp_path, SIMULATED_FIRST)
+    # the run time counts every CNMP trained: an ensemble's members, the experts beside §7.1's CNMP
+    assert all(f"1 seed, {QUICK_MEMBERS} CNMP trainings" in r for r in rows if "ur10-pick-place" in r)
+    assert all("1 seed, 2 CNMP trainings" in r for r in rows if "obstacle2d" in r)
+    # claims pinned at quick settings: §7.6 switching by the thesis's rule, LW-CNMP yes, plain CNMP no
+    switching = read_results(tmp_path, "tanh-blend")["switching"]
+    lw = next(m for m in switching if m.startswith("LW"))
+    assert switching[lw]["switches"] and not switching["CNMP"]["switches"]
+    check_ensemble(tmp_path, "ur10-pick-place")
+    # §7.4: the expert's demos at the table's settings and inside the range are test demos too
+    for file in ("ground-truth", "inside-ground-truth"):
+        truth = load_demos(tmp_path / "ur10-pick-place" / "data" / f"{file}-quick.h5")
+        assert len(truth.split("test")) == len(truth.demos) > 0 and not truth.masks.get("train"), file
+
+
+def test_the_two_halves_of_the_quick_reproduction_are_every_experiment():
+    assert sorted(SIMULATED_FIRST + SIMULATED_SECOND) == sorted(EXPERIMENTS)
 
 
 def test_seeds_train_one_model_each_on_the_same_data_and_report_every_figure_across_them(
