@@ -126,18 +126,34 @@ def export(
 
 @app.command()
 def bench(
-    suite: str = typer.Argument("all", help="inference | training | sim | cli | all"),
+    suite: str = typer.Argument(
+        "all", help="inference | training | sim | cli | all, or generality (not in all)"
+    ),
     repeats: int = typer.Option(7, "--repeats", min=1, help="timed repeats per figure (median, min-max)"),
     quick: bool = typer.Option(False, "--quick", help="tiny sizes: a smoke run, not figures to quote"),
     out: Path = typer.Option(Path("benchmarks/results"), "--out", help="folder for bench.json and the PNGs"),
     threads: int = typer.Option(1, "--threads", min=1, help="torch / BLAS / OpenMP threads"),
+    seeds: int = typer.Option(3, "--seeds", min=1, help="generality: CNMPs trained per set"),
+    jobs: str = typer.Option("1", "--jobs", help="generality: trainings side by side (N >= 1, or 'auto')"),
 ) -> None:
-    """Benchmarks, each timed next to its baseline in the same run: a table, JSON and plots."""
+    """Benchmarks, each timed next to its baseline in the same run: a table, JSON and plots; generality:
+    the packaged defaults on the development suite against every baseline (generality.md)."""
     from cnmp_cli.bench import SUITES, rerun_with_threads, run
+    from cnmp_cli.parallel import resolve_workers
 
-    if suite != "all" and suite not in SUITES:
-        raise CnmpError(f"bench {suite}: unknown suite, expected one of {', '.join(SUITES)} or all")
+    if suite != "all" and suite != "generality" and suite not in SUITES:
+        raise CnmpError(
+            f"bench {suite}: unknown suite, expected one of {', '.join(SUITES)}, all or generality"
+        )
+    workers = resolve_workers(jobs, "--jobs")
     code = rerun_with_threads(threads)  # thread pools are fixed at import: a fresh process if need be
     if code is not None:
         raise typer.Exit(code)
+    if suite == "generality":
+        from cnmp_cli.bench.generality import bench_generality
+
+        bench_generality(out, seeds, quick, workers, log=console.print)
+        console.print((out / "generality.md").read_text(), markup=False, highlight=False, soft_wrap=True)
+        console.print(f"wrote [bold]{out / 'generality.md'}[/bold] and generality.json")
+        return
     run(list(SUITES) if suite == "all" else [suite], repeats, quick, out, console)

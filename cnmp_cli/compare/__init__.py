@@ -247,8 +247,32 @@ def compare(
     demos = check_demos_fit(load_demos(run.dataset), predictor.spec)
     seed_trained = int(run.config.get("trainer", {}).get("seed", 0))
     train, chosen = split_demos(demos, split, seed_trained, run.path)
+    sized, skipped = size_baselines(train, predictor, conditioning, seed, log)
+    errors, shown = evaluate(predictor, sized, chosen, conditioning, seed)
+    names = [d.name for d in chosen]
     channels = predictor.channels
-    with_params = bool(predictor.spec.param_channels)
+    return Comparison(
+        run.path,
+        run.dataset,
+        split,
+        conditioning.text,
+        seed,
+        names,
+        errors,
+        sized,
+        skipped,
+        train,
+        channels,
+        shown,
+    )
+
+
+def size_baselines(
+    train: list[Demo], predictor: Predictor, conditioning: Conditioning, seed: int = 0, log=print
+) -> tuple[dict[str, Sized], dict[str, str]]:
+    """Every baseline that admits ``conditioning`` and the model's inputs, sized by leave-one-out over
+    ``train``; and why the others are left out."""
+    channels, with_params = predictor.channels, bool(predictor.spec.param_channels)
     view = baseline_view(train, channels, with_params)
 
     def loo_condition(i: int) -> tuple[list[Condition], np.ndarray]:
@@ -264,9 +288,22 @@ def compare(
             continue
         log(f"sizing {family.name} by leave-one-out over {len(train)} training demos")
         sized[family.name] = size(family, view, loo_condition, seed)
+    return sized, skipped
+
+
+def evaluate(
+    predictor: Predictor,
+    sized: dict[str, Sized],
+    demos: list[Demo],
+    conditioning: Conditioning,
+    seed: int = 0,
+) -> tuple[dict[str, np.ndarray], list]:
+    """The error (n,) of the CNMP and of each sized baseline on each of ``demos``, all observed at the same
+    points; and the first three demos' predictions (for the overlay)."""
+    channels, with_params = predictor.channels, bool(predictor.spec.param_channels)
     errors: dict[str, list[float]] = {CNMP: [], **{name: [] for name in sized}}
     shown = []
-    for i, demo in enumerate(chosen):
+    for i, demo in enumerate(demos):
         observations = [Observation.at(demo, channels, f) for f in conditioning.at(seed, EVAL_STREAM, i)]
         truth, t = demo.sm(channels).astype(float), demo.phase()
         means = {CNMP: _cnmp_mean(predictor, demo, observations)}
@@ -278,21 +315,7 @@ def compare(
             errors[name].append(float(np.abs(mean - truth).mean()))
         if i < 3:
             shown.append((demo, observations, means))
-    comparison = Comparison(
-        run.path,
-        run.dataset,
-        split,
-        conditioning.text,
-        seed,
-        [d.name for d in chosen],
-        {name: np.asarray(e) for name, e in errors.items()},
-        sized,
-        skipped,
-        train,
-        channels,
-        shown,
-    )
-    return comparison
+    return {name: np.asarray(e) for name, e in errors.items()}, shown
 
 
 def _cnmp_mean(predictor: Predictor, demo: Demo, observations: list[Observation]) -> np.ndarray:

@@ -39,7 +39,7 @@ def reproduce_quick(out: Path, names: tuple[str, ...]) -> list[str]:
         assert unsourced_numbers(seed_report, read_results(out, name)) == [], name
         assert unsourced_numbers(report, across) == [], name
     rows = [line for line in summary.splitlines() if line.startswith("| [")]
-    assert len(rows) == len(names)
+    assert len(rows) >= len(names)  # an experiment may give several rows
     return rows
 
 

@@ -1,0 +1,223 @@
+"""``cnmp bench generality``: the CNMP with the packaged defaults (``data=FILE``) on every set of the
+development suite (``cnmp_cli.bench.demo_sets``), against the baselines of ``cnmp compare``, each sized by
+leave-one-out over the set's training demos, on the set's test demos observed at their start, and at their
+start and midpoint. Several training seeds; the baselines do not depend on them.
+
+The yardstick is the issue's: against the shifted mean, the share of (set, conditioning) pairs where the
+CNMP's mean error is lower and the geometric mean over the pairs of the error ratio CNMP / shifted mean;
+against the best of all baselines in each test demo, the geometric mean of that ratio.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from cnmp_cli.bench.demo_sets import RECORDED, SYNTHETIC, TEST, VALID, write_recorded, write_synthetic
+from cnmp_cli.compare import CNMP, Conditioning, evaluate, size_baselines, split_demos, train_on_file
+from cnmp_cli.compare.sizing import setting_text
+from cnmp_cli.data.format import load_demos
+from cnmp_cli.parallel import ordered
+
+CONDITIONINGS = ("start", "start+mid")
+SHIFTED = "shifted mean"
+QUICK_SETS = ("start-offsets", "sensor-load", "goal-parameter")
+QUICK_OVERRIDES = ["trainer.steps=300", "trainer.val_every=100"]
+TARGETS = {"pairs_better": 0.8, "ratio_shifted": 0.8, "ratio_best": 1.0}
+
+
+def suite(folder: Path, quick: bool = False) -> list[tuple[str, str, Path]]:
+    """(name, description, demo file) of every set, made in ``folder`` (reused when made before)."""
+    sets = []
+    for spec in SYNTHETIC:
+        if not quick or spec.name in QUICK_SETS:
+            sets.append((spec.name, spec.description, write_synthetic(spec, folder / f"{spec.name}.h5")))
+    if not quick:
+        for task in RECORDED:
+            sets.append(
+                (task, f"the thesis's {task} task, recorded", write_recorded(task, folder / f"{task}.h5"))
+            )
+    return sets
+
+
+def _train(unit: tuple[str, Path, int], folder: Path, quick: bool) -> tuple[Path, float]:
+    """One set's CNMP of one training seed, with the packaged defaults: its run folder and wall time."""
+    name, file, seed = unit
+    start = time.perf_counter()
+    overrides = [f"trainer.seed={seed}", *(QUICK_OVERRIDES if quick else [])]
+    run = train_on_file(file, folder / "runs" / name / f"seed-{seed}", overrides, log=lambda message: None)
+    return run, time.perf_counter() - start
+
+
+def bench_generality(out: Path, seeds: int = 3, quick: bool = False, jobs: int = 1, log=print) -> dict:
+    """Run the suite into ``out/generality`` and write ``out/generality.md`` and ``.json``: every test
+    case's errors, the per-set and overall figures and the baselines' chosen sizes."""
+    from cnmp_cli.predict import load_predictor
+
+    folder = out / "generality"
+    sets = suite(folder / "data", quick)
+    units = [(name, file, seed) for name, _, file in sets for seed in range(seeds)]
+    log(f"training {len(units)} CNMPs ({len(sets)} sets x {seeds} seeds), {jobs} side by side")
+    done = ordered(partial(_train, folder=folder, quick=quick), units, jobs)
+    trained = dict(zip(((n, s) for n, _, s in units), done, strict=True))
+    cases, sizes, train_s = [], {}, {}
+    for name, _, file in sets:
+        demos = load_demos(file)
+        predictors = [load_predictor(trained[name, seed][0]) for seed in range(seeds)]
+        train, test = split_demos(demos, "test", 0, trained[name, 0][0])
+        train_s[name] = [trained[name, seed][1] for seed in range(seeds)]
+        for cond in CONDITIONINGS:
+            conditioning = Conditioning.parse(cond)
+            sized, _ = size_baselines(train, predictors[0], conditioning, log=lambda message: None)
+            sizes.setdefault(name, {})[cond] = {b: setting_text(s.setting) for b, s in sized.items()}
+            for seed, predictor in enumerate(predictors):
+                errors, _ = evaluate(predictor, sized, test, conditioning)
+                for i, demo in enumerate(test):
+                    case = {"set": name, "cond": cond, "seed": seed, "demo": demo.name}
+                    cases.append(case | {"errors": {m: float(e[i]) for m, e in errors.items()}})
+        log(f"  {name}: {len(train)} training demos, {len(test)} test demos")
+    results = {
+        "seeds": seeds,
+        "quick": quick,
+        "conditionings": list(CONDITIONINGS),
+        "valid_demos": VALID,
+        "test_demos": TEST,
+        "targets": TARGETS,
+        "confidence_pct": 95,
+        "sets": [
+            {"name": n, "description": d, "train": len(load_demos(f).split("train")), "file": f.name}
+            for n, d, f in sets
+        ],
+        "sizes": sizes,
+        "train_s": train_s,
+        "pairs": pair_figures(cases),
+        "overall": overall_figures(cases, seeds),
+        "cases": cases,
+    }
+    (out / "generality.json").write_text(json.dumps(results, indent=1))
+    (out / "generality.md").write_text(markdown(results))
+    return results
+
+
+def _geo(values) -> float:
+    return float(math.exp(np.mean(np.log(np.maximum(values, 1e-12)))))
+
+
+def pair_figures(cases: list[dict]) -> list[dict]:
+    """Per (set, conditioning), over its seeds and test demos: each model's mean error, the best baseline
+    (lowest mean error), the CNMP's wins over the shifted mean and its geometric-mean ratios."""
+    rows = []
+    for key in dict.fromkeys((c["set"], c["cond"]) for c in cases):
+        group = [c["errors"] for c in cases if (c["set"], c["cond"]) == key]
+        models = list(group[0])
+        mean = {m: float(np.mean([g[m] for g in group])) for m in models}
+        baselines = [m for m in models if m != CNMP]
+        best = min(baselines, key=mean.get)
+        cnmp = np.array([g[CNMP] for g in group])
+        per_case_best = np.array([min(g[m] for m in baselines) for g in group])
+        shifted = np.array([g[SHIFTED] for g in group])
+        rows.append(
+            {
+                "set": key[0],
+                "cond": key[1],
+                "mean": mean,
+                "best_baseline": best,
+                "wins_shifted": int(np.sum(cnmp < shifted)),
+                "cases": len(group),
+                "ratio_shifted": mean[CNMP] / mean[SHIFTED],
+                "ratio_best_baseline": mean[CNMP] / mean[best],
+                "geo_ratio_best_per_case": _geo(cnmp / per_case_best),
+            }
+        )
+    return rows
+
+
+def overall_figures(cases: list[dict], seeds: int) -> dict:
+    """The issue's three figures per training seed (over every (set, conditioning) pair) and their mean."""
+    from cnmp_cli.experiments.stats import t_interval
+
+    per_seed = []
+    for seed in range(seeds):
+        pairs = pair_figures([c for c in cases if c["seed"] == seed])
+        per_seed.append(
+            {
+                "pairs_better": float(np.mean([p["ratio_shifted"] < 1 for p in pairs])),
+                "ratio_shifted": _geo([p["ratio_shifted"] for p in pairs]),
+                "ratio_best": _geo([p["geo_ratio_best_per_case"] for p in pairs]),
+                "cases_better": float(np.mean([p["wins_shifted"] / p["cases"] for p in pairs])),
+            }
+        )
+    return {
+        key: {
+            "per_seed": [s[key] for s in per_seed],
+            "mean_half": list(t_interval([s[key] for s in per_seed])),
+        }
+        for key in per_seed[0]
+    }
+
+
+def _cell(figure: dict, digits: int = 2, percent: bool = False) -> str:
+    scale, unit = (100, " %") if percent else (1, "")
+    mean, half = figure["mean_half"]
+    seeds = ", ".join(f"{v * scale:.{digits}f}" for v in figure["per_seed"])
+    spread = "" if half is None else f" ± {half * scale:.{digits}f}"
+    return f"{mean * scale:.{digits}f}{spread}{unit} ({seeds})"
+
+
+def markdown(results: dict) -> str:
+    """generality.md: the overall figures against the targets, the per-set table, the sets."""
+    overall, seeds = results["overall"], results["seeds"]
+    lines = [
+        "# Generality: the packaged defaults on the development suite",
+        "",
+        f"`cnmp bench generality --seeds {seeds}{' --quick' if results['quick'] else ''}` (this file and "
+        "generality.json, every test case's errors). The CNMP is trained on each set with the packaged "
+        "defaults (`cnmp train data=FILE`), once per training seed; the baselines of `cnmp compare` are "
+        "sized by leave-one-out over the set's training demos. Each set's test demos are observed at "
+        "their start, and at their start and midpoint, as in `cnmp compare --split test`. Error: mean "
+        "absolute error over a demo's phases and SM dims. Figures are the mean over the seeds ± the "
+        "half-width of its 95 % t interval, then each seed's value.",
+        "",
+        "| figure | measured | target |",
+        "| --- | --- | --- |",
+        "| (set, conditioning) pairs where the CNMP beats the shifted mean | "
+        f"{_cell(overall['pairs_better'], 0, True)} | ≥ {TARGETS['pairs_better'] * 100:.0f} % |",
+        f"| geometric mean over the pairs of CNMP / shifted mean | {_cell(overall['ratio_shifted'])} | "
+        f"≤ {TARGETS['ratio_shifted']} |",
+        "| geometric mean of CNMP / the best baseline in each test demo | "
+        f"{_cell(overall['ratio_best'])} | ≤ {TARGETS['ratio_best']} |",
+        f"| test demos where the CNMP beats the shifted mean (mean over pairs) | "
+        f"{_cell(overall['cases_better'], 0, True)} | |",
+        "",
+        "## Per set (all seeds pooled)",
+        "",
+        "| set | observed at | CNMP | shifted mean | best baseline (its error) | CNMP better than shifted "
+        "mean | CNMP / shifted mean | CNMP / best per demo (geo. mean) | sizes chosen |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for p in results["pairs"]:
+        chosen = "; ".join(f"{b}: {s}" for b, s in results["sizes"][p["set"]][p["cond"]].items() if s)
+        lines.append(
+            f"| {p['set']} | {p['cond']} | {p['mean'][CNMP]:.4f} | {p['mean'][SHIFTED]:.4f} | "
+            f"{p['best_baseline']} ({p['mean'][p['best_baseline']]:.4f}) | "
+            f"{p['wins_shifted']}/{p['cases']} | {p['ratio_shifted']:.2f} | "
+            f"{p['geo_ratio_best_per_case']:.2f} | {chosen} |"
+        )
+    lines += ["", "## The sets", "", "| set | training demos | what it is | training time per seed (s) |"]
+    lines += ["| --- | --- | --- | --- |"]
+    for s in results["sets"]:
+        times = ", ".join(f"{t:.0f}" for t in results["train_s"][s["name"]])
+        lines.append(f"| {s['name']} | {s['train']} | {s['description']} | {times} |")
+    lines += [
+        "",
+        f"Every synthetic set is made from its seed by `cnmp_cli/bench/demo_sets.py` ({VALID} validation and "
+        f"{TEST} test demos each); the recorded ones by `cnmp record` at the size given there. The LASA "
+        "handwriting set is not in the suite.",
+        "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,69 @@
+"""The development suite (``cnmp_cli.bench.demo_sets``) and ``cnmp bench generality`` at quick settings."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cnmp_cli.bench.demo_sets import SYNTHETIC, TEST, VALID, write_synthetic
+from cnmp_cli.bench.generality import CONDITIONINGS, QUICK_SETS, SHIFTED, pair_figures
+from cnmp_cli.compare import CNMP
+from cnmp_cli.data.format import load_demos
+from tests.conftest import run_cli
+from tests.experiments.reports import unsourced_numbers
+
+
+def test_every_set_is_made_with_its_splits_the_same_from_its_seed_and_of_its_own_character(tmp_path):
+    assert len(SYNTHETIC) >= 12 and len({s.name for s in SYNTHETIC}) == len(SYNTHETIC)
+    dims, lengths = set(), set()
+    for spec in SYNTHETIC:
+        demos = load_demos(write_synthetic(spec, tmp_path / "a" / f"{spec.name}.h5"))
+        again = load_demos(write_synthetic(spec, tmp_path / "b" / f"{spec.name}.h5"))
+        sizes = {k: len(v) for k, v in demos.masks.items()}
+        assert sizes == {"train": spec.train, "valid": VALID, "test": TEST}, spec.name
+        for d, e in zip(demos.demos, again.demos, strict=True):
+            assert all(np.array_equal(d.obs[k], e.obs[k]) for k in d.obs), spec.name
+        paths = [d.sm(demos.sm_channels) for d in demos.demos]
+        assert all(np.all(np.isfinite(p)) for p in paths)
+        same = [len(p) == len(paths[0]) and np.allclose(paths[0], p) for p in paths[1:]]
+        assert not all(same), spec.name  # the demos differ
+        dims.add(paths[0].shape[1])
+        lengths |= {len(p) for p in paths}
+    assert {1, 2, 3, 7} <= dims and len(lengths) > 1  # 1 to 7 dims; a set of varying length
+    assert {s.train for s in SYNTHETIC} >= {3, 6, 10}
+
+
+def test_the_figures_of_a_pair_are_its_cases_pooled():
+    cases = [
+        {"set": "a", "cond": "start", "seed": 0, "errors": {CNMP: 1.0, SHIFTED: 2.0, "ProMP": 0.5}},
+        {"set": "a", "cond": "start", "seed": 0, "errors": {CNMP: 1.0, SHIFTED: 0.5, "ProMP": 4.0}},
+    ]
+    (pair,) = pair_figures(cases)
+    assert pair["wins_shifted"] == 1 and pair["cases"] == 2
+    assert pair["ratio_shifted"] == pytest.approx(1.0 / 1.25)
+    assert pair["best_baseline"] == SHIFTED  # mean 1.25 against ProMP's 2.25
+    assert pair["geo_ratio_best_per_case"] == pytest.approx(np.sqrt((1.0 / 0.5) * (1.0 / 0.5)))
+
+
+@pytest.mark.slow
+def test_bench_generality_quick_writes_its_table_from_every_case(tmp_path):
+    proc = run_cli("bench", "generality", "--quick", "--seeds", "1", "--out", str(tmp_path), timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    results = json.loads((tmp_path / "generality.json").read_text())
+    report = (tmp_path / "generality.md").read_text()
+    assert [(p["set"], p["cond"]) for p in results["pairs"]] == [
+        (s, c) for s in QUICK_SETS for c in CONDITIONINGS
+    ]
+    assert len(results["cases"]) == len(QUICK_SETS) * len(CONDITIONINGS) * TEST
+    assert results["pairs"] == pair_figures(results["cases"])
+    # a family that is the shifted mean's own model: the shifted mean is exact from the start
+    offsets = next(p for p in results["pairs"] if p["set"] == "start-offsets" and p["cond"] == "start")
+    assert offsets["mean"][SHIFTED] < 1e-5
+    # the task parameter reaches the baselines that read it
+    goal = next(p for p in results["pairs"] if p["set"] == "goal-parameter")
+    assert {"linear fit", "contextual ProMP"} <= set(goal["mean"])
+    overall = results["overall"]["pairs_better"]["per_seed"][0]
+    assert overall == np.mean([p["ratio_shifted"] < 1 for p in results["pairs"]])
+    assert unsourced_numbers(report, results) == []
