@@ -243,7 +243,7 @@ class DMPBaseline:
         start = demo[0] if start is None else np.asarray(start, dtype=float)
         goal = demo[-1] if goal is None else np.asarray(goal, dtype=float)
         dmp.configure(start_y=start, goal_y=goal)
-        times, y = dmp.open_loop(step_function="euler")
+        times, y = dmp.open_loop(step_function="euler-cython")  # the same steps as "euler", compiled
         return resample(times / times[-1], y, np.asarray(t, dtype=float))
 
 

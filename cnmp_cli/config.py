@@ -109,6 +109,14 @@ class TrainerConfig(_Strict):
         description="with bend_noise: the std in phase of the bump (how soon the bent demo returns)",
     )
     val_every: int = Field(strict=True, default=500, ge=1)
+    patience: int | None = Field(
+        None,
+        ge=1,
+        strict=True,
+        description="stop early after this many validations without a new best val_mae (null: run every "
+        "step); the learning-rate schedule stays that of trainer.steps, so an early stop keeps the best "
+        "model the full run had by then",
+    )
     val_condition_at: list[float] = Field(
         default_factory=lambda: [0.0],
         min_length=1,

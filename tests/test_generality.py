@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from cnmp_cli.bench.demo_sets import SYNTHETIC, TEST, VALID, write_synthetic
-from cnmp_cli.bench.generality import CONDITIONINGS, QUICK_SETS, SHIFTED, pair_figures
+from cnmp_cli.bench.generality import (
+    CONDITIONINGS,
+    QUICK_OVERRIDES,
+    QUICK_SETS,
+    SHIFTED,
+    pair_figures,
+    steps_run,
+    train_unit,
+)
 from cnmp_cli.compare import CNMP
 from cnmp_cli.data.format import load_demos
 from tests.conftest import run_cli
@@ -48,22 +56,36 @@ def test_the_figures_of_a_pair_are_its_cases_pooled():
 
 
 @pytest.mark.slow
-def test_bench_generality_quick_writes_its_table_from_every_case(tmp_path):
+def test_bench_generality_quick_writes_its_table_from_every_case_and_reuses_its_complete_runs(tmp_path):
     proc = run_cli("bench", "generality", "--quick", "--seeds", "1", "--out", str(tmp_path), timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     results = json.loads((tmp_path / "generality.json").read_text())
     report = (tmp_path / "generality.md").read_text()
-    assert [(p["set"], p["cond"]) for p in results["pairs"]] == [
-        (s, c) for s in QUICK_SETS for c in CONDITIONINGS
-    ]
-    assert len(results["cases"]) == len(QUICK_SETS) * len(CONDITIONINGS) * TEST
-    assert results["pairs"] == pair_figures(results["cases"])
+    for split, count in (("valid", VALID), ("test", TEST)):
+        pairs = results["pairs"][split]
+        assert [(p["set"], p["cond"]) for p in pairs] == [(s, c) for s in QUICK_SETS for c in CONDITIONINGS]
+        cases = [c for c in results["cases"] if c["split"] == split]
+        assert len(cases) == len(QUICK_SETS) * len(CONDITIONINGS) * count
+        assert pairs == pair_figures(cases)
+        overall = results["overall"][split]["pairs_better"]["per_seed"][0]
+        assert overall == np.mean([p["ratio_shifted"] < 1 for p in pairs])
+    test = results["pairs"]["test"]
     # a family that is the shifted mean's own model: the shifted mean is exact from the start
-    offsets = next(p for p in results["pairs"] if p["set"] == "start-offsets" and p["cond"] == "start")
+    offsets = next(p for p in test if p["set"] == "start-offsets" and p["cond"] == "start")
     assert offsets["mean"][SHIFTED] < 1e-5
     # the task parameter reaches the baselines that read it
-    goal = next(p for p in results["pairs"] if p["set"] == "goal-parameter")
-    assert {"linear fit", "contextual ProMP"} <= set(goal["mean"])
-    overall = results["overall"]["pairs_better"]["per_seed"][0]
-    assert overall == np.mean([p["ratio_shifted"] < 1 for p in results["pairs"]])
+    assert {"linear fit", "contextual ProMP"} <= set(
+        next(p for p in test if p["set"] == "goal-parameter")["mean"]
+    )
     assert unsourced_numbers(report, results) == []
+    # trained again: a complete run with the same overrides is taken as it is, another one trained
+    folder = tmp_path / "generality"
+    unit = (QUICK_SETS[0], folder / "data" / f"{QUICK_SETS[0]}.h5", 0)
+    run, _ = train_unit(unit, folder, QUICK_OVERRIDES)
+    made = (run / "model.safetensors").stat().st_mtime_ns
+    assert (
+        train_unit(unit, folder, QUICK_OVERRIDES)[0] == run
+        and (run / "model.safetensors").stat().st_mtime_ns == made
+    )
+    other, _ = train_unit(unit, folder, ["trainer.steps=100", "trainer.val_every=50"])
+    assert other != run and steps_run(other) == 100

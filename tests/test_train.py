@@ -647,3 +647,36 @@ def test_the_packaged_conf_folder_is_never_layered_over_itself_as_a_users(monkey
     monkeypatch.chdir(CONF_DIR.parent)
     assert Path("conf").resolve() == CONF_DIR and user_config_dir() is None
     assert user_config_dir(CONF_DIR) is None
+
+
+def test_patience_stops_where_the_full_run_went_that_many_validations_without_a_new_best(
+    obstacle_file, tmp_path
+):
+    every = ["trainer.steps=2000", "trainer.val_every=50", "trainer.checkpoint_every=2000"]
+    full = train(*small(obstacle_file, tmp_path / "full", *every))
+    rows = list(csv.DictReader((full.run_dir / "metrics.csv").open()))
+    patience, best, best_step, expected = 2, float("inf"), 0, None
+    for r in rows:  # where the rule stops the full run's own validations
+        step, val = int(r["step"]), float(r["val_mae"])
+        if val < best:
+            best, best_step = val, step
+        if step - best_step >= patience * 50:
+            expected = step
+            break
+    assert expected is not None and expected < 2000  # the full run had such a stretch: the test can bite
+    early = train(*small(obstacle_file, tmp_path / "early", *every, f"trainer.patience={patience}"))
+    assert early.steps == expected and early.best_step == best_step
+    assert early.best_val_mae == pytest.approx(best, rel=1e-5)  # (metrics.csv keeps 6 digits)
+    kept = list(csv.DictReader((early.run_dir / "metrics.csv").open()))
+    assert [(r["step"], r["val_mae"]) for r in kept] == [(r["step"], r["val_mae"]) for r in rows[: len(kept)]]
+    wf, we = load_file(full.run_dir / "model.safetensors"), load_file(early.run_dir / "model.safetensors")
+    assert all(torch.equal(wf[k], we[k]) for k in wf) == (full.best_step == best_step)
+    assert json.loads((early.run_dir / "last.json").read_text())["info"]["step"] == expected
+    # resumed, it goes on exactly as the full run went on, until the rule stops it again
+    resume = [f"trainer.resume={early.run_dir}"]
+    again = train(*compose_config(resume), resume)
+    resumed = list(csv.DictReader((early.run_dir / "metrics.csv").open()))
+    assert again.steps > expected and len(resumed) > len(kept)
+    assert [(r["step"], r["val_mae"]) for r in resumed] == [
+        (r["step"], r["val_mae"]) for r in rows[: len(resumed)]
+    ]

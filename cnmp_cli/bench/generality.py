@@ -22,12 +22,14 @@ from cnmp_cli.bench.demo_sets import RECORDED, SYNTHETIC, TEST, VALID, write_rec
 from cnmp_cli.compare import CNMP, Conditioning, evaluate, size_baselines, split_demos, train_on_file
 from cnmp_cli.compare.sizing import setting_text
 from cnmp_cli.data.format import load_demos
+from cnmp_cli.errors import CnmpError
 from cnmp_cli.parallel import ordered
 
 CONDITIONINGS = ("start", "start+mid")
 SHIFTED = "shifted mean"
-QUICK_SETS = ("start-offsets", "sensor-load", "goal-parameter")
+QUICK_SETS = ("start-offsets", "goal-parameter")
 QUICK_OVERRIDES = ["trainer.steps=300", "trainer.val_every=100"]
+SPLITS = ("valid", "test")
 TARGETS = {"pairs_better": 0.8, "ratio_shifted": 0.8, "ratio_best": 1.0}
 
 
@@ -45,45 +47,81 @@ def suite(folder: Path, quick: bool = False) -> list[tuple[str, str, Path]]:
     return sets
 
 
-def _train(unit: tuple[str, Path, int], folder: Path, quick: bool) -> tuple[Path, float]:
-    """One set's CNMP of one training seed, with the packaged defaults: its run folder and wall time."""
+def train_unit(unit: tuple[str, Path, int], folder: Path, overrides: list[str]) -> tuple[Path, float]:
+    """One set's CNMP of one training seed, with the packaged defaults and ``overrides``: its run folder
+    and training time. A complete run made before with the same overrides is taken as it is (an
+    interrupted bench goes on where it stopped)."""
     name, file, seed = unit
+    overrides = [f"trainer.seed={seed}", *overrides]
+    where = folder / "runs" / name / f"seed-{seed}"
+    done = complete_run(where / "runs", overrides)
+    if done is not None:
+        return done
     start = time.perf_counter()
-    overrides = [f"trainer.seed={seed}", *(QUICK_OVERRIDES if quick else [])]
-    run = train_on_file(file, folder / "runs" / name / f"seed-{seed}", overrides, log=lambda message: None)
+    run = train_on_file(file, where, overrides, log=lambda message: None)
     return run, time.perf_counter() - start
 
 
-def bench_generality(out: Path, seeds: int = 3, quick: bool = False, jobs: int = 1, log=print) -> dict:
-    """Run the suite into ``out/generality`` and write ``out/generality.md`` and ``.json``: every test
-    case's errors, the per-set and overall figures and the baselines' chosen sizes."""
+def complete_run(runs: Path, overrides: list[str]) -> tuple[Path, float] | None:
+    """The newest run under ``runs`` if it was started with ``overrides`` and ran to its end (all its steps,
+    or stopped by trainer.patience), with its training time; else None."""
+    from cnmp_cli import run as run_folder
+
+    try:
+        path = run_folder.find_run(runs)
+        run = run_folder.Run(path)
+        history = run_folder.overrides_history(path)
+        info = json.loads((path / f"{run_folder.LAST}.json").read_text())["info"]
+    except (CnmpError, OSError, ValueError, KeyError):
+        return None
+    trainer = run.config.get("trainer", {})
+    patience, every = trainer.get("patience"), trainer.get("val_every", 1)
+    finished = info["step"] >= trainer.get("steps", 0) or (
+        patience is not None and info["step"] - info["best_step"] >= patience * every
+    )
+    if len(history) != 1 or history[0]["overrides"] != overrides or not finished:
+        return None
+    return path, float(info["elapsed_s"])
+
+
+def bench_generality(
+    out: Path, seeds: int = 3, quick: bool = False, jobs: int = 1, overrides: list[str] = (), log=print
+) -> dict:
+    """Run the suite into ``out/generality`` and write ``out/generality.md`` and ``.json``: every valid and
+    test case's errors, the per-set and overall figures per split and the baselines' chosen sizes.
+    ``overrides``: Hydra overrides of every training (a candidate default, on the valid split)."""
     from cnmp_cli.predict import load_predictor
 
     folder = out / "generality"
     sets = suite(folder / "data", quick)
     units = [(name, file, seed) for name, _, file in sets for seed in range(seeds)]
+    every = [*(QUICK_OVERRIDES if quick else []), *overrides]
     log(f"training {len(units)} CNMPs ({len(sets)} sets x {seeds} seeds), {jobs} side by side")
-    done = ordered(partial(_train, folder=folder, quick=quick), units, jobs)
+    done = ordered(partial(train_unit, folder=folder, overrides=every), units, jobs)
     trained = dict(zip(((n, s) for n, _, s in units), done, strict=True))
-    cases, sizes, train_s = [], {}, {}
+    cases, sizes, train_s, steps = [], {}, {}, {}
     for name, _, file in sets:
         demos = load_demos(file)
         predictors = [load_predictor(trained[name, seed][0]) for seed in range(seeds)]
-        train, test = split_demos(demos, "test", 0, trained[name, 0][0])
         train_s[name] = [trained[name, seed][1] for seed in range(seeds)]
+        steps[name] = [steps_run(trained[name, seed][0]) for seed in range(seeds)]
         for cond in CONDITIONINGS:
             conditioning = Conditioning.parse(cond)
+            train, _ = split_demos(demos, "test", 0, trained[name, 0][0])
             sized, _ = size_baselines(train, predictors[0], conditioning, log=lambda message: None)
             sizes.setdefault(name, {})[cond] = {b: setting_text(s.setting) for b, s in sized.items()}
-            for seed, predictor in enumerate(predictors):
-                errors, _ = evaluate(predictor, sized, test, conditioning)
-                for i, demo in enumerate(test):
-                    case = {"set": name, "cond": cond, "seed": seed, "demo": demo.name}
-                    cases.append(case | {"errors": {m: float(e[i]) for m, e in errors.items()}})
-        log(f"  {name}: {len(train)} training demos, {len(test)} test demos")
+            for split in SPLITS:
+                _, chosen = split_demos(demos, split, 0, trained[name, 0][0])
+                for seed, predictor in enumerate(predictors):
+                    errors, _ = evaluate(predictor, sized, chosen, conditioning)
+                    for i, demo in enumerate(chosen):
+                        case = {"set": name, "cond": cond, "split": split, "seed": seed, "demo": demo.name}
+                        cases.append(case | {"errors": {m: float(e[i]) for m, e in errors.items()}})
+        log(f"  {name}: {len(train)} training demos")
     results = {
         "seeds": seeds,
         "quick": quick,
+        "overrides": list(overrides),
         "conditionings": list(CONDITIONINGS),
         "valid_demos": VALID,
         "test_demos": TEST,
@@ -95,13 +133,21 @@ def bench_generality(out: Path, seeds: int = 3, quick: bool = False, jobs: int =
         ],
         "sizes": sizes,
         "train_s": train_s,
-        "pairs": pair_figures(cases),
-        "overall": overall_figures(cases, seeds),
+        "steps_run": steps,
+        "pairs": {split: pair_figures([c for c in cases if c["split"] == split]) for split in SPLITS},
+        "overall": {
+            split: overall_figures([c for c in cases if c["split"] == split], seeds) for split in SPLITS
+        },
         "cases": cases,
     }
     (out / "generality.json").write_text(json.dumps(results, indent=1))
     (out / "generality.md").write_text(markdown(results))
     return results
+
+
+def steps_run(run: Path) -> int:
+    """The steps a run trained (its ``last`` checkpoint's)."""
+    return int(json.loads((run / "last.json").read_text())["info"]["step"])
 
 
 def _geo(values) -> float:
@@ -170,54 +216,76 @@ def _cell(figure: dict, digits: int = 2, percent: bool = False) -> str:
 
 
 def markdown(results: dict) -> str:
-    """generality.md: the overall figures against the targets, the per-set table, the sets."""
+    """generality.md: the overall figures against the targets (valid beside test), the per-set table of
+    the test split, the sets."""
     overall, seeds = results["overall"], results["seeds"]
+    command = f"cnmp bench generality --seeds {seeds}{' --quick' if results['quick'] else ''}"
+    command += "".join(f" --override {o}" for o in results["overrides"])
     lines = [
         "# Generality: the packaged defaults on the development suite",
         "",
-        f"`cnmp bench generality --seeds {seeds}{' --quick' if results['quick'] else ''}` (this file and "
-        "generality.json, every test case's errors). The CNMP is trained on each set with the packaged "
-        "defaults (`cnmp train data=FILE`), once per training seed; the baselines of `cnmp compare` are "
-        "sized by leave-one-out over the set's training demos. Each set's test demos are observed at "
-        "their start, and at their start and midpoint, as in `cnmp compare --split test`. Error: mean "
-        "absolute error over a demo's phases and SM dims. Figures are the mean over the seeds ± the "
-        "half-width of its 95 % t interval, then each seed's value.",
+        f"`{command}` (this file and generality.json, every case's errors). The CNMP is trained on each "
+        "set with the packaged defaults (`cnmp train data=FILE`), once per training seed; the baselines of "
+        "`cnmp compare` are sized by leave-one-out over the set's training demos. Each set's valid and "
+        "test demos are observed at their start, and at their start and midpoint, as in `cnmp compare`. "
+        "Error: mean absolute error over a demo's phases and SM dims. A figure is the mean over the "
+        "seeds ± the half-width of its 95 % t interval, then each seed's value. The valid demos also "
+        "chose each CNMP's best checkpoint (from their start), so its valid figures lean its way.",
         "",
-        "| figure | measured | target |",
-        "| --- | --- | --- |",
-        "| (set, conditioning) pairs where the CNMP beats the shifted mean | "
-        f"{_cell(overall['pairs_better'], 0, True)} | ≥ {TARGETS['pairs_better'] * 100:.0f} % |",
-        f"| geometric mean over the pairs of CNMP / shifted mean | {_cell(overall['ratio_shifted'])} | "
-        f"≤ {TARGETS['ratio_shifted']} |",
-        "| geometric mean of CNMP / the best baseline in each test demo | "
-        f"{_cell(overall['ratio_best'])} | ≤ {TARGETS['ratio_best']} |",
-        f"| test demos where the CNMP beats the shifted mean (mean over pairs) | "
-        f"{_cell(overall['cases_better'], 0, True)} | |",
+        "| figure | valid | test | target |",
+        "| --- | --- | --- | --- |",
+    ]
+    rows = [
+        (
+            "pairs_better",
+            "(set, conditioning) pairs where the CNMP's mean error is below the shifted mean's",
+            0,
+            True,
+        ),
+        ("ratio_shifted", "geometric mean over the pairs of CNMP / shifted mean (mean errors)", 2, False),
+        ("ratio_best", "geometric mean of CNMP / the best baseline in each demo", 2, False),
+        ("cases_better", "demos where the CNMP beats the shifted mean (mean over the pairs)", 0, True),
+    ]
+    for key, text, digits, percent in rows:
+        target = TARGETS.get(key)
+        goal = "" if target is None else (f"≥ {target * 100:.0f} %" if percent else f"≤ {target}")
+        cells = [_cell(overall[split][key], digits, percent) for split in SPLITS]
+        lines.append(f"| {text} | {' | '.join(cells)} | {goal} |")
+    lines += [
         "",
-        "## Per set (all seeds pooled)",
+        "## Per set, test split (all seeds pooled)",
         "",
         "| set | observed at | CNMP | shifted mean | best baseline (its error) | CNMP better than shifted "
-        "mean | CNMP / shifted mean | CNMP / best per demo (geo. mean) | sizes chosen |",
+        "mean | CNMP / shifted mean (valid) | CNMP / best per demo (geo. mean) | sizes chosen |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for p in results["pairs"]:
+    valid = {(p["set"], p["cond"]): p for p in results["pairs"]["valid"]}
+    for p in results["pairs"]["test"]:
         chosen = "; ".join(f"{b}: {s}" for b, s in results["sizes"][p["set"]][p["cond"]].items() if s)
         lines.append(
             f"| {p['set']} | {p['cond']} | {p['mean'][CNMP]:.4f} | {p['mean'][SHIFTED]:.4f} | "
             f"{p['best_baseline']} ({p['mean'][p['best_baseline']]:.4f}) | "
-            f"{p['wins_shifted']}/{p['cases']} | {p['ratio_shifted']:.2f} | "
-            f"{p['geo_ratio_best_per_case']:.2f} | {chosen} |"
+            f"{p['wins_shifted']}/{p['cases']} | {p['ratio_shifted']:.2f} "
+            f"({valid[p['set'], p['cond']]['ratio_shifted']:.2f}) | {p['geo_ratio_best_per_case']:.2f} | "
+            f"{chosen} |"
         )
-    lines += ["", "## The sets", "", "| set | training demos | what it is | training time per seed (s) |"]
+    lines += [
+        "",
+        "## The sets",
+        "",
+        "| set | training demos | what it is | steps run, training time (s) per seed |",
+    ]
     lines += ["| --- | --- | --- | --- |"]
     for s in results["sets"]:
-        times = ", ".join(f"{t:.0f}" for t in results["train_s"][s["name"]])
+        runs = zip(results["steps_run"][s["name"]], results["train_s"][s["name"]], strict=True)
+        times = ", ".join(f"{n} in {t:.0f}" for n, t in runs)
         lines.append(f"| {s['name']} | {s['train']} | {s['description']} | {times} |")
     lines += [
         "",
         f"Every synthetic set is made from its seed by `cnmp_cli/bench/demo_sets.py` ({VALID} validation and "
         f"{TEST} test demos each); the recorded ones by `cnmp record` at the size given there. The LASA "
-        "handwriting set is not in the suite.",
+        "handwriting set is not in the suite. Training times are of trainings run side by side with "
+        "`--jobs`, each on one thread.",
         "",
     ]
     return "\n".join(lines)

@@ -135,6 +135,9 @@ def bench(
     threads: int = typer.Option(1, "--threads", min=1, help="torch / BLAS / OpenMP threads"),
     seeds: int = typer.Option(3, "--seeds", min=1, help="generality: CNMPs trained per set"),
     jobs: str = typer.Option("1", "--jobs", help="generality: trainings side by side (N >= 1, or 'auto')"),
+    override: list[str] = typer.Option(
+        [], "--override", help="generality: a Hydra override of every training, e.g. trainer.patience=4"
+    ),
 ) -> None:
     """Benchmarks, each timed next to its baseline in the same run: a table, JSON and plots; generality:
     the packaged defaults on the development suite against every baseline (generality.md)."""
@@ -152,7 +155,7 @@ def bench(
     if suite == "generality":
         from cnmp_cli.bench.generality import bench_generality
 
-        bench_generality(out, seeds, quick, workers, log=console.print)
+        bench_generality(out, seeds, quick, workers, override, log=console.print)
         console.print((out / "generality.md").read_text(), markup=False, highlight=False, soft_wrap=True)
         console.print(f"wrote [bold]{out / 'generality.md'}[/bold] and generality.json")
         return

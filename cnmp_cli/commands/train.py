@@ -44,7 +44,10 @@ def train(
         except TrainingInterrupted as exc:
             say(str(exc))
             raise typer.Exit(exc.exit_code) from None
+    stopped = (
+        f" (stopped at step {result.steps} by trainer.patience)" if result.steps < cfg.trainer.steps else ""
+    )
     console.print(
-        f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at step {result.best_step}, "
+        f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at step {result.best_step}{stopped}, "
         f"{result.wall_s:.1f} s; run: [bold]{result.run_dir}[/bold]"
     )

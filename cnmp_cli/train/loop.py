@@ -31,6 +31,9 @@ from cnmp_cli.train.validation import log_validation_figure, validation_mae
 
 @dataclass
 class TrainResult:
+    """Where a training went and how well: its best val_mae at ``best_step``, ``steps`` run (trainer.steps,
+    or fewer where trainer.patience stopped it), its wall time."""
+
     run_dir: Path
     best_val_mae: float
     best_step: int
@@ -55,6 +58,7 @@ class TrainingState:
     elapsed0: float = 0.0
     running: float | torch.Tensor = 0.0  # the loss summed since the last validation
     count: int = 0  # ... over so many steps
+    stop: int = 0  # the step the loop ended at: trainer.steps, or earlier by trainer.patience
     t0: float = field(default_factory=time.perf_counter)
 
     def elapsed(self) -> float:
@@ -124,7 +128,7 @@ def train(
         _loop(state, cfg, loggers, dist, on_progress)
     finally:
         dist.close()
-    return TrainResult(state.run_dir, state.best, state.best_step, tr.steps, state.elapsed())
+    return TrainResult(state.run_dir, state.best, state.best_step, state.stop, state.elapsed())
 
 
 def _training_demos(cfg: Config, dist: Distributed, log: Callable[[str], None]) -> DemoSet:
@@ -199,7 +203,8 @@ def _resumed_run(cfg, run_dir, overrides, demos, device, gen, dist) -> TrainingS
 
 def _loop(s: TrainingState, cfg: Config, loggers: RunLoggers, dist: Distributed, on_progress) -> None:
     """Steps ``s.start + 1`` to ``trainer.steps``: validate every ``val_every``, keep the best, save ``last``
-    every ``checkpoint_every``, stop cleanly on a signal."""
+    every ``checkpoint_every``, stop cleanly on a signal, and after ``patience`` validations without a new
+    best (``last`` saved there: resumed, such a run goes on as the full run would have)."""
     tr = cfg.trainer
     net = s.model
     if dist.world > 1:  # every rank draws the same global batch and trains on its slice of it
@@ -209,6 +214,7 @@ def _loop(s: TrainingState, cfg: Config, loggers: RunLoggers, dist: Distributed,
     s.model.train()
     metrics = run_folder.MetricsLog(s.run_dir / run_folder.METRICS if dist.main else None)
     val = float("nan")
+    s.stop = s.start
     with metrics, loggers, StopRequest() as stop:
         for step in range(s.start + 1, tr.steps + 1):
             for group in s.optimizer.param_groups:
@@ -217,15 +223,22 @@ def _loop(s: TrainingState, cfg: Config, loggers: RunLoggers, dist: Distributed,
             loss = optimization_step(net, s.optimizer, batch, tr)
             s.running += loss  # no device sync per step; read at validation
             s.count += 1
-            if step % tr.val_every == 0 or step == tr.steps:
+            s.stop = step
+            validated = step % tr.val_every == 0 or step == tr.steps
+            if validated:
                 val = _validate(s, step, tr, metrics, loggers, dist)
-            if step % tr.checkpoint_every == 0 or step == tr.steps:
+            patience_over = (
+                validated and tr.patience is not None and step - s.best_step >= tr.patience * tr.val_every
+            )
+            if step % tr.checkpoint_every == 0 or step == tr.steps or patience_over:
                 s.save_last(step, dist)
             if on_progress and (step % 50 == 0 or step == tr.steps):
                 on_progress(step, tr.steps, loss.item(), val)
             if dist.any(stop.requested):
                 s.save_last(step, dist)
                 raise TrainingInterrupted(s.run_dir, step, stop.signum)
+            if patience_over:
+                break
         if dist.main:
             loggers.artifact(s.run_dir / run_folder.BEST)
             loggers.artifact(s.run_dir / run_folder.LAST)

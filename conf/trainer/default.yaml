@@ -18,6 +18,7 @@ bend_noise: 0.0       # std of a smooth bump on each sample's demo at its first 
 bend_nearest: false   # with bend_noise: bend the demo nearest to the bent observation, not the sample's own
 bend_width: 0.1       # with bend_noise: the bump's std in phase
 val_every: 500
+patience: null        # stop after this many validations without a new best val_mae (null: every step)
 val_condition_at: [0.0]   # phases each validation demo is conditioned on for val_mae (the best checkpoint)
 checkpoint_every: 1000
 seed: 0
