@@ -243,8 +243,15 @@ class DMPBaseline:
         start = demo[0] if start is None else np.asarray(start, dtype=float)
         goal = demo[-1] if goal is None else np.asarray(goal, dtype=float)
         dmp.configure(start_y=start, goal_y=goal)
-        times, y = dmp.open_loop(step_function="euler-cython")  # the same steps as "euler", compiled
+        times, y = dmp.open_loop(step_function=_dmp_steps())
         return resample(times / times[-1], y, np.asarray(t, dtype=float))
+
+
+def _dmp_steps() -> str:
+    """The package's compiled Euler steps where its extension is built (the same numbers), else Python's."""
+    from movement_primitives.dmp._dmp import DMP_STEP_FUNCTIONS
+
+    return "euler-cython" if "euler-cython" in DMP_STEP_FUNCTIONS else "euler"
 
 
 class GMRBaseline:

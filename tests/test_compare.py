@@ -138,3 +138,17 @@ def test_compare_trains_on_a_file_sizes_every_baseline_and_compares_again_as_the
     assert again.returncode == 0, again.stderr[-2000:]
     with (out / "errors.csv").open() as fh:
         assert list(csv.DictReader(fh)) == rows
+
+
+def test_a_file_of_one_training_demo_is_one_error_before_any_training(tmp_path):
+    from cnmp_cli.compare import compare
+
+    (tmp_path / "csv").mkdir()
+    for i in range(2):
+        rows = [[f"{t:.3f}", f"{t:.3f}", f"{i + np.sin(t):.4f}"] for t in T[::10]]
+        with (tmp_path / "csv" / f"d{i}.csv").open("w", newline="") as fh:
+            csv.writer(fh).writerows([["t", "pos_0", "pos_1"], *rows])
+    import_demos("csv", tmp_path / "csv", tmp_path / "two.h5", valid_fraction=0.5)
+    with pytest.raises(CnmpError, match="two.h5: 1 training demo, expected at least 2 to fit the baselines"):
+        compare(tmp_path / "two.h5", out=tmp_path / "cmp")
+    assert not (tmp_path / "cmp").exists()  # nothing written, nothing trained

@@ -73,6 +73,12 @@ def test_bench_generality_quick_writes_its_table_from_every_case_and_reuses_its_
     # a family that is the shifted mean's own model: the shifted mean is exact from the start
     offsets = next(p for p in test if p["set"] == "start-offsets" and p["cond"] == "start")
     assert offsets["mean"][SHIFTED] < 1e-5
+    mine = [
+        c["errors"]
+        for c in results["cases"]
+        if (c["set"], c["cond"], c["split"]) == ("start-offsets", "start", "test")
+    ]
+    assert offsets["wins_shifted"] == sum(e[CNMP] < e[SHIFTED] for e in mine) and offsets["cases"] == TEST
     # the task parameter reaches the baselines that read it
     assert {"linear fit", "contextual ProMP"} <= set(
         next(p for p in test if p["set"] == "goal-parameter")["mean"]

@@ -261,7 +261,13 @@ CASES = [
     (["compare", "missing.h5"], "missing.h5: no such file, expected an HDF5 demonstration file"),
     (["compare", "run", "trainer.steps=10"], "a run is compared as it was trained, expected no overrides"),
     (["compare", "demos.h5", "--out", "notes"], "notes: exists and is not a file this command writes"),
-    (["compare", "demos.h5", "data=other.h5"], "data=other.h5: the file to train on is demos.h5, expected"),
+    (
+        ["compare", "demos.h5", "data=other.h5"],
+        "data=other.h5: compare trains on demos.h5 into comparison/runs",
+    ),
+    (["compare", "demos.h5", "run_dir=elsewhere"], "run_dir=elsewhere: compare trains on demos.h5 into"),
+    (["compare", "demos.h5", "trainer.stepz=10"], "unknown key 'trainer.stepz'"),
+    (["compare", "demos.h5", "--out", "binary.csv"], "--out binary.csv: is a file, expected a folder"),
 ]
 
 

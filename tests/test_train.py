@@ -672,11 +672,12 @@ def test_patience_stops_where_the_full_run_went_that_many_validations_without_a_
     wf, we = load_file(full.run_dir / "model.safetensors"), load_file(early.run_dir / "model.safetensors")
     assert all(torch.equal(wf[k], we[k]) for k in wf) == (full.best_step == best_step)
     assert json.loads((early.run_dir / "last.json").read_text())["info"]["step"] == expected
-    # resumed, it goes on exactly as the full run went on, until the rule stops it again
-    resume = [f"trainer.resume={early.run_dir}"]
+    # resumed without patience, it goes on exactly as the full run went on, to the same last weights
+    resume = [f"trainer.resume={early.run_dir}", "trainer.patience=null"]
     again = train(*compose_config(resume), resume)
     resumed = list(csv.DictReader((early.run_dir / "metrics.csv").open()))
-    assert again.steps > expected and len(resumed) > len(kept)
-    assert [(r["step"], r["val_mae"]) for r in resumed] == [
-        (r["step"], r["val_mae"]) for r in rows[: len(resumed)]
+    assert again.steps == 2000 and [(r["step"], r["val_mae"]) for r in resumed] == [
+        (r["step"], r["val_mae"]) for r in rows
     ]
+    wf, wa = load_file(full.run_dir / "last.safetensors"), load_file(early.run_dir / "last.safetensors")
+    assert all(torch.equal(wf[k], wa[k]) for k in wf)

@@ -112,8 +112,10 @@ def bench_generality(
             sizes.setdefault(name, {})[cond] = {b: setting_text(s.setting) for b, s in sized.items()}
             for split in SPLITS:
                 _, chosen = split_demos(demos, split, 0, trained[name, 0][0])
+                baselines, _ = evaluate(predictors[0], sized, chosen, conditioning)  # the same for every seed
                 for seed, predictor in enumerate(predictors):
-                    errors, _ = evaluate(predictor, sized, chosen, conditioning)
+                    own = evaluate(predictor, {}, chosen, conditioning)[0] if seed else {}
+                    errors = baselines | own  # this seed's CNMP, the baselines' errors once
                     for i, demo in enumerate(chosen):
                         case = {"set": name, "cond": cond, "split": split, "seed": seed, "demo": demo.name}
                         cases.append(case | {"errors": {m: float(e[i]) for m, e in errors.items()}})

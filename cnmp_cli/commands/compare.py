@@ -17,7 +17,9 @@ def compare(
     source: Path = typer.Argument(..., help="a run folder, or a demo file to train a CNMP on (data=FILE)"),
     overrides: list[str] = typer.Argument(None, help="with a file: Hydra overrides, e.g. trainer.steps=6000"),
     cond: str = typer.Option("start", "--cond", help="start, start+end, start+mid or random:N"),
-    split: str = typer.Option("valid", "--split", help="the demos compared on: valid or test"),
+    split: str | None = typer.Option(
+        None, "--split", help="the demos compared on: valid or test (default: test where the file has them)"
+    ),
     out: Path = typer.Option(
         Path("comparison"), "--out", help="folder for comparison.json, errors.csv, plot"
     ),
@@ -27,15 +29,17 @@ def compare(
     """Does the CNMP earn its place on your data? Its error against ProMP, DMP, GMR and the shifted mean."""
     from cnmp_cli.compare import CNMP, Conditioning
     from cnmp_cli.compare import compare as run_comparison
-    from cnmp_cli.outputs import COMPARISON, claim
+    from cnmp_cli.errors import CnmpError
+    from cnmp_cli.outputs import COMPARISON, check_writable, claim
 
     Conditioning.parse(cond)  # bad options before any work
-    if split not in ("valid", "test"):
-        from cnmp_cli.errors import CnmpError
-
+    if split not in (None, "valid", "test"):
         raise CnmpError(f"--split {split}: expected valid or test")
+    if out.exists() and not out.is_dir():
+        raise CnmpError(f"--out {out}: is a file, expected a folder for comparison.json, errors.csv, plot")
     if not force:
         claim(out, COMPARISON)
+    check_writable(out / "comparison.json", "--out")
     comparison = run_comparison(source, cond, split, out, overrides or [], seed, log=console.print)
     written = comparison.save(out)  # the figures first: a closed pipe loses none
     from cnmp_cli.plot import plot_comparison
@@ -43,7 +47,7 @@ def compare(
     written.append(
         plot_comparison(out / "overlay.png", comparison.shown, comparison.train, comparison.channels)
     )
-    n = len(comparison.demos)
+    n, split = len(comparison.demos), comparison.split
     console.print(
         f"{n} {split} demos of {comparison.dataset}, each observed at {cond}. Error: mean |predicted - demo| "
         "over its phases and SM dims (data units), ± its 95 % t interval over the demos; baselines sized by "
@@ -61,7 +65,7 @@ def compare(
         table.add_row(name, s.setting, loo, error, *versus)
     console.print(table)
     for name, why in comparison.skipped.items():
-        console.print(f"{name}: not compared ({why} for --cond {cond})")
+        console.print(f"{name}: not compared ({why})")
     console.print(f"best: [bold]{comparison.best()}[/bold]")
     for path in written:
         console.print(f"wrote [bold]{path}[/bold]")

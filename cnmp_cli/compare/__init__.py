@@ -132,7 +132,8 @@ class Comparison:
             name: {
                 "setting": s.setting,
                 "tried": [
-                    {"setting": t, "loo_error": e} for t, e in zip(s.tried, s.loo_errors or [], strict=False)
+                    {"setting": t, "loo_error": e if e is not None and math.isfinite(e) else None}
+                    for t, e in zip(s.tried, s.loo_errors or [None] * len(s.tried), strict=True)
                 ],
             }
             for name, s in self.sized.items()
@@ -198,7 +199,21 @@ def split_demos(demos, split: str, seed: int, run_dir: Path | None) -> tuple[lis
         raise CnmpError(
             f"--split {split}: {demos.path} has no {split} demos apart from the training ones; {hint}"
         )
+    if len(train) < 2:
+        raise CnmpError(f"{demos.path}: {len(train)} training demo, expected at least 2 to fit the baselines")
     return train, chosen
+
+
+def default_split(demos) -> str:
+    """``test`` where the file has test demos, else ``valid``."""
+    return "test" if demos.masks.get("test") else "valid"
+
+
+VALID_NOTE = (
+    "note: the valid demos also chose the CNMP's best checkpoint (trainer.val_condition_at), so its valid "
+    "figures lean its way; a file with /mask/test is compared on its test demos"
+)
+RESERVED = ("data", "task.dataset", "run_dir", "trainer.resume")  # what compare decides itself
 
 
 def train_on_file(file: Path, out: Path, overrides: list[str], log) -> Path:
@@ -218,14 +233,15 @@ def train_on_file(file: Path, out: Path, overrides: list[str], log) -> Path:
 def compare(
     source: str | Path,
     cond: str = "start",
-    split: str = "valid",
+    split: str | None = None,
     out: str | Path = "comparison",
     overrides: list[str] = (),
     seed: int = 0,
     log=print,
 ) -> Comparison:
     """Compare the CNMP of ``source`` (a run folder, or a demo file to train one on in ``out/runs``) with
-    every baseline on the demos of ``split``, each observed as ``cond`` says (``seed``: random points)."""
+    every baseline on the demos of ``split`` (None: ``default_split``), each observed as ``cond`` says
+    (``seed``: random points)."""
     conditioning = Conditioning.parse(cond)
     out = Path(out)
     path = Path(source)
@@ -236,15 +252,25 @@ def compare(
             )
         run_path = run_folder.find_run(path)
     else:
-        given = next((o for o in overrides if o.split("=")[0].lstrip("+~") in ("data", "task.dataset")), None)
+        given = next((o for o in overrides if o.split("=")[0].lstrip("+~") in RESERVED), None)
         if given is not None:
-            raise CnmpError(f"{given}: the file to train on is {source}, expected no other one")
-        split_demos(load_demos(require_file(path)), split, 0, None)  # bad files and splits before training
+            raise CnmpError(
+                f"{given}: compare trains on {source} into {out / 'runs'}, expected no such override"
+            )
+        file_demos = load_demos(require_file(path))
+        split = split or default_split(file_demos)
+        split_demos(file_demos, split, 0, None)  # bad files and splits before training
+        from cnmp_cli.config import compose_config
+
+        compose_config([f"data={path}", *overrides])  # bad overrides too
         _mark_started(out)
         run_path = train_on_file(path, out, list(overrides), log)
     run = run_folder.Run(run_path)
     predictor = load_predictor(run.path)
     demos = check_demos_fit(load_demos(run.dataset), predictor.spec)
+    split = split or default_split(demos)
+    if split == "valid":
+        log(VALID_NOTE)
     seed_trained = int(run.config.get("trainer", {}).get("seed", 0))
     train, chosen = split_demos(demos, split, seed_trained, run.path)
     sized, skipped = size_baselines(train, predictor, conditioning, seed, log)

@@ -142,9 +142,9 @@ def size(
 ) -> Sized:
     """``family`` at its best on ``demos``: each setting's mean error over held-out training demos
     (``condition(i)``: demo i's conditions and the phases (N_i,) to predict at), the lowest chosen (ties:
-    the earlier setting); with fewer than 3 demos, its default setting."""
+    the earlier setting); with fewer than 3 demos (a fold would fit one), its default setting."""
     n = len(demos.paths)
-    settings = [s for s in family.settings if s.get("components", 1) < n]  # a GMR component per demo at most
+    settings = [s for s in family.settings if s.get("components", 0) < n]  # a GMR component per demo at most
     if n < 3 or len(settings) == 1:
         return Sized(family, settings[0], settings[:1], None, family.fit(demos, settings[0]))
     folds = np.arange(n)

@@ -204,7 +204,7 @@ def _resumed_run(cfg, run_dir, overrides, demos, device, gen, dist) -> TrainingS
 def _loop(s: TrainingState, cfg: Config, loggers: RunLoggers, dist: Distributed, on_progress) -> None:
     """Steps ``s.start + 1`` to ``trainer.steps``: validate every ``val_every``, keep the best, save ``last``
     every ``checkpoint_every``, stop cleanly on a signal, and after ``patience`` validations without a new
-    best (``last`` saved there: resumed, such a run goes on as the full run would have)."""
+    best (``last`` saved there; resumed with trainer.patience=null, it goes on as the full run did)."""
     tr = cfg.trainer
     net = s.model
     if dist.world > 1:  # every rank draws the same global batch and trains on its slice of it

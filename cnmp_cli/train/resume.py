@@ -13,6 +13,7 @@ from cnmp_cli.errors import CnmpError
 RESUMABLE = (
     "trainer.steps",
     "trainer.val_every",
+    "trainer.patience",
     "trainer.checkpoint_every",
     "trainer.device",
     "trainer.loggers",
