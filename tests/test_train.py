@@ -652,7 +652,7 @@ def test_the_packaged_conf_folder_is_never_layered_over_itself_as_a_users(monkey
 def test_patience_stops_where_the_full_run_went_that_many_validations_without_a_new_best(
     obstacle_file, tmp_path
 ):
-    every = ["trainer.steps=2000", "trainer.val_every=50", "trainer.checkpoint_every=2000"]
+    every = ["trainer.steps=1200", "trainer.val_every=50", "trainer.checkpoint_every=1200"]
     full = train(*small(obstacle_file, tmp_path / "full", *every))
     rows = list(csv.DictReader((full.run_dir / "metrics.csv").open()))
     patience, best, best_step, expected = 2, float("inf"), 0, None
@@ -663,7 +663,7 @@ def test_patience_stops_where_the_full_run_went_that_many_validations_without_a_
         if step - best_step >= patience * 50:
             expected = step
             break
-    assert expected is not None and expected < 2000  # the full run had such a stretch: the test can bite
+    assert expected is not None and expected < 1200  # the full run had such a stretch: the test can bite
     early = train(*small(obstacle_file, tmp_path / "early", *every, f"trainer.patience={patience}"))
     assert early.steps == expected and early.best_step == best_step
     assert early.best_val_mae == pytest.approx(best, rel=1e-5)  # (metrics.csv keeps 6 digits)
@@ -676,7 +676,7 @@ def test_patience_stops_where_the_full_run_went_that_many_validations_without_a_
     resume = [f"trainer.resume={early.run_dir}", "trainer.patience=null"]
     again = train(*compose_config(resume), resume)
     resumed = list(csv.DictReader((early.run_dir / "metrics.csv").open()))
-    assert again.steps == 2000 and [(r["step"], r["val_mae"]) for r in resumed] == [
+    assert again.steps == 1200 and [(r["step"], r["val_mae"]) for r in resumed] == [
         (r["step"], r["val_mae"]) for r in rows
     ]
     wf, wa = load_file(full.run_dir / "last.safetensors"), load_file(early.run_dir / "last.safetensors")

@@ -30,6 +30,7 @@ SHIFTED = "shifted mean"
 QUICK_SETS = ("start-offsets", "goal-parameter")
 QUICK_OVERRIDES = ["trainer.steps=300", "trainer.val_every=100"]
 SPLITS = ("valid", "test")
+QUICK_TRIES = 2  # --quick: each baseline chooses among its first two settings
 TARGETS = {"pairs_better": 0.8, "ratio_shifted": 0.8, "ratio_best": 1.0}
 
 
@@ -108,7 +109,10 @@ def bench_generality(
         for cond in CONDITIONINGS:
             conditioning = Conditioning.parse(cond)
             train, _ = split_demos(demos, "test", 0, trained[name, 0][0])
-            sized, _ = size_baselines(train, predictors[0], conditioning, log=lambda message: None)
+            tries = QUICK_TRIES if quick else None
+            sized, _ = size_baselines(
+                train, predictors[0], conditioning, log=lambda message: None, tries=tries
+            )
             sizes.setdefault(name, {})[cond] = {b: setting_text(s.setting) for b, s in sized.items()}
             for split in SPLITS:
                 _, chosen = split_demos(demos, split, 0, trained[name, 0][0])

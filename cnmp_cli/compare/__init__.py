@@ -294,10 +294,15 @@ def compare(
 
 
 def size_baselines(
-    train: list[Demo], predictor: Predictor, conditioning: Conditioning, seed: int = 0, log=print
+    train: list[Demo],
+    predictor: Predictor,
+    conditioning: Conditioning,
+    seed: int = 0,
+    log=print,
+    tries: int | None = None,
 ) -> tuple[dict[str, Sized], dict[str, str]]:
     """Every baseline that admits ``conditioning`` and the model's inputs, sized by leave-one-out over
-    ``train``; and why the others are left out."""
+    ``train`` (``tries``: among its first so many settings); and why the others are left out."""
     channels, with_params = predictor.channels, bool(predictor.spec.param_channels)
     view = baseline_view(train, channels, with_params)
 
@@ -313,7 +318,7 @@ def size_baselines(
             )
             continue
         log(f"sizing {family.name} by leave-one-out over {len(train)} training demos")
-        sized[family.name] = size(family, view, loo_condition, seed)
+        sized[family.name] = size(family, view, loo_condition, seed, tries)
     return sized, skipped
 
 

@@ -139,12 +139,14 @@ def size(
     demos: Demos,
     condition: Callable[[int], tuple[list[Condition], np.ndarray]],
     seed: int = 0,
+    tries: int | None = None,
 ) -> Sized:
     """``family`` at its best on ``demos``: each setting's mean error over held-out training demos
     (``condition(i)``: demo i's conditions and the phases (N_i,) to predict at), the lowest chosen (ties:
-    the earlier setting); with fewer than 3 demos (a fold would fit one), its default setting."""
+    the earlier setting); with fewer than 3 demos (a fold would fit one), its default setting. ``tries``:
+    only the first so many settings (a smoke run)."""
     n = len(demos.paths)
-    settings = [s for s in family.settings if s.get("components", 0) < n]  # a GMR component per demo at most
+    settings = [s for s in family.settings if s.get("components", 0) < n][:tries]  # a GMR component per demo
     if n < 3 or len(settings) == 1:
         return Sized(family, settings[0], settings[:1], None, family.fit(demos, settings[0]))
     folds = np.arange(n)
