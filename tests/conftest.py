@@ -101,4 +101,3 @@ def tanh_blend_seeds(tmp_path_factory) -> Path:
         assert proc.returncode == 0, proc.stderr[-2000:]
 
     return made_once(tmp_path_factory, "tanh-blend-seeds", make)
-
