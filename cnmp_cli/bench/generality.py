@@ -24,6 +24,7 @@ from cnmp_cli.compare.sizing import setting_text
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.parallel import ordered
+from cnmp_cli.train.loop import patience_over_at
 
 CONDITIONINGS = ("start", "start+mid")
 SHIFTED = "shifted mean"
@@ -76,10 +77,10 @@ def complete_run(runs: Path, overrides: list[str]) -> tuple[Path, float] | None:
     except (CnmpError, OSError, ValueError, KeyError):
         return None
     trainer = run.config.get("trainer", {})
-    patience, every = trainer.get("patience"), trainer.get("val_every", 1)
-    finished = info["step"] >= trainer.get("steps", 0) or (
-        patience is not None and info["step"] - info["best_step"] >= patience * every
+    stopped = patience_over_at(
+        info["step"], info["best_step"], trainer.get("patience"), trainer.get("val_every", 1)
     )
+    finished = info["step"] >= trainer.get("steps", 0) or stopped
     if len(history) != 1 or history[0]["overrides"] != overrides or not finished:
         return None
     return path, float(info["elapsed_s"])

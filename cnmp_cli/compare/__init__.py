@@ -25,7 +25,7 @@ from cnmp_cli.data.format import Channel, Demo, load_demos, require_file
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.outputs import COMPARISON
 from cnmp_cli.predict import Observation, Predictor, load_predictor
-from cnmp_cli.predict.evaluation import check_demos_fit
+from cnmp_cli.predict.evaluation import check_demos_fit, predict_demo
 
 COMPARISON_FILE = "comparison.json"
 CONDITIONINGS = "start, start+end, start+mid or random:N (N random points per demo)"
@@ -337,7 +337,7 @@ def evaluate(
     for i, demo in enumerate(demos):
         observations = [Observation.at(demo, channels, f) for f in conditioning.at(seed, EVAL_STREAM, i)]
         truth, t = demo.sm(channels).astype(float), demo.phase()
-        means = {CNMP: _cnmp_mean(predictor, demo, observations)}
+        means = {CNMP: predict_demo(predictor, demo, observations).mean}
         conditions = as_baseline_conditions(observations, channels)
         params = np.asarray(demo.params, dtype=float) if with_params else None
         for name, s in sized.items():
@@ -347,15 +347,6 @@ def evaluate(
         if i < 3:
             shown.append((demo, observations, means))
     return {name: np.asarray(e) for name, e in errors.items()}, shown
-
-
-def _cnmp_mean(predictor: Predictor, demo: Demo, observations: list[Observation]) -> np.ndarray:
-    spec = predictor.spec
-    params = demo.params if spec.param_channels else None
-    image = None
-    if spec.image_channel is not None:
-        image = demo.obs[spec.image_channel.name][demo.index_at(0.0)]
-    return predictor.predict(observations, demo.phase(), params, image).mean
 
 
 def _mark_started(out: Path) -> None:

@@ -51,15 +51,11 @@ def held_out_errors(
     fractions ``condition_at`` (K,) of its length, with its task parameters and its image there; its error
     as training's val_mae measures it (``trainer.val_condition_at``; val_mae pools the samples, so the
     mean over demos equals it for equal-length demos)."""
-    spec, channels = predictor.spec, predictor.channels
+    channels = predictor.channels
     errors = []
     for demo in demos:
         conditions = [Observation.at(demo, channels, f) for f in condition_at]
-        image = None
-        if spec.image_channel is not None:
-            image = demo.obs[spec.image_channel.name][demo.index_at(condition_at[0])]
-        params = demo.params if spec.param_channels else None
-        prediction = predictor.predict(conditions, demo.phase(), params, image)
+        prediction = predict_demo(predictor, demo, conditions, condition_at[0])
         gap = np.abs(prediction.mean - demo.sm(channels))  # (N, D)
         per_channel, start = {}, 0
         for c in channels:
@@ -67,6 +63,19 @@ def held_out_errors(
             start += c.dim
         errors.append(DemoError(demo.name, per_channel, float(gap.mean())))
     return errors
+
+
+def predict_demo(
+    predictor: Predictor | Ensemble, demo: Demo, conditions: list[Observation], image_at: float = 0.0
+) -> Prediction:
+    """``demo`` predicted at its own phases from ``conditions``, with its task parameters and its image at
+    the fraction ``image_at`` of its length, where the model reads them."""
+    spec = predictor.spec
+    image = None
+    if spec.image_channel is not None:
+        image = demo.obs[spec.image_channel.name][demo.index_at(image_at)]
+    params = demo.params if spec.param_channels else None
+    return predictor.predict(conditions, demo.phase(), params, image)
 
 
 @dataclass

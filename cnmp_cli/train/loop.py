@@ -41,6 +41,11 @@ class TrainResult:
     wall_s: float
 
 
+def patience_over_at(step: int, best_step: int, patience: int | None, val_every: int) -> bool:
+    """Whether ``trainer.patience`` ends a run validated at ``step`` whose best came at ``best_step``."""
+    return patience is not None and step - best_step >= patience * val_every
+
+
 @dataclass
 class TrainingState:
     """What the loop carries from step to step, and what ``last`` saves of it."""
@@ -227,9 +232,7 @@ def _loop(s: TrainingState, cfg: Config, loggers: RunLoggers, dist: Distributed,
             validated = step % tr.val_every == 0 or step == tr.steps
             if validated:
                 val = _validate(s, step, tr, metrics, loggers, dist)
-            patience_over = (
-                validated and tr.patience is not None and step - s.best_step >= tr.patience * tr.val_every
-            )
+            patience_over = validated and patience_over_at(step, s.best_step, tr.patience, tr.val_every)
             if step % tr.checkpoint_every == 0 or step == tr.steps or patience_over:
                 s.save_last(step, dist)
             if on_progress and (step % 50 == 0 or step == tr.steps):

@@ -13,6 +13,7 @@ import statistics
 from pathlib import Path
 
 from cnmp_cli import run as run_folder
+from cnmp_cli.train.loop import patience_over_at
 
 
 def stop_of(rows: list[tuple[int, float, float]], patience: int, every: int) -> tuple[int, float, float]:
@@ -22,7 +23,7 @@ def stop_of(rows: list[tuple[int, float, float]], patience: int, every: int) -> 
     for step, val, elapsed in rows:
         if val < best:
             best, best_step = val, step
-        if step - best_step >= patience * every:
+        if patience_over_at(step, best_step, patience, every):
             return step, best, elapsed
     return rows[-1][0], best, rows[-1][2]
 
