@@ -101,3 +101,25 @@ def tanh_blend_seeds(tmp_path_factory) -> Path:
         assert proc.returncode == 0, proc.stderr[-2000:]
 
     return made_once(tmp_path_factory, "tanh-blend-seeds", make)
+
+
+# the files of the longest tests first, so that no worker is left alone with one of them at the end
+# (test.sh runs xdist's --dist loadfile with --no-loadscope-reorder: files are handed out in this order)
+LONGEST_FIRST = (
+    "tests/experiments/test_reproduce_second_half.py",
+    "tests/experiments/test_reproduce.py",
+    "tests/test_execute.py",
+    "tests/test_bench.py",
+    "tests/test_misuse.py",
+    "tests/test_train.py",
+    "tests/test_packaging.py",
+    "tests/test_parallel.py",
+    "tests/test_experts.py",
+)
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Run the files of ``LONGEST_FIRST`` first, in that order, each file's items in their own order."""
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    order = {id(item): k for k, item in enumerate(items)}
+    items.sort(key=lambda item: (rank.get(item.nodeid.split("::")[0], len(rank)), order[id(item)]))
