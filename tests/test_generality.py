@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from cnmp_cli.bench.demo_sets import SYNTHETIC, TEST, VALID, write_synthetic
+from cnmp_cli.bench.demo_sets import DEVIATION, NOISE, SPLIT_STREAMS, SYNTHETIC, TEST, VALID, write_synthetic
 from cnmp_cli.bench.generality import (
     CONDITIONINGS,
     QUICK_OVERRIDES,
@@ -43,6 +43,22 @@ def test_every_set_is_made_with_its_splits_the_same_from_its_seed_and_of_its_own
     assert {s.train for s in SYNTHETIC} >= {3, 6, 10}
 
 
+def test_every_synthetic_demo_deviates_from_its_family_smoothly_as_a_person_would(tmp_path):
+    for spec in SYNTHETIC:
+        demos = load_demos(write_synthetic(spec, tmp_path / f"{spec.name}.h5"))
+        key = sum(map(ord, spec.name))
+        for i, demo in enumerate(demos.split("test")[:3]):
+            t, clean, _ = spec.draw(np.random.default_rng([0, key, SPLIT_STREAMS["test"], i]))
+            for name, values in clean.items():
+                if name == "force":  # a sensor reads its value as drawn
+                    assert np.allclose(demo.obs[name], values), spec.name
+                    continue
+                deviation = demo.obs[name] - values
+                assert 0.2 * DEVIATION < deviation.std() < 3 * DEVIATION, (spec.name, name)
+                smooth = np.convolve(deviation[:, 0], np.ones(9) / 9, mode="valid")
+                assert np.std(deviation[4:-4, 0] - smooth) < 3 * NOISE, spec.name  # mostly smooth
+
+
 def test_the_figures_of_a_pair_are_its_cases_pooled():
     cases = [
         {"set": "a", "cond": "start", "seed": 0, "errors": {CNMP: 1.0, SHIFTED: 2.0, "ProMP": 0.5}},
@@ -70,9 +86,9 @@ def test_bench_generality_quick_writes_its_table_from_every_case_and_reuses_its_
         overall = results["overall"][split]["pairs_better"]["per_seed"][0]
         assert overall == np.mean([p["ratio_shifted"] < 1 for p in pairs])
     test = results["pairs"]["test"]
-    # a family that is the shifted mean's own model: the shifted mean is exact from the start
+    # a family that is the shifted mean's own model: the shifted mean is off by the demos' own deviations
     offsets = next(p for p in test if p["set"] == "start-offsets" and p["cond"] == "start")
-    assert offsets["mean"][SHIFTED] < 1e-5
+    assert offsets["mean"][SHIFTED] < 2 * DEVIATION
     mine = [
         c["errors"]
         for c in results["cases"]

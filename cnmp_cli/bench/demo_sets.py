@@ -3,10 +3,12 @@ demo file with train / valid / test masks, made here from a seed (nothing is dow
 
 Synthetic families stress what users' data has: new starts and goals of one shape, via-points, time warps
 and varying speed, noise, 1 to 7 dimensions, two modes, few demos (3, 6, 10), a sensor or a task
-parameter that decides the shape. The thesis's own synthetic tasks are recorded at a user's size. Each
-family draws demo ``i`` of a split from its own generator (set, split, i), so a set is the same on every
-machine. (The LASA handwriting set is left out of the suite on purpose: it is an independent check of
-what the suite teaches.)
+parameter that decides the shape. On top of its family's shape, every synthetic demo's motor channels
+carry what a person's demonstrations have: a smooth deviation of its own (a few low harmonics over the
+demo, ``DEVIATION``) and noise on each sample (``NOISE``), so that no baseline is exact. The thesis's own
+synthetic tasks are recorded at a user's size. Each family draws demo ``i`` of a split from its own
+generator (set, split, i), so a set is the same on every machine. (The LASA handwriting set is left out
+of the suite on purpose: it is an independent check of what the suite teaches.)
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ from cnmp_cli.data.format import Channel, Demo, DemoWriter
 SAMPLES = 100  # per synthetic demo, unless the family varies its length
 VALID, TEST = 5, 10  # demos of each synthetic set's valid and test splits
 SPLIT_STREAMS = {"train": 0, "valid": 1, "test": 2}
+DEVIATION = 0.03  # std of each motor dim's smooth deviation per demo (the sets span about 1 unit)
+NOISE = 0.005  # std of each motor sample's noise
+HARMONICS = 3  # the deviation's: sin(k pi s + phase_k), k = 1..3, of std DEVIATION / k
 
 Drawn = tuple[np.ndarray, dict[str, np.ndarray], np.ndarray | None]  # t (N,), obs {name: (N, d)}, params
 
@@ -178,6 +183,16 @@ def _roles(name: str) -> str:
     return "sensor" if name == "force" else "motor"
 
 
+def _varied(rng: np.random.Generator, t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` (N, d) at times ``t`` (N,) with one demo's smooth deviation and its sample noise."""
+    s = (t - t[0]) / (t[-1] - t[0])
+    k = np.arange(1, HARMONICS + 1)
+    amplitude = rng.normal(0.0, DEVIATION, (HARMONICS, values.shape[1])) / k[:, None]
+    phase = rng.uniform(0.0, 2 * np.pi, (HARMONICS, values.shape[1]))
+    smooth = np.einsum("kd,nkd->nd", amplitude, np.sin(np.pi * k[None, :, None] * s[:, None, None] + phase))
+    return values + smooth + rng.normal(0.0, NOISE, values.shape)
+
+
 def write_synthetic(spec: SyntheticSet, path: Path, seed: int = 0) -> Path:
     """``spec``'s demo file at ``path``: its train, valid and test demos, each drawn from (seed, set, split,
     index)."""
@@ -194,8 +209,12 @@ def write_synthetic(spec: SyntheticSet, path: Path, seed: int = 0) -> Path:
         for index, (split, i) in enumerate(
             plan[writer.count :], start=writer.count
         ):  # resumed where it stopped
-            t, obs, params = spec.draw(np.random.default_rng([seed, key, SPLIT_STREAMS[split], i]))
-            obs = {n: np.asarray(a, dtype=np.float32) for n, a in obs.items()}
+            rng = np.random.default_rng([seed, key, SPLIT_STREAMS[split], i])
+            t, obs, params = spec.draw(rng)
+            obs = {
+                n: np.asarray(_varied(rng, t, a) if _roles(n) == "motor" else a, dtype=np.float32)
+                for n, a in obs.items()
+            }
             writer.append(Demo(f"demo_{index}", t, obs, params), split)
     return path
 

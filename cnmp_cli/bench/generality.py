@@ -10,6 +10,7 @@ against the best of all baselines in each test demo, the geometric mean of that 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -33,6 +34,7 @@ QUICK_OVERRIDES = ["trainer.steps=300", "trainer.val_every=100"]
 SPLITS = ("valid", "test")
 QUICK_TRIES = 2  # --quick: each baseline chooses among its first two settings
 TARGETS = {"pairs_better": 0.8, "ratio_shifted": 0.8, "ratio_best": 1.0}
+SIZED: dict[tuple, dict] = {}  # (demo file's sha256, conditioning, tries) -> the sized baselines
 
 
 def suite(folder: Path, quick: bool = False) -> list[tuple[str, str, Path]]:
@@ -87,11 +89,18 @@ def complete_run(runs: Path, overrides: list[str]) -> tuple[Path, float] | None:
 
 
 def bench_generality(
-    out: Path, seeds: int = 3, quick: bool = False, jobs: int = 1, overrides: list[str] = (), log=print
+    out: Path,
+    seeds: int = 3,
+    quick: bool = False,
+    jobs: int = 1,
+    overrides: list[str] = (),
+    splits: tuple[str, ...] = SPLITS,
+    log=print,
 ) -> dict:
-    """Run the suite into ``out/generality`` and write ``out/generality.md`` and ``.json``: every valid and
-    test case's errors, the per-set and overall figures per split and the baselines' chosen sizes.
-    ``overrides``: Hydra overrides of every training (a candidate default, on the valid split)."""
+    """Run the suite into ``out/generality`` and write ``out/generality.md`` and ``.json``: every case's
+    errors on ``splits``, the per-set and overall figures per split and the baselines' chosen sizes.
+    ``overrides``: Hydra overrides of every training; ``splits=("valid",)`` to choose among candidate
+    defaults without reading a test demo."""
     from cnmp_cli.predict import load_predictor
 
     folder = out / "generality"
@@ -111,11 +120,14 @@ def bench_generality(
             conditioning = Conditioning.parse(cond)
             train, _ = split_demos(demos, "test", 0, trained[name, 0][0])
             tries = QUICK_TRIES if quick else None
-            sized, _ = size_baselines(
-                train, predictors[0], conditioning, log=lambda message: None, tries=tries
-            )
+            key = (hashlib.sha256(file.read_bytes()).hexdigest(), cond, tries)
+            if key not in SIZED:  # the baselines do not depend on the CNMP: sized once per process
+                SIZED[key] = size_baselines(
+                    train, predictors[0], conditioning, log=lambda message: None, tries=tries
+                )[0]
+            sized = SIZED[key]
             sizes.setdefault(name, {})[cond] = {b: setting_text(s.setting) for b, s in sized.items()}
-            for split in SPLITS:
+            for split in splits:
                 _, chosen = split_demos(demos, split, 0, trained[name, 0][0])
                 baselines, _ = evaluate(predictors[0], sized, chosen, conditioning)  # the same for every seed
                 for seed, predictor in enumerate(predictors):
@@ -129,6 +141,7 @@ def bench_generality(
         "seeds": seeds,
         "quick": quick,
         "overrides": list(overrides),
+        "splits": list(splits),
         "conditionings": list(CONDITIONINGS),
         "valid_demos": VALID,
         "test_demos": TEST,
@@ -141,9 +154,9 @@ def bench_generality(
         "sizes": sizes,
         "train_s": train_s,
         "steps_run": steps,
-        "pairs": {split: pair_figures([c for c in cases if c["split"] == split]) for split in SPLITS},
+        "pairs": {split: pair_figures([c for c in cases if c["split"] == split]) for split in splits},
         "overall": {
-            split: overall_figures([c for c in cases if c["split"] == split], seeds) for split in SPLITS
+            split: overall_figures([c for c in cases if c["split"] == split], seeds) for split in splits
         },
         "cases": cases,
     }
@@ -224,10 +237,11 @@ def _cell(figure: dict, digits: int = 2, percent: bool = False) -> str:
 
 def markdown(results: dict) -> str:
     """generality.md: the overall figures against the targets (valid beside test), the per-set table of
-    the test split, the sets."""
-    overall, seeds = results["overall"], results["seeds"]
+    the last split (test, unless only valid was run), the sets."""
+    overall, seeds, splits = results["overall"], results["seeds"], results["splits"]
     command = f"cnmp bench generality --seeds {seeds}{' --quick' if results['quick'] else ''}"
     command += "".join(f" --override {o}" for o in results["overrides"])
+    command += " --split valid" if splits == ["valid"] else ""
     lines = [
         "# Generality: the packaged defaults on the development suite",
         "",
@@ -239,8 +253,8 @@ def markdown(results: dict) -> str:
         "seeds ± the half-width of its 95 % t interval, then each seed's value. The valid demos also "
         "chose each CNMP's best checkpoint (from their start), so its valid figures lean its way.",
         "",
-        "| figure | valid | test | target |",
-        "| --- | --- | --- | --- |",
+        f"| figure | {' | '.join(splits)} | target |",
+        f"| --- | {' | '.join('---' for _ in splits)} | --- |",
     ]
     rows = [
         (
@@ -256,18 +270,18 @@ def markdown(results: dict) -> str:
     for key, text, digits, percent in rows:
         target = TARGETS.get(key)
         goal = "" if target is None else (f"≥ {target * 100:.0f} %" if percent else f"≤ {target}")
-        cells = [_cell(overall[split][key], digits, percent) for split in SPLITS]
+        cells = [_cell(overall[split][key], digits, percent) for split in splits]
         lines.append(f"| {text} | {' | '.join(cells)} | {goal} |")
     lines += [
         "",
-        "## Per set, test split (all seeds pooled)",
+        f"## Per set, {splits[-1]} split (all seeds pooled)",
         "",
         "| set | observed at | CNMP | shifted mean | best baseline (its error) | CNMP better than shifted "
         "mean | CNMP / shifted mean (valid) | CNMP / best per demo (geo. mean) | sizes chosen |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     valid = {(p["set"], p["cond"]): p for p in results["pairs"]["valid"]}
-    for p in results["pairs"]["test"]:
+    for p in results["pairs"][splits[-1]]:
         chosen = "; ".join(f"{b}: {s}" for b, s in results["sizes"][p["set"]][p["cond"]].items() if s)
         lines.append(
             f"| {p['set']} | {p['cond']} | {p['mean'][CNMP]:.4f} | {p['mean'][SHIFTED]:.4f} | "

@@ -138,6 +138,9 @@ def bench(
     override: list[str] = typer.Option(
         [], "--override", help="generality: a Hydra override of every training, e.g. trainer.patience=4"
     ),
+    split: str = typer.Option(
+        "both", "--split", help="generality: valid (to choose defaults; no test demo is read) | both"
+    ),
 ) -> None:
     """Benchmarks, each timed next to its baseline in the same run: a table, JSON and plots; generality:
     the packaged defaults on the development suite against every baseline (generality.md)."""
@@ -148,6 +151,8 @@ def bench(
         raise CnmpError(
             f"bench {suite}: unknown suite, expected one of {', '.join(SUITES)}, all or generality"
         )
+    if split not in ("valid", "both"):
+        raise CnmpError(f"--split {split}: expected valid or both")
     workers = resolve_workers(jobs, "--jobs")
     code = rerun_with_threads(threads)  # thread pools are fixed at import: a fresh process if need be
     if code is not None:
@@ -155,7 +160,8 @@ def bench(
     if suite == "generality":
         from cnmp_cli.bench.generality import bench_generality
 
-        bench_generality(out, seeds, quick, workers, override, log=console.print)
+        splits = ("valid",) if split == "valid" else ("valid", "test")
+        bench_generality(out, seeds, quick, workers, override, splits, log=console.print)
         console.print((out / "generality.md").read_text(), markup=False, highlight=False, soft_wrap=True)
         console.print(f"wrote [bold]{out / 'generality.md'}[/bold] and generality.json")
         return

@@ -79,6 +79,16 @@ class ModelConfig(BaseModel):
         "in gamma at least linearly and learns only what the fit leaves over; false: the thesis's plain "
         "standardization",
     )
+    prior: Literal["none", "mean", "shifted"] = Field(
+        "none",
+        description="what the network corrects: 'none' (the thesis's plain standardization); 'mean': each "
+        "SM dim less the per-phase mean of the training demos (taken from every observation, added back "
+        "to every prediction), with task parameters and param_trend the gamma fit instead; 'shifted': that "
+        "mean moved to the observations, as the shifted-mean baseline does (per dim, the observed "
+        "departures from it interpolated linearly in phase, held before the first, falling to 0 at t = 1 "
+        "unless observed there), added to the predicted mean, so that the network learns only what the "
+        "shifted mean leaves over",
+    )
 
 
 class CNMPConfig(ModelConfig):
@@ -260,6 +270,42 @@ class ImageEncoder(nn.Module):
         return self.head(maps.flatten(1))
 
 
+def observed_shift(
+    obs_t: torch.Tensor,
+    obs_y: torch.Tensor,
+    obs_dim_mask: torch.Tensor,
+    obs_mask: torch.Tensor,
+    query_t: torch.Tensor,
+) -> torch.Tensor:
+    """The shift of ``prior='shifted'`` at the query times, in network units (where a value is its
+    departure from the mean demo): per SM dim, the values observed in it interpolated linearly in phase,
+    held before the first observation, and falling to 0 at t = 1 unless one is there (0 for a dim not
+    observed at all). obs_t (B, n, 1), obs_y and obs_dim_mask (B, n, D), obs_mask (B, n), query_t
+    (B, m, 1) -> (B, m, D)."""
+    seen = (obs_dim_mask * obs_mask.unsqueeze(-1)) > 0  # (B, n, D)
+    D = obs_y.shape[-1]
+    end = torch.ones_like(obs_t[:, :1]).expand(-1, -1, D)  # the knot (1, 0), after the observed ones
+    knot_t = torch.cat([obs_t.expand(-1, -1, D), end], 1).unsqueeze(1)  # (B, 1, n + 1, D)
+    knot_y = torch.cat([torch.where(seen, obs_y, 0.0), torch.zeros_like(end)], 1).unsqueeze(1)
+    valid = torch.cat([seen, seen.any(1, keepdim=True)], 1).unsqueeze(1)
+    q = query_t.unsqueeze(-1)  # (B, m, 1, 1)
+    # the nearest knot at or before each query and at or after it (the first one on a tie: an
+    # observation at t = 1 before the end knot)
+    left = torch.where(valid & (knot_t <= q), knot_t, -math.inf).max(2)
+    right = torch.where(valid & (knot_t >= q), -knot_t, -math.inf).max(2)
+    y = knot_y.expand(-1, q.shape[1], -1, -1)
+    y_left = y.gather(2, left.indices.unsqueeze(2)).squeeze(2)  # (B, m, D)
+    y_right = y.gather(2, right.indices.unsqueeze(2)).squeeze(2)
+    has_left, has_right = torch.isfinite(left.values), torch.isfinite(right.values)
+    t_left = torch.where(has_left, left.values, 0.0)
+    t_right = torch.where(has_right, -right.values, 1.0)
+    span = t_right - t_left
+    between = has_left & has_right & (span > 0)
+    w = torch.where(between, (query_t - t_left) / torch.where(between, span, 1.0), 0.0)
+    shift = torch.where(has_left, y_left + w * (y_right - y_left), y_right)
+    return torch.where(has_left | has_right, shift, 0.0)
+
+
 class CNMP(nn.Module):
     """Encoder E, (locally weighted) masked mean aggregation, query network Q.
 
@@ -365,12 +411,19 @@ class CNMP(nn.Module):
         r_i = self.encode(batch.obs_t, batch.obs_y, batch.obs_dim_mask, context)
         width = self.config.sigma_lw if sigma_lw is None else sigma_lw
         r = self.aggregate(r_i, batch.obs_t, batch.obs_mask, batch.query_t, width)
+        shift = 0.0
+        if self.config.prior == "shifted":
+            shift = observed_shift(
+                batch.obs_t, batch.obs_y, batch.obs_dim_mask, batch.obs_mask, batch.query_t
+            )
         if self.config.experts == 1 and not experts:
-            return self.decode(batch.query_t, r, context)
+            mu, sigma = self.decode(batch.query_t, r, context)
+            return mu + shift, sigma
         r_mean = r if width is None else self.aggregate(r_i, batch.obs_t, batch.obs_mask, batch.query_t)
         log_probs = self.gate_log_probabilities(r_mean)
         outs = [self.decode(batch.query_t, r, context, k) for k in range(self.config.experts)]
         mu, sigma = torch.stack([o[0] for o in outs], dim=1), torch.stack([o[1] for o in outs], dim=1)
+        mu = mu + (shift.unsqueeze(1) if torch.is_tensor(shift) else shift)
         if experts:
             return mu, sigma, log_probs
         chosen = log_probs.argmax(dim=-1)[:, None, None, None].expand(-1, 1, *mu.shape[2:])

@@ -6,7 +6,8 @@ The exported module takes and returns network units (B samples, n observations, 
 ``(obs_t (B, n, 1), obs_y (B, n, D), obs_dim_mask (B, n, D), obs_mask (B, n), query_t (B, m, 1)
 [, params (B, P)] [, image (B, H, W[, C]) uint8]) -> (mu, sigma) (B, m, D)``; the JSON written beside it
 holds the channels and the per-dim mean and std that map to and from the user's units: y = mu * sm_std +
-sm_mean, and, for a model with task parameters and a ``trend_coef`` (K, 1 + P, D), plus [1, gamma_net] @
+sm_mean, and, for a model with a ``trend_coef`` (K, 1 + P, D) (``model.param_trend`` with task parameters,
+or ``model.prior`` 'mean' or 'shifted', P = 0 without them), plus [1, gamma_net] @
 trend_coef interpolated linearly at the query's phase between the knots linspace(0, 1, K) (the end
 knots' values outside [0, 1]), with gamma_net = (gamma - param_mean) / param_std
 (``cnmp_cli.model.normalizer.Normalizer``); observations are mapped the other way. A model of K > 1

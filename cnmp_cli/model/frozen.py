@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from cnmp_cli.model import kernels
-from cnmp_cli.model.cnmp import CNMP
+from cnmp_cli.model.cnmp import CNMP, observed_shift
 
 HINGE_MIN_QUERIES = 8  # from this many query times on, building the hinge table beats the direct path
 NO_EXTRA = np.zeros(0, dtype=np.float32)
@@ -141,7 +141,8 @@ class Conditioning:
     """The observations a frozen CNMP is conditioned on, as a running masked sum of their r_i.
 
     ``add``/``remove`` cost one encoder pass / one subtraction; ``predict`` evaluates the query network.
-    With ``sigma_lw`` (locally weighted aggregation, §7.6) the r_i are kept individually as well.
+    With ``sigma_lw`` (locally weighted aggregation, §7.6) the r_i are kept individually as well; with
+    ``prior='shifted'`` the observations themselves, whose shift is added to every predicted mean.
     """
 
     def __init__(self, net: FrozenCNMP, context: np.ndarray) -> None:
@@ -151,6 +152,8 @@ class Conditioning:
         self.r_sum = np.zeros(latent, dtype=np.float64)
         self.count = 0
         self.items: dict[int, tuple[float, np.ndarray]] = {}  # handle -> (t, r_i)
+        self.shifted = net.config.prior == "shifted"
+        self.observed: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}  # handle -> (t, y, mask)
         self._next = 0
         self._context_bias = net.query_bias + self.context @ net.query_w_c  # (hidden,)
         self._bias: np.ndarray | None = None
@@ -162,11 +165,15 @@ class Conditioning:
 
     def add(self, t: float, y: np.ndarray, mask: np.ndarray) -> int:
         """Condition on one more observation; returns a handle for ``remove``."""
-        return self.add_encoded(t, self.encode(t, y, mask))
+        return self.add_encoded(t, self.encode(t, y, mask), y, mask)
 
-    def add_encoded(self, t: float, r: np.ndarray) -> int:
-        """Condition on an observation already encoded as ``r`` (latent,); returns a handle."""
+    def add_encoded(self, t: float, r: np.ndarray, y: np.ndarray | None = None, mask=None) -> int:
+        """Condition on an observation already encoded as ``r`` (latent,) from ``y`` and ``mask`` (D,)
+        (needed with ``prior='shifted'`` only); returns a handle."""
+        self._check_values(y)
         handle = self._next
+        if self.shifted:
+            self.observed[handle] = (float(t), np.asarray(y, np.float32), np.asarray(mask, np.float32))
         self._next += 1
         self.items[handle] = (float(t), r)
         self.r_sum += r
@@ -177,12 +184,17 @@ class Conditioning:
     def add_many(self, t: np.ndarray, y: np.ndarray, mask: np.ndarray) -> list[int]:
         """Condition on n observations at once (one batched encoder pass): t (n,), y and mask (n, D)."""
         return self.add_many_encoded(
-            t, self.net.encode(np.asarray(t, dtype=np.float32), y, mask, self.context)
+            t, self.net.encode(np.asarray(t, dtype=np.float32), y, mask, self.context), y, mask
         )
 
-    def add_many_encoded(self, t: np.ndarray, r: np.ndarray) -> list[int]:
-        """Condition on n observations already encoded as ``r`` (n, latent); returns their handles."""
+    def add_many_encoded(self, t: np.ndarray, r: np.ndarray, y: np.ndarray | None = None, mask=None):
+        """Condition on n observations already encoded as ``r`` (n, latent) from ``y`` and ``mask``
+        (n, D) (needed with ``prior='shifted'`` only); returns their handles."""
+        self._check_values(y)
         handles = list(range(self._next, self._next + len(r)))
+        if self.shifted:
+            rows = zip(map(float, t), np.asarray(y, np.float32), np.asarray(mask, np.float32), strict=True)
+            self.observed.update(zip(handles, rows, strict=True))
         self._next += len(r)
         self.items.update(zip(handles, zip(map(float, t), r, strict=True), strict=True))
         self.r_sum += r.sum(0)
@@ -190,7 +202,12 @@ class Conditioning:
         self._bias = self._hinge = None
         return handles
 
+    def _check_values(self, y: np.ndarray | None) -> None:
+        if self.shifted and y is None:
+            raise ValueError("a model with prior='shifted' is conditioned on the values, not only on r_i")
+
     def remove(self, handle: int) -> None:
+        self.observed.pop(handle, None)
         _, r = self.items.pop(handle)
         self.r_sum -= r
         self.count -= 1
@@ -217,15 +234,46 @@ class Conditioning:
         return np.asarray(extra, dtype=np.float32), self.count + 1
 
     def predict(
-        self, query_t: np.ndarray, extra: np.ndarray | None = None, sigma_lw: float | None = None
+        self,
+        query_t: np.ndarray,
+        extra: np.ndarray | None = None,
+        sigma_lw: float | None = None,
+        extra_values: tuple | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """query_t (m,) -> mu, sigma (m, D); ``extra`` (latent,) an observation counted only in this call."""
-        return self.net.gaussian(*self.outputs(query_t, extra, sigma_lw))
+        """query_t (m,) -> mu, sigma (m, D); ``extra`` (latent,) an observation counted only in this call,
+        encoded from ``extra_values`` (t, y (D,), mask (D,)), which ``prior='shifted'`` needs too."""
+        return self.net.gaussian(*self.outputs(query_t, extra, sigma_lw, extra_values))
 
     def outputs(
-        self, query_t: np.ndarray, extra: np.ndarray | None = None, sigma_lw: float | None = None
+        self,
+        query_t: np.ndarray,
+        extra: np.ndarray | None = None,
+        sigma_lw: float | None = None,
+        extra_values: tuple | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The query network's two halves (m, D) at query_t (m,): mu and sigma before its softplus."""
+        """The query network's two halves (m, D) at query_t (m,): mu (with the prior's shift) and sigma
+        before its softplus."""
+        mu, pre_sigma = self._network_outputs(query_t, extra, sigma_lw)
+        if not self.shifted:
+            return mu, pre_sigma
+        if extra is not None and extra_values is None:
+            raise ValueError("a model with prior='shifted' needs the extra observation's values")
+        return mu + self._shift(query_t, [] if extra is None else [extra_values]), pre_sigma
+
+    def _shift(self, query_t: np.ndarray, extra: list[tuple]) -> np.ndarray:
+        """``observed_shift`` (m, D) of the observations (and ``extra``) at query_t (m,)."""
+        rows = [*self.observed.values(), *extra]
+        if not rows:
+            return np.float32(0.0)
+        t = torch.tensor([[[r[0]] for r in rows]], dtype=torch.float32)
+        y, mask = (torch.from_numpy(np.stack([r[k] for r in rows]))[None] for k in (1, 2))
+        query = torch.from_numpy(np.asarray(query_t, dtype=np.float32)).reshape(1, -1, 1)
+        with torch.no_grad():
+            return observed_shift(t, y, mask, torch.ones(1, len(rows)), query)[0].numpy()
+
+    def _network_outputs(
+        self, query_t: np.ndarray, extra: np.ndarray | None, sigma_lw: float | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         net = self.net
         query_t = np.ascontiguousarray(query_t, dtype=np.float32)
         table = self._hinge if extra is None else None
@@ -300,12 +348,12 @@ class ExpertConditioning:
 
     def add(self, t: float, y: np.ndarray, mask: np.ndarray) -> int:
         r = self.encode(t, y, mask)
-        return [part.add_encoded(t, r) for part in self.parts][0]
+        return [part.add_encoded(t, r, y, mask) for part in self.parts][0]
 
     def add_many(self, t: np.ndarray, y: np.ndarray, mask: np.ndarray) -> list[int]:
         first = self.parts[0]
         r = self.net.encode(np.asarray(t, dtype=np.float32), y, mask, first.context)
-        return [part.add_many_encoded(t, r) for part in self.parts][0]
+        return [part.add_many_encoded(t, r, y, mask) for part in self.parts][0]
 
     def remove(self, handle: int) -> None:
         for part in self.parts:
@@ -318,14 +366,18 @@ class ExpertConditioning:
         return kernels.gate(first.r_sum, *first._counting(extra), net.gate_w, net.gate_b)
 
     def predict(
-        self, query_t: np.ndarray, extra: np.ndarray | None = None, sigma_lw: float | None = None
+        self,
+        query_t: np.ndarray,
+        extra: np.ndarray | None = None,
+        sigma_lw: float | None = None,
+        extra_values: tuple | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """query_t (m,) -> every expert's mu, sigma (K, m, D) and their probabilities (K,): each expert's
         query network in turn, one softplus for all."""
-        first = self.parts[0].outputs(query_t, extra, sigma_lw)
+        first = self.parts[0].outputs(query_t, extra, sigma_lw, extra_values)
         mu = np.empty((len(self.parts), *first[0].shape), dtype=first[0].dtype)
         pre_sigma = np.empty_like(mu)
         mu[0], pre_sigma[0] = first
         for k, part in enumerate(self.parts[1:], 1):
-            mu[k], pre_sigma[k] = part.outputs(query_t, extra, sigma_lw)
+            mu[k], pre_sigma[k] = part.outputs(query_t, extra, sigma_lw, extra_values)
         return (*self.net.heads[0].gaussian(mu, pre_sigma), self.probabilities(extra))

@@ -4,7 +4,8 @@ Each SM dim and each task parameter is standardized with its mean and std over t
 std is floored at 5 % of the largest std of its channel (an almost constant joint would otherwise turn tiny
 deviations into huge normalized errors); a constant dim keeps std 1. With task parameters, the mean may
 follow, at each phase, the least-squares linear fit of the demos on gamma (``with_param_trend``), so that the
-network predicts what a linear model of gamma leaves over. Shapes: D SM dims, P parameters, K phase knots.
+network predicts what a linear model of gamma leaves over; without parameters, it may follow the mean demo
+(``model.prior``). Shapes: D SM dims, P parameters, K phase knots.
 """
 
 from __future__ import annotations
@@ -46,15 +47,19 @@ class Normalizer:
             p_mean = p_std = np.zeros(0, dtype=np.float32)
         return cls(_f32(sm_mean), _floor(sm_std), _f32(p_mean), _floor(p_std))
 
-    def with_param_trend(self, phases: list[np.ndarray], paths: list[np.ndarray], params: np.ndarray):
+    def with_param_trend(
+        self, phases: list[np.ndarray], paths: list[np.ndarray], params: np.ndarray | None
+    ) -> Normalizer:
         """This normalization with ``trend_coef`` fitted to J demos: ``phases`` (N_j,) in [0, 1], ``paths``
         (N_j, D) in the user's units, ``params`` (J, P): at each knot, the least-squares fit of the demos'
-        values on [1, normalized gamma] (the fit of §7.4's ``LinearFitBaseline``).
+        values on [1, normalized gamma] (the fit of §7.4's ``LinearFitBaseline``); ``params`` None: on [1],
+        the demos' mean at each knot (``model.prior``), and ``trend_coef`` is (K, 1, D).
 
         A ReLU network extrapolates a trajectory's dependence on gamma poorly beyond the demonstrated range
         (on §7.4 it bends back), and fits a whole trajectory less precisely than a small correction; with
         the linear fit taken out it only has to learn what that fit leaves over."""
-        coef = fit_on_params(phases, paths, self.params(params), np.linspace(0.0, 1.0, TREND_KNOTS))
+        gamma = np.zeros((len(paths), 0)) if params is None else self.params(params)
+        coef = fit_on_params(phases, paths, gamma, np.linspace(0.0, 1.0, TREND_KNOTS))
         coef[0] -= self.sm_mean
         return Normalizer(
             self.sm_mean, self.sm_std, self.param_mean, self.param_std, _f32(coef.transpose(1, 0, 2))
@@ -65,6 +70,8 @@ class Normalizer:
         units; 0 without a fitted ``trend_coef``."""
         if self.trend_coef is None:
             return 0.0
+        if gamma is None and self.trend_coef.shape[1] == 1:  # the mean demo's: no parameters
+            gamma = np.zeros(0, dtype=np.float32)
         if t is None or gamma is None:
             raise ValueError("this normalization depends on the phase and gamma: pass both")
         at_knots, step = self._knot_table(gamma)

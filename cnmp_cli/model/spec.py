@@ -140,11 +140,11 @@ def build_spec(demos: DemoSet, model: dict, task: str, train_demos: list | None 
         offsets(sm_channels),
         np.stack([d.params for d in train_demos]) if params else None,
     )
-    if params and config.param_trend:
+    if (params and config.param_trend) or config.prior != "none":
         norm = norm.with_param_trend(
             [d.phase() for d in train_demos],
             [d.sm(sm_channels) for d in train_demos],
-            np.stack([d.params for d in train_demos]),
+            np.stack([d.params for d in train_demos]) if params and config.param_trend else None,
         )
     return ModelSpec(
         config,

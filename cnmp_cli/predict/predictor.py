@@ -232,15 +232,15 @@ class Conditioned:
         width = spec.config.sigma_lw if sigma_lw is None else sigma_lw
         width = None if width is None or math.isinf(width) else width
         conditioning = self.conditioning
-        extra = None
-        handle = None
+        extra = extra_values = handle = None
         if now is not None:
             if width is None:
-                extra = conditioning.encode(now.t, *self.predictor._normalize(now, self.gamma))
+                extra_values = (now.t, *self.predictor._normalize(now, self.gamma))
+                extra = conditioning.encode(*extra_values)
             else:
                 handle = self.add(now)
         try:
-            out = conditioning.predict(query, extra, width)
+            out = conditioning.predict(query, extra, width, extra_values)
         finally:
             if handle is not None:
                 self.remove(handle)

@@ -38,6 +38,8 @@ def _random_case(config: CNMPConfig, n: int, m: int, seed: int = 0):
             image_head="keypoints",
         ),
         CNMPConfig(sm_dim=1, sigma_lw=0.1),
+        CNMPConfig(sm_dim=3, prior="shifted"),
+        CNMPConfig(sm_dim=2, prior="shifted", sigma_lw=0.2),
     ],
 )
 @pytest.mark.parametrize("m", [3, 600])  # 600 takes the hinge table path
@@ -62,9 +64,10 @@ def test_the_frozen_model_matches_the_training_model_within_1e_5(config, m):
     assert np.abs(again - mu[0].numpy()).max() < 1e-5
 
 
-def test_adding_removing_and_a_transient_observation_equal_conditioning_from_scratch():
+@pytest.mark.parametrize("prior", ["none", "shifted"])
+def test_adding_removing_and_a_transient_observation_equal_conditioning_from_scratch(prior):
     torch.manual_seed(1)
-    model = CNMP(CNMPConfig(sm_dim=4)).eval()
+    model = CNMP(CNMPConfig(sm_dim=4, prior=prior)).eval()
     frozen = FrozenCNMP(model)
     obs_t, obs_y, dims, query_t, _, _ = _random_case(model.config, n=6, m=20, seed=3)
     rows = [(float(obs_t[0, i, 0]), obs_y[0, i].numpy(), dims[0, i].numpy()) for i in range(6)]
@@ -81,7 +84,11 @@ def test_adding_removing_and_a_transient_observation_equal_conditioning_from_scr
     live.remove(handles[1])
     np.testing.assert_allclose(live.predict(q)[0], scratch([0, 2, 3]), atol=1e-5)
     extra = live.encode(*rows[5])
-    np.testing.assert_allclose(live.predict(q, extra=extra)[0], scratch([0, 2, 3, 5]), atol=1e-5)
+    transient = live.predict(q, extra=extra, extra_values=rows[5])[0]
+    np.testing.assert_allclose(transient, scratch([0, 2, 3, 5]), atol=1e-5)
+    if prior == "shifted":  # its values are part of the prediction
+        with pytest.raises(ValueError, match="extra observation's values"):
+            live.predict(q, extra=extra)
     np.testing.assert_allclose(live.predict(q)[0], scratch([0, 2, 3]), atol=1e-5)  # extra was not kept
     for h in (handles[0], handles[2], handles[3]):
         live.remove(h)

@@ -74,3 +74,24 @@ def test_one_phase_and_many_give_the_same_trend_clamped_to_the_end_knots_and_a_n
     np.testing.assert_array_equal(many[-1], many[-2])  # after 1: the last knot's
     norm.trend_coef = 2 * norm.trend_coef  # the table kept for this gamma is not reused
     np.testing.assert_allclose(norm.trend(t, gamma), 2 * many, rtol=1e-5, atol=1e-6)
+
+
+def test_without_parameters_the_mean_prior_is_the_mean_demo_at_each_phase_and_needs_no_gamma():
+    rng = np.random.default_rng(3)
+    phases, paths, params = _demos([(1, 1), (3, 1), (1, 3), (2, 2)], rng)
+    norm = Normalizer.fit(np.concatenate(paths), np.array([0, 2]), None).with_param_trend(phases, paths, None)
+    assert norm.trend_coef.shape[1] == 1 and not norm.shape_error(2, 0)
+    t = np.linspace(0, 1, 23)
+    mean_demo = np.mean(
+        [
+            np.stack([np.interp(t, p, y[:, i]) for i in range(2)], -1)
+            for p, y in zip(phases, paths, strict=True)
+        ],
+        0,
+    )
+    zero = np.zeros((len(t), 2), dtype=np.float32)
+    back, _ = norm.sm_back(zero, zero, t)  # the network's 0 is the mean demo
+    np.testing.assert_allclose(back, mean_demo, atol=0.01)
+    np.testing.assert_allclose(norm.sm(mean_demo, t), zero, atol=0.01 / norm.sm_std.min())
+    again = Normalizer.from_json(norm.to_json())
+    np.testing.assert_allclose(again.sm_back(zero, zero, t)[0], back)

@@ -1,0 +1,83 @@
+"""``model.prior='shifted'``: the shift of the observations is the shifted-mean baseline's, in the training
+model, the frozen path and the predictor alike."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from cnmp_cli.baselines import ShiftedMeanBaseline
+from cnmp_cli.bench.demo_sets import SYNTHETIC, write_synthetic
+from cnmp_cli.data.format import load_demos
+from cnmp_cli.model.cnmp import CNMP, observed_shift
+from cnmp_cli.model.spec import build_spec
+from cnmp_cli.predict import Predictor
+from cnmp_cli.predict.conditions import Observation
+
+
+def _interp(obs_t, obs_y, seen, query):
+    """np.interp of each dim's observed values, with the knot (1, 0) unless a value is observed at 1."""
+    B, n, D = obs_y.shape
+    out = np.zeros((B, len(query[0]), D))
+    for b in range(B):
+        for d in range(D):
+            knots = sorted((obs_t[b, i], obs_y[b, i, d]) for i in range(n) if seen[b, i, d])
+            if not knots:
+                continue
+            if knots[-1][0] < 1.0:
+                knots.append((1.0, 0.0))
+            out[b, :, d] = np.interp(query[b], [k[0] for k in knots], [k[1] for k in knots])
+    return out
+
+
+def test_the_shift_interpolates_each_dim_s_observations_falls_to_0_at_the_end_and_has_finite_gradients():
+    rng = np.random.default_rng(0)
+    B, n, D, m = 6, 4, 3, 50
+    obs_t = rng.random((B, n)).astype(np.float32)
+    obs_t[0, 1] = 1.0  # an observation at the end holds it
+    seen = rng.random((B, n, D)) < 0.6
+    seen[1] = False  # a sample that observes nothing
+    slot = np.ones((B, n), dtype=np.float32)
+    slot[2, 3] = 0.0  # an empty slot is not observed, whatever its mask says
+    obs_y = rng.normal(size=(B, n, D)).astype(np.float32)
+    query = np.sort(rng.uniform(-0.1, 1.1, (B, m)), axis=1).astype(np.float32)
+    y = torch.from_numpy(obs_y).requires_grad_()
+    shift = observed_shift(
+        torch.from_numpy(obs_t)[..., None],
+        y,
+        torch.from_numpy(seen.astype(np.float32)),
+        torch.from_numpy(slot),
+        torch.from_numpy(query)[..., None],
+    )
+    expected = _interp(obs_t, obs_y, seen & (slot[..., None] > 0), query)
+    np.testing.assert_allclose(shift.detach().numpy(), expected, atol=1e-5)
+    assert np.all(shift[1].detach().numpy() == 0.0)
+    shift.sum().backward()
+    assert torch.isfinite(y.grad).all() and y.grad[1].abs().sum() == 0
+
+
+def test_an_untrained_correction_leaves_the_shifted_mean_baseline_in_the_predictor_and_the_training_model(
+    tmp_path,
+):
+    spec_set = next(s for s in SYNTHETIC if s.name == "via-point")
+    demos = load_demos(write_synthetic(spec_set, tmp_path / "via.h5"))
+    spec = build_spec(demos, {"prior": "shifted"}, "file")
+    torch.manual_seed(0)
+    model = CNMP(spec.config).eval()
+    with torch.no_grad():  # the network's correction of the prior: none
+        model.query[-1].weight[: spec.config.sm_dim] = 0.0
+        model.query[-1].bias[: spec.config.sm_dim] = 0.0
+    predictor = Predictor(model, spec)
+    train = demos.split("train")
+    baseline = ShiftedMeanBaseline([d.phase() for d in train], [d.sm(demos.sm_channels) for d in train])
+    demo = demos.split("test")[0]
+    for fractions in ([0.0], [0.0, 0.5]):
+        conditions = [Observation.at(demo, demos.sm_channels, f) for f in fractions]
+        mean = predictor.predict(conditions, demo.phase()).mean
+        observed = [(c.t, c.values["pos"], np.ones(2)) for c in conditions]
+        base = baseline.predict(observed, demo.phase())
+        np.testing.assert_allclose(mean, base, atol=6e-3)  # the noisy mean demo on 101 knots, not 100
+        live = predictor.condition(conditions[:1])  # a control tick's transient observation is shifted too
+        if len(conditions) > 1:
+            ticked = live.predict(demo.phase(), now=conditions[1]).mean
+            np.testing.assert_allclose(ticked, mean, atol=1e-5)
