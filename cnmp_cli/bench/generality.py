@@ -20,8 +20,16 @@ from pathlib import Path
 import numpy as np
 
 from cnmp_cli.bench.demo_sets import RECORDED, SYNTHETIC, TEST, VALID, write_recorded, write_synthetic
-from cnmp_cli.compare import CNMP, Conditioning, evaluate, size_baselines, split_demos, train_on_file
-from cnmp_cli.compare.sizing import setting_text
+from cnmp_cli.compare import (
+    CNMP,
+    Conditioning,
+    baseline_view,
+    evaluate,
+    size_baselines,
+    split_demos,
+    train_on_file,
+)
+from cnmp_cli.compare.sizing import FAMILIES, Sized, setting_text
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.parallel import ordered
@@ -34,7 +42,7 @@ QUICK_OVERRIDES = ["trainer.steps=300", "trainer.val_every=100"]
 SPLITS = ("valid", "test")
 QUICK_TRIES = 2  # --quick: each baseline chooses among its first two settings
 TARGETS = {"pairs_better": 0.8, "ratio_shifted": 0.8, "ratio_best": 1.0}
-SIZED: dict[tuple, dict] = {}  # (demo file's sha256, conditioning, tries) -> the sized baselines
+SIZED: dict[tuple, dict] = {}  # (demo file's sha256, conditioning, tries) -> size_unit's choices
 
 
 def suite(folder: Path, quick: bool = False) -> list[tuple[str, str, Path]]:
@@ -64,6 +72,33 @@ def train_unit(unit: tuple[str, Path, int], folder: Path, overrides: list[str]) 
     start = time.perf_counter()
     run = train_on_file(file, where, overrides, log=lambda message: None)
     return run, time.perf_counter() - start
+
+
+def _sizing_key(file: Path, cond: str, tries: int | None) -> tuple:
+    return hashlib.sha256(file.read_bytes()).hexdigest(), cond, tries
+
+
+def size_unit(unit: tuple[Path, Path, str], tries: int | None) -> dict[str, tuple]:
+    """The baselines of (demo file, a run on it, conditioning) sized by leave-one-out over the file's
+    training demos: each one's (setting, settings tried, their errors), which a worker sends back."""
+    from cnmp_cli.predict import load_predictor
+
+    file, run, cond = unit
+    train, _ = split_demos(load_demos(file), "test", 0, run)
+    sized, _ = size_baselines(
+        train, load_predictor(run), Conditioning.parse(cond), log=lambda message: None, tries=tries
+    )
+    return {name: (s.setting, s.tried, s.loo_errors) for name, s in sized.items()}
+
+
+def refit(chosen: dict[str, tuple], train: list, predictor) -> dict[str, Sized]:
+    """The baselines that ``size_unit`` chose, each fitted with its setting on all ``train`` demos."""
+    view = baseline_view(train, predictor.channels, bool(predictor.spec.param_channels))
+    families = {f.name: f for f in FAMILIES}
+    return {
+        name: Sized(families[name], setting, tried, errors, families[name].fit(view, setting))
+        for name, (setting, tried, errors) in chosen.items()
+    }
 
 
 def complete_run(runs: Path, overrides: list[str]) -> tuple[Path, float] | None:
@@ -110,6 +145,17 @@ def bench_generality(
     log(f"training {len(units)} CNMPs ({len(sets)} sets x {seeds} seeds), {jobs} side by side")
     done = ordered(partial(train_unit, folder=folder, overrides=every), units, jobs)
     trained = dict(zip(((n, s) for n, _, s in units), done, strict=True))
+    tries = QUICK_TRIES if quick else None
+    keys = {(name, cond): _sizing_key(file, cond, tries) for name, _, file in sets for cond in CONDITIONINGS}
+    missing = [
+        (file, trained[name, 0][0], cond)
+        for name, _, file in sets
+        for cond in CONDITIONINGS
+        if keys[name, cond] not in SIZED
+    ]
+    log(f"sizing the baselines of {len(missing)} (set, conditioning) pairs, {jobs} side by side")
+    for unit, chosen in zip(missing, ordered(partial(size_unit, tries=tries), missing, jobs), strict=True):
+        SIZED[_sizing_key(unit[0], unit[2], tries)] = chosen
     cases, sizes, train_s, steps = [], {}, {}, {}
     for name, _, file in sets:
         demos = load_demos(file)
@@ -119,13 +165,7 @@ def bench_generality(
         for cond in CONDITIONINGS:
             conditioning = Conditioning.parse(cond)
             train, _ = split_demos(demos, "test", 0, trained[name, 0][0])
-            tries = QUICK_TRIES if quick else None
-            key = (hashlib.sha256(file.read_bytes()).hexdigest(), cond, tries)
-            if key not in SIZED:  # the baselines do not depend on the CNMP: sized once per process
-                SIZED[key] = size_baselines(
-                    train, predictors[0], conditioning, log=lambda message: None, tries=tries
-                )[0]
-            sized = SIZED[key]
+            sized = refit(SIZED[keys[name, cond]], train, predictors[0])
             sizes.setdefault(name, {})[cond] = {b: setting_text(s.setting) for b, s in sized.items()}
             for split in splits:
                 _, chosen = split_demos(demos, split, 0, trained[name, 0][0])
