@@ -1,6 +1,13 @@
 # @package _global_
-# `cnmp train data=FILE`: a demo file of your own, trained with the packaged defaults (no task's overrides);
-# data=FILE sets task.dataset and task.name (the task the file records)
+# `cnmp train data=FILE`: a demo file of your own, trained with the packaged defaults; data=FILE sets
+# task.dataset and task.name (the task the file records). The two settings below were chosen on the valid
+# splits of the development suite (`python -m studies.generality.sweep`, docs/bench/sweep/sweep.md):
+# the network corrects the mean demo shifted to the observations (docs/model.md, "Shifted-mean prior";
+# model.prior=none gives the thesis's network), and training stops 10 validations after its best.
 task:
   name: file
   dataset: ???
+model:
+  prior: shifted
+trainer:
+  patience: 10
