@@ -4,6 +4,8 @@ and measured on the sets' valid splits only (``cnmp bench generality --split val
 read); writes OUT/sweep.md and OUT/sweep.json, each candidate's runs under OUT/<candidate>.
 
     python -m studies.generality.sweep --out docs/bench/sweep [--seeds 1] [--jobs 2] [--only NAME ...]
+
+``--table``: only the table again, from the candidates' generality.json already in OUT.
 """
 
 from __future__ import annotations
@@ -43,13 +45,14 @@ def summary(name: str, results: dict) -> dict:
     }
 
 
-def markdown(rows: list[dict], seeds: int) -> str:
+def markdown(rows: list[dict], seeds: int, jobs: int) -> str:
     lines = [
         "# The sweep of the packaged defaults (valid splits only)",
         "",
-        f"`python -m studies.generality.sweep --seeds {seeds}` (this file and sweep.json). Each candidate is "
-        "trained on every set of the development suite (docs/bench/generality.md) and measured on the "
-        "valid demos only, as `cnmp bench generality --split valid`; the valid demos also choose each "
+        f"`python -m studies.generality.sweep --seeds {seeds} --jobs {jobs}` (this file and sweep.json; "
+        f"trainings {jobs} side by side, each on one thread). Each candidate is trained on every set of the "
+        "development suite (docs/bench/generality.md) and measured on the valid demos only, as "
+        "`cnmp bench generality --split valid`; the valid demos also choose each "
         "run's best checkpoint. A figure is the mean over the training seeds.",
         "",
         "| candidate | overrides | pairs better than the shifted mean | geo. mean CNMP / shifted mean | "
@@ -85,11 +88,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--only", nargs="+", choices=list(CANDIDATES), help="run these candidates only")
+    parser.add_argument("--table", action="store_true", help="run none: the table of those in OUT")
     args = parser.parse_args()
     rows = []
     for name, overrides in CANDIDATES.items():
         folder = args.out / name
-        if args.only and name not in args.only:
+        if args.table or (args.only and name not in args.only):
             if not (folder / "generality.json").exists():
                 continue
             results = json.loads((folder / "generality.json").read_text())
@@ -103,7 +107,7 @@ def main() -> None:
             )
         rows.append(summary(name, results))
     (args.out / "sweep.json").write_text(json.dumps(rows, indent=1))
-    (args.out / "sweep.md").write_text(markdown(rows, args.seeds))
+    (args.out / "sweep.md").write_text(markdown(rows, args.seeds, args.jobs))
     print((args.out / "sweep.md").read_text())
 
 
