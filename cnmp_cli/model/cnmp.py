@@ -284,7 +284,7 @@ def observed_shift(
     (B, m, 1) -> (B, m, D)."""
     seen = (obs_dim_mask * obs_mask.unsqueeze(-1)) > 0  # (B, n, D)
     D = obs_y.shape[-1]
-    end = torch.ones_like(obs_t[:, :1]).expand(-1, -1, D)  # the knot (1, 0), after the observed ones
+    end = obs_t.new_ones(obs_t.shape[0], 1, D)  # the knot (1, 0), after the observed ones
     knot_t = torch.cat([obs_t.expand(-1, -1, D), end], 1).unsqueeze(1)  # (B, 1, n + 1, D)
     knot_y = torch.cat([torch.where(seen, obs_y, 0.0), torch.zeros_like(end)], 1).unsqueeze(1)
     valid = torch.cat([seen, seen.any(1, keepdim=True)], 1).unsqueeze(1)

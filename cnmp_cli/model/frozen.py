@@ -134,7 +134,18 @@ class FrozenCNMP:
             np.tile(q, B),
             np.ascontiguousarray(np.repeat(bias, len(q), axis=0), dtype=np.float32),
         )
-        return self.gaussian(*(half.reshape(B, len(q), self.sm_dim) for half in halves))
+        mu, pre_sigma = (half.reshape(B, len(q), self.sm_dim) for half in halves)
+        if self.config.prior == "shifted":
+            as_tensor = torch.from_numpy
+            with torch.no_grad():
+                mu = mu + observed_shift(
+                    as_tensor(np.ascontiguousarray(obs_t, dtype=np.float32))[..., None],
+                    as_tensor(np.ascontiguousarray(obs_y, dtype=np.float32)),
+                    as_tensor(np.ascontiguousarray(obs_mask, dtype=np.float32)),
+                    torch.ones(B, n),
+                    as_tensor(np.tile(q, (B, 1)))[..., None],
+                ).numpy()
+        return self.gaussian(mu, pre_sigma)
 
 
 class Conditioning:
@@ -173,7 +184,7 @@ class Conditioning:
         self._check_values(y)
         handle = self._next
         if self.shifted:
-            self.observed[handle] = (float(t), np.asarray(y, np.float32), np.asarray(mask, np.float32))
+            self.observed[handle] = (float(t), np.array(y, np.float32), np.array(mask, np.float32))
         self._next += 1
         self.items[handle] = (float(t), r)
         self.r_sum += r
@@ -193,7 +204,7 @@ class Conditioning:
         self._check_values(y)
         handles = list(range(self._next, self._next + len(r)))
         if self.shifted:
-            rows = zip(map(float, t), np.asarray(y, np.float32), np.asarray(mask, np.float32), strict=True)
+            rows = zip(map(float, t), np.array(y, np.float32), np.array(mask, np.float32), strict=True)
             self.observed.update(zip(handles, rows, strict=True))
         self._next += len(r)
         self.items.update(zip(handles, zip(map(float, t), r, strict=True), strict=True))

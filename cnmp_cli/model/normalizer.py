@@ -53,13 +53,15 @@ class Normalizer:
         """This normalization with ``trend_coef`` fitted to J demos: ``phases`` (N_j,) in [0, 1], ``paths``
         (N_j, D) in the user's units, ``params`` (J, P): at each knot, the least-squares fit of the demos'
         values on [1, normalized gamma] (the fit of §7.4's ``LinearFitBaseline``); ``params`` None: on [1],
-        the demos' mean at each knot (``model.prior``), and ``trend_coef`` is (K, 1, D).
+        the demos' mean at each knot (``model.prior``), each parameter's slope 0.
 
         A ReLU network extrapolates a trajectory's dependence on gamma poorly beyond the demonstrated range
         (on §7.4 it bends back), and fits a whole trajectory less precisely than a small correction; with
         the linear fit taken out it only has to learn what that fit leaves over."""
         gamma = np.zeros((len(paths), 0)) if params is None else self.params(params)
         coef = fit_on_params(phases, paths, gamma, np.linspace(0.0, 1.0, TREND_KNOTS))
+        missing = len(self.param_mean) - gamma.shape[1]  # parameters the mean leaves out: slopes of 0
+        coef = np.concatenate([coef, np.zeros((missing, *coef.shape[1:]))])
         coef[0] -= self.sm_mean
         return Normalizer(
             self.sm_mean, self.sm_std, self.param_mean, self.param_std, _f32(coef.transpose(1, 0, 2))

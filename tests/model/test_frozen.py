@@ -97,9 +97,10 @@ def test_adding_removing_and_a_transient_observation_equal_conditioning_from_scr
     np.testing.assert_allclose(live.predict(q)[0], mu[0].numpy(), atol=1e-5)
 
 
-def test_batched_prediction_equals_one_trajectory_at_a_time():
+@pytest.mark.parametrize("prior", ["none", "shifted"])
+def test_batched_prediction_equals_one_trajectory_at_a_time(prior):
     torch.manual_seed(2)
-    model = CNMP(CNMPConfig(sm_dim=3, param_dim=2)).eval()
+    model = CNMP(CNMPConfig(sm_dim=3, param_dim=2, prior=prior)).eval()
     frozen = FrozenCNMP(model)
     rng = np.random.default_rng(0)
     t, y, ctx = rng.random((4, 5)), rng.standard_normal((4, 5, 3)), rng.standard_normal((4, 2))

@@ -56,6 +56,28 @@ def test_the_shift_interpolates_each_dim_s_observations_falls_to_0_at_the_end_an
     assert torch.isfinite(y.grad).all() and y.grad[1].abs().sum() == 0
 
 
+def test_no_observation_slots_give_no_shift():
+    shift = observed_shift(
+        torch.zeros(2, 0, 1),
+        torch.zeros(2, 0, 3),
+        torch.zeros(2, 0, 3),
+        torch.zeros(2, 0),
+        torch.rand(2, 5, 1),
+    )
+    assert shift.shape == (2, 5, 3) and not shift.any()
+
+
+def test_with_parameters_but_no_gamma_trend_the_prior_is_the_mean_with_slopes_of_0(tmp_path):
+    spec_set = next(s for s in SYNTHETIC if s.name == "goal-parameter")
+    demos = load_demos(write_synthetic(spec_set, tmp_path / "goal.h5"))
+    spec = build_spec(demos, {"prior": "mean", "param_trend": False}, "file")
+    coef = spec.norm.trend_coef
+    assert coef.shape[1:] == (2, 2) and not coef[:, 1].any() and not spec.norm.shape_error(2, 1)
+    t = np.linspace(0, 1, 11)
+    gamma = spec.norm.params(np.array([0.7]))
+    np.testing.assert_allclose(spec.norm.trend(t, gamma), spec.norm.trend(t, -gamma))  # gamma plays no part
+
+
 def test_an_untrained_correction_leaves_the_shifted_mean_baseline_in_the_predictor_and_the_training_model(
     tmp_path,
 ):
