@@ -138,13 +138,16 @@ class FrozenCNMP:
         if self.config.prior == "shifted":
             as_tensor = torch.from_numpy
             with torch.no_grad():
-                mu = mu + observed_shift(
-                    as_tensor(np.ascontiguousarray(obs_t, dtype=np.float32))[..., None],
-                    as_tensor(np.ascontiguousarray(obs_y, dtype=np.float32)),
-                    as_tensor(np.ascontiguousarray(obs_mask, dtype=np.float32)),
-                    torch.ones(B, n),
-                    as_tensor(np.tile(q, (B, 1)))[..., None],
-                ).numpy()
+                mu = (
+                    mu
+                    + observed_shift(
+                        as_tensor(np.ascontiguousarray(obs_t, dtype=np.float32))[..., None],
+                        as_tensor(np.ascontiguousarray(obs_y, dtype=np.float32)),
+                        as_tensor(np.ascontiguousarray(obs_mask, dtype=np.float32)),
+                        torch.ones(B, n),
+                        as_tensor(np.tile(q, (B, 1)))[..., None],
+                    ).numpy()
+                )
         return self.gaussian(mu, pre_sigma)
 
 
