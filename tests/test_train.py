@@ -618,6 +618,7 @@ def test_with_the_param_trend_a_cnmp_extrapolates_in_gamma_and_without_it_it_doe
         "trainer.steps=800",
         "trainer.beta_nll=1.0",
         f"model.param_trend={str(trend).lower()}",
+        "model.prior=none",  # the gamma trend alone, against the thesis's standardization
     ]
     predictor = Predictor.load(train(*compose_config(overrides), overrides).run_dir)
     assert (predictor.spec.norm.trend_coef is not None) == trend
