@@ -147,15 +147,15 @@ def bench_generality(
     trained = dict(zip(((n, s) for n, _, s in units), done, strict=True))
     tries = QUICK_TRIES if quick else None
     keys = {(name, cond): _sizing_key(file, cond, tries) for name, _, file in sets for cond in CONDITIONINGS}
-    missing = [
-        (file, trained[name, 0][0], cond)
+    missing = {
+        keys[name, cond]: (file, trained[name, 0][0], cond)
         for name, _, file in sets
         for cond in CONDITIONINGS
         if keys[name, cond] not in SIZED
-    ]
+    }
     log(f"sizing the baselines of {len(missing)} (set, conditioning) pairs, {jobs} side by side")
-    for unit, chosen in zip(missing, ordered(partial(size_unit, tries=tries), missing, jobs), strict=True):
-        SIZED[_sizing_key(unit[0], unit[2], tries)] = chosen
+    pairs = list(missing.values())
+    SIZED.update(zip(missing, ordered(partial(size_unit, tries=tries), pairs, jobs), strict=True))
     cases, sizes, train_s, steps = [], {}, {}, {}
     for name, _, file in sets:
         demos = load_demos(file)
