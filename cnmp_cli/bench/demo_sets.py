@@ -6,20 +6,21 @@ and varying speed, noise, 1 to 7 dimensions, two modes, few demos (3, 6, 10), a 
 parameter that decides the shape. On top of its family's shape, every synthetic demo's motor channels
 carry what a person's demonstrations have: a smooth deviation of its own (a few low harmonics over the
 demo, ``DEVIATION``) and noise on each sample (``NOISE``), so that no baseline is exact. The thesis's own
-synthetic tasks are recorded at a user's size. Each family draws demo ``i`` of a split from its own
-generator (set, split, i), so a set is the same on every machine. (The LASA handwriting set is left out
-of the suite on purpose: it is an independent check of what the suite teaches.)
+synthetic tasks are recorded at a user's size, and their motor channels varied in the same way. Each
+demo ``i`` of a split is drawn from its own generator (set, split, i), so a set is the same on every
+machine. (The LASA handwriting set is left out of the suite on purpose: it is an independent check of what
+the suite teaches.)
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from cnmp_cli.data.format import Channel, Demo, DemoWriter
+from cnmp_cli.data.format import Channel, Demo, DemoWriter, load_demos
 
 SAMPLES = 100  # per synthetic demo, unless the family varies its length
 VALID, TEST = 5, 10  # demos of each synthetic set's valid and test splits
@@ -220,9 +221,26 @@ def write_synthetic(spec: SyntheticSet, path: Path, seed: int = 0) -> Path:
 
 
 def write_recorded(task: str, path: Path, seed: int = 0) -> Path:
-    """The thesis task ``task`` recorded into ``path`` at ``RECORDED``'s size (resumed if begun)."""
+    """The thesis task ``task`` recorded at ``RECORDED``'s size (into ``<path stem>.recorded.h5``, resumed
+    if begun), written to ``path`` with the motor channels of each demo varied as a synthetic set's are:
+    the scripted demonstrator draws noise-free paths, which a linear-Gaussian baseline conditions exactly."""
     from cnmp_cli.record import record
 
     train, valid, test = RECORDED[task]
-    record(task, path, n_demos=train, n_valid=valid, n_test=test, seed=seed)
+    recorded = path.with_name(f"{path.stem}.recorded.h5")
+    record(task, recorded, n_demos=train, n_valid=valid, n_test=test, seed=seed)
+    source = load_demos(recorded)
+    task_json = {**source.task, "suite_variation": {"deviation": DEVIATION, "noise": NOISE}}
+    key = sum(map(ord, task))
+    split_of = {name: split for split, names in source.masks.items() for name in names}
+    with DemoWriter(path, source.channels, task_json, source.env_args) as writer:
+        for index, demo in enumerate(source.demos[writer.count :], start=writer.count):  # resumed
+            rng = np.random.default_rng([seed, key, SPLIT_STREAMS[split_of[demo.name]], index])
+            obs = {
+                c.name: np.asarray(_varied(rng, demo.t, demo.obs[c.name]), dtype=np.float32)
+                if c.role == "motor"
+                else demo.obs[c.name]
+                for c in source.channels
+            }
+            writer.append(replace(demo, obs=obs), split_of[demo.name])
     return path

@@ -5,7 +5,9 @@ start and midpoint. Several training seeds; the baselines do not depend on them.
 
 The yardstick is the issue's: against the shifted mean, the share of (set, conditioning) pairs where the
 CNMP's mean error is lower and the geometric mean over the pairs of the error ratio CNMP / shifted mean;
-against the best of all baselines in each test demo, the geometric mean of that ratio.
+against the best of all baselines in each test demo, and in each pair, the geometric mean of that ratio.
+Beside the CNMP with the packaged defaults, the thesis's network (``REFERENCE_OVERRIDES``: no prior, every
+step) is trained on every set and seed and measured the same way.
 """
 
 from __future__ import annotations
@@ -37,11 +39,13 @@ from cnmp_cli.train.loop import patience_over_at
 
 CONDITIONINGS = ("start", "start+mid")
 SHIFTED = "shifted mean"
+REFERENCE = "thesis CNMP"  # the thesis's network beside the defaults' departures, as a model of the cases
+REFERENCE_OVERRIDES = ["model.prior=none", "trainer.patience=null"]
 QUICK_SETS = ("start-offsets", "goal-parameter")
 QUICK_OVERRIDES = ["trainer.steps=300", "trainer.val_every=100"]
 SPLITS = ("valid", "test")
 QUICK_TRIES = 2  # --quick: each baseline chooses among its first two settings
-TARGETS = {"pairs_better": 0.8, "ratio_shifted": 0.8, "ratio_best": 1.0}
+TARGETS = {"pairs_better": 0.8, "ratio_shifted": 0.8, "ratio_best": 1.0, "ratio_best_pair": 1.0}
 SIZED: dict[tuple, dict] = {}  # (demo file's sha256, conditioning, tries) -> size_unit's choices
 
 
@@ -59,13 +63,15 @@ def suite(folder: Path, quick: bool = False) -> list[tuple[str, str, Path]]:
     return sets
 
 
-def train_unit(unit: tuple[str, Path, int], folder: Path, overrides: list[str]) -> tuple[Path, float]:
-    """One set's CNMP of one training seed, with the packaged defaults and ``overrides``: its run folder
-    and training time. A complete run made before with the same overrides is taken as it is (an
-    interrupted bench goes on where it stopped)."""
+def train_unit(
+    unit: tuple[str, Path, int], folder: Path, overrides: list[str], label: str = "seed"
+) -> tuple[Path, float]:
+    """One set's CNMP of one training seed, with the packaged defaults and ``overrides``, in
+    ``runs/<set>/<label>-<seed>``: its run folder and training time. A complete run made before with the
+    same overrides is taken as it is (an interrupted bench goes on where it stopped)."""
     name, file, seed = unit
     overrides = [f"trainer.seed={seed}", *overrides]
-    where = folder / "runs" / name / f"seed-{seed}"
+    where = folder / "runs" / name / f"{label}-{seed}"
     done = complete_run(where / "runs", overrides)
     if done is not None:
         return done
@@ -131,11 +137,13 @@ def bench_generality(
     overrides: list[str] = (),
     splits: tuple[str, ...] = SPLITS,
     log=print,
+    reference: bool = True,
 ) -> dict:
     """Run the suite into ``out/generality`` and write ``out/generality.md`` and ``.json``: every case's
     errors on ``splits``, the per-set and overall figures per split and the baselines' chosen sizes.
     ``overrides``: Hydra overrides of every training; ``splits=("valid",)`` to choose among candidate
-    defaults without reading a test demo."""
+    defaults without reading a test demo; ``reference``: the thesis's network beside them (the same
+    overrides, then ``REFERENCE_OVERRIDES``)."""
     from cnmp_cli.predict import load_predictor
 
     folder = out / "generality"
@@ -145,6 +153,11 @@ def bench_generality(
     log(f"training {len(units)} CNMPs ({len(sets)} sets x {seeds} seeds), {jobs} side by side")
     done = ordered(partial(train_unit, folder=folder, overrides=every), units, jobs)
     trained = dict(zip(((n, s) for n, _, s in units), done, strict=True))
+    thesis = {}
+    if reference:
+        log(f"training {len(units)} of the thesis's CNMPs ({' '.join(REFERENCE_OVERRIDES)}) beside them")
+        train = partial(train_unit, folder=folder, overrides=[*every, *REFERENCE_OVERRIDES], label="thesis")
+        thesis = dict(zip(((n, s) for n, _, s in units), ordered(train, units, jobs), strict=True))
     tries = QUICK_TRIES if quick else None
     keys = {(name, cond): _sizing_key(file, cond, tries) for name, _, file in sets for cond in CONDITIONINGS}
     missing = {
@@ -160,6 +173,7 @@ def bench_generality(
     for name, _, file in sets:
         demos = load_demos(file)
         predictors = [load_predictor(trained[name, seed][0]) for seed in range(seeds)]
+        references = [load_predictor(thesis[name, seed][0]) for seed in range(seeds)] if thesis else []
         train_s[name] = [trained[name, seed][1] for seed in range(seeds)]
         steps[name] = [steps_run(trained[name, seed][0]) for seed in range(seeds)]
         for cond in CONDITIONINGS:
@@ -173,6 +187,8 @@ def bench_generality(
                 for seed, predictor in enumerate(predictors):
                     own = evaluate(predictor, {}, chosen, conditioning)[0] if seed else {}
                     errors = baselines | own  # this seed's CNMP, the baselines' errors once
+                    if references:
+                        errors[REFERENCE] = evaluate(references[seed], {}, chosen, conditioning)[0][CNMP]
                     for i, demo in enumerate(chosen):
                         case = {"set": name, "cond": cond, "split": split, "seed": seed, "demo": demo.name}
                         cases.append(case | {"errors": {m: float(e[i]) for m, e in errors.items()}})
@@ -194,10 +210,20 @@ def bench_generality(
         "sizes": sizes,
         "train_s": train_s,
         "steps_run": steps,
+        "reference": REFERENCE_OVERRIDES if thesis else None,
+        "reference_train_s": {n: [thesis[n, s][1] for s in range(seeds)] for n, _, _ in sets}
+        if thesis
+        else {},
         "pairs": {split: pair_figures([c for c in cases if c["split"] == split]) for split in splits},
         "overall": {
             split: overall_figures([c for c in cases if c["split"] == split], seeds) for split in splits
         },
+        "overall_reference": {
+            split: overall_figures([c for c in cases if c["split"] == split], seeds, REFERENCE)
+            for split in splits
+        }
+        if thesis
+        else {},
         "cases": cases,
     }
     (out / "generality.json").write_text(json.dumps(results, indent=1))
@@ -214,17 +240,17 @@ def _geo(values) -> float:
     return float(math.exp(np.mean(np.log(np.maximum(values, 1e-12)))))
 
 
-def pair_figures(cases: list[dict]) -> list[dict]:
+def pair_figures(cases: list[dict], model: str = CNMP) -> list[dict]:
     """Per (set, conditioning), over its seeds and test demos: each model's mean error, the best baseline
-    (lowest mean error), the CNMP's wins over the shifted mean and its geometric-mean ratios."""
+    (lowest mean error), ``model``'s wins over the shifted mean and its geometric-mean ratios."""
     rows = []
     for key in dict.fromkeys((c["set"], c["cond"]) for c in cases):
         group = [c["errors"] for c in cases if (c["set"], c["cond"]) == key]
         models = list(group[0])
         mean = {m: float(np.mean([g[m] for g in group])) for m in models}
-        baselines = [m for m in models if m != CNMP]
+        baselines = [m for m in models if m not in (CNMP, REFERENCE)]
         best = min(baselines, key=mean.get)
-        cnmp = np.array([g[CNMP] for g in group])
+        cnmp = np.array([g[model] for g in group])
         per_case_best = np.array([min(g[m] for m in baselines) for g in group])
         shifted = np.array([g[SHIFTED] for g in group])
         rows.append(
@@ -235,26 +261,28 @@ def pair_figures(cases: list[dict]) -> list[dict]:
                 "best_baseline": best,
                 "wins_shifted": int(np.sum(cnmp < shifted)),
                 "cases": len(group),
-                "ratio_shifted": mean[CNMP] / mean[SHIFTED],
-                "ratio_best_baseline": mean[CNMP] / mean[best],
+                "ratio_shifted": mean[model] / mean[SHIFTED],
+                "ratio_best_baseline": mean[model] / mean[best],
                 "geo_ratio_best_per_case": _geo(cnmp / per_case_best),
             }
         )
     return rows
 
 
-def overall_figures(cases: list[dict], seeds: int) -> dict:
-    """The issue's three figures per training seed (over every (set, conditioning) pair) and their mean."""
+def overall_figures(cases: list[dict], seeds: int, model: str = CNMP) -> dict:
+    """The issue's figures of ``model`` per training seed (over every (set, conditioning) pair) and their
+    mean; ``ratio_best_pair``: against the baseline best in each pair (knowing which fits each set)."""
     from cnmp_cli.experiments.stats import t_interval
 
     per_seed = []
     for seed in range(seeds):
-        pairs = pair_figures([c for c in cases if c["seed"] == seed])
+        pairs = pair_figures([c for c in cases if c["seed"] == seed], model)
         per_seed.append(
             {
                 "pairs_better": float(np.mean([p["ratio_shifted"] < 1 for p in pairs])),
                 "ratio_shifted": _geo([p["ratio_shifted"] for p in pairs]),
                 "ratio_best": _geo([p["geo_ratio_best_per_case"] for p in pairs]),
+                "ratio_best_pair": _geo([p["ratio_best_baseline"] for p in pairs]),
                 "cases_better": float(np.mean([p["wins_shifted"] / p["cases"] for p in pairs])),
             }
         )
@@ -292,9 +320,21 @@ def markdown(results: dict) -> str:
         "Error: mean absolute error over a demo's phases and SM dims. A figure is the mean over the "
         "seeds ± the half-width of its 95 % t interval, then each seed's value. The valid demos also "
         "chose each CNMP's best checkpoint (from their start), so its valid figures lean its way.",
+    ]
+    reference = results.get("overall_reference") or {}
+    columns = [(split, overall[split]) for split in splits]
+    if reference:
+        lines += [
+            "",
+            f"Beside it, the thesis's network ({REFERENCE}: the same training with "
+            f"`{' '.join(results['reference'])}`, no prior and every step) on the same sets, seeds and "
+            "demos.",
+        ]
+        columns += [(f"{REFERENCE}, {split}", reference[split]) for split in splits]
+    lines += [
         "",
-        f"| figure | {' | '.join(splits)} | target |",
-        f"| --- | {' | '.join('---' for _ in splits)} | --- |",
+        f"| figure | {' | '.join(name for name, _ in columns)} | target |",
+        f"| --- | {' | '.join('---' for _ in columns)} | --- |",
     ]
     rows = [
         (
@@ -305,26 +345,31 @@ def markdown(results: dict) -> str:
         ),
         ("ratio_shifted", "geometric mean over the pairs of CNMP / shifted mean (mean errors)", 2, False),
         ("ratio_best", "geometric mean of CNMP / the best baseline in each demo", 2, False),
+        ("ratio_best_pair", "geometric mean over the pairs of CNMP / the pair's best baseline", 2, False),
         ("cases_better", "demos where the CNMP beats the shifted mean (mean over the pairs)", 0, True),
     ]
     for key, text, digits, percent in rows:
         target = TARGETS.get(key)
         goal = "" if target is None else (f"≥ {target * 100:.0f} %" if percent else f"≤ {target}")
-        cells = [_cell(overall[split][key], digits, percent) for split in splits]
+        cells = [_cell(figures[key], digits, percent) for _, figures in columns]
         lines.append(f"| {text} | {' | '.join(cells)} | {goal} |")
     lines += [
         "",
         f"## Per set, {splits[-1]} split (all seeds pooled)",
         "",
-        "| set | observed at | CNMP | shifted mean | best baseline (its error) | CNMP better than shifted "
+        "| set | observed at | CNMP | "
+        + (f"{REFERENCE} | " if reference else "")
+        + "shifted mean | best baseline (its error) | CNMP better than shifted "
         "mean | CNMP / shifted mean (valid) | CNMP / best per demo (geo. mean) | sizes chosen |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | " + ("--- | " if reference else "") + "--- | --- | --- | --- | --- | --- |",
     ]
     valid = {(p["set"], p["cond"]): p for p in results["pairs"]["valid"]}
     for p in results["pairs"][splits[-1]]:
         chosen = "; ".join(f"{b}: {s}" for b, s in results["sizes"][p["set"]][p["cond"]].items() if s)
         lines.append(
-            f"| {p['set']} | {p['cond']} | {p['mean'][CNMP]:.4f} | {p['mean'][SHIFTED]:.4f} | "
+            f"| {p['set']} | {p['cond']} | {p['mean'][CNMP]:.4f} | "
+            + (f"{p['mean'][REFERENCE]:.4f} | " if reference else "")
+            + f"{p['mean'][SHIFTED]:.4f} | "
             f"{p['best_baseline']} ({p['mean'][p['best_baseline']]:.4f}) | "
             f"{p['wins_shifted']}/{p['cases']} | {p['ratio_shifted']:.2f} "
             f"({valid[p['set'], p['cond']]['ratio_shifted']:.2f}) | {p['geo_ratio_best_per_case']:.2f} | "
@@ -334,17 +379,22 @@ def markdown(results: dict) -> str:
         "",
         "## The sets",
         "",
-        "| set | training demos | what it is | steps run, training time (s) per seed |",
+        "| set | training demos | what it is | steps run, training time (s) per seed |"
+        + (f" {REFERENCE}: training time (s) per seed |" if reference else ""),
     ]
-    lines += ["| --- | --- | --- | --- |"]
+    lines += ["| --- | --- | --- | --- |" + (" --- |" if reference else "")]
     for s in results["sets"]:
         runs = zip(results["steps_run"][s["name"]], results["train_s"][s["name"]], strict=True)
         times = ", ".join(f"{n} in {t:.0f}" for n, t in runs)
-        lines.append(f"| {s['name']} | {s['train']} | {s['description']} | {times} |")
+        row = f"| {s['name']} | {s['train']} | {s['description']} | {times} |"
+        if reference:
+            row += f" {', '.join(f'{t:.0f}' for t in results['reference_train_s'][s['name']])} |"
+        lines.append(row)
     lines += [
         "",
         f"Every synthetic set is made from its seed by `cnmp_cli/bench/demo_sets.py` ({VALID} validation and "
-        f"{TEST} test demos each); the recorded ones by `cnmp record` at the size given there. The LASA "
+        f"{TEST} test demos each); the recorded ones by `cnmp record` at the size given there, their motor "
+        "channels then varied as the synthetic sets' are. The LASA "
         "handwriting set is not in the suite. Training times are of trainings run side by side with "
         "`--jobs`, each on one thread.",
         "",

@@ -103,7 +103,13 @@ def main() -> None:
             if made is not None and not (folder / "generality" / "data").exists():
                 shutil.copytree(made, folder / "generality" / "data")  # the same suite, made once
             results = bench_generality(
-                folder, args.seeds, jobs=args.jobs, overrides=overrides, splits=("valid",), log=print
+                folder,
+                args.seeds,
+                jobs=args.jobs,
+                overrides=overrides,
+                splits=("valid",),
+                log=print,
+                reference=False,
             )
         rows.append(summary(name, results))
     (args.out / "sweep.json").write_text(json.dumps(rows, indent=1))
