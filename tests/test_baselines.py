@@ -84,6 +84,25 @@ def test_the_linear_fit_recovers_a_trajectory_linear_in_gamma():
     assert np.allclose(model.predict(np.array([2.7]), T)[:, 0], 2.7 * np.sin(np.pi * T), atol=1e-9)
 
 
+def test_a_one_component_gmr_on_data_linear_in_gamma_is_the_linear_fit():
+    """With one component, GMR given gamma alone is a linear regression from gamma: on demos linear in
+    gamma (and noisy) its error at new gammas is the linear fit's within 5 %, on the same phase grid."""
+    rng = np.random.default_rng(3)
+    gammas = rng.uniform(0.0, 2.0, (12, 1))
+    shape = np.stack([np.sin(np.pi * T), T**2], axis=1)  # (N, 2)
+    demos = [g[0] * shape + 0.3 * T[:, None] + rng.normal(0.0, 0.02, shape.shape) for g in gammas]
+    grid = 50
+    gmr = GMRBaseline([T] * len(demos), demos, gammas, n_components=1, grid=grid)
+    fit = LinearFitBaseline([T] * len(demos), demos, gammas, grid=np.linspace(0.0, 1.0, grid))
+    errors = {"gmr": [], "fit": []}
+    for g in np.linspace(0.1, 1.9, 7):
+        truth = g * shape + 0.3 * T[:, None]
+        errors["gmr"].append(np.abs(gmr.predict([], T, np.array([g])) - truth).mean())
+        errors["fit"].append(np.abs(fit.predict(np.array([g]), T) - truth).mean())
+    assert np.mean(errors["gmr"]) == pytest.approx(np.mean(errors["fit"]), rel=0.05)
+    assert np.mean(errors["fit"]) < 0.02  # both near the truth, not equally far off
+
+
 def test_the_dmp_of_the_conditioned_mode_avoids_where_the_dmp_of_the_mean_collides(obstacle_file):
     from cnmp_cli import load_demos
     from cnmp_cli.experiments.metrics import avoids_obstacle

@@ -3,22 +3,34 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 
-from cnmp_cli.bench.demo_sets import DEVIATION, NOISE, SPLIT_STREAMS, SYNTHETIC, TEST, VALID, write_synthetic
+from cnmp_cli import run as run_folder
+from cnmp_cli.bench.demo_sets import (
+    DEVIATION,
+    NOISE,
+    SPLIT_STREAMS,
+    SYNTHETIC,
+    TEST,
+    VALID,
+    write_recorded,
+    write_synthetic,
+)
 from cnmp_cli.bench.generality import (
     CONDITIONINGS,
     QUICK_OVERRIDES,
     QUICK_SETS,
+    REFERENCE,
     SHIFTED,
     pair_figures,
     steps_run,
     train_unit,
 )
 from cnmp_cli.compare import CNMP
-from cnmp_cli.data.format import load_demos
+from cnmp_cli.data.format import DemoWriter, load_demos
 from tests.conftest import run_cli
 from tests.experiments.reports import unsourced_numbers
 
@@ -59,6 +71,26 @@ def test_every_synthetic_demo_deviates_from_its_family_smoothly_as_a_person_woul
                 assert np.std(deviation[4:-4, 0] - smooth) < 3 * NOISE, spec.name  # mostly smooth
 
 
+def test_a_recorded_set_is_the_recording_with_each_motor_channel_varied_and_resumes_as_it_is(tmp_path):
+    path = write_recorded("tanh-blend", tmp_path / "tanh-blend.h5")
+    varied, recorded = load_demos(path), load_demos(tmp_path / "tanh-blend.recorded.h5")
+    assert varied.masks == recorded.masks and len(varied.demos) == len(recorded.demos) == 25
+    assert varied.task["name"] == "tanh-blend" and varied.task["suite_variation"]["noise"] == NOISE
+    deviations = [v.obs["y"] - r.obs["y"] for v, r in zip(varied.demos, recorded.demos, strict=True)]
+    assert 0.2 * DEVIATION < np.std(np.concatenate(deviations)) < 3 * DEVIATION
+    assert len({round(float(d.mean()), 6) for d in deviations}) == len(deviations)  # each demo its own
+    # interrupted after 7 demos and resumed: the same file (each demo varied from its own stream)
+    split_of = {name: split for split, names in varied.masks.items() for name in names}
+    (tmp_path / "b").mkdir()
+    shutil.copy(tmp_path / "tanh-blend.recorded.h5", tmp_path / "b")
+    with DemoWriter(tmp_path / "b" / "tanh-blend.h5", varied.channels, varied.task, varied.env_args) as w:
+        for demo in varied.demos[:7]:
+            w.append(demo, split_of[demo.name])
+    again = load_demos(write_recorded("tanh-blend", tmp_path / "b" / "tanh-blend.h5"))
+    assert again.masks == varied.masks
+    assert all(np.array_equal(a.obs["y"], v.obs["y"]) for a, v in zip(again.demos, varied.demos, strict=True))
+
+
 def test_the_figures_of_a_pair_are_its_cases_pooled():
     cases = [
         {"set": "a", "cond": "start", "seed": 0, "errors": {CNMP: 1.0, SHIFTED: 2.0, "ProMP": 0.5}},
@@ -68,7 +100,15 @@ def test_the_figures_of_a_pair_are_its_cases_pooled():
     assert pair["wins_shifted"] == 1 and pair["cases"] == 2
     assert pair["ratio_shifted"] == pytest.approx(1.0 / 1.25)
     assert pair["best_baseline"] == SHIFTED  # mean 1.25 against ProMP's 2.25
+    assert pair["ratio_best_baseline"] == pytest.approx(1.0 / 1.25)
     assert pair["geo_ratio_best_per_case"] == pytest.approx(np.sqrt((1.0 / 0.5) * (1.0 / 0.5)))
+    for case, error in zip(cases, (0.1, 3.0), strict=True):  # the thesis's network: a model, not a baseline
+        case["errors"][REFERENCE] = error
+    (same,) = pair_figures(cases)
+    assert same == pair | {"mean": same["mean"]} and same["mean"][REFERENCE] == pytest.approx(1.55)
+    (theirs,) = pair_figures(cases, REFERENCE)
+    assert theirs["wins_shifted"] == 1 and theirs["ratio_shifted"] == pytest.approx(1.55 / 1.25)
+    assert theirs["geo_ratio_best_per_case"] == pytest.approx(np.sqrt((0.1 / 0.5) * (3.0 / 0.5)))
 
 
 @pytest.mark.slow
@@ -85,6 +125,10 @@ def test_bench_generality_quick_writes_its_table_from_every_case_and_reuses_its_
         assert pairs == pair_figures(cases)
         overall = results["overall"][split]["pairs_better"]["per_seed"][0]
         assert overall == np.mean([p["ratio_shifted"] < 1 for p in pairs])
+        theirs = pair_figures(cases, REFERENCE)
+        assert results["overall_reference"][split]["ratio_shifted"]["per_seed"][0] == pytest.approx(
+            np.exp(np.mean(np.log([p["ratio_shifted"] for p in theirs])))
+        )
     test = results["pairs"]["test"]
     # a family that is the shifted mean's own model: the shifted mean is off by the demos' own deviations
     offsets = next(p for p in test if p["set"] == "start-offsets" and p["cond"] == "start")
@@ -100,8 +144,14 @@ def test_bench_generality_quick_writes_its_table_from_every_case_and_reuses_its_
         next(p for p in test if p["set"] == "goal-parameter")["mean"]
     )
     assert unsourced_numbers(report, results) == []
-    # trained again: a complete run with the same overrides is taken as it is, another one trained
+    # the thesis's network beside the defaults: its own runs, without the prior and without early stop
     folder = tmp_path / "generality"
+    for label, prior, patience in (("seed", "shifted", 10), ("thesis", "none", None)):
+        run = run_folder.Run(run_folder.find_run(folder / "runs" / QUICK_SETS[0] / f"{label}-0" / "runs"))
+        assert (run.config["model"]["prior"], run.config["trainer"]["patience"]) == (prior, patience), label
+    assert REFERENCE in report and all(REFERENCE in c["errors"] for c in results["cases"])
+    assert any(c["errors"][REFERENCE] != c["errors"][CNMP] for c in results["cases"])
+    # trained again: a complete run with the same overrides is taken as it is, another one trained
     unit = (QUICK_SETS[0], folder / "data" / f"{QUICK_SETS[0]}.h5", 0)
     run, _ = train_unit(unit, folder, QUICK_OVERRIDES)
     made = (run / "model.safetensors").stat().st_mtime_ns
@@ -111,3 +161,7 @@ def test_bench_generality_quick_writes_its_table_from_every_case_and_reuses_its_
     )
     other, _ = train_unit(unit, folder, ["trainer.steps=100", "trainer.val_every=50"])
     assert other != run and steps_run(other) == 100
+    # the same overrides on a file made again from another seed: trained again, not taken
+    unit[1].unlink()
+    write_synthetic(next(s for s in SYNTHETIC if s.name == QUICK_SETS[0]), unit[1], seed=1)
+    assert train_unit(unit, folder, QUICK_OVERRIDES)[0] != run

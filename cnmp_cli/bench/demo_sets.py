@@ -7,9 +7,9 @@ parameter that decides the shape. On top of its family's shape, every synthetic 
 carry what a person's demonstrations have: a smooth deviation of its own (a few low harmonics over the
 demo, ``DEVIATION``) and noise on each sample (``NOISE``), so that no baseline is exact. The thesis's own
 synthetic tasks are recorded at a user's size, and their motor channels varied in the same way. Each
-demo ``i`` of a split is drawn from its own generator (set, split, i), so a set is the same on every
-machine. (The LASA handwriting set is left out of the suite on purpose: it is an independent check of what
-the suite teaches.)
+demo is drawn (and a recorded one varied) from its own generator (seed, set, split, index), so a set is
+the same on every machine. (The LASA handwriting set is left out of the suite on purpose: it is an
+independent check of what the suite teaches.)
 """
 
 from __future__ import annotations
@@ -241,6 +241,7 @@ def write_recorded(task: str, path: Path, seed: int = 0) -> Path:
                 if c.role == "motor"
                 else demo.obs[c.name]
                 for c in source.channels
+                if c.role != "param"  # gamma is the demo's params
             }
             writer.append(replace(demo, obs=obs), split_of[demo.name])
     return path

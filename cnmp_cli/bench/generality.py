@@ -58,7 +58,11 @@ def suite(folder: Path, quick: bool = False) -> list[tuple[str, str, Path]]:
     if not quick:
         for task in RECORDED:
             sets.append(
-                (task, f"the thesis's {task} task, recorded", write_recorded(task, folder / f"{task}.h5"))
+                (
+                    task,
+                    f"the thesis's {task} task, recorded, then varied as the synthetic sets",
+                    write_recorded(task, folder / f"{task}.h5"),
+                )
             )
     return sets
 
@@ -68,20 +72,27 @@ def train_unit(
 ) -> tuple[Path, float]:
     """One set's CNMP of one training seed, with the packaged defaults and ``overrides``, in
     ``runs/<set>/<label>-<seed>``: its run folder and training time. A complete run made before with the
-    same overrides is taken as it is (an interrupted bench goes on where it stopped)."""
+    same overrides on the same file (its sha256 in ``data.sha256`` beside the runs) is taken as it is (an
+    interrupted bench goes on where it stopped)."""
     name, file, seed = unit
     overrides = [f"trainer.seed={seed}", *overrides]
     where = folder / "runs" / name / f"{label}-{seed}"
+    trained_on, digest = where / "data.sha256", _digest(file)
     done = complete_run(where / "runs", overrides)
-    if done is not None:
+    if done is not None and trained_on.exists() and trained_on.read_text() == digest:
         return done
     start = time.perf_counter()
     run = train_on_file(file, where, overrides, log=lambda message: None)
+    trained_on.write_text(digest)
     return run, time.perf_counter() - start
 
 
+def _digest(file: Path) -> str:
+    return hashlib.sha256(file.read_bytes()).hexdigest()
+
+
 def _sizing_key(file: Path, cond: str, tries: int | None) -> tuple:
-    return hashlib.sha256(file.read_bytes()).hexdigest(), cond, tries
+    return _digest(file), cond, tries
 
 
 def size_unit(unit: tuple[Path, Path, str], tries: int | None) -> dict[str, tuple]:
@@ -304,8 +315,9 @@ def _cell(figure: dict, digits: int = 2, percent: bool = False) -> str:
 
 
 def markdown(results: dict) -> str:
-    """generality.md: the overall figures against the targets (valid beside test), the per-set table of
-    the last split (test, unless only valid was run), the sets."""
+    """generality.md: the overall figures against the targets (valid beside test, the thesis's network
+    beside the defaults where it ran), the per-set table of the last split (test, unless only valid was
+    run), the sets."""
     overall, seeds, splits = results["overall"], results["seeds"], results["splits"]
     command = f"cnmp bench generality --seeds {seeds}{' --quick' if results['quick'] else ''}"
     command += "".join(f" --override {o}" for o in results["overrides"])
@@ -345,7 +357,13 @@ def markdown(results: dict) -> str:
         ),
         ("ratio_shifted", "geometric mean over the pairs of CNMP / shifted mean (mean errors)", 2, False),
         ("ratio_best", "geometric mean of CNMP / the best baseline in each demo", 2, False),
-        ("ratio_best_pair", "geometric mean over the pairs of CNMP / the pair's best baseline", 2, False),
+        (
+            "ratio_best_pair",
+            "geometric mean over the pairs of CNMP / the pair's best baseline (the best on that split: an "
+            "oracle)",
+            2,
+            False,
+        ),
         ("cases_better", "demos where the CNMP beats the shifted mean (mean over the pairs)", 0, True),
     ]
     for key, text, digits, percent in rows:

@@ -141,6 +141,9 @@ def bench(
     split: str = typer.Option(
         "both", "--split", help="generality: valid (to choose defaults; no test demo is read) | both"
     ),
+    reference: bool = typer.Option(
+        True, "--reference/--no-reference", help="generality: the thesis's network beside the defaults"
+    ),
 ) -> None:
     """Benchmarks, each timed next to its baseline in the same run: a table, JSON and plots; generality:
     the packaged defaults on the development suite against every baseline (generality.md)."""
@@ -161,7 +164,7 @@ def bench(
         from cnmp_cli.bench.generality import bench_generality
 
         splits = ("valid",) if split == "valid" else ("valid", "test")
-        bench_generality(out, seeds, quick, workers, override, splits, log=console.print)
+        bench_generality(out, seeds, quick, workers, override, splits, console.print, reference)
         console.print((out / "generality.md").read_text(), markup=False, highlight=False, soft_wrap=True)
         console.print(f"wrote [bold]{out / 'generality.md'}[/bold] and generality.json")
         return
