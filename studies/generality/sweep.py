@@ -25,6 +25,9 @@ CANDIDATES = {  # name -> overrides; the first is the thesis's network with the 
     "patience": ["model.prior=none", *PATIENCE],
     "mean-prior": ["model.prior=mean", *PATIENCE],
     "shifted-prior": ["model.prior=shifted", *PATIENCE],
+    # observations noised in training (augmentation): a demo's own deviation cannot be told from its start
+    "shifted-obs-noise-0.1": ["model.prior=shifted", "trainer.obs_noise=0.1", *PATIENCE],
+    "shifted-obs-noise-0.3": ["model.prior=shifted", "trainer.obs_noise=0.3", *PATIENCE],
 }
 FIGURES = ("pairs_better", "ratio_shifted", "ratio_best", "cases_better")
 
