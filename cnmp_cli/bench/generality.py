@@ -91,10 +91,6 @@ def _digest(file: Path) -> str:
     return hashlib.sha256(file.read_bytes()).hexdigest()
 
 
-def _sizing_key(file: Path, cond: str, tries: int | None) -> tuple:
-    return _digest(file), cond, tries
-
-
 def size_unit(unit: tuple[Path, Path, str], tries: int | None) -> dict[str, tuple]:
     """The baselines of (demo file, a run on it, conditioning) sized by leave-one-out over the file's
     training demos: each one's (setting, settings tried, their errors), which a worker sends back."""
@@ -170,7 +166,8 @@ def bench_generality(
         train = partial(train_unit, folder=folder, overrides=[*every, *REFERENCE_OVERRIDES], label="thesis")
         thesis = dict(zip(((n, s) for n, _, s in units), ordered(train, units, jobs), strict=True))
     tries = QUICK_TRIES if quick else None
-    keys = {(name, cond): _sizing_key(file, cond, tries) for name, _, file in sets for cond in CONDITIONINGS}
+    digests = {name: _digest(file) for name, _, file in sets}  # each file hashed once for the cache
+    keys = {(name, cond): (digests[name], cond, tries) for name, _, _ in sets for cond in CONDITIONINGS}
     missing = {
         keys[name, cond]: (file, trained[name, 0][0], cond)
         for name, _, file in sets
