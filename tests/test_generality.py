@@ -7,6 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
+import yaml
 
 from cnmp_cli import run as run_folder
 from cnmp_cli.bench.demo_sets import (
@@ -164,4 +165,15 @@ def test_bench_generality_quick_writes_its_table_from_every_case_and_reuses_its_
     # the same overrides on a file made again from another seed: trained again, not taken
     unit[1].unlink()
     write_synthetic(next(s for s in SYNTHETIC if s.name == QUICK_SETS[0]), unit[1], seed=1)
-    assert train_unit(unit, folder, QUICK_OVERRIDES)[0] != run
+    again, _ = train_unit(unit, folder, QUICK_OVERRIDES)
+    assert again != run
+    # a run whose config.yaml lacks a key added since (its default) is taken; one trained under other
+    # packaged defaults than today's is trained again
+    config = again / "config.yaml"
+    raw = yaml.safe_load(config.read_text())
+    del raw["model"]["start_at_prior"]
+    config.write_text(yaml.safe_dump(raw))
+    assert train_unit(unit, folder, QUICK_OVERRIDES)[0] == again
+    raw["model"]["prior"] = "mean"
+    config.write_text(yaml.safe_dump(raw))
+    assert train_unit(unit, folder, QUICK_OVERRIDES)[0] != again

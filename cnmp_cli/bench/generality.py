@@ -27,11 +27,13 @@ from cnmp_cli.compare import (
     Conditioning,
     baseline_view,
     evaluate,
+    file_config,
     size_baselines,
     split_demos,
     train_on_file,
 )
 from cnmp_cli.compare.sizing import FAMILIES, Sized, setting_text
+from cnmp_cli.config import Config, validate
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.parallel import ordered
@@ -72,13 +74,14 @@ def train_unit(
 ) -> tuple[Path, float]:
     """One set's CNMP of one training seed, with the packaged defaults and ``overrides``, in
     ``runs/<set>/<label>-<seed>``: its run folder and training time. A complete run made before with the
-    same overrides on the same file (its sha256 in ``data.sha256`` beside the runs) is taken as it is (an
-    interrupted bench goes on where it stopped)."""
+    same overrides, model and trainer settings (the packaged defaults may have changed since) on the same
+    file (its sha256 in ``data.sha256`` beside the runs) is taken as it is (an interrupted bench goes on
+    where it stopped)."""
     name, file, seed = unit
     overrides = [f"trainer.seed={seed}", *overrides]
     where = folder / "runs" / name / f"{label}-{seed}"
     trained_on, digest = where / "data.sha256", _digest(file)
-    done = complete_run(where / "runs", overrides)
+    done = complete_run(where / "runs", overrides, file_config(file, where, overrides)[0])
     if done is not None and trained_on.exists() and trained_on.read_text() == digest:
         return done
     start = time.perf_counter()
@@ -114,9 +117,10 @@ def refit(chosen: dict[str, tuple], train: list, predictor) -> dict[str, Sized]:
     }
 
 
-def complete_run(runs: Path, overrides: list[str]) -> tuple[Path, float] | None:
-    """The newest run under ``runs`` if it was started with ``overrides`` and ran to its end (all its steps,
-    or stopped by trainer.patience), with its training time; else None."""
+def complete_run(runs: Path, overrides: list[str], expected: Config) -> tuple[Path, float] | None:
+    """The newest run under ``runs`` if it was started with ``overrides``, trained with the model and
+    trainer settings of ``expected`` (a key added since takes its default) and ran to its end (all its
+    steps, or stopped by trainer.patience), with its training time; else None."""
     from cnmp_cli import run as run_folder
 
     try:
@@ -124,7 +128,10 @@ def complete_run(runs: Path, overrides: list[str]) -> tuple[Path, float] | None:
         run = run_folder.Run(path)
         history = run_folder.overrides_history(path)
         info = json.loads((path / f"{run_folder.LAST}.json").read_text())["info"]
+        stored = validate(run.config, str(path / run_folder.CONFIG))
     except (CnmpError, OSError, ValueError, KeyError):
+        return None
+    if (stored.model, stored.trainer) != (expected.model, expected.trainer):
         return None
     trainer = run.config.get("trainer", {})
     stopped = patience_over_at(

@@ -216,13 +216,19 @@ VALID_NOTE = (
 RESERVED = ("data", "task.dataset", "run_dir", "trainer.resume")  # what compare decides itself
 
 
+def file_config(file: Path, out: Path, overrides: list[str]):
+    """The composed config (Config, plain dict) that ``train_on_file`` trains with."""
+    from cnmp_cli.config import compose_config
+
+    return compose_config([f"data={file}", f"run_dir={out / 'runs'}", *overrides])
+
+
 def train_on_file(file: Path, out: Path, overrides: list[str], log) -> Path:
     """A CNMP trained on ``file`` with the packaged defaults (``data=FILE``) plus ``overrides``, its run
     under ``out/runs``: the run folder."""
-    from cnmp_cli.config import compose_config
     from cnmp_cli.train import train
 
-    cfg, raw = compose_config([f"data={file}", f"run_dir={out / 'runs'}", *overrides])
+    cfg, raw = file_config(file, out, overrides)
     log(f"training a CNMP on {file} with the packaged defaults and {overrides or 'no overrides'}")
     result = train(cfg, raw, overrides, log=log)
     best = f"val_mae {result.best_val_mae:.4g} at step {result.best_step}"

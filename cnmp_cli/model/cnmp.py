@@ -89,6 +89,13 @@ class ModelConfig(BaseModel):
         "unless observed there), added to the predicted mean, so that the network learns only what the "
         "shifted mean leaves over",
     )
+    start_at_prior: bool = Field(
+        True,
+        strict=True,
+        description="with a prior: the query network's mean outputs start at 0, so that the untrained "
+        "network predicts the prior itself; training validates it before the first step, and keeps it "
+        "where no later step beats it on validation; false: PyTorch's default initialization",
+    )
 
 
 class CNMPConfig(ModelConfig):
@@ -340,6 +347,16 @@ class CNMP(nn.Module):
                 spread_time_kinks(first, c.time_init)
         if c.value_init:
             spread_value_kinks(self.encoder[0], slice(1, 1 + c.sm_dim), c.value_init)
+        if self.starts_at_prior:
+            with torch.no_grad():  # the mean half of every last layer: mu = 0, the prior alone
+                for q in self.query_nets:
+                    q[-1].weight[: c.sm_dim] = 0.0
+                    q[-1].bias[: c.sm_dim] = 0.0
+
+    @property
+    def starts_at_prior(self) -> bool:
+        """Whether the untrained network predicts its prior (``model.prior`` with ``start_at_prior``)."""
+        return self.config.prior != "none" and self.config.start_at_prior
 
     @property
     def query_nets(self) -> list[nn.Sequential]:

@@ -69,6 +69,13 @@ class TrainingState:
     def elapsed(self) -> float:
         return self.elapsed0 + time.perf_counter() - self.t0
 
+    def save_best(self, step: int, val: float, dist: Distributed) -> None:
+        """The new best model, of validation error ``val`` at ``step``."""
+        self.best, self.best_step = val, step
+        if dist.main:
+            info = {"step": step, "val_mae": val, "run_dir": str(self.run_dir)}
+            save_checkpoint(self.run_dir / run_folder.BEST, self.model, self.spec, info)
+
     def save_last(self, step: int, dist: Distributed) -> None:
         """The ``last`` checkpoint: weights, optimizer, generator and the loop's counters."""
         if not dist.main:
@@ -221,6 +228,8 @@ def _loop(s: TrainingState, cfg: Config, loggers: RunLoggers, dist: Distributed,
     val = float("nan")
     s.stop = s.start
     with metrics, loggers, StopRequest() as stop:
+        if s.start == 0 and s.model.starts_at_prior:  # the prior itself competes for the best model
+            s.save_best(0, validation_mae(s.model, s.valid_data, s.spec, tr.val_condition_at), dist)
         for step in range(s.start + 1, tr.steps + 1):
             for group in s.optimizer.param_groups:
                 group["lr"] = learning_rate(tr, step)
@@ -266,9 +275,6 @@ def _validate(s: TrainingState, step: int, tr, metrics, loggers: RunLoggers, dis
     if loggers.draws:
         log_validation_figure(loggers, step, s.model, s.valid_data, s.spec)
     if val < s.best:
-        s.best, s.best_step = val, step
-        if dist.main:
-            info = {"step": step, "val_mae": val, "run_dir": str(s.run_dir)}
-            save_checkpoint(s.run_dir / run_folder.BEST, s.model, s.spec, info)
+        s.save_best(step, val, dist)
     s.running, s.count = 0.0, 0
     return val

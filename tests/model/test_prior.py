@@ -4,15 +4,19 @@ model, the frozen path and the predictor alike."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
+from cnmp_cli import compose_config, train
 from cnmp_cli.baselines import ShiftedMeanBaseline
+from cnmp_cli.batching import DemoTensors
 from cnmp_cli.bench.demo_sets import SYNTHETIC, write_synthetic
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.model.cnmp import CNMP, observed_shift
 from cnmp_cli.model.spec import build_spec
 from cnmp_cli.predict import Predictor
 from cnmp_cli.predict.conditions import Observation
+from cnmp_cli.train import validation_mae
 
 
 def _interp(obs_t, obs_y, seen, query):
@@ -85,10 +89,7 @@ def test_an_untrained_correction_leaves_the_shifted_mean_baseline_in_the_predict
     demos = load_demos(write_synthetic(spec_set, tmp_path / "via.h5"))
     spec = build_spec(demos, {"prior": "shifted"}, "file")
     torch.manual_seed(0)
-    model = CNMP(spec.config).eval()
-    with torch.no_grad():  # the network's correction of the prior: none
-        model.query[-1].weight[: spec.config.sm_dim] = 0.0
-        model.query[-1].bias[: spec.config.sm_dim] = 0.0
+    model = CNMP(spec.config).eval()  # untrained: the network's correction of the prior starts at 0
     predictor = Predictor(model, spec)
     train = demos.split("train")
     baseline = ShiftedMeanBaseline([d.phase() for d in train], [d.sm(demos.sm_channels) for d in train])
@@ -103,3 +104,31 @@ def test_an_untrained_correction_leaves_the_shifted_mean_baseline_in_the_predict
         if len(conditions) > 1:
             ticked = live.predict(demo.phase(), now=conditions[1]).mean
             np.testing.assert_allclose(ticked, mean, atol=1e-5)
+        # PyTorch's default initialization instead: a random correction on top of the prior
+        other = build_spec(demos, {"prior": "shifted", "start_at_prior": False}, "file").config
+        away = Predictor(CNMP(other).eval(), spec).predict(conditions, demo.phase()).mean
+        assert np.abs(away - base).max() > 0.05
+
+
+def test_a_network_that_starts_at_its_prior_keeps_it_where_training_does_not_beat_it_on_validation(tmp_path):
+    """The prior is validated before the first step: a run whose every step is worse on validation (here
+    by a learning rate far too high) keeps the untrained network, the shifted mean; the thesis's
+    initialization does not have it to keep."""
+    file = write_synthetic(next(s for s in SYNTHETIC if s.name == "start-offsets"), tmp_path / "offsets.h5")
+    demos = load_demos(file)
+    spec = build_spec(demos, {"prior": "shifted"}, "file", demos.split("train"))
+    torch.manual_seed(0)
+    prior = validation_mae(CNMP(spec.config), DemoTensors(demos.split("valid"), spec, "cpu"), spec)
+    results = {}
+    for start in (True, False):
+        overrides = [
+            "trainer.steps=40",
+            "trainer.val_every=20",
+            "trainer.lr=0.3",
+            "trainer.lr_schedule=constant",
+        ]
+        overrides += [f"model.start_at_prior={start}", f"run_dir={tmp_path / str(start)}"]
+        cfg, raw = compose_config([f"data={file}", *overrides])
+        results[start] = train(cfg, raw, overrides, log=lambda message: None)
+    assert results[True].best_step == 0 and results[True].best_val_mae == pytest.approx(prior, rel=1e-6)
+    assert results[False].best_step > 0 and results[False].best_val_mae > 1.5 * prior
