@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable
@@ -58,8 +59,9 @@ class TrainingState:
     train_data: DemoTensors
     valid_data: DemoTensors
     start: int = 0
-    best: float = float("inf")
-    best_step: int = 0
+    best: float = float("inf")  # the trained network's best val_mae (what trainer.patience waits on) ...
+    best_step: int = 0  # ... and its step
+    prior: float = float("inf")  # the untrained network's val_mae where it is the prior (step 0), else inf
     elapsed0: float = 0.0
     running: float | torch.Tensor = 0.0  # the loss summed since the last validation
     count: int = 0  # ... over so many steps
@@ -69,10 +71,14 @@ class TrainingState:
     def elapsed(self) -> float:
         return self.elapsed0 + time.perf_counter() - self.t0
 
-    def save_best(self, step: int, val: float, dist: Distributed) -> None:
-        """The new best model, of validation error ``val`` at ``step``."""
-        self.best, self.best_step = val, step
-        if dist.main:
+    def new_best(self, step: int, val: float, dist: Distributed) -> None:
+        """A new best validation error ``val`` of the trained network at ``step`` (at step 0, of the prior):
+        the best model unless the prior's error is lower still."""
+        if step == 0:
+            self.prior = val
+        else:
+            self.best, self.best_step = val, step
+        if dist.main and val <= self.prior:
             info = {"step": step, "val_mae": val, "run_dir": str(self.run_dir)}
             save_checkpoint(self.run_dir / run_folder.BEST, self.model, self.spec, info)
 
@@ -84,6 +90,7 @@ class TrainingState:
             "step": step,
             "best_val_mae": self.best,
             "best_step": self.best_step,
+            "prior_val_mae": self.prior if math.isfinite(self.prior) else None,
             "elapsed_s": self.elapsed(),
             # the loss summed since the last validation, and over how many steps: a resumed run logs that
             # window's mean as an uninterrupted one does
@@ -140,7 +147,8 @@ def train(
         _loop(state, cfg, loggers, dist, on_progress)
     finally:
         dist.close()
-    return TrainResult(state.run_dir, state.best, state.best_step, state.stop, state.elapsed())
+    best, best_step = (state.prior, 0) if state.prior <= state.best else (state.best, state.best_step)
+    return TrainResult(state.run_dir, best, best_step, state.stop, state.elapsed())
 
 
 def _training_demos(cfg: Config, dist: Distributed, log: Callable[[str], None]) -> DemoSet:
@@ -189,7 +197,7 @@ def _resumed_run(cfg, run_dir, overrides, demos, device, gen, dist) -> TrainingS
     tr = cfg.trainer
     model, spec, info, saved = load_checkpoint(run_dir / run_folder.LAST, device=str(device))
     where = run_dir / f"{run_folder.LAST}.json"
-    start, best, best_step, elapsed0 = resume_info(info, where, tr.steps)
+    start, best, best_step, prior, elapsed0 = resume_info(info, where, tr.steps)
     model.train()
     optimizer = make_optimizer(model, tr)
     try:
@@ -208,7 +216,7 @@ def _resumed_run(cfg, run_dir, overrides, demos, device, gen, dist) -> TrainingS
     state = TrainingState(
         run_dir, model, spec, optimizer, gen, train_data, valid_data, start, best, best_step
     )
-    state.elapsed0 = elapsed0
+    state.elapsed0, state.prior = elapsed0, prior
     state.running, state.count = float(info.get("window_loss", 0.0)), int(info.get("window_steps", 0))
     return state
 
@@ -229,7 +237,7 @@ def _loop(s: TrainingState, cfg: Config, loggers: RunLoggers, dist: Distributed,
     s.stop = s.start
     with metrics, loggers, StopRequest() as stop:
         if s.start == 0 and s.model.starts_at_prior:  # the prior itself competes for the best model
-            s.save_best(0, validation_mae(s.model, s.valid_data, s.spec, tr.val_condition_at), dist)
+            s.new_best(0, validation_mae(s.model, s.valid_data, s.spec, tr.val_condition_at), dist)
         for step in range(s.start + 1, tr.steps + 1):
             for group in s.optimizer.param_groups:
                 group["lr"] = learning_rate(tr, step)
@@ -275,6 +283,6 @@ def _validate(s: TrainingState, step: int, tr, metrics, loggers: RunLoggers, dis
     if loggers.draws:
         log_validation_figure(loggers, step, s.model, s.valid_data, s.spec)
     if val < s.best:
-        s.save_best(step, val, dist)
+        s.new_best(step, val, dist)
     s.running, s.count = 0.0, 0
     return val

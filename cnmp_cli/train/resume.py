@@ -75,14 +75,17 @@ def _same_file(a: str, b: str) -> bool:
         return False
 
 
-def resume_info(info: dict, where: Path, steps: int) -> tuple[int, float, int, float]:
-    """(step, best val_mae, its step, elapsed s) of a ``last`` checkpoint, each checked."""
+def resume_info(info: dict, where: Path, steps: int) -> tuple[int, float, int, float, float]:
+    """(step, best val_mae, its step, the prior's val_mae (inf: none), elapsed s) of a ``last``
+    checkpoint, each checked."""
     try:
         start, best_step = info["step"], info["best_step"]
         best, elapsed = float(info["best_val_mae"]), float(info["elapsed_s"])
+        prior = info.get("prior_val_mae")  # None: a network that did not start at a prior
+        prior = float("inf") if prior is None else float(prior)
         float(info.get("window_loss", 0.0)), int(info.get("window_steps", 0))
     except (KeyError, TypeError, ValueError) as exc:
         raise CnmpError(f"{where}: info is not the training state cnmp train writes ({exc!r})") from None
     if type(start) is not int or type(best_step) is not int or not 0 <= best_step <= start <= steps:
         raise CnmpError(f"{where}: info.step {start!r} (best {best_step!r}), expected steps in [0, {steps}]")
-    return start, best, best_step, elapsed
+    return start, best, best_step, prior, elapsed
