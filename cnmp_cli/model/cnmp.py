@@ -90,11 +90,12 @@ class ModelConfig(BaseModel):
         "shifted mean leaves over",
     )
     start_at_prior: bool = Field(
-        True,
+        False,
         strict=True,
         description="with a prior: the query network's mean outputs start at 0, so that the untrained "
         "network predicts the prior itself; training validates it before the first step, and keeps it "
-        "where no later step beats it on validation; false: PyTorch's default initialization",
+        "where no trained step beats it on validation (trainer.patience waits on the trained steps "
+        "alone); false: PyTorch's default initialization",
     )
 
 

@@ -20,15 +20,14 @@ from cnmp_cli.bench.generality import TARGETS, bench_generality
 
 NO_PATIENCE = ["trainer.patience=null", "trainer.steps=20000"]
 PATIENCE = ["trainer.patience=10", "trainer.steps=20000"]
-RANDOM = ["model.start_at_prior=false"]  # the correction of a prior initialized as PyTorch does
 CANDIDATES = {  # name -> overrides; the first is the thesis's network with the defaults before the sweep
     "thesis": ["model.prior=none", *NO_PATIENCE],
     "patience": ["model.prior=none", *PATIENCE],
-    "mean-prior": ["model.prior=mean", *RANDOM, *PATIENCE],
-    "shifted-prior": ["model.prior=shifted", *RANDOM, *PATIENCE],
+    "mean-prior": ["model.prior=mean", *PATIENCE],
+    "shifted-prior": ["model.prior=shifted", *PATIENCE],
     # observations noised in training (augmentation): a demo's own deviation cannot be told from its start
-    "shifted-obs-noise-0.1": ["model.prior=shifted", *RANDOM, "trainer.obs_noise=0.1", *PATIENCE],
-    "shifted-obs-noise-0.3": ["model.prior=shifted", *RANDOM, "trainer.obs_noise=0.3", *PATIENCE],
+    "shifted-obs-noise-0.1": ["model.prior=shifted", "trainer.obs_noise=0.1", *PATIENCE],
+    "shifted-obs-noise-0.3": ["model.prior=shifted", "trainer.obs_noise=0.3", *PATIENCE],
     # the untrained network is the prior itself, validated before the first step (model.start_at_prior)
     "shifted-start": ["model.prior=shifted", "model.start_at_prior=true", *PATIENCE],
 }

@@ -87,7 +87,7 @@ def test_an_untrained_correction_leaves_the_shifted_mean_baseline_in_the_predict
 ):
     spec_set = next(s for s in SYNTHETIC if s.name == "via-point")
     demos = load_demos(write_synthetic(spec_set, tmp_path / "via.h5"))
-    spec = build_spec(demos, {"prior": "shifted"}, "file")
+    spec = build_spec(demos, {"prior": "shifted", "start_at_prior": True}, "file")
     torch.manual_seed(0)
     model = CNMP(spec.config).eval()  # untrained: the network's correction of the prior starts at 0
     predictor = Predictor(model, spec)
@@ -105,7 +105,7 @@ def test_an_untrained_correction_leaves_the_shifted_mean_baseline_in_the_predict
             ticked = live.predict(demo.phase(), now=conditions[1]).mean
             np.testing.assert_allclose(ticked, mean, atol=1e-5)
         # PyTorch's default initialization instead: a random correction on top of the prior
-        other = build_spec(demos, {"prior": "shifted", "start_at_prior": False}, "file").config
+        other = build_spec(demos, {"prior": "shifted"}, "file").config
         away = Predictor(CNMP(other).eval(), spec).predict(conditions, demo.phase()).mean
         assert np.abs(away - base).max() > 0.05
 
@@ -116,7 +116,7 @@ def test_a_network_that_starts_at_its_prior_keeps_it_where_training_does_not_bea
     initialization does not have it to keep."""
     file = write_synthetic(next(s for s in SYNTHETIC if s.name == "start-offsets"), tmp_path / "offsets.h5")
     demos = load_demos(file)
-    spec = build_spec(demos, {"prior": "shifted"}, "file", demos.split("train"))
+    spec = build_spec(demos, {"prior": "shifted", "start_at_prior": True}, "file", demos.split("train"))
     torch.manual_seed(0)
     prior = validation_mae(CNMP(spec.config), DemoTensors(demos.split("valid"), spec, "cpu"), spec)
     results = {}
