@@ -113,9 +113,9 @@ class TrainerConfig(_Strict):
         None,
         ge=1,
         strict=True,
-        description="stop early after this many validations without a new best val_mae (null: run every "
-        "step); the learning-rate schedule stays that of trainer.steps, so an early stop keeps the best "
-        "model the full run had by then",
+        description="stop early after this many validations without a new best val_mae of the trained "
+        "network (null: run every step); the learning-rate schedule stays that of trainer.steps, so an "
+        "early stop keeps the best model the full run had by then",
     )
     val_condition_at: list[float] = Field(
         default_factory=lambda: [0.0],

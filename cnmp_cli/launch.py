@@ -68,7 +68,7 @@ def worker(argv: list[str]) -> int:
         return exc.exit_code
     if os.environ.get("RANK", "0") == "0":
         print(
-            f"best val_mae {result.best_val_mae:.4f} at step {result.best_step}, {result.wall_s:.1f} s; "
+            f"best val_mae {result.best_val_mae:.4f} at {result.best_at}, {result.wall_s:.1f} s; "
             f"run: {result.run_dir}"
         )
     return 0

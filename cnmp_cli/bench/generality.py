@@ -131,7 +131,7 @@ def complete_run(runs: Path, overrides: list[str], expected: Config) -> tuple[Pa
         stored = validate(run.config, str(path / run_folder.CONFIG))
     except (CnmpError, OSError, ValueError, KeyError):
         return None
-    if (stored.model, stored.trainer) != (expected.model, expected.trainer):
+    if (_effective(stored.model), stored.trainer) != (_effective(expected.model), expected.trainer):
         return None
     trainer = run.config.get("trainer", {})
     stopped = patience_over_at(
@@ -141,6 +141,11 @@ def complete_run(runs: Path, overrides: list[str], expected: Config) -> tuple[Pa
     if len(history) != 1 or history[0]["overrides"] != overrides or not finished:
         return None
     return path, float(info["elapsed_s"])
+
+
+def _effective(model):
+    """A model config with ``start_at_prior`` false where it does nothing (no prior)."""
+    return model.model_copy(update={"start_at_prior": False}) if model.prior == "none" else model
 
 
 def bench_generality(

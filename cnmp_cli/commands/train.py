@@ -48,6 +48,6 @@ def train(
         f" (stopped at step {result.steps} by trainer.patience)" if result.steps < cfg.trainer.steps else ""
     )
     console.print(
-        f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at step {result.best_step}{stopped}, "
+        f"best val_mae [bold]{result.best_val_mae:.4f}[/bold] at {result.best_at}{stopped}, "
         f"{result.wall_s:.1f} s; run: [bold]{result.run_dir}[/bold]"
     )

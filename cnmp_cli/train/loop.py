@@ -41,6 +41,13 @@ class TrainResult:
     steps: int
     wall_s: float
 
+    @property
+    def best_at(self) -> str:
+        """Where the best model came from, for a message: its step (0: the prior itself)."""
+        return f"step {self.best_step}" + (
+            " (the prior itself: model.start_at_prior)" if not self.best_step else ""
+        )
+
 
 def patience_over_at(step: int, best_step: int, patience: int | None, val_every: int) -> bool:
     """Whether ``trainer.patience`` ends a run validated at ``step`` whose best came at ``best_step``."""
@@ -61,7 +68,7 @@ class TrainingState:
     start: int = 0
     best: float = float("inf")  # the trained network's best val_mae (what trainer.patience waits on) ...
     best_step: int = 0  # ... and its step
-    prior: float = float("inf")  # the untrained network's val_mae where it is the prior (step 0), else inf
+    prior_val: float = float("inf")  # the untrained network's val_mae where it is the prior (step 0)
     elapsed0: float = 0.0
     running: float | torch.Tensor = 0.0  # the loss summed since the last validation
     count: int = 0  # ... over so many steps
@@ -71,14 +78,15 @@ class TrainingState:
     def elapsed(self) -> float:
         return self.elapsed0 + time.perf_counter() - self.t0
 
-    def new_best(self, step: int, val: float, dist: Distributed) -> None:
-        """A new best validation error ``val`` of the trained network at ``step`` (at step 0, of the prior):
-        the best model unless the prior's error is lower still."""
-        if step == 0:
-            self.prior = val
-        else:
-            self.best, self.best_step = val, step
-        if dist.main and val <= self.prior:
+    @property
+    def chosen(self) -> tuple[float, int]:
+        """(val_mae, step) of the best model: the trained network's best, or the prior (step 0) where its
+        error is as low."""
+        return (self.prior_val, 0) if self.prior_val <= self.best else (self.best, self.best_step)
+
+    def save_best(self, step: int, val: float, dist: Distributed) -> None:
+        """The network as it is at ``step`` is the best model, of validation error ``val``."""
+        if dist.main:
             info = {"step": step, "val_mae": val, "run_dir": str(self.run_dir)}
             save_checkpoint(self.run_dir / run_folder.BEST, self.model, self.spec, info)
 
@@ -86,11 +94,11 @@ class TrainingState:
         """The ``last`` checkpoint: weights, optimizer, generator and the loop's counters."""
         if not dist.main:
             return
-        info = {
+        info = {  # best_*: the trained network's, which trainer.patience waits on (the prior may be better)
             "step": step,
             "best_val_mae": self.best,
             "best_step": self.best_step,
-            "prior_val_mae": self.prior if math.isfinite(self.prior) else None,
+            "prior_val_mae": self.prior_val if math.isfinite(self.prior_val) else None,
             "elapsed_s": self.elapsed(),
             # the loss summed since the last validation, and over how many steps: a resumed run logs that
             # window's mean as an uninterrupted one does
@@ -147,8 +155,7 @@ def train(
         _loop(state, cfg, loggers, dist, on_progress)
     finally:
         dist.close()
-    best, best_step = (state.prior, 0) if state.prior <= state.best else (state.best, state.best_step)
-    return TrainResult(state.run_dir, best, best_step, state.stop, state.elapsed())
+    return TrainResult(state.run_dir, *state.chosen, state.stop, state.elapsed())
 
 
 def _training_demos(cfg: Config, dist: Distributed, log: Callable[[str], None]) -> DemoSet:
@@ -216,7 +223,7 @@ def _resumed_run(cfg, run_dir, overrides, demos, device, gen, dist) -> TrainingS
     state = TrainingState(
         run_dir, model, spec, optimizer, gen, train_data, valid_data, start, best, best_step
     )
-    state.elapsed0, state.prior = elapsed0, prior
+    state.elapsed0, state.prior_val = elapsed0, prior
     state.running, state.count = float(info.get("window_loss", 0.0)), int(info.get("window_steps", 0))
     return state
 
@@ -237,7 +244,10 @@ def _loop(s: TrainingState, cfg: Config, loggers: RunLoggers, dist: Distributed,
     s.stop = s.start
     with metrics, loggers, StopRequest() as stop:
         if s.start == 0 and s.model.starts_at_prior:  # the prior itself competes for the best model
-            s.new_best(0, validation_mae(s.model, s.valid_data, s.spec, tr.val_condition_at), dist)
+            s.prior_val = validation_mae(s.model, s.valid_data, s.spec, tr.val_condition_at)
+            if not np.isfinite(s.prior_val):
+                raise CnmpError(f"the prior's validation error is {s.prior_val}; check the demos' values")
+            s.save_best(0, s.prior_val, dist)
         for step in range(s.start + 1, tr.steps + 1):
             for group in s.optimizer.param_groups:
                 group["lr"] = learning_rate(tr, step)
@@ -282,7 +292,9 @@ def _validate(s: TrainingState, step: int, tr, metrics, loggers: RunLoggers, dis
     )
     if loggers.draws:
         log_validation_figure(loggers, step, s.model, s.valid_data, s.spec)
-    if val < s.best:
-        s.new_best(step, val, dist)
+    if val < s.best:  # a new best of the trained network (what trainer.patience waits on) ...
+        s.best, s.best_step = val, step
+        if val < s.prior_val:  # ... and the best model, unless the prior's error is as low
+            s.save_best(step, val, dist)
     s.running, s.count = 0.0, 0
     return val

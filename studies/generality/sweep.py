@@ -20,14 +20,15 @@ from cnmp_cli.bench.generality import TARGETS, bench_generality
 
 NO_PATIENCE = ["trainer.patience=null", "trainer.steps=20000"]
 PATIENCE = ["trainer.patience=10", "trainer.steps=20000"]
+RANDOM = ["model.start_at_prior=false"]  # a prior's correction initialized as PyTorch does (data=FILE: true)
 CANDIDATES = {  # name -> overrides; the first is the thesis's network with the defaults before the sweep
     "thesis": ["model.prior=none", *NO_PATIENCE],
     "patience": ["model.prior=none", *PATIENCE],
-    "mean-prior": ["model.prior=mean", *PATIENCE],
-    "shifted-prior": ["model.prior=shifted", *PATIENCE],
+    "mean-prior": ["model.prior=mean", *RANDOM, *PATIENCE],
+    "shifted-prior": ["model.prior=shifted", *RANDOM, *PATIENCE],
     # observations noised in training (augmentation): a demo's own deviation cannot be told from its start
-    "shifted-obs-noise-0.1": ["model.prior=shifted", "trainer.obs_noise=0.1", *PATIENCE],
-    "shifted-obs-noise-0.3": ["model.prior=shifted", "trainer.obs_noise=0.3", *PATIENCE],
+    "shifted-obs-noise-0.1": ["model.prior=shifted", *RANDOM, "trainer.obs_noise=0.1", *PATIENCE],
+    "shifted-obs-noise-0.3": ["model.prior=shifted", *RANDOM, "trainer.obs_noise=0.3", *PATIENCE],
     # the untrained network is the prior itself, validated before the first step (model.start_at_prior)
     "shifted-start": ["model.prior=shifted", "model.start_at_prior=true", *PATIENCE],
 }
@@ -71,6 +72,13 @@ def markdown(rows: list[dict], seeds: int, jobs: int) -> str:
             f"{r['ratio_shifted']:.2f} | {r['ratio_best']:.2f} | {r['cases_better'] * 100:.0f} % | "
             f"{r['median_train_s']:.0f} | {r['median_steps']:.0f} |"
         )
+    if any(_before_start_at_prior(r["overrides"]) for r in rows):
+        lines += [
+            "",
+            "A candidate with a prior whose overrides here do not name `model.start_at_prior` ran before "
+            "that key existed: its network's correction started from PyTorch's initialization, what "
+            "`model.start_at_prior=false` gives now (its entry in `CANDIDATES` names it).",
+        ]
     lines += [
         "",
         f"Targets (on the test splits): pairs ≥ {TARGETS['pairs_better'] * 100:.0f} %, CNMP / shifted mean "
@@ -85,6 +93,12 @@ def markdown(rows: list[dict], seeds: int, jobs: int) -> str:
         cells = " | ".join(f"{r['ratio_shifted_per_pair'][pair]:.2f}" for r in rows)
         lines.append(f"| {pair} | {cells} |")
     return "\n".join(lines) + "\n"
+
+
+def _before_start_at_prior(overrides: list[str]) -> bool:
+    """Whether a candidate's recorded overrides set a prior but not ``model.start_at_prior``."""
+    has_prior = any(o.startswith("model.prior=") and o != "model.prior=none" for o in overrides)
+    return has_prior and not any(o.startswith("model.start_at_prior=") for o in overrides)
 
 
 def main() -> None:

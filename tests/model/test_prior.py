@@ -3,6 +3,8 @@ model, the frozen path and the predictor alike."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -112,8 +114,8 @@ def test_an_untrained_correction_leaves_the_shifted_mean_baseline_in_the_predict
 
 def test_a_network_that_starts_at_its_prior_keeps_it_where_training_does_not_beat_it_on_validation(tmp_path):
     """The prior is validated before the first step: a run whose every step is worse on validation (here
-    by a learning rate far too high) keeps the untrained network, the shifted mean; the thesis's
-    initialization does not have it to keep."""
+    by a learning rate far too high) keeps the untrained network, the shifted mean, as its best model, and
+    trainer.patience waits on the trained steps alone; the thesis's initialization has no prior to keep."""
     file = write_synthetic(next(s for s in SYNTHETIC if s.name == "start-offsets"), tmp_path / "offsets.h5")
     demos = load_demos(file)
     spec = build_spec(demos, {"prior": "shifted", "start_at_prior": True}, "file", demos.split("train"))
@@ -121,14 +123,16 @@ def test_a_network_that_starts_at_its_prior_keeps_it_where_training_does_not_bea
     prior = validation_mae(CNMP(spec.config), DemoTensors(demos.split("valid"), spec, "cpu"), spec)
     results = {}
     for start in (True, False):
-        overrides = [
-            "trainer.steps=40",
-            "trainer.val_every=20",
-            "trainer.lr=0.3",
+        overrides = ["trainer.steps=60", "trainer.val_every=20", "trainer.patience=2", "trainer.lr=0.3"]
+        overrides += [
             "trainer.lr_schedule=constant",
+            f"model.start_at_prior={start}",
+            f"run_dir={tmp_path / str(start)}",
         ]
-        overrides += [f"model.start_at_prior={start}", f"run_dir={tmp_path / str(start)}"]
         cfg, raw = compose_config([f"data={file}", *overrides])
         results[start] = train(cfg, raw, overrides, log=lambda message: None)
     assert results[True].best_step == 0 and results[True].best_val_mae == pytest.approx(prior, rel=1e-6)
+    best = json.loads((results[True].run_dir / "model.json").read_text())["info"]
+    assert best["step"] == 0 and best["val_mae"] == pytest.approx(prior, rel=1e-6)
+    assert results[True].steps == 60  # patience counted from step 0 would have stopped it at 40
     assert results[False].best_step > 0 and results[False].best_val_mae > 1.5 * prior
