@@ -4,6 +4,8 @@ model, the frozen path and the predictor alike."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 
 import numpy as np
 import pytest
@@ -18,7 +20,7 @@ from cnmp_cli.model.cnmp import CNMP, observed_shift
 from cnmp_cli.model.spec import build_spec
 from cnmp_cli.predict import Predictor
 from cnmp_cli.predict.conditions import Observation
-from cnmp_cli.train import validation_mae
+from cnmp_cli.train import TrainingInterrupted, validation_mae
 
 
 def _interp(obs_t, obs_y, seen, query):
@@ -121,7 +123,7 @@ def test_a_network_that_starts_at_its_prior_keeps_it_where_training_does_not_bea
     spec = build_spec(demos, {"prior": "shifted", "start_at_prior": True}, "file", demos.split("train"))
     torch.manual_seed(0)
     prior = validation_mae(CNMP(spec.config), DemoTensors(demos.split("valid"), spec, "cpu"), spec)
-    results = {}
+    results, overrides_of = {}, {}
     for start in (True, False):
         overrides = ["trainer.steps=60", "trainer.val_every=20", "trainer.patience=2", "trainer.lr=0.3"]
         overrides += [
@@ -131,8 +133,23 @@ def test_a_network_that_starts_at_its_prior_keeps_it_where_training_does_not_bea
         ]
         cfg, raw = compose_config([f"data={file}", *overrides])
         results[start] = train(cfg, raw, overrides, log=lambda message: None)
+        overrides_of[start] = overrides
     assert results[True].best_step == 0 and results[True].best_val_mae == pytest.approx(prior, rel=1e-6)
     best = json.loads((results[True].run_dir / "model.json").read_text())["info"]
     assert best["step"] == 0 and best["val_mae"] == pytest.approx(prior, rel=1e-6)
     assert results[True].steps == 60  # patience counted from step 0 would have stopped it at 40
+    # interrupted at step 50 and resumed: the prior's error comes back, and the run ends as the whole did
+
+    def ctrl_c_at_step_50(step, steps, loss, val):
+        if step == 50:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    overrides = [
+        o.replace(f"run_dir={tmp_path / 'True'}", f"run_dir={tmp_path / 'half'}") for o in overrides_of[True]
+    ]
+    with pytest.raises(TrainingInterrupted) as stopped:
+        train(*compose_config([f"data={file}", *overrides]), overrides, ctrl_c_at_step_50, log=lambda m: None)
+    resume = [f"trainer.resume={stopped.value.run_dir}"]
+    resumed = train(*compose_config(resume), resume, log=lambda message: None)
+    assert (resumed.best_step, resumed.best_val_mae, resumed.steps) == (0, results[True].best_val_mae, 60)
     assert results[False].best_step > 0 and results[False].best_val_mae > 1.5 * prior
