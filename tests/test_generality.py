@@ -167,13 +167,13 @@ def test_bench_generality_quick_writes_its_table_from_every_case_and_reuses_its_
     write_synthetic(next(s for s in SYNTHETIC if s.name == QUICK_SETS[0]), unit[1], seed=1)
     again, _ = train_unit(unit, folder, QUICK_OVERRIDES)
     assert again != run
-    # a run whose config.yaml lacks a key is taken where the key's default is today's setting; one
-    # trained under other packaged defaults than today's (before start_at_prior existed) is trained again
+    # a run whose config.yaml lacks a key added since (its default: what a run did before) is taken; one
+    # trained under other packaged defaults than today's is trained again
     config = again / "config.yaml"
     raw = yaml.safe_load(config.read_text())
-    del raw["model"]["value_init"]
+    del raw["model"]["start_at_prior"]
     config.write_text(yaml.safe_dump(raw))
     assert train_unit(unit, folder, QUICK_OVERRIDES)[0] == again
-    del raw["model"]["start_at_prior"]
+    raw["model"]["prior"] = "mean"
     config.write_text(yaml.safe_dump(raw))
     assert train_unit(unit, folder, QUICK_OVERRIDES)[0] != again

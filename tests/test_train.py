@@ -205,11 +205,10 @@ def test_data_file_trains_with_the_packaged_defaults_not_the_default_tasks_overr
     assert own.trainer.bend_noise == TrainerConfig().bend_noise and not own.trainer.bend_nearest
     assert own.model.time_init == ModelConfig().time_init and own.model.value_init == ModelConfig().value_init
     # the two defaults chosen on the development suite (conf/task/file.yaml, docs/bench/sweep)
-    assert own.model.prior == "shifted" and own.model.start_at_prior and own.trainer.patience == 10
+    assert own.model.prior == "shifted" and own.trainer.patience == 10
     tuned, _ = compose_config(["task=obstacle2d", f"data={obstacle_file}"])
     assert tuned.trainer.bend_nearest and tuned.model.value_init != ModelConfig().value_init
     assert tuned.model.prior == ModelConfig().prior == "none" and tuned.trainer.patience is None
-    assert not tuned.model.start_at_prior
 
 
 def test_a_task_dataset_without_task_takes_the_config_of_the_task_the_file_records(obstacle_file, tmp_path):
