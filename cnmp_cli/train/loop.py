@@ -294,7 +294,7 @@ def _validate(s: TrainingState, step: int, tr, metrics, loggers: RunLoggers, dis
         log_validation_figure(loggers, step, s.model, s.valid_data, s.spec)
     if val < s.best:  # a new best of the trained network (what trainer.patience waits on) ...
         s.best, s.best_step = val, step
-        if val < s.prior_val:  # ... and the best model, unless the prior's error is as low
+        if s.chosen == (val, step):  # ... and the best model, unless the prior's error is as low
             s.save_best(step, val, dist)
     s.running, s.count = 0.0, 0
     return val

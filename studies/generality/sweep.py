@@ -20,7 +20,7 @@ from cnmp_cli.bench.generality import TARGETS, bench_generality
 
 NO_PATIENCE = ["trainer.patience=null", "trainer.steps=20000"]
 PATIENCE = ["trainer.patience=10", "trainer.steps=20000"]
-RANDOM = ["model.start_at_prior=false"]  # a prior's correction initialized as PyTorch does (data=FILE: true)
+RANDOM = ["model.start_at_prior=false"]  # a prior's correction initialized as PyTorch does (the default)
 CANDIDATES = {  # name -> overrides; the first is the thesis's network with the defaults before the sweep
     "thesis": ["model.prior=none", *NO_PATIENCE],
     "patience": ["model.prior=none", *PATIENCE],
