@@ -133,11 +133,9 @@ def complete_run(runs: Path, overrides: list[str], expected: Config) -> tuple[Pa
         return None
     if (_effective(stored.model), stored.trainer) != (_effective(expected.model), expected.trainer):
         return None
-    trainer = run.config.get("trainer", {})
-    stopped = patience_over_at(
-        info["step"], info["best_step"], trainer.get("patience"), trainer.get("val_every", 1)
-    )
-    finished = info["step"] >= trainer.get("steps", 0) or stopped
+    trainer = stored.trainer
+    stopped = patience_over_at(info["step"], info["best_step"], trainer.patience, trainer.val_every)
+    finished = info["step"] >= trainer.steps or stopped
     if len(history) != 1 or history[0]["overrides"] != overrides or not finished:
         return None
     return path, float(info["elapsed_s"])

@@ -123,17 +123,15 @@ def test_a_network_that_starts_at_its_prior_keeps_it_where_training_does_not_bea
     spec = build_spec(demos, {"prior": "shifted", "start_at_prior": True}, "file", demos.split("train"))
     torch.manual_seed(0)
     prior = validation_mae(CNMP(spec.config), DemoTensors(demos.split("valid"), spec, "cpu"), spec)
-    results, overrides_of = {}, {}
+
+    def overrides(start: bool, folder: str) -> list[str]:
+        fast = ["trainer.steps=60", "trainer.val_every=20", "trainer.patience=2", "trainer.lr=0.3"]
+        return [*fast, "trainer.lr_schedule=constant", f"model.start_at_prior={start}", f"run_dir={folder}"]
+
+    results = {}
     for start in (True, False):
-        overrides = ["trainer.steps=60", "trainer.val_every=20", "trainer.patience=2", "trainer.lr=0.3"]
-        overrides += [
-            "trainer.lr_schedule=constant",
-            f"model.start_at_prior={start}",
-            f"run_dir={tmp_path / str(start)}",
-        ]
-        cfg, raw = compose_config([f"data={file}", *overrides])
-        results[start] = train(cfg, raw, overrides, log=lambda message: None)
-        overrides_of[start] = overrides
+        given = overrides(start, str(tmp_path / str(start)))
+        results[start] = train(*compose_config([f"data={file}", *given]), given, log=lambda message: None)
     assert results[True].best_step == 0 and results[True].best_val_mae == pytest.approx(prior, rel=1e-6)
     best = json.loads((results[True].run_dir / "model.json").read_text())["info"]
     assert best["step"] == 0 and best["val_mae"] == pytest.approx(prior, rel=1e-6)
@@ -144,11 +142,9 @@ def test_a_network_that_starts_at_its_prior_keeps_it_where_training_does_not_bea
         if step == 50:
             os.kill(os.getpid(), signal.SIGINT)
 
-    overrides = [
-        o.replace(f"run_dir={tmp_path / 'True'}", f"run_dir={tmp_path / 'half'}") for o in overrides_of[True]
-    ]
+    given = overrides(True, str(tmp_path / "half"))
     with pytest.raises(TrainingInterrupted) as stopped:
-        train(*compose_config([f"data={file}", *overrides]), overrides, ctrl_c_at_step_50, log=lambda m: None)
+        train(*compose_config([f"data={file}", *given]), given, ctrl_c_at_step_50, log=lambda m: None)
     resume = [f"trainer.resume={stopped.value.run_dir}"]
     resumed = train(*compose_config(resume), resume, log=lambda message: None)
     assert (resumed.best_step, resumed.best_val_mae, resumed.steps) == (0, results[True].best_val_mae, 60)
