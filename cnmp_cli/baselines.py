@@ -51,6 +51,18 @@ def _promp_class():
 
         overlap = promp_overlap()
 
+        _inverted = None  # (weight_cov, its pseudo-inverse): the E-step's, once per EM iteration
+
+        def _expectation(self, PhiHTR, PhiHTHPhiT):
+            """The package's E-step with pinv(weight_cov) computed once per EM iteration (its M-step assigns a
+            new weight_cov), where the package computes it twice per demo: the same numbers, a third of the
+            pseudo-inverses."""
+            if self._inverted is None or self._inverted[0] is not self.weight_cov:
+                self._inverted = (self.weight_cov, np.linalg.pinv(self.weight_cov))
+            inverse = self._inverted[1]
+            cov = np.linalg.pinv(PhiHTHPhiT / self.variance + inverse)
+            return cov.dot(PhiHTR / self.variance + inverse.dot(self.weight_mean)), cov
+
         def _rbfs_1d_point(self, t, t_max=1.0, overlap=None):
             return super()._rbfs_1d_point(t, t_max, self.overlap)
 

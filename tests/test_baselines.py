@@ -32,6 +32,21 @@ def test_the_promp_has_the_thesis_basis_width():
     assert np.interp(0.55, T, act[15]) == pytest.approx(math.exp(-0.5), abs=0.01)
 
 
+def test_the_promp_fit_is_the_packages_em_to_the_bit():
+    """The E-step that inverts weight_cov once per iteration fits what the package's own E-step fits."""
+    from movement_primitives.promp import ProMP
+
+    rng = np.random.default_rng(3)
+    ys = np.stack([np.c_[np.sin(3 * T + p), np.cos(2 * T) * p] for p in rng.uniform(0.5, 1.5, 4)])
+    ts = np.repeat(T[None], len(ys), axis=0)
+    ours = ProMPBaseline(list(ts), list(ys), n_basis=9, n_iter=20).promp
+    theirs = type(ours)(2, 9)
+    theirs._expectation = ProMP._expectation.__get__(theirs)  # the package's E-step
+    theirs.imitate(ts, ys, n_iter=20)
+    assert np.array_equal(ours.weight_mean, theirs.weight_mean) and not np.allclose(ours.weight_mean, 0)
+    assert np.array_equal(ours.weight_cov, theirs.weight_cov) and ours.variance == theirs.variance
+
+
 def _two_modes(n: int = 6) -> list[np.ndarray]:
     rng = np.random.default_rng(0)
     return [(1 if i % 2 else -1) * (np.sin(np.pi * T) + rng.uniform(-0.1, 0.1))[:, None] for i in range(n)]

@@ -16,8 +16,10 @@ from cnmp_cli.tasks.synthetic import Obstacle2D
 
 GAP_POINTS = 99  # conditions across the gap between the modes, at the start and at the end
 QUICK_GAP_POINTS = 19  # with --quick (the DMPs' rollouts make most of the scan's time)
-# model.experts of the "experts" column, chosen on validation conditions (docs/sweeps/obstacle2d-experts.md)
+# the "experts" column, chosen on validation conditions (docs/sweeps/obstacle2d-experts.md): model.experts,
+# and the run's final weights as its model (validated once, at the last step) rather than its best val_mae's
 EXPERTS = 2
+EXPERTS_OVERRIDES = [f"model.experts={EXPERTS}", "trainer.val_every=${trainer.steps}"]
 MODEL_NAMES = ("CNMP", "experts", "ProMP", "GMR", "DMP")
 CONDITIONED = ("CNMP", "experts", "ProMP", "GMR")  # the models that can be conditioned on a via-point
 BASELINES = ("experts", "ProMP", "GMR")  # the conditioned models beside the CNMP in the table across
@@ -92,7 +94,7 @@ def _obstacle2d(ctx: Context) -> None:
     demos = ctx.record("obstacle2d")
     predictor = ctx.train(demos, quick_steps(ctx, 1500))
     experts = (  # beside a given run (--run) only that run is evaluated
-        ctx.train(demos, [*quick_steps(ctx, 1500), f"model.experts={EXPERTS}"], "experts")
+        ctx.train(demos, [*quick_steps(ctx, 1500), *EXPERTS_OVERRIDES], "experts")
         if ctx.run is None
         else None
     )
@@ -185,6 +187,7 @@ def _write_protocol(ctx: Context, predictor: Predictor, n_train: int, models: Mo
         "obs_noise": obs,
         "value_init": config.value_init,
         "experts": EXPERTS if models.experts is not None else None,
+        "experts_overrides": EXPERTS_OVERRIDES if models.experts is not None else None,
     }
     nearest = " on the demo nearest to the bent observation (`trainer.bend_nearest`)"
     nearest = nearest if trainer.get("bend_nearest") else ""
@@ -251,8 +254,9 @@ def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -
         "cannot be conditioned on a via-point). Distance: mean pointwise distance of the predicted mean to "
         "the nearest demonstration."
         + (
-            f" *experts*: the CNMP of {EXPERTS} experts (`model.experts={EXPERTS}`, the task's other "
-            "settings), following the most probable."
+            f" *experts*: the CNMP of {EXPERTS} experts (`{' '.join(EXPERTS_OVERRIDES)}`: its final "
+            "weights, not the checkpoint of its lowest val_mae; the task's other settings), following the "
+            "most probable."
             if models.experts is not None
             else ""
         )

@@ -13,7 +13,9 @@ seeds, with every seed's value.
 
 ``--conditions N`` draws N conditions (default 100) from the same stream: the first 100 are the default's.
 ``--misses`` lists, per run, every condition whose mean collides: its t, y, whether it lies between the
-modes, and its clearance from the obstacle's edge.
+modes, and its clearance from the obstacle's edge. ``--last`` evaluates each run's final weights (its last
+checkpoint, what a run with ``trainer.val_every=${trainer.steps}`` keeps as its model) instead of its best
+val_mae's, and shows their val_mae (the last validation's).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from cnmp_cli.data.format import load_demos
 from cnmp_cli.experiments.metrics import avoids_obstacle
 from cnmp_cli.experiments.obstacle2d import between_modes, gap_scan, random_conditions
 from cnmp_cli.predict import Observation, Predictor
+from cnmp_cli.run import LAST, METRICS, find_run
 from cnmp_cli.sweep_table import run_groups
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
@@ -34,10 +37,12 @@ VALIDATION_SEED = 1000
 N_CONDITIONS = 100
 
 
-def seed_figures(run_dir: str, conditions, gap, t, scan) -> tuple[tuple[int, int, float, int], list[str]]:
+def seed_figures(
+    run_dir: str, conditions, gap, t, scan, last: bool = False
+) -> tuple[tuple[int, int, float, int], list[str]]:
     """(avoided, avoided between the modes, median distance from the condition, colliding of ``scan``)
-    of one run, and a line for each condition whose mean collides."""
-    predictor = Predictor.load(run_dir)
+    of one run (its final weights with ``last``), and a line for each condition whose mean collides."""
+    predictor = Predictor.from_checkpoint(find_run(run_dir) / LAST) if last else Predictor.load(run_dir)
     colliding = sum(not avoids_obstacle(predictor.predict([o], t).mean) for o in scan)
     avoided = avoided_gap = 0
     misses, collided = [], []
@@ -55,7 +60,11 @@ def seed_figures(run_dir: str, conditions, gap, t, scan) -> tuple[tuple[int, int
 
 
 def main(
-    data_path: str, sweeps: list[str], n_conditions: int = N_CONDITIONS, list_misses: bool = False
+    data_path: str,
+    sweeps: list[str],
+    n_conditions: int = N_CONDITIONS,
+    list_misses: bool = False,
+    last: bool = False,
 ) -> None:
     demos = load_demos(data_path)
     train = demos.split("train")
@@ -75,17 +84,19 @@ def main(
     for path in sweeps:
         with open(path, newline="") as fh:
             val_mae |= {row["run_dir"]: float(row["best_val_mae"]) for row in csv.DictReader(fh)}
+    if last:  # the final weights' own error: the run's last validation
+        val_mae = {run: final_val_mae(run) for run in val_mae}
     print(
         f"{n_conditions} conditions drawn with seed {VALIDATION_SEED}, {sum(gap)} of them between the modes"
     )
     print(
         "| setting | avoided | between the modes | distance from the condition "
-        f"| colliding across the gap, of {len(scan)} | best val_mae |"
+        f"| colliding across the gap, of {len(scan)} | {'final' if last else 'best'} val_mae |"
     )
     print("| --- | --- | --- | --- | --- | --- |")
     listed = []
     for setting, runs in run_groups(sweeps).items():
-        results = [seed_figures(r, conditions, gap, t, scan) for r in runs]
+        results = [seed_figures(r, conditions, gap, t, scan, last) for r in runs]
         figures = np.array([seed for seed, _ in results])
         listed += [(r, collided) for r, (_, collided) in zip(runs, results, strict=True)]
         maes = [val_mae[r] for r in runs]
@@ -102,6 +113,12 @@ def main(
         print(f"\n{run}: {len(collided)} of {n_conditions} collide")
         for line in collided:
             print(f"- {line}")
+
+
+def final_val_mae(run_dir: str) -> float:
+    """The val_mae of a run's last validation (its metrics file's last row)."""
+    with (find_run(run_dir) / METRICS).open(newline="") as fh:
+        return float(list(csv.DictReader(fh))[-1]["val_mae"])
 
 
 def cell(values, fmt: str) -> str:
@@ -124,5 +141,6 @@ if __name__ == "__main__":
     parser.add_argument("--conditions", type=positive, default=N_CONDITIONS)
     parser.add_argument("--misses", action="store_true", help="list every condition whose mean collides")
     parser.add_argument("--sweep", nargs="+", required=True, help="sweep.csv files of cnmp train -m")
+    parser.add_argument("--last", action="store_true", help="evaluate each run's final weights")
     args = parser.parse_args()
-    main(args.data, args.sweep, args.conditions, args.misses)
+    main(args.data, args.sweep, args.conditions, args.misses, args.last)

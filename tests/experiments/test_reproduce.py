@@ -12,6 +12,7 @@ from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments import EXPERIMENTS, reproduce
 from cnmp_cli.experiments.report import QUICK_MEMBERS
 from cnmp_cli.experiments.stats import combine_rows
+from cnmp_cli.run import Run
 from tests.conftest import run_cli
 from tests.experiments.reports import (
     SIMULATED_FIRST,
@@ -45,6 +46,10 @@ def test_reproduce_quick_of_the_first_half_writes_its_reports_with_their_tables_
     # the run time counts every CNMP trained: an ensemble's members, the experts beside §7.1's CNMP
     assert all(f"1 seed, {QUICK_MEMBERS} CNMP trainings" in r for r in rows if "ur10-pick-place" in r)
     assert all("1 seed, 2 CNMP trainings" in r for r in rows if "obstacle2d" in r)
+    # §7.1's experts column keeps its run's final weights: validated once, at its last step
+    experts = Run(read_results(tmp_path, "obstacle2d")["training"]["experts"]["run"])
+    assert experts.config["trainer"]["val_every"] == experts.config["trainer"]["steps"] == 1500
+    assert json.loads((experts.path / "model.json").read_text())["info"]["step"] == 1500
     # claims pinned at quick settings: §7.6 switching by the thesis's rule, LW-CNMP yes, plain CNMP no
     switching = read_results(tmp_path, "tanh-blend")["switching"]
     lw = next(m for m in switching if m.startswith("LW"))
