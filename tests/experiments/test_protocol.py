@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import csv
+import shutil
+
 import numpy as np
 import pytest
 
@@ -231,6 +234,23 @@ def test_obstacle2d_conditions_draws_n_validation_conditions_lists_the_misses_an
     avoided = int(out.split("| `(task defaults)` (1 seeds) | ")[1].split(" ")[0])
     listed = [line for line in out.splitlines() if line.startswith("- t ")]
     assert f"{trained_run.run_dir}: {40 - avoided} of 40 collide" in out and len(listed) == 40 - avoided
+    # --last: each run's final weights, as a copy of the run whose model is its last checkpoint gives
+    final = tmp_path / "final"
+    shutil.copytree(trained_run.run_dir, final)
+    for suffix in (".safetensors", ".json"):
+        (final / f"last{suffix}").replace(final / f"model{suffix}")
+    copy = tmp_path / "copy.csv"
+    copy.write_text(sweep.read_text().replace(str(trained_run.run_dir), str(final)))
+    table = [*head, "--conditions", "40", "--sweep"]
+    last, again = (
+        subprocess.run([*table, *args], capture_output=True, text=True, check=True, cwd=repo)
+        for args in ([str(sweep), "--last"], [str(copy)])
+    )
+    cells = [out.stdout.splitlines()[-1].split(" | ")[1:5] for out in (last, again)]
+    assert cells[0] == cells[1] and "final val_mae" in last.stdout
+    with (trained_run.run_dir / "metrics.csv").open() as fh:
+        final_mae = float(list(csv.DictReader(fh))[-1]["val_mae"])
+    assert last.stdout.splitlines()[-1].endswith(f"| {final_mae:.4f} ({final_mae:.4f}) |")
     bad = subprocess.run(
         [*head, "--conditions", "0", "--sweep", str(sweep)], capture_output=True, text=True, cwd=repo
     )
