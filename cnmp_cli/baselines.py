@@ -55,8 +55,9 @@ def _promp_class():
 
         def _expectation(self, PhiHTR, PhiHTHPhiT):
             """The package's E-step with pinv(weight_cov) computed once per EM iteration (its M-step assigns a
-            new weight_cov), where the package computes it twice per demo: the same numbers, a third of the
-            pseudo-inverses."""
+            new weight_cov), where the package computes it twice per demo: n + 1 pseudo-inverses an
+            iteration for n demos, not 3n. The same computation: bit-equal in the test (one BLAS thread);
+            a multi-threaded BLAS may round differently in the last digits."""
             if self._inverted is None or self._inverted[0] is not self.weight_cov:
                 self._inverted = (self.weight_cov, np.linalg.pinv(self.weight_cov))
             inverse = self._inverted[1]
@@ -83,7 +84,7 @@ def _promp_class():
 
 class ProMPBaseline:
     """A ProMP fitted to demos (list of (N_i, D) on phases (N_i,)) with ``imitate`` (EM, ``n_iter`` steps at
-    most; each costs two (D n_basis)^2 pseudo-inverses per demo)."""
+    most; each costs n + 1 pseudo-inverses of (D n_basis)^2 for n demos)."""
 
     name = "ProMP"
 

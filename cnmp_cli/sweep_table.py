@@ -48,11 +48,12 @@ def markdown(paths: list[str | Path]) -> str:
 
 def run_groups(paths: list[str | Path]) -> dict[str, list[str]]:
     """The run folders of the sweeps in ``paths`` (sweep.csv files) by setting: the overrides less the
-    seed, the data and the folders."""
+    seed, the data and the folders; each sweep's runs in the order of its jobs (a sweep.csv lists them as
+    they finished)."""
     groups: dict[str, list[str]] = defaultdict(list)
     for path in paths:
         with open(path, newline="") as fh:
-            for row in csv.DictReader(fh):
+            for row in sorted(csv.DictReader(fh), key=lambda row: int(row["job"])):
                 keep = [
                     o
                     for o in row["overrides"].split()
