@@ -685,3 +685,17 @@ def test_patience_stops_where_the_full_run_went_that_many_validations_without_a_
     ]
     wf, wa = load_file(full.run_dir / "last.safetensors"), load_file(early.run_dir / "last.safetensors")
     assert all(torch.equal(wf[k], wa[k]) for k in wf)
+
+
+def test_the_runs_of_a_setting_come_in_the_order_of_their_jobs_not_as_they_finished(tmp_path):
+    """sweep.csv lists its jobs as they finished; a study's per-seed cells follow the jobs (the seeds)."""
+    from cnmp_cli.sweep_table import run_groups
+
+    sweep = tmp_path / "sweep.csv"
+    sweep.write_text(
+        "job,overrides,best_val_mae,best_step,wall_s,run_dir\n"
+        "1,task=obstacle2d trainer.seed=1 model.hidden=8,0.2,10,1.0,run-1\n"
+        "2,task=obstacle2d trainer.seed=0 model.hidden=16,0.3,10,1.0,run-2\n"
+        "0,task=obstacle2d trainer.seed=0 model.hidden=8,0.1,10,1.0,run-0\n"
+    )
+    assert run_groups([sweep]) == {"model.hidden=8": ["run-0", "run-1"], "model.hidden=16": ["run-2"]}

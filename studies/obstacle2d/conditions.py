@@ -29,7 +29,7 @@ from cnmp_cli.data.format import load_demos
 from cnmp_cli.experiments.metrics import avoids_obstacle
 from cnmp_cli.experiments.obstacle2d import between_modes, gap_scan, random_conditions
 from cnmp_cli.predict import Observation, Predictor
-from cnmp_cli.run import LAST, METRICS, find_run
+from cnmp_cli.run import LAST, Run, find_run
 from cnmp_cli.sweep_table import run_groups
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
@@ -85,7 +85,7 @@ def main(
         with open(path, newline="") as fh:
             val_mae |= {row["run_dir"]: float(row["best_val_mae"]) for row in csv.DictReader(fh)}
     if last:  # the final weights' own error: the run's last validation
-        val_mae = {run: final_val_mae(run) for run in val_mae}
+        val_mae = {run: Run(run).metrics()[-1]["val_mae"] for run in val_mae}
     print(
         f"{n_conditions} conditions drawn with seed {VALIDATION_SEED}, {sum(gap)} of them between the modes"
     )
@@ -113,12 +113,6 @@ def main(
         print(f"\n{run}: {len(collided)} of {n_conditions} collide")
         for line in collided:
             print(f"- {line}")
-
-
-def final_val_mae(run_dir: str) -> float:
-    """The val_mae of a run's last validation (its metrics file's last row)."""
-    with (find_run(run_dir) / METRICS).open(newline="") as fh:
-        return float(list(csv.DictReader(fh))[-1]["val_mae"])
 
 
 def cell(values, fmt: str) -> str:
