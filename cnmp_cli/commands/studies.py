@@ -45,10 +45,17 @@ def reproduce(
     summary: bool = typer.Option(
         False, "--summary", help="only rewrite --out's README.md table from its summary.json and print it"
     ),
+    variant: str = typer.Option(
+        "default",
+        "--variant",
+        help="the CNMP trained: default; thesis (the thesis's network); or the default less one departure, "
+        "e.g. no-beta-nll (an unknown name lists them all)",
+    ),
 ) -> None:
     """The thesis's experiments against ProMP, DMP and GMR: data, training, evaluation, one report each."""
     from cnmp_cli.experiments import reproduce as reproduce_all
     from cnmp_cli.experiments import resolve_seeds, rewrite_summary
+    from cnmp_cli.experiments.variants import resolve_variant
     from cnmp_cli.outputs import REPORTS, claim
 
     if summary:
@@ -63,6 +70,7 @@ def reproduce(
     if seed < 0:
         raise CnmpError(f"--seed {seed}: expected a seed >= 0")
     seeds = resolve_seeds(seeds, quick, run)
+    resolve_variant(variant)
     jobs, backend, launcher = (
         resolve_workers(jobs, "--jobs"),
         check_backend(backend),
@@ -82,6 +90,7 @@ def reproduce(
         backend=backend,
         launcher=launcher,
         seeds=seeds,
+        variant=variant,
     )
     console.print(f"wrote [bold]{path}[/bold]")
 

@@ -29,6 +29,7 @@ from cnmp_cli.experiments import (  # noqa: F401  (each module registers its exp
 )
 from cnmp_cli.experiments.report import EXPERIMENTS, Context, rewrite_across_seeds, write_across_seeds
 from cnmp_cli.experiments.stats import INTERVALS
+from cnmp_cli.experiments.variants import NotADeparture, cell, resolve_variant, write_ablations
 from cnmp_cli.parallel import check_backend, check_launcher, ordered, resolve_workers
 
 ORDER = ["obstacle2d", "rooms", "ur10-visual", "ur10-pick-place", "ur10-containers", "tanh-blend", "lever-up"]
@@ -46,6 +47,7 @@ def reproduce(
     backend: str = "loky",
     launcher: str = "local",
     seeds: int | None = None,
+    variant: str | None = None,
 ) -> Path:
     """Run the experiments ``names`` (``["all"]``: every one) and write their reports and the summary;
     ``seeds`` models per experiment, trained from the seeds ``seed`` .. ``seed + seeds - 1`` on the same
@@ -55,7 +57,9 @@ def reproduce(
     the experiments (``waves``), and inside one that runs alone its recordings' demos and test episodes;
     ``launcher`` where the trainings run (here, or through submitit). The results are those of a serial
     run whose trainings have the same threads (a unit side by side with others trains on its share of
-    the cores, and a convolution's gradient can depend on the thread count)."""
+    the cores, and a convolution's gradient can depend on the thread count). ``variant``: run that variant
+    of each experiment's CNMP (``cnmp_cli.experiments.variants``) instead of the default, an experiment
+    whose CNMP it does not change skipped."""
     jobs = resolve_workers(jobs, "--jobs")
     check_backend(backend)
     check_launcher(launcher)
@@ -66,12 +70,18 @@ def reproduce(
     if run is not None and len(names) != 1:
         raise CnmpError(f"--run {run}: evaluates one experiment's model, expected one experiment name")
     seeds = resolve_seeds(seeds, quick, run)
+    if variant not in (None, "default") and run is not None:
+        raise CnmpError(
+            f"--variant {variant} --run {run}: a variant trains its own CNMP, expected one of them"
+        )
+    variant = resolve_variant(variant)
     out = Path(out)
     summary_path = out / "summary.json"
     done = read_summary(out)  # the experiments reproduced into ``out`` before
     train_seeds = list(range(seed, seed + seeds))
     settings = {"out": out, "quick": quick, "seed": seed, "run": run, "launcher": launcher, "seeds": seeds}
-    times: dict[str, dict[int, float]] = {name: {} for name in names}
+    settings["variant"] = variant
+    times: dict[str, dict[int, float | None]] = {name: {} for name in names}
     for wave in waves(names, train_seeds, jobs):
         side = min(jobs, len(wave))  # units side by side; each gets its share of the jobs
         # units side by side run as jobs of ``backend``, each unit's own jobs (its share) in its process
@@ -83,13 +93,33 @@ def reproduce(
             if len(times[name]) < seeds:
                 continue
             exp = EXPERIMENTS[name]
+            if None in times[name].values():  # the variant is not one of its departures
+                done.setdefault(name, {"section": exp.section}).setdefault("variants", {})[variant.name] = {}
+                summary_path.write_text(json.dumps(done, indent=1))
+                if "rows" in done[name]:
+                    write_ablations(out / name, done[name]["variants"])
+                continue
             total = sum(times[name].values())  # the seeds' own times, whether side by side or not
-            rows = write_across_seeds(out / name, exp.title, quick, seed, train_seeds, total)
-            done[name] = {"section": exp.section, "rows": rows, "seconds": total, "quick": quick}
-            done[name] |= {"seeds": seeds, "side_by_side": side, "trainings": trainings(out / name)}
+            folder = out / name if variant is None else out / name / "variants" / variant.name
+            rows = write_across_seeds(folder, exp.title, quick, seed, train_seeds, total)
+            figures = {
+                "rows": rows,
+                "seconds": total,
+                "quick": quick,
+                "seeds": seeds,
+                "trainings": trainings(folder),
+            }
+            if variant is None:  # a new default: the variants run beside the old one are not beside it
+                done[name] = {"section": exp.section, **figures, "side_by_side": side}
+            else:
+                done.setdefault(name, {"section": exp.section}).setdefault("variants", {})[variant.name] = (
+                    figures
+                )
             summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
             write_summary(done, out)
-            log(f"  wrote {out / name / 'report.md'} ({total:.0f} s)")
+            if "rows" in done[name] and done[name].get("variants"):
+                write_ablations(out / name, done[name]["variants"])
+            log(f"  wrote {folder / 'report.md'} ({total:.0f} s)")
     return out / "README.md"
 
 
@@ -116,10 +146,11 @@ def run_seed(
     seeds: int,
     jobs: int,
     log,
-) -> float:
-    """Run experiment ``unit[0]`` for the training seed ``unit[1]`` and write its seed's report; its run
-    time in seconds. ``log`` None (a unit side by side with others): its lines go to stdout, each named
-    after the unit."""
+    variant=None,
+) -> float | None:
+    """Run experiment ``unit[0]`` for the training seed ``unit[1]`` (its CNMP's ``variant``) and write its
+    seed's report; its run time in seconds, None where the variant is not one of its departures. ``log``
+    None (a unit side by side with others): its lines go to stdout, each named after the unit."""
     name, train_seed = unit
     exp = EXPERIMENTS[name]
     if log is None:
@@ -131,7 +162,15 @@ def run_seed(
     t0 = time.perf_counter()
     ctx = Context(name, exp.title, out, quick, seed, log, Path(run) if run else None, exp.primary)
     ctx.jobs, ctx.backend, ctx.launcher, ctx.train_seed = jobs, backend, launcher, train_seed
-    exp.run(ctx)
+    ctx.variant = variant
+    if variant is not None and not exp.trains_cnmp:
+        log(f"  skipped: --variant {variant.name}: {name} trains no CNMP")
+        return None
+    try:
+        exp.run(ctx)
+    except NotADeparture as exc:
+        log(f"  skipped: {exc}")
+        return None
     seconds = time.perf_counter() - t0
     if not ctx.own_report:
         ctx.write(seconds)
@@ -172,6 +211,12 @@ def rewrite_summary(out: str | Path) -> Path:
         if (out / name / "results.json").exists() and "seeds" in exp:
             exp["rows"] = rewrite_across_seeds(out / name)
             exp["trainings"] = trainings(out / name)
+        for variant, figures in exp.get("variants", {}).items():
+            folder = out / name / "variants" / variant
+            if (folder / "results.json").exists():
+                figures["rows"], figures["trainings"] = rewrite_across_seeds(folder), trainings(folder)
+        if "rows" in exp and exp.get("variants"):
+            write_ablations(out / name, exp["variants"])
     (out / "summary.json").write_text(json.dumps(done, indent=1))
     return write_summary(done, out)
 
@@ -189,7 +234,17 @@ def trainings(folder: Path) -> int:
 
 def write_summary(experiments: dict, out: Path) -> Path:
     """``OUT/README.md``: one table across every experiment reproduced so far in ``out``."""
-    columns = ["experts", "ProMP", "contextual ProMP", "linear fit", "DMP", "GMR", "plain CNMP", "SVM"]
+    columns = [
+        "thesis CNMP",
+        "experts",
+        "ProMP",
+        "contextual ProMP",
+        "linear fit",
+        "DMP",
+        "GMR",
+        "plain CNMP",
+        "SVM",
+    ]
     lines = [
         "# cnmp reproduce: the thesis's experiments",
         "",
@@ -203,8 +258,11 @@ def write_summary(experiments: dict, out: Path) -> Path:
         "The run time is the sum of the seeds' own times, every CNMP they trained included (their number "
         "follows: seeds x the models each trains, ensemble members and the models beside the CNMP); with "
         "--jobs, seeds and experiments run side by side, so the study takes less.",
+        "The thesis CNMP column: `--variant thesis`, the thesis's network, standardization and loss on the "
+        "same data, seeds and training budget (one model; `cnmp_cli/experiments/variants.py`); each "
+        "experiment's ablations.md puts every variant run beside its default, with its run time.",
     ]
-    order = [n for n in EXPERIMENTS if n in experiments]
+    order = [n for n in EXPERIMENTS if "rows" in experiments.get(n, {})]  # a default run, not variants alone
     for name in order:
         exp = experiments[name]
         n = exp.get("seeds", 1)
@@ -214,8 +272,10 @@ def write_summary(experiments: dict, out: Path) -> Path:
             + (f", {trained} CNMP training{'s' if trained > 1 else ''}" if trained else "")
             + (" (quick)" if exp["quick"] else "")
         )
-        for row in exp["rows"]:
+        thesis = exp.get("variants", {}).get("thesis", {}).get("rows", [])
+        for i, row in enumerate(exp["rows"]):
             cells = [row.get(c, "") for c in columns]
+            cells[0] = cell(thesis, i, row["metric"])
             lines.append(
                 f"| [{exp['section']} {name}]({name}/report.md) | {row['metric']} | {row['cnmp']} | "
                 f"{row['thesis']} | " + " | ".join(cells) + f" | {when} |"

@@ -10,7 +10,9 @@ from cnmp_cli.experiments.stats import Mean
 QUICK_SHAPES = 20  # --quick: a smoke run (the slow lift takes about 1.5 s a shape)
 
 
-@experiment("lever-up", "ch. 3", "Chapter 3: shape contexts for lever-up support prediction")
+@experiment(
+    "lever-up", "ch. 3", "Chapter 3: shape contexts for lever-up support prediction", trains_cnmp=False
+)
 def _lever_up(ctx: Context) -> None:
     from cnmp_cli.leverup import DECODE, record_lever_up, records_this_lift, write_report
 

@@ -33,7 +33,7 @@ THESIS_VERDICTS = {"CNMP": ("avoids", "avoids", "avoids"), "ProMP": ("avoids", "
 
 @dataclass
 class Models:
-    """The CNMP, the CNMP of ``EXPERTS`` experts (None when the report evaluates a given run) and the
+    """The CNMP, the CNMP of ``EXPERTS`` experts (None beside a given run and in a variant's run) and the
     baselines fitted to the training demos, and those demos on the query phases."""
 
     cnmp: Predictor
@@ -45,7 +45,7 @@ class Models:
     demo_paths: list[np.ndarray]  # each (len(t), 2): a training demo's (x, y) at t
 
     def names(self, among: tuple[str, ...] = MODEL_NAMES) -> tuple[str, ...]:
-        """The models of ``among`` that this report has (no experts beside a given run)."""
+        """The models of ``among`` that this report has (no experts beside a given run, nor in a variant)."""
         return tuple(m for m in among if m != "experts" or self.experts is not None)
 
     def predict(self, model: str, tc: float, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
@@ -93,9 +93,9 @@ def _obstacle2d(ctx: Context) -> None:
     plt = pyplot()
     demos = ctx.record("obstacle2d")
     predictor = ctx.train(demos, quick_steps(ctx, 1500))
-    experts = (  # beside a given run (--run) only that run is evaluated
+    experts = (  # beside a given run (--run), or in a variant's run, only the CNMP is evaluated
         ctx.train(demos, [*quick_steps(ctx, 1500), *EXPERTS_OVERRIDES], "experts")
-        if ctx.run is None
+        if ctx.trains_beside
         else None
     )
     train_demos = demos.split("train")

@@ -17,6 +17,7 @@ from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments.stats import CONFIDENCE, INTERVALS, Part, combine_rows, per_seed_text, to_json
+from cnmp_cli.experiments.variants import VARIANTS, NotADeparture, Variant, changes, variant_text
 from cnmp_cli.parallel import submitted
 from cnmp_cli.predict import Ensemble, Predictor
 from cnmp_cli.record import record
@@ -54,16 +55,29 @@ class Context:
     launcher: str = "local"  # where trainings run: this process, or submitit (slurm, submitit-local)
     train_seed: int = 0
     figures: list[tuple[str, str]] = field(default_factory=list)  # (file, caption) in ``out``
+    variant: Variant | None = None  # a variant of the experiment's CNMP (None: the default)
 
     @property
     def folder(self) -> Path:
-        """``OUT/<experiment>``: the recordings and the report across training seeds."""
+        """``OUT/<experiment>``: the recordings and the default's report across training seeds."""
         return self.root / self.name
 
     @property
+    def reports(self) -> Path:
+        """Where the report across training seeds goes: ``folder``, or a variant's
+        ``folder/variants/<name>``."""
+        return self.folder if self.variant is None else self.folder / "variants" / self.variant.name
+
+    @property
     def out(self) -> Path:
-        """``OUT/<experiment>/seed-<train_seed>``: this seed's report, figures and runs."""
-        return self.folder / f"seed-{self.train_seed}"
+        """``reports/seed-<train_seed>``: this seed's report, figures and runs."""
+        return self.reports / f"seed-{self.train_seed}"
+
+    @property
+    def trains_beside(self) -> bool:
+        """Whether the models that exist only as a departure beside the CNMP (§7.1's experts) are trained:
+        not beside a given run, nor in a variant's run."""
+        return self.run is None and self.variant is None
 
     def record(
         self,
@@ -105,9 +119,12 @@ class Context:
         setting (training refuses a file of test demos only)."""
         return self.record(task, 0, 0, task_args, file="test", seed=TEST_SEED + self.seed, n_test=n_demos)
 
-    def train(self, demos: DemoSet, overrides: list[str], label: str = "cnmp") -> Predictor:
-        """Train a CNMP on ``demos`` with the task's config plus ``overrides``; its best model (the given
-        run's, for the experiment's primary model, when evaluating an existing run)."""
+    def train(
+        self, demos: DemoSet, overrides: list[str], label: str = "cnmp", fewer: bool = False
+    ) -> Predictor:
+        """Train a CNMP on ``demos`` with the task's config plus ``overrides`` (and the variant's); its best
+        model (the given run's, for the experiment's primary model, when evaluating an existing run).
+        ``fewer``: the variant trains this model alone where the default trains an ensemble."""
         if self.run is not None and label == self.primary:
             run = Run(self.run)
             self.log(f"  evaluating {run.path} (not trained here)")
@@ -118,15 +135,23 @@ class Context:
             return Predictor.load(run.path)
         task = demos.task["name"]
         run_root = self.out / "runs" / label
-        cfg, raw = compose_config(
-            [
-                f"task={task}",
-                f"task.dataset={demos.path}",
-                f"run_dir={run_root}",
-                f"trainer.seed={self.train_seed}",
-                *overrides,
-            ]
-        )
+        base = [
+            f"task={task}",
+            f"task.dataset={demos.path}",
+            f"run_dir={run_root}",
+            f"trainer.seed={self.train_seed}",
+        ]
+        if self.variant is not None:
+            default, _ = compose_config([*base, *overrides])
+            overrides = [*overrides, *self.variant.overrides]
+        cfg, raw = compose_config([*base, *overrides])
+        if self.variant is not None and not fewer:
+            has_params = bool(demos.by_role("param"))
+            if not changes(default.model_dump(), cfg.model_dump(), has_params):
+                raise NotADeparture(
+                    f"--variant {self.variant.name}: changes nothing of {self.name}'s CNMP {label!r} "
+                    f"({' '.join(self.variant.overrides) or 'one model'}): not one of its departures"
+                )
         if self.launcher == "local":
             result = train(cfg, raw, overrides, log=self.log)
         else:
@@ -149,8 +174,9 @@ class Context:
         the first with this reproduction's training seed and member k with that seed + 1000 k (never
         another seed's), as one ``Ensemble``; one member (or a given run): ``train``'s model."""
         members = min(members, QUICK_MEMBERS) if self.quick else members
-        first = self.train(demos, overrides)
-        if members == 1 or self.run is not None:
+        fewer = self.variant is not None and self.variant.single and members > 1
+        first = self.train(demos, overrides, fewer=fewer)
+        if members == 1 or self.run is not None or fewer:
             return first
         rest = [
             self.train(demos, [*overrides, f"trainer.seed={self.train_seed + 1000 * k}"], f"cnmp-member-{k}")
@@ -218,6 +244,8 @@ class Context:
             f"{self.train_seed}, in {seconds:.0f} s.",
             "",
         ]
+        if self.variant is not None:
+            head += [variant_text(self.variant), ""]
         (self.out / "report.md").write_text("\n".join(head + self.lines))
         results = {
             **self.results,
@@ -227,6 +255,7 @@ class Context:
             "seed": self.seed,
             "train_seed": self.train_seed,
             "figures": self.figures,
+            "variant": None if self.variant is None else self.variant.name,
         }
         (self.out / "results.json").write_text(json.dumps(results, indent=1, default=_plain))
         return self.out / "report.md"
@@ -264,9 +293,11 @@ def write_across_seeds(
             " (see each seed-*/results.json): expected the seeds of one study, run with the same settings"
         )
     rows = combine_rows(seeds, [r["summary"] for r in runs])
+    variant = runs[0].get("variant")
     lines = [
         f"# {title}",
         "",
+        *([variant_text(VARIANTS[variant]), ""] if variant else []),
         f"Run with {mode_text(quick)}, recording and test seed {seed}, {len(seeds)} training "
         f"seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}), in {seconds:.0f} s (the "
         "seeds' own run times summed). Every "
@@ -337,16 +368,17 @@ class Experiment:
     title: str
     run: Callable[[Context], None]
     primary: str = "cnmp"  # the model ``cnmp reproduce EXP --run RUN`` replaces
+    trains_cnmp: bool = True  # false: no CNMP, so no variant of one (chapter 3's learners)
 
 
 EXPERIMENTS: dict[str, Experiment] = {}
 
 
-def experiment(name: str, section: str, title: str, primary: str = "cnmp"):
+def experiment(name: str, section: str, title: str, primary: str = "cnmp", trains_cnmp: bool = True):
     """Register an experiment function under ``name``."""
 
     def register(fn: Callable[[Context], None]) -> Callable[[Context], None]:
-        EXPERIMENTS[name] = Experiment(name, section, title, fn, primary)
+        EXPERIMENTS[name] = Experiment(name, section, title, fn, primary, trains_cnmp)
         return fn
 
     return register

@@ -1,0 +1,82 @@
+"""cnmp reproduce --variant: the thesis's CNMP and the default less one departure, beside the default."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cnmp_cli.experiments import reproduce
+from cnmp_cli.experiments.report import Context
+from cnmp_cli.experiments.variants import THESIS
+from cnmp_cli.run import Run
+from tests.conftest import run_cli
+from tests.experiments.reports import read_results
+
+
+@pytest.mark.slow
+def test_the_thesis_variant_trains_the_thesis_network_and_its_figures_stand_beside_the_default(tmp_path):
+    lines = []
+    reproduce(["tanh-blend"], tmp_path, quick=True, log=lines.append)
+    reproduce(["tanh-blend", "lever-up"], tmp_path, quick=True, log=lines.append, variant="thesis")
+    default = read_results(tmp_path, "tanh-blend")
+    thesis = json.loads((tmp_path / "tanh-blend/variants/thesis/seed-0/results.json").read_text())
+    assert thesis["variant"] == "thesis" and default.get("variant") is None
+    # every CNMP of the experiment (the LW-CNMP and the plain one) is trained with the thesis's settings
+    assert set(thesis["training"]) == set(default["training"]) == {"cnmp", "lw-cnmp"}
+    for label, training in thesis["training"].items():
+        assert training["overrides"][-len(THESIS.overrides) :] == list(THESIS.overrides)
+        config = Run(training["run"]).config
+        assert config["model"]["time_init"] == 0 and config["model"]["hidden"] == 128, label
+        default_config = Run(default["training"][label]["run"]).config
+        assert default_config["model"]["time_init"] == 10, label  # the default's departure
+    assert "--variant thesis: lever-up trains no CNMP" in " ".join(lines)
+    assert not (tmp_path / "lever-up").exists()
+    # the table across experiments: the thesis CNMP column is the variant's figure of the same row
+    rows = json.loads((tmp_path / "tanh-blend/variants/thesis/results.json").read_text())["summary"]
+    worst = next(r for r in rows if r["metric"].startswith("worst error"))
+    table = (tmp_path / "README.md").read_text().splitlines()
+    assert "| thesis CNMP |" in table[2]
+    column = table[2].split(" | ").index("thesis CNMP")
+    line = next(row for row in table if worst["metric"] in row)
+    assert line.split(" | ")[column] == worst["cnmp"] != ""
+    default_worst = next(r for r in default["summary"] if r["metric"] == worst["metric"])["cells"]["cnmp"]
+    assert worst["per_seed"]["cnmp"]["0"] != default_worst  # another network, another figure
+    ablations = (tmp_path / "tanh-blend" / "ablations.md").read_text()
+    assert worst["cnmp"] in ablations and "**thesis**" in ablations and "2 CNMP trainings" in ablations
+    # a variant that changes nothing of the experiment's CNMP is skipped and named so; the rest is kept
+    reproduce(["tanh-blend"], tmp_path, quick=True, log=lines.append, variant="no-beta-nll")
+    assert (
+        "not one of its departures" in lines[-1]
+        and not (tmp_path / "tanh-blend/variants/no-beta-nll").exists()
+    )
+    ablations = (tmp_path / "tanh-blend" / "ablations.md").read_text()
+    assert "change nothing of it): no-beta-nll." in ablations and worst["cnmp"] in ablations
+    assert worst["cnmp"] in (tmp_path / "README.md").read_text()
+    # --summary writes the variants' reports again from their seeds' results.json
+    assert run_cli("reproduce", "--summary", "--out", str(tmp_path)).returncode == 0
+    assert (tmp_path / "tanh-blend" / "ablations.md").read_text() == ablations
+    # a new default is not beside the variants run before it: they leave the table
+    reproduce(["tanh-blend"], tmp_path, quick=True, log=lines.append)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert (
+        "variants" not in summary["tanh-blend"] and worst["cnmp"] not in (tmp_path / "README.md").read_text()
+    )
+
+
+def test_a_variant_run_trains_no_model_that_is_only_a_departure(tmp_path):
+    ctx = Context("obstacle2d", "", tmp_path, True, 0, print)
+    assert ctx.trains_beside and ctx.reports == tmp_path / "obstacle2d"
+    ctx.variant = THESIS
+    assert not ctx.trains_beside and ctx.out == tmp_path / "obstacle2d/variants/thesis/seed-0"
+
+
+def test_an_unknown_variant_and_a_variant_of_a_given_run_are_one_clear_error(tmp_path):
+    proc = run_cli("reproduce", "tanh-blend", "--quick", "--variant", "no-such", "--out", str(tmp_path))
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+    assert "--variant no-such: unknown, expected default or one of thesis, no-time-init" in proc.stderr
+    proc = run_cli(
+        "reproduce", "obstacle2d", "--variant", "thesis", "--run", str(tmp_path), "--out", str(tmp_path)
+    )
+    assert proc.returncode == 2 and "a variant trains its own CNMP" in proc.stderr
+    assert not (tmp_path / "summary.json").exists()
