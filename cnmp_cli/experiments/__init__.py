@@ -97,7 +97,7 @@ def reproduce(
                 done.setdefault(name, {"section": exp.section}).setdefault("variants", {})[variant.name] = {}
                 summary_path.write_text(json.dumps(done, indent=1))
                 if "rows" in done[name]:
-                    write_ablations(out / name, done[name]["variants"])
+                    write_ablations(out / name, done[name]["rows"], done[name]["variants"])
                 continue
             total = sum(times[name].values())  # the seeds' own times, whether side by side or not
             folder = out / name if variant is None else out / name / "variants" / variant.name
@@ -118,7 +118,7 @@ def reproduce(
             summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
             write_summary(done, out)
             if "rows" in done[name] and done[name].get("variants"):
-                write_ablations(out / name, done[name]["variants"])
+                write_ablations(out / name, done[name]["rows"], done[name]["variants"])
             log(f"  wrote {folder / 'report.md'} ({total:.0f} s)")
     return out / "README.md"
 
@@ -216,7 +216,7 @@ def rewrite_summary(out: str | Path) -> Path:
             if (folder / "results.json").exists():
                 figures["rows"], figures["trainings"] = rewrite_across_seeds(folder), trainings(folder)
         if "rows" in exp and exp.get("variants"):
-            write_ablations(out / name, exp["variants"])
+            write_ablations(out / name, exp["rows"], exp["variants"])
     (out / "summary.json").write_text(json.dumps(done, indent=1))
     return write_summary(done, out)
 
@@ -273,9 +273,9 @@ def write_summary(experiments: dict, out: Path) -> Path:
             + (" (quick)" if exp["quick"] else "")
         )
         thesis = exp.get("variants", {}).get("thesis", {}).get("rows", [])
-        for i, row in enumerate(exp["rows"]):
+        for row in exp["rows"]:
             cells = [row.get(c, "") for c in columns]
-            cells[0] = cell(thesis, i, row["metric"])
+            cells[0] = cell(thesis, row["metric"])
             lines.append(
                 f"| [{exp['section']} {name}]({name}/report.md) | {row['metric']} | {row['cnmp']} | "
                 f"{row['thesis']} | " + " | ".join(cells) + f" | {when} |"

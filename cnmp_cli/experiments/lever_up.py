@@ -23,14 +23,13 @@ def _lever_up(ctx: Context) -> None:
     curve = json.loads((ctx.out / "results.json").read_text())["learning_curve"]
     last = max(r["fraction"] for r in curve)
     thesis = "ShapeCon 90 % at 90 % of the data (Fig. 3.11), about 35 points above ForcePose (Fig. 3.10)"
-    decided = f"decided as {DECODE!r} (`DECODE`)"
-    if DECODE == "corner":
-        decisions = {"shape_acc": (decided, thesis)}
-    else:  # the thesis's decision beside, from the same learners
-        decisions = {
-            "shape_acc": (decided, "the thesis decides per corner (next row)"),
-            "shape_acc_per_corner": ("each corner decided on its own (the thesis's decision)", thesis),
-        }
+    # the headline decides each corner on its own, as the thesis does; edge decoding is a departure beside it
+    decisions = {"shape_acc_per_corner": ("each corner decided on its own (the thesis's decision)", thesis)}
+    if DECODE != "corner":
+        decisions["shape_acc"] = (
+            f"decided as {DECODE!r} (`DECODE`, a departure: the two corners of one edge)",
+            "the thesis decides per corner (row above)",
+        )
     for key, (how, reported) in decisions.items():
         best = {(r["learner"], r["features"]): r[key] for r in curve if r["fraction"] == last}
         pair = {

@@ -14,6 +14,11 @@ from cnmp_cli.predict import Observation, Predictor
 from cnmp_cli.run import Run
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
+# the validation conditions: drawn as the test ones, from another stream (never the test draw's, --seed); the
+# settings of conf/task/obstacle2d.yaml and the experts column were chosen on the first 300 of them
+# (studies/obstacle2d/conditions.py)
+VALIDATION_SEED = 1000
+VALIDATION_CONDITIONS = 300
 GAP_POINTS = 99  # conditions across the gap between the modes, at the start and at the end
 QUICK_GAP_POINTS = 19  # with --quick (the DMPs' rollouts make most of the scan's time)
 # the "experts" column, chosen on validation conditions (docs/sweeps/obstacle2d-experts.md): model.experts,
@@ -65,6 +70,16 @@ class Models:
         return None
 
 
+RANDOM_HEADER = [
+    "model",
+    "avoid the obstacle",
+    "among the demos",
+    "between the modes",
+    "distance to nearest demo (median)",
+    "(max)",
+]
+
+
 @dataclass
 class RandomConditions:
     """How the models fared at the random conditions between the demonstrations."""
@@ -73,6 +88,11 @@ class RandomConditions:
     drawn: int  # draws for them (those inside the obstacle were drawn again)
     between_modes: int  # conditions between the modes
     stats: dict[str, dict]  # per model: avoided (in all, among the demos, between the modes), distances
+
+    def split(self, model: str) -> tuple[Count, Count]:
+        """``model``'s conditions avoided among the demos and between the modes, each of how many."""
+        stats, n, n_gap = self.stats[model], self.n, self.between_modes
+        return Count(stats["avoided_among_demos"], n - n_gap), Count(stats["avoided_between_modes"], n_gap)
 
 
 def fit_models(predictor: Predictor, experts: Predictor | None, channels: list, train_demos: list) -> Models:
@@ -108,7 +128,10 @@ def _obstacle2d(ctx: Context) -> None:
         fig, "figure_7_2.png", "Figure 7.2: the predicted mean (black: avoids, red: collides) and ±1 sd"
     )
     sides = [d.scene.get("side") for d in train_demos]
-    at_random = _random_conditions_section(ctx, models, sides)
+    valid = _random_conditions_section(
+        ctx, models, sides, 60 if ctx.quick else VALIDATION_CONDITIONS, VALIDATION_SEED, "validation"
+    )
+    at_random = _random_conditions_section(ctx, models, sides, 20 if ctx.quick else 100, ctx.seed, "test")
     gap_stats = _mode_gap_section(ctx, models, sides)
     ctx.results.update(
         {
@@ -120,10 +143,17 @@ def _obstacle2d(ctx: Context) -> None:
                 "seed": ctx.seed,
                 "between_modes": at_random.between_modes,
             },
+            "random_valid": valid.stats,
+            "random_valid_conditions": {
+                "n": valid.n,
+                "drawn": valid.drawn,
+                "seed": VALIDATION_SEED,
+                "between_modes": valid.between_modes,
+            },
             "mode_gap": gap_stats,
         }
     )
-    _compare_with_thesis(ctx, outcome, at_random, models.names(BASELINES))
+    _compare_with_thesis(ctx, outcome, valid, at_random, models.names(BASELINES))
 
 
 def _named_conditions(
@@ -212,11 +242,14 @@ def _write_protocol(ctx: Context, predictor: Predictor, n_train: int, models: Mo
     )
 
 
-def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -> RandomConditions:
-    """The report's section on random conditions between the demonstrations (``sides``: each training
-    demo's mode, "above" or "below"): its text and table, and how the models fared."""
+def _random_conditions_section(
+    ctx: Context, models: Models, sides: list[str], n: int, seed: int, kind: str
+) -> RandomConditions:
+    """The report's section on ``n`` random ``kind`` ("validation" or "test") conditions between the
+    demonstrations, drawn from ``seed`` (``sides``: each training demo's mode, "above" or "below"): its
+    text and table, and how the models fared."""
     demo_paths, t = models.demo_paths, models.t
-    conditions, drawn = random_conditions(demo_paths, t, 20 if ctx.quick else 100, ctx.seed)
+    conditions, drawn = random_conditions(demo_paths, t, n, seed)
     n = len(conditions)
     gap = [between_modes(tc, xy[1], demo_paths, sides, t) for tc, xy in conditions]
     n_gap = sum(gap)
@@ -246,13 +279,24 @@ def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -
                 f"{max(dist):.3f}",
             ]
         )
+    if kind == "validation":
+        ctx.text(
+            f"## {n} random validation conditions",
+            f"Drawn as the test conditions below are, from another stream (seed {seed}, never the test "
+            f"draw's: {drawn} draws for {n} conditions). The task's settings and the experts column were "
+            "chosen on the first 300 of them (`docs/sweeps/obstacle2d-noise.md`, "
+            "`docs/sweeps/obstacle2d-experts.md`), so a gap between these figures and the test's shows "
+            "selection.",
+        )
+        ctx.table(RANDOM_HEADER, random_rows)
+        return RandomConditions(n, drawn, n_gap, stats)
     ctx.text(
-        f"## {n} random conditions between the demonstrations",
+        f"## {n} random test conditions between the demonstrations",
         "Each is drawn uniformly in t in [0, 1] and, at that t, uniformly in y between the lowest and the "
         "highest training demo (x as the demos have it at t); a draw inside the obstacle, which no path "
-        f"through it can avoid, is drawn again ({drawn} draws for {n} conditions). The DMP is left out (it "
-        "cannot be conditioned on a via-point). Distance: mean pointwise distance of the predicted mean to "
-        "the nearest demonstration."
+        f"through it can avoid, is drawn again ({drawn} draws for {n} conditions, seed {seed}). The DMP is "
+        "left out (it cannot be conditioned on a via-point). Distance: mean pointwise distance of the "
+        "predicted mean to the nearest demonstration."
         + (
             f" *experts*: the CNMP of {EXPERTS} experts (`{' '.join(EXPERTS_OVERRIDES)}`: its final "
             "weights, not the checkpoint of its lowest val_mae; the task's other settings), following the "
@@ -264,17 +308,7 @@ def _random_conditions_section(ctx: Context, models: Models, sides: list[str]) -
         "obstacle and below every demo that passes above it, on no mode's side: the model must pick a mode "
         "the demos do not show there.",
     )
-    ctx.table(
-        [
-            "model",
-            "avoid the obstacle",
-            "among the demos",
-            "between the modes",
-            "distance to nearest demo (median)",
-            "(max)",
-        ],
-        random_rows,
-    )
+    ctx.table(RANDOM_HEADER, random_rows)
     return RandomConditions(n, drawn, n_gap, stats)
 
 
@@ -318,13 +352,13 @@ def _mode_gap_section(ctx: Context, models: Models, sides: list[str]) -> dict[st
 def _compare_with_thesis(
     ctx: Context,
     outcome: dict[tuple[str, str], bool | None],
+    valid: RandomConditions,
     at_random: RandomConditions,
     beside: tuple[str, ...],
 ) -> None:
-    """The rows of the table across experiments: Figure 7.2's verdicts and the random conditions', of the
-    CNMP and the models ``beside`` it (and the DMP)."""
+    """The rows of the table across experiments: Figure 7.2's verdicts and the random conditions', each
+    test row after its validation row, of the CNMP and the models ``beside`` it (and the DMP)."""
     end, mid = list(NAMED_CONDITIONS)[2], list(NAMED_CONDITIONS)[1]
-    stats, n, n_gap = at_random.stats, at_random.n, at_random.between_modes
 
     def verdict(model, label):
         v = outcome[(model, label)]
@@ -336,28 +370,21 @@ def _compare_with_thesis(
         "CNMP avoids / avoids; ProMP fails / fails",
         {m: (verdict(m, mid), verdict(m, end)) for m in (*beside, "DMP")},
     )
-    ctx.compare(
-        f"avoiding fraction, {n} random conditions between the demos",
-        Count(stats["CNMP"]["avoided"], n),
-        "not reported",
-        {m: Count(stats[m]["avoided"], n) for m in beside} | {"DMP": "n/a"},
-    )
-    ctx.compare(
-        "avoiding fraction of those random conditions: among the demos / between the modes",
-        (
-            Count(stats["CNMP"]["avoided_among_demos"], n - n_gap),
-            Count(stats["CNMP"]["avoided_between_modes"], n_gap),
-        ),
-        "not reported",
-        {
-            m: (
-                Count(stats[m]["avoided_among_demos"], n - n_gap),
-                Count(stats[m]["avoided_between_modes"], n_gap),
-            )
-            for m in beside
-        }
-        | {"DMP": "n/a"},
-    )
+    for kind, where in (("valid", valid), ("test", at_random)):
+        stats, n = where.stats, where.n
+        ctx.compare(
+            f"{kind}: avoiding fraction, {n} random conditions between the demos",
+            Count(stats["CNMP"]["avoided"], n),
+            "not reported" if kind == "test" else "",
+            {m: Count(stats[m]["avoided"], n) for m in beside} | {"DMP": "n/a"},
+        )
+    for kind, where in (("valid", valid), ("test", at_random)):
+        ctx.compare(
+            f"{kind}: avoiding fraction of those random conditions: among the demos / between the modes",
+            where.split("CNMP"),
+            "not reported" if kind == "test" else "",
+            {m: where.split(m) for m in beside} | {"DMP": "n/a"},
+        )
 
 
 def random_conditions(

@@ -11,7 +11,6 @@ variant's figures beside the default's.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,11 +106,10 @@ def changes(without: dict, with_variant: dict, has_params: bool) -> bool:
     return effective(without) != effective(with_variant)
 
 
-def write_ablations(folder: Path, variants: dict[str, dict]) -> Path:
-    """``folder/ablations.md``: every summary figure of the default (``folder/results.json``) beside each
-    variant's of ``variants`` ({name: {"rows": combined rows, "seconds": s, "trainings": n}}, or {} for a
+def write_ablations(folder: Path, default: list[dict], variants: dict[str, dict]) -> Path:
+    """``folder/ablations.md``: every summary figure of the default (its combined rows ``default``) beside
+    each variant's of ``variants`` ({name: {"rows": combined rows, "seconds": s, "trainings": n}}, or {} for a
     variant that changes nothing of this experiment's CNMP)."""
-    default = json.loads((folder / "results.json").read_text())["summary"]
     names = [n for n in VARIANTS if variants.get(n)]
     skipped = [n for n in VARIANTS if n in variants and not variants[n]]
     lines = [
@@ -132,17 +130,17 @@ def write_ablations(folder: Path, variants: dict[str, dict]) -> Path:
         "| figure | default | " + " | ".join(names) + " |",
         "| --- | --- | " + "--- | " * len(names),
     ]
-    for i, row in enumerate(default):
-        cells = [cell(variants[n]["rows"], i, row["metric"]) for n in names]
+    for row in default:
+        cells = [cell(variants[n]["rows"], row["metric"]) for n in names]
         lines.append(f"| {row['metric']} | {row['cnmp']} | " + " | ".join(cells) + " |")
     path = folder / "ablations.md"
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
-def cell(rows: list[dict], i: int, metric: str) -> str:
-    """The CNMP's text in row ``i`` of a variant's ``rows``, where that row is the figure ``metric``."""
-    return rows[i]["cnmp"] if i < len(rows) and rows[i]["metric"] == metric else ""
+def cell(rows: list[dict], metric: str) -> str:
+    """The CNMP's text in the row of a variant's ``rows`` that is the figure ``metric`` ("" where none is)."""
+    return next((row["cnmp"] for row in rows if row["metric"] == metric), "")
 
 
 def run_time(variant: dict) -> str:

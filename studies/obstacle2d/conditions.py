@@ -27,13 +27,12 @@ import numpy as np
 
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.experiments.metrics import avoids_obstacle
-from cnmp_cli.experiments.obstacle2d import between_modes, gap_scan, random_conditions
+from cnmp_cli.experiments.obstacle2d import VALIDATION_SEED, between_modes, gap_scan, random_conditions
 from cnmp_cli.predict import Observation, Predictor
 from cnmp_cli.run import LAST, Run, find_run
 from cnmp_cli.sweep_table import run_groups
 from cnmp_cli.tasks.synthetic import Obstacle2D
 
-VALIDATION_SEED = 1000
 N_CONDITIONS = 100
 
 

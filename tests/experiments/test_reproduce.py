@@ -10,6 +10,7 @@ import pytest
 from cnmp_cli.data.format import load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments import EXPERIMENTS, reproduce
+from cnmp_cli.experiments.obstacle2d import VALIDATION_SEED
 from cnmp_cli.experiments.report import QUICK_MEMBERS
 from cnmp_cli.experiments.stats import combine_rows
 from cnmp_cli.run import Run
@@ -50,6 +51,16 @@ def test_reproduce_quick_of_the_first_half_writes_its_reports_with_their_tables_
     experts = Run(read_results(tmp_path, "obstacle2d")["training"]["experts"]["run"])
     assert experts.config["trainer"]["val_every"] == experts.config["trainer"]["steps"] == 1500
     assert json.loads((experts.path / "model.json").read_text())["info"]["step"] == 1500
+    # §7.1: each random-conditions test row after its validation row, its conditions from another stream
+    obstacle = read_results(tmp_path, "obstacle2d")
+    kinds = [row["metric"].split(":")[0] for row in obstacle["summary"]]
+    assert kinds[1:] == ["valid", "test", "valid", "test"], kinds
+    assert (
+        obstacle["random_valid_conditions"]["seed"]
+        == VALIDATION_SEED
+        != obstacle["random_conditions"]["seed"]
+    )
+    assert obstacle["random_valid_conditions"]["n"] == 3 * obstacle["random_conditions"]["n"]
     # claims pinned at quick settings: §7.6 switching by the thesis's rule, LW-CNMP yes, plain CNMP no
     switching = read_results(tmp_path, "tanh-blend")["switching"]
     lw = next(m for m in switching if m.startswith("LW"))

@@ -41,8 +41,8 @@ def test_reproduce_quick_of_the_second_half_writes_its_reports_with_their_tables
     assert ("their mirror images" in report) is MIRROR
     assert lever["protocol"]["decode"] == DECODE == "edge"  # decoded as an edge, the thesis's decision beside
     assert lever["protocol"]["lift"] == {"ramp_s": RAMP_S, "tilt_rad": TILT}  # the recording's slow lift
-    metrics = {row["metric"] for row in lever["summary"]}
-    assert any("decided as 'edge'" in m for m in metrics) and any("on its own" in m for m in metrics), metrics
+    metrics = [row["metric"] for row in lever["summary"]]  # the headline first: the thesis's decision
+    assert "on its own" in metrics[0] and "decided as 'edge'" in metrics[1] and len(metrics) == 2, metrics
     assert all(0 <= r["shape_acc_per_corner"] <= 1 for r in lever["learning_curve"])
     assert "each corner decided on its own (the thesis's)" in report
     assert "Thesis: ForcePose 76 %" in report
