@@ -94,33 +94,37 @@ def reproduce(
                 continue
             exp = EXPERIMENTS[name]
             if None in times[name].values():  # the variant is not one of its departures
-                done.setdefault(name, {"section": exp.section}).setdefault("variants", {})[variant.name] = {}
-                summary_path.write_text(json.dumps(done, indent=1))
-                if "rows" in done[name]:
-                    write_ablations(out / name, done[name]["rows"], done[name]["variants"])
-                continue
-            total = sum(times[name].values())  # the seeds' own times, whether side by side or not
-            folder = out / name if variant is None else out / name / "variants" / variant.name
-            rows = write_across_seeds(folder, exp.title, quick, seed, train_seeds, total)
-            figures = {
-                "rows": rows,
-                "seconds": total,
-                "quick": quick,
-                "seeds": seeds,
-                "trainings": trainings(folder),
-            }
-            if variant is None:  # a new default: the variants run beside the old one are not beside it
-                done[name] = {"section": exp.section, **figures, "side_by_side": side}
+                if exp.trains_cnmp:
+                    merge_variant(done, name, exp.section, variant.name, {}, log)
             else:
-                done.setdefault(name, {"section": exp.section}).setdefault("variants", {})[variant.name] = (
-                    figures
-                )
+                total = sum(times[name].values())  # the seeds' own times, whether side by side or not
+                folder = out / name if variant is None else out / name / "variants" / variant.name
+                rows = write_across_seeds(folder, exp.title, quick, seed, train_seeds, total)
+                figures = {"rows": rows, "seconds": total, "quick": quick, "seed": seed, "seeds": seeds}
+                figures["trainings"] = trainings(folder)
+                if variant is None:  # a new default: the variants run beside the old one are not beside it
+                    done[name] = {"section": exp.section, **figures, "side_by_side": side}
+                    (out / name / "ablations.md").unlink(missing_ok=True)
+                else:
+                    merge_variant(done, name, exp.section, variant.name, figures, log)
+                log(f"  wrote {folder / 'report.md'} ({total:.0f} s)")
             summary_path.write_text(json.dumps(done, indent=1))  # after each: an interruption keeps them
             write_summary(done, out)
-            if "rows" in done[name] and done[name].get("variants"):
+            if "rows" in done.get(name, {}) and done[name].get("variants"):
                 write_ablations(out / name, done[name]["rows"], done[name]["variants"])
-            log(f"  wrote {folder / 'report.md'} ({total:.0f} s)")
     return out / "README.md"
+
+
+def merge_variant(done: dict, name: str, section: str, variant: str, figures: dict, log) -> None:
+    """Put a variant run's ``figures`` (a summary entry; {}: not one of the experiment's departures) under
+    ``done[name]["variants"]``, unless the experiment's default ran with other settings (quick, recording
+    seed, seeds), beside which it would not stand."""
+    default = done.get(name, {})
+    differ = [k for k in ("quick", "seed", "seeds") if figures and k in default and default[k] != figures[k]]
+    if differ:
+        log(f"  {name} --variant {variant}: not put beside the default, which ran with another {differ[0]}")
+        return
+    done.setdefault(name, {"section": section}).setdefault("variants", {})[variant] = figures
 
 
 def waves(names: list[str], train_seeds: list[int], jobs: int) -> list[list[tuple[str, int]]]:

@@ -211,7 +211,7 @@ def _write_table_7_1(
         f"(the test set: {len(truth.split('test'))} demos under /mask/test of `data/{truth.path.name}`, "
         "recorded with `--arg test_settings=... --n-test N`), every model conditioned on gamma = (h_o, h_w) "
         "and the start pose. "
-        f"CNMP: {cnmp_words(models.cnmp, 'docs/sweeps/pick-place-training.md')}; "
+        f"CNMP: {cnmp_words(models.cnmp, 'docs/sweeps/pick-place-training.md', ctx.variant)}; "
         "each predicts what the per-phase linear fit of the training demos on [1, gamma] leaves over "
         "(`model.param_trend`, the default with task parameters). Errors are "
         "mean absolute joint errors in degrees over the whole trajectory. GMR: one Gaussian over (gamma, "

@@ -145,7 +145,7 @@ class Context:
             default, _ = compose_config([*base, *overrides])
             overrides = [*overrides, *self.variant.overrides]
         cfg, raw = compose_config([*base, *overrides])
-        if self.variant is not None and not fewer:
+        if self.variant is not None and not fewer and "training" not in self.results:  # its first CNMP
             has_params = bool(demos.by_role("param"))
             if not changes(default.model_dump(), cfg.model_dump(), has_params):
                 raise NotADeparture(
@@ -286,7 +286,11 @@ def write_across_seeds(
             "by an older cnmp?): expected the seeds of one study, each recording the settings it ran with"
         )
     protocol = runs[0].get("protocol")
-    differ = [s for s, r in zip(seeds, runs, strict=True) if r.get("protocol") != protocol]
+    differ = [
+        s
+        for s, r in zip(seeds, runs, strict=True)
+        if (r.get("protocol"), r.get("variant")) != (protocol, runs[0].get("variant"))
+    ]
     if differ:
         raise CnmpError(
             f"{folder}: seed(s) {', '.join(map(str, differ))} ran under another protocol than seed {seeds[0]}"
@@ -297,7 +301,11 @@ def write_across_seeds(
     lines = [
         f"# {title}",
         "",
-        *([variant_text(VARIANTS[variant]), ""] if variant else []),
+        *(
+            [variant_text(VARIANTS[variant]) if variant in VARIANTS else f"Variant {variant}.", ""]
+            if variant
+            else []
+        ),
         f"Run with {mode_text(quick)}, recording and test seed {seed}, {len(seeds)} training "
         f"seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}), in {seconds:.0f} s (the "
         "seeds' own run times summed). Every "
@@ -402,15 +410,17 @@ def member_count(predictor: Predictor | Ensemble) -> int:
     return len(predictor.members) if isinstance(predictor, Ensemble) else 1
 
 
-def cnmp_words(predictor: Predictor | Ensemble, sweep: str) -> str:
+def cnmp_words(predictor: Predictor | Ensemble, sweep: str, variant: Variant | None = None) -> str:
     """The CNMP as a report names it: ``train_ensemble``'s ensemble (chosen on the sweep page ``sweep``),
-    or the one model of a given run (``--run``)."""
+    the one model of a ``variant`` that trains one, or the one model of a given run (``--run``)."""
     if isinstance(predictor, Ensemble):
         others = ", ".join(f"s + {1000 * k}" for k in range(1, member_count(predictor)))
         return (
             f"an ensemble of {member_count(predictor)} CNMPs (this training seed s and {others}, predicting "
             f"the moment-matched Gaussian of their mixture; {sweep})"
         )
+    if variant is not None:
+        return f"one CNMP (`--variant {variant.name}`), not the ensemble the default trains"
     return "the given run's model (one CNMP, not the ensemble the experiment trains)"
 
 

@@ -4,7 +4,8 @@ default with one departure from the thesis removed, each run as the default is a
 A variant's overrides go onto every CNMP the experiment trains (after the task's config and the
 experiment's own overrides); a model that only exists as a departure (§7.1's experts) is not trained in
 a variant run. A variant that changes nothing of an experiment's CNMP is not one of its departures: its
-run stops at the first training (``NotADeparture``) and the study goes on without it. Its seeds' reports
+run stops at the experiment's first training (``NotADeparture``), which decides it, and the study goes on
+without it. Its seeds' reports
 lie under ``OUT/<experiment>/variants/<name>/``, and ``OUT/<experiment>/ablations.md`` puts every
 variant's figures beside the default's.
 """
@@ -34,8 +35,10 @@ THESIS = Variant(
     "thesis",
     "the thesis's CNMP: its network (encoder and query network 2 x 128, PyTorch's initialization), the "
     "plain standardization (no γ trend, no prior), the plain Gaussian NLL, no bend or observation noise, "
-    "the flattened image head, one model (no ensemble, no experts); the default's batches, steps and "
-    "checkpoint choice",
+    "the flattened image head, one model (no ensemble, no experts); what stays the default's: its training "
+    "budget and regime (Adam at lr 1e-3 with cosine decay over batches of 16 targets per sample, where the "
+    "thesis trained at lr 1e-4 on one sample per step; its steps; observations that sometimes show a subset "
+    "of the channels; the checkpoint of the lowest validation error; the floor on σ)",
     (
         *THESIS_SIZE,
         "model.time_init=0",
@@ -56,12 +59,10 @@ VARIANTS = {
     v.name: v
     for v in (
         THESIS,
-        Variant(
-            "no-time-init", "PyTorch's initialization on t (`model.time_init=0`)", ("model.time_init=0",)
-        ),
+        Variant("no-time-init", "PyTorch's initialization on t", ("model.time_init=0",)),
         Variant("no-steep-units", "PyTorch's initialization on the observed values", ("model.value_init=0",)),
         Variant("no-bend-noise", "no bend noise", ("trainer.bend_noise=0", "trainer.bend_nearest=false")),
-        Variant("no-beta-nll", "the plain Gaussian NLL (`trainer.beta_nll=0`)", ("trainer.beta_nll=0",)),
+        Variant("no-beta-nll", "the plain Gaussian NLL", ("trainer.beta_nll=0",)),
         Variant("no-param-trend", "the plain standardization of γ", ("model.param_trend=false",)),
         Variant("no-keypoints", "the flattened image head", ("model.image_head=flatten",)),
         Variant("thesis-size", "the thesis's 2 x 128 networks", THESIS_SIZE),

@@ -278,7 +278,8 @@ def _write_report(ctx: Context, predictor: Predictor | Ensemble, n_train: int, t
         f"points per scene, the walls at least {VISUAL_WALL_GAP:g} of the path apart, where a random room "
         f"keeps {geometry.WALL_GAP:g}, so that the demos cover the rooms a move squeezes; the thesis "
         f"recorded {THESIS_DEMOS} demos, one per scene). The CNMP, "
-        f"{cnmp_words(predictor, 'docs/sweeps/visual-moved-rooms.md')}, drives the simulated UR10 with "
+        f"{cnmp_words(predictor, 'docs/sweeps/visual-moved-rooms.md', ctx.variant)}, drives the simulated "
+        "UR10 with "
         "`cnmp execute`, conditioned on the measured start and on the scene's place target at t = 1 (its "
         "x is drawn per scene, independently of the obstacles, so no image tells it).",
         "Test cases are drawn in order from a stream apart from the training scenes (scene and seed "

@@ -6,9 +6,10 @@ import json
 
 import pytest
 
-from cnmp_cli.experiments import reproduce
+from cnmp_cli.config import compose_config
+from cnmp_cli.experiments import merge_variant, reproduce
 from cnmp_cli.experiments.report import Context
-from cnmp_cli.experiments.variants import THESIS
+from cnmp_cli.experiments.variants import THESIS, VARIANTS, changes
 from cnmp_cli.run import Run
 from tests.conftest import run_cli
 from tests.experiments.reports import read_results
@@ -27,7 +28,7 @@ def test_the_thesis_variant_trains_the_thesis_network_and_its_figures_stand_besi
     for label, training in thesis["training"].items():
         assert training["overrides"][-len(THESIS.overrides) :] == list(THESIS.overrides)
         config = Run(training["run"]).config
-        assert config["model"]["time_init"] == 0 and config["model"]["hidden"] == 128, label
+        assert config["model"]["time_init"] == 0 and config["trainer"]["beta_nll"] == 0, label
         default_config = Run(default["training"][label]["run"]).config
         assert default_config["model"]["time_init"] == 10, label  # the default's departure
     assert "--variant thesis: lever-up trains no CNMP" in " ".join(lines)
@@ -53,15 +54,20 @@ def test_the_thesis_variant_trains_the_thesis_network_and_its_figures_stand_besi
     ablations = (tmp_path / "tanh-blend" / "ablations.md").read_text()
     assert "change nothing of it): no-beta-nll." in ablations and worst["cnmp"] in ablations
     assert worst["cnmp"] in (tmp_path / "README.md").read_text()
-    # --summary writes the variants' reports again from their seeds' results.json
+    # --summary writes the variants' reports and the ablations again from their seeds' results.json
+    (tmp_path / "tanh-blend" / "ablations.md").unlink()
+    variant_report = tmp_path / "tanh-blend/variants/thesis/report.md"
+    variant_report.write_text(variant_report.read_text().splitlines()[0])  # its title alone
     assert run_cli("reproduce", "--summary", "--out", str(tmp_path)).returncode == 0
     assert (tmp_path / "tanh-blend" / "ablations.md").read_text() == ablations
+    assert worst["cnmp"] in variant_report.read_text() and "Variant **thesis**" in variant_report.read_text()
     # a new default is not beside the variants run before it: they leave the table
     reproduce(["tanh-blend"], tmp_path, quick=True, log=lines.append)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert (
         "variants" not in summary["tanh-blend"] and worst["cnmp"] not in (tmp_path / "README.md").read_text()
     )
+    assert not (tmp_path / "tanh-blend" / "ablations.md").exists()
 
 
 def test_a_variant_run_trains_no_model_that_is_only_a_departure(tmp_path):
@@ -80,3 +86,47 @@ def test_an_unknown_variant_and_a_variant_of_a_given_run_are_one_clear_error(tmp
     )
     assert proc.returncode == 2 and "a variant trains its own CNMP" in proc.stderr
     assert not (tmp_path / "summary.json").exists()
+
+
+@pytest.mark.parametrize(
+    "task", ["obstacle2d", "rooms", "ur10-visual", "ur10-pick-place", "ur10-containers", "tanh-blend"]
+)
+def test_the_thesis_variant_takes_every_task_back_to_the_thesis_network_and_loss(task):
+    default, _ = compose_config([f"task={task}", "task.dataset=x.h5"])
+    thesis, _ = compose_config([f"task={task}", "task.dataset=x.h5", *THESIS.overrides])
+    model, trainer = thesis.model, thesis.trainer
+    assert (model.hidden, model.encoder_layers, model.query_layers, model.latent) == (128, 2, 2, 128)
+    assert (model.time_init, model.value_init, model.param_trend, model.prior) == (0, 0, False, "none")
+    assert (model.image_head, model.experts, trainer.beta_nll, trainer.bend_noise) == ("flatten", 1, 0, 0)
+    assert model.sigma_lw == default.model.sigma_lw  # §7.6's LW-CNMP is the thesis's own
+    assert trainer.steps == default.trainer.steps and trainer.batch_size == default.trainer.batch_size
+    assert changes(default.model_dump(), thesis.model_dump(), has_params=task == "ur10-pick-place")
+
+
+def test_a_variant_changes_a_training_only_where_its_setting_acts():
+    default, _ = compose_config(["task=obstacle2d", "task.dataset=x.h5"])
+    plain, _ = compose_config(["task=tanh-blend", "task.dataset=x.h5"])
+    for name, data_has_params, config, expected in (
+        ("no-param-trend", False, default, False),  # the γ trend acts on task parameters alone
+        ("no-param-trend", True, default, True),
+        ("no-bend-noise", False, plain, False),  # tanh-blend has no bend noise to remove
+        ("no-bend-noise", False, default, True),
+        ("no-steep-units", False, default, True),
+        ("no-beta-nll", False, default, False),
+    ):
+        varied, _ = compose_config(
+            ["task=" + config.task.name, "task.dataset=x.h5", *VARIANTS[name].overrides]
+        )
+        assert changes(config.model_dump(), varied.model_dump(), data_has_params) is expected, name
+
+
+def test_a_variant_stands_beside_a_default_of_the_same_study_only():
+    lines = []
+    done = {"rooms": {"section": "§7.2", "rows": [], "quick": False, "seeds": 3, "seed": 0}}
+    merge_variant(
+        done, "rooms", "§7.2", "thesis", {"rows": [], "quick": True, "seed": 0, "seeds": 1}, lines.append
+    )
+    assert "variants" not in done["rooms"] and "ran with another quick" in lines[0]
+    merge_variant(done, "rooms", "§7.2", "thesis", {"rows": [], "quick": False, "seed": 0, "seeds": 3}, print)
+    merge_variant(done, "rooms", "§7.2", "no-keypoints", {}, print)  # not a departure: named so, always
+    assert set(done["rooms"]["variants"]) == {"thesis", "no-keypoints"}
