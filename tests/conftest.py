@@ -115,6 +115,7 @@ LONGEST_FIRST = (
     "tests/test_packaging.py",
     "tests/test_parallel.py",
     "tests/test_experts.py",
+    "tests/experiments/test_variants.py",
 )
 
 
