@@ -17,7 +17,7 @@ from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments.stats import CONFIDENCE, INTERVALS, Part, combine_rows, per_seed_text, to_json
-from cnmp_cli.experiments.variants import VARIANTS, NotADeparture, Variant, changes, variant_text
+from cnmp_cli.experiments.variants import NotADeparture, Variant, changes, variant_text
 from cnmp_cli.parallel import submitted
 from cnmp_cli.predict import Ensemble, Predictor
 from cnmp_cli.record import record
@@ -256,6 +256,7 @@ class Context:
             "train_seed": self.train_seed,
             "figures": self.figures,
             "variant": None if self.variant is None else self.variant.name,
+            "variant_text": None if self.variant is None else variant_text(self.variant),  # what it changed
         }
         (self.out / "results.json").write_text(json.dumps(results, indent=1, default=_plain))
         return self.out / "report.md"
@@ -301,11 +302,7 @@ def write_across_seeds(
     lines = [
         f"# {title}",
         "",
-        *(
-            [variant_text(VARIANTS[variant]) if variant in VARIANTS else f"Variant {variant}.", ""]
-            if variant
-            else []
-        ),
+        *([runs[0].get("variant_text") or f"Variant {variant}.", ""] if variant else []),
         f"Run with {mode_text(quick)}, recording and test seed {seed}, {len(seeds)} training "
         f"seed{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}), in {seconds:.0f} s (the "
         "seeds' own run times summed). Every "
@@ -344,6 +341,8 @@ def write_across_seeds(
         "reports": [f"seed-{s}/results.json" for s in seeds],
         "confidence": CONFIDENCE,
         "protocol": protocol,
+        "variant": variant,
+        "variant_text": runs[0].get("variant_text"),
     }
     (folder / "results.json").write_text(json.dumps(results, indent=1))
     return rows

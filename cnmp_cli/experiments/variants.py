@@ -33,12 +33,13 @@ class Variant:
 
 THESIS = Variant(
     "thesis",
-    "the thesis's CNMP: its network (encoder and query network 2 x 128, PyTorch's initialization), the "
-    "plain standardization (no γ trend, no prior), the plain Gaussian NLL, no bend or observation noise, "
-    "the flattened image head, one model (no ensemble, no experts); what stays the default's: its training "
-    "budget and regime (Adam at lr 1e-3 with cosine decay over batches of 16 targets per sample, where the "
-    "thesis trained at lr 1e-4 on one sample per step; its steps; observations that sometimes show a subset "
-    "of the channels; the checkpoint of the lowest validation error; the floor on σ)",
+    "the thesis's CNMP: its network (encoder and query network of the size the thesis gives for §7.1, "
+    "PyTorch's initialization), the plain standardization (no γ trend, no prior), the plain Gaussian NLL, "
+    "no bend or observation noise, the flattened image head, one model (no ensemble, no experts); what "
+    "stays the default's is the training budget and regime: its optimizer, learning-rate schedule, batches "
+    "and targets per sample (the thesis trained on one sample per step at a lower learning rate), its "
+    "steps, observations that sometimes show a subset of the channels, the checkpoint of the lowest "
+    "validation error and the floor on σ",
     (
         *THESIS_SIZE,
         "model.time_init=0",
@@ -65,7 +66,7 @@ VARIANTS = {
         Variant("no-beta-nll", "the plain Gaussian NLL", ("trainer.beta_nll=0",)),
         Variant("no-param-trend", "the plain standardization of γ", ("model.param_trend=false",)),
         Variant("no-keypoints", "the flattened image head", ("model.image_head=flatten",)),
-        Variant("thesis-size", "the thesis's 2 x 128 networks", THESIS_SIZE),
+        Variant("thesis-size", "the network size the thesis gives for §7.1", THESIS_SIZE),
         Variant("no-ensemble", "one CNMP instead of the ensemble", single=True),
     )
 }

@@ -149,9 +149,20 @@ def test_every_number_of_the_committed_reports_comes_from_their_results_json():
     docs = Path(__file__).resolve().parents[2] / "docs" / "reproduce"
     reports = sorted(docs.glob("*/report.md")) + sorted(docs.glob("*/seed-*/report.md"))
     assert len(reports) >= 2 * len(EXPERIMENTS)
-    for report in reports:
+    variants = sorted(docs.glob("*/variants/*/report.md")) + sorted(
+        docs.glob("*/variants/*/seed-*/report.md")
+    )
+    for report in reports + variants:
         results = json.loads((report.parent / "results.json").read_text())
         assert unsourced_numbers(report.read_text(), results) == [], report
+    for ablations in sorted(docs.glob("*/ablations.md")):  # the default's figures and its variants'
+        sources = [
+            ablations.parent / "results.json",
+            *sorted(ablations.parent.glob("variants/*/results.json")),
+        ]
+        summary = json.loads((docs / "summary.json").read_text())[ablations.parent.name]
+        results = {str(f): json.loads(f.read_text()) for f in sources} | {"summary": summary}
+        assert unsourced_numbers(ablations.read_text(), results) == [], ablations
 
 
 def test_reproducing_obstacle2d_on_a_given_run_evaluates_that_run_alone(tmp_path, trained_run):
