@@ -219,7 +219,7 @@ def rewrite_summary(out: str | Path) -> Path:
             folder = out / name / "variants" / variant
             if (folder / "results.json").exists():
                 figures["rows"], figures["trainings"] = rewrite_across_seeds(folder), trainings(folder)
-        if "rows" in exp and exp.get("variants"):
+        if "rows" in exp and exp.get("variants") and (out / name).is_dir():
             write_ablations(out / name, exp["rows"], exp["variants"])
     (out / "summary.json").write_text(json.dumps(done, indent=1))
     return write_summary(done, out)

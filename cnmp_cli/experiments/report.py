@@ -255,8 +255,12 @@ class Context:
             "seed": self.seed,
             "train_seed": self.train_seed,
             "figures": self.figures,
-            "variant": None if self.variant is None else self.variant.name,
-            "variant_text": None if self.variant is None else variant_text(self.variant),  # what it changed
+            # a variant's run: its name and what it changed
+            **(
+                {}
+                if self.variant is None
+                else {"variant": self.variant.name, "variant_text": variant_text(self.variant)}
+            ),
         }
         (self.out / "results.json").write_text(json.dumps(results, indent=1, default=_plain))
         return self.out / "report.md"
@@ -341,8 +345,7 @@ def write_across_seeds(
         "reports": [f"seed-{s}/results.json" for s in seeds],
         "confidence": CONFIDENCE,
         "protocol": protocol,
-        "variant": variant,
-        "variant_text": runs[0].get("variant_text"),
+        **({"variant": variant, "variant_text": runs[0].get("variant_text")} if variant else {}),
     }
     (folder / "results.json").write_text(json.dumps(results, indent=1))
     return rows
