@@ -29,7 +29,13 @@ from cnmp_cli.experiments import (  # noqa: F401  (each module registers its exp
 )
 from cnmp_cli.experiments.report import EXPERIMENTS, Context, rewrite_across_seeds, write_across_seeds
 from cnmp_cli.experiments.stats import INTERVALS
-from cnmp_cli.experiments.variants import NotADeparture, cell, resolve_variant, write_ablations
+from cnmp_cli.experiments.variants import (
+    NotADeparture,
+    cell,
+    reports_folder,
+    resolve_variant,
+    write_ablations,
+)
 from cnmp_cli.parallel import check_backend, check_launcher, ordered, resolve_workers
 
 ORDER = ["obstacle2d", "rooms", "ur10-visual", "ur10-pick-place", "ur10-containers", "tanh-blend", "lever-up"]
@@ -98,7 +104,7 @@ def reproduce(
                     merge_variant(done, name, exp.section, variant.name, {}, log)
             else:
                 total = sum(times[name].values())  # the seeds' own times, whether side by side or not
-                folder = out / name if variant is None else out / name / "variants" / variant.name
+                folder = reports_folder(out / name, variant and variant.name)
                 rows = write_across_seeds(folder, exp.title, quick, seed, train_seeds, total)
                 figures = {"rows": rows, "seconds": total, "quick": quick, "seed": seed, "seeds": seeds}
                 figures["trainings"] = trainings(folder)
@@ -216,7 +222,7 @@ def rewrite_summary(out: str | Path) -> Path:
             exp["rows"] = rewrite_across_seeds(out / name)
             exp["trainings"] = trainings(out / name)
         for variant, figures in exp.get("variants", {}).items():
-            folder = out / name / "variants" / variant
+            folder = reports_folder(out / name, variant)
             if (folder / "results.json").exists():
                 figures["rows"], figures["trainings"] = rewrite_across_seeds(folder), trainings(folder)
         if "rows" in exp and exp.get("variants") and (out / name).is_dir():

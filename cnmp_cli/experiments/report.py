@@ -17,7 +17,7 @@ from cnmp_cli.config import compose_config
 from cnmp_cli.data.format import DemoSet, load_demos
 from cnmp_cli.errors import CnmpError
 from cnmp_cli.experiments.stats import CONFIDENCE, INTERVALS, Part, combine_rows, per_seed_text, to_json
-from cnmp_cli.experiments.variants import NotADeparture, Variant, changes, variant_text
+from cnmp_cli.experiments.variants import NotADeparture, Variant, changes, reports_folder, variant_text
 from cnmp_cli.parallel import submitted
 from cnmp_cli.predict import Ensemble, Predictor
 from cnmp_cli.record import record
@@ -66,7 +66,7 @@ class Context:
     def reports(self) -> Path:
         """Where the report across training seeds goes: ``folder``, or a variant's
         ``folder/variants/<name>``."""
-        return self.folder if self.variant is None else self.folder / "variants" / self.variant.name
+        return reports_folder(self.folder, self.variant and self.variant.name)
 
     @property
     def out(self) -> Path:

@@ -82,6 +82,12 @@ class NotADeparture(CnmpError):
     """The variant changes nothing of the experiment's CNMP."""
 
 
+def reports_folder(folder: Path, variant: str | None) -> Path:
+    """Where an experiment folder's report across seeds lies: ``folder`` for the default (None), else
+    ``folder/variants/<variant>``."""
+    return folder if variant is None else folder / "variants" / variant
+
+
 def resolve_variant(name: str | None) -> Variant | None:
     """The variant called ``name`` (None: the default); one clear error for an unknown name."""
     if name in (None, "default"):
@@ -130,7 +136,7 @@ def write_ablations(folder: Path, default: list[dict], variants: dict[str, dict]
     lines += [
         "",
         "| figure | default | " + " | ".join(names) + " |",
-        "| --- | --- | " + "--- | " * len(names),
+        "| --- | --- |" + " --- |" * len(names),
     ]
     for row in default:
         cells = [cell(variants[n]["rows"], row["metric"]) for n in names]
